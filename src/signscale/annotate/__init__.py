@@ -1,0 +1,5 @@
+"""Annotations: the native format, readers/writers per tool, validation, YOLO conversion."""
+
+from .model import AnnotatedPart, AnnotationSet, ImageAnnotation
+
+__all__ = ["AnnotatedPart", "AnnotationSet", "ImageAnnotation"]

@@ -1,0 +1,170 @@
+"""The native annotation format: one JSON document per set, the editable source of truth.
+
+Example (``annotations/<set>/annotations.json``)::
+
+    {
+      "format": "signscale-native",
+      "version": 1,
+      "images": [
+        {
+          "image": "scene_0001.jpg", "width": 1280, "height": 720,
+          "parts": [
+            {"id": "s0-board", "class": "board", "frame": "image", "sign": "s0",
+             "quad": [[412.0, 80.5], [690.2, 95.1], [688.0, 300.3], [410.7, 290.0]]},
+            {"id": "s0-arrow-0", "class": "arrow", "frame": "board", "board": "s0-board",
+             "sign": "s0", "quad": [[0.1, 0.4], [0.2, 0.4], [0.2, 0.9], [0.1, 0.9]],
+             "occluded": false, "attributes": {"kind": "straight"}}
+          ]
+        }
+      ]
+    }
+
+Fields of a part: ``id`` (unique in the image), ``class`` (see
+:data:`signscale.vocab.PART_CLASSES`), ``frame`` (``image`` | ``board``), ``quad`` (4 corners
+TL, TR, BR, BL; pixels for ``image``, normalised board u, v for ``board``), ``board`` (the id
+of the board part whose quad defines the board frame; required for ``frame: board``),
+``sign`` (group id of the sign the part belongs to; optional), ``occluded`` (bool, default
+false), ``attributes`` (free JSON object, default ``{}``).
+
+The table form (schema ``annotations``) has one row per part; :func:`to_table` and
+:func:`from_table` convert both ways without loss.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from .. import schema
+from .model import AnnotatedPart, AnnotationSet, ImageAnnotation
+
+FORMAT = "signscale-native"
+VERSION = 1
+
+
+class NativeFormatError(ValueError):
+    """The document is not a valid native annotation file (names the item and problem)."""
+
+
+def _part_to_json(p: AnnotatedPart) -> dict[str, Any]:
+    d: dict[str, Any] = {"id": p.part_id, "class": p.part, "frame": p.frame,
+                         "quad": [[float(x), float(y)] for x, y in np.asarray(p.quad).reshape(-1, 2)]}
+    if p.sign_id is not None:
+        d["sign"] = p.sign_id
+    if p.board_id is not None:
+        d["board"] = p.board_id
+    if p.occluded:
+        d["occluded"] = True
+    if p.attributes:
+        d["attributes"] = p.attributes
+    return d
+
+
+def dumps(aset: AnnotationSet) -> str:
+    doc = {"format": FORMAT, "version": VERSION,
+           "images": [{"image": im.image, "width": int(im.width), "height": int(im.height),
+                       "parts": [_part_to_json(p) for p in im.parts]} for im in aset.images]}
+    if aset.meta:
+        doc["meta"] = aset.meta
+    return json.dumps(doc, indent=1, ensure_ascii=False) + "\n"
+
+
+def save(aset: AnnotationSet, path: str | Path) -> Path:
+    """Write ``aset`` as a native JSON file, atomically."""
+    return schema.atomic_write_text(path, dumps(aset))
+
+
+def _parse_part(raw: Any, where: str) -> AnnotatedPart:
+    if not isinstance(raw, dict):
+        raise NativeFormatError(f"{where}: a part must be an object, got {type(raw).__name__}")
+    for key in ("id", "class", "quad"):
+        if key not in raw:
+            raise NativeFormatError(f"{where}: part is missing {key!r}")
+    quad = raw["quad"]
+    try:
+        arr = np.asarray(quad, dtype=float)
+    except (TypeError, ValueError):
+        raise NativeFormatError(f"{where}: quad is not a list of numbers") from None
+    if arr.ndim == 1 and arr.size % 2 == 0:
+        arr = arr.reshape(-1, 2)
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise NativeFormatError(f"{where}: quad must be a list of [x, y] points")
+    attrs = raw.get("attributes") or {}
+    if not isinstance(attrs, dict):
+        raise NativeFormatError(f"{where}: attributes must be an object")
+    return AnnotatedPart(part_id=str(raw["id"]), part=str(raw["class"]), quad=arr,
+                         frame=str(raw.get("frame", "image")),
+                         sign_id=None if raw.get("sign") is None else str(raw["sign"]),
+                         board_id=None if raw.get("board") is None else str(raw["board"]),
+                         occluded=bool(raw.get("occluded", False)), attributes=attrs)
+
+
+def loads(text: str, name: str = "<native>") -> AnnotationSet:
+    """Parse a native document. Vertex counts and geometry are checked later by validation."""
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise NativeFormatError(f"{name}: malformed JSON: {exc}") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise NativeFormatError(f"{name}: not a {FORMAT} document (missing \"format\": \"{FORMAT}\")")
+    if doc.get("version") != VERSION:
+        raise NativeFormatError(f"{name}: unsupported version {doc.get('version')!r} (expected {VERSION})")
+    images = doc.get("images")
+    if not isinstance(images, list):
+        raise NativeFormatError(f"{name}: \"images\" must be a list")
+    out = AnnotationSet(source_format="native", meta=doc.get("meta") or {})
+    for i, im in enumerate(images):
+        where = f"{name}: images[{i}]"
+        if not isinstance(im, dict) or "image" not in im:
+            raise NativeFormatError(f"{where}: needs an \"image\" field")
+        try:
+            w, h = int(im.get("width", 0)), int(im.get("height", 0))
+        except (TypeError, ValueError):
+            raise NativeFormatError(f"{where}: width/height must be integers") from None
+        parts_raw = im.get("parts", [])
+        if not isinstance(parts_raw, list):
+            raise NativeFormatError(f"{where}: \"parts\" must be a list")
+        parts = [_parse_part(p, f"{where}.parts[{j}]") for j, p in enumerate(parts_raw)]
+        out.images.append(ImageAnnotation(image=str(im["image"]), width=w, height=h, parts=parts))
+    return out
+
+
+def load(path: str | Path) -> AnnotationSet:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise NativeFormatError(f"{path}: not UTF-8 text") from None
+    return loads(text, str(path))
+
+
+def to_table(aset: AnnotationSet) -> pa.Table:
+    rows = []
+    for im in aset.images:
+        for p in im.parts:
+            rows.append({"image": im.image, "width": int(im.width), "height": int(im.height),
+                         "part_id": p.part_id, "sign_id": p.sign_id, "part": p.part, "frame": p.frame,
+                         "board_id": p.board_id, "quad": [float(v) for v in np.asarray(p.quad).reshape(-1)],
+                         "occluded": bool(p.occluded),
+                         "attributes": json.dumps(p.attributes, ensure_ascii=False) if p.attributes else None,
+                         "source_format": aset.source_format})
+    return schema.to_table(rows, "annotations")
+
+
+def from_table(table: pa.Table) -> AnnotationSet:
+    table = schema.validate(table, "annotations")
+    by_image: dict[str, ImageAnnotation] = {}
+    fmt = "native"
+    for r in table.to_pylist():
+        fmt = r["source_format"]
+        im = by_image.get(r["image"])
+        if im is None:
+            im = by_image[r["image"]] = ImageAnnotation(r["image"], r["width"], r["height"])
+        im.parts.append(AnnotatedPart(r["part_id"], r["part"], np.asarray(r["quad"]).reshape(4, 2), r["frame"],
+                                      r["sign_id"], r["board_id"], r["occluded"],
+                                      json.loads(r["attributes"]) if r["attributes"] else {}))
+    return AnnotationSet(list(by_image.values()), source_format=fmt)

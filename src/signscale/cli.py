@@ -1,0 +1,228 @@
+"""The ``signscale`` command line. Parses arguments and calls the flows in ``flows/``.
+
+Every command exits 0 on success, or non-zero with a one-line reason on stderr. Bad items
+inside a batch are not failures of the batch: they are rows in the run's failure table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Callable
+
+from .env import configure_offline
+
+
+class UsageError(Exception):
+    """A whole-run input is unusable (missing folder, unreadable catalog, ...)."""
+
+
+def _cmd_demo(a: argparse.Namespace) -> int:
+    from flows.build_assets import demo_flow
+    demo_flow(out=str(a.out))
+    return 0
+
+
+def _cmd_synth(a: argparse.Namespace) -> int:
+    from flows.synthesize import synth_flow
+    synth_flow(out=str(a.out), n=a.n, seed=a.seed, width=a.width, height=a.height)
+    return 0
+
+
+def _cmd_convert(a: argparse.Namespace) -> int:
+    from flows.convert_annotations import convert_flow
+    report = convert_flow(src=str(a.src), fmt=a.from_, out=str(a.out),
+                          images=str(a.images) if a.images else None,
+                          label_map=str(a.label_map) if a.label_map else None)
+    return 0 if report.get("valid_parts", 0) or not report.get("invalid") else 1
+
+
+def _cmd_train(a: argparse.Namespace) -> int:
+    from flows.train_detector import train_flow
+    train_flow(dataset=str(a.dataset), out=str(a.out), stage=a.stage, epochs=a.epochs, imgsz=a.imgsz,
+               batch=a.batch, model=a.model, seed=a.seed, registry=str(a.registry) if a.registry else None)
+    return 0
+
+
+def _cmd_evaluate(a: argparse.Namespace) -> int:
+    from flows.evaluate import evaluate_flow
+    evaluate_flow(model=str(a.model), dataset=str(a.dataset), out=str(a.out) if a.out else None)
+    return 0
+
+
+def _cmd_build(a: argparse.Namespace) -> int:
+    from flows.build_assets import build_flow
+    report = build_flow(images=str(a.images), out=str(a.out), camera=str(a.camera) if a.camera else None,
+                        model=str(a.model) if a.model else None, workers=a.workers, dask=a.dask,
+                        force=a.force, texture=a.texture, batch_size=a.batch_size)
+    return 0 if report is not None else 1
+
+
+def _cmd_dashboard(a: argparse.Namespace) -> int:
+    from flows.dashboard import dashboard_flow
+    dashboard_flow(out=str(a.out), runs=[str(r) for r in a.runs], datasets=[str(d) for d in a.datasets],
+                   registry=str(a.registry) if a.registry else None)
+    return 0
+
+
+def _cmd_serve(a: argparse.Namespace) -> int:
+    from flows.serve import serve
+    serve(images=str(a.images), out=str(a.out), annotations=str(a.annotations) if a.annotations else None,
+          cron=a.cron, retrain_cron=a.retrain_cron)
+    return 0
+
+
+def _cmd_catalog(a: argparse.Namespace) -> int:
+    from flows.catalogs import catalog_build_flow, catalog_validate
+    if a.catalog_cmd == "build":
+        catalog_build_flow(src=str(a.src) if a.src else None, out=str(a.out) if a.out else None)
+        return 0
+    problems = catalog_validate(str(a.file), kind=a.kind)
+    for p in problems:
+        print(p, file=sys.stderr)
+    if problems:
+        print(f"{a.file}: {len(problems)} problem(s)", file=sys.stderr)
+        return 1
+    print(f"{a.file}: ok")
+    return 0
+
+
+def _cmd_asset(a: argparse.Namespace) -> int:
+    from flows.build_assets import rebuild_assets_flow
+    rebuild_assets_flow(run_dir=str(a.dir), texture=a.texture)
+    return 0
+
+
+def _cmd_suggest(a: argparse.Namespace) -> int:
+    from flows.suggest import suggest_flow
+    suggest_flow(images=str(a.images), to=a.to, out=str(a.out), model=str(a.model) if a.model else None)
+    return 0
+
+
+def _cmd_retrain(a: argparse.Namespace) -> int:
+    from flows.retrain import retrain_flow
+    retrain_flow(annotations=str(a.annotations), registry=str(a.registry), epochs=a.epochs, imgsz=a.imgsz)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="signscale", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    s = sub.add_parser("demo", help="bundled images + shipped models + catalogs → assets and tables")
+    s.add_argument("--out", type=Path, default=Path("demo-out"))
+    s.set_defaults(fn=_cmd_demo)
+
+    s = sub.add_parser("synth", help="synthetic guide-sign scenes with ground truth")
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--n", type=int, required=True)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--width", type=int, default=1280)
+    s.add_argument("--height", type=int, default=720)
+    s.set_defaults(fn=_cmd_synth)
+
+    s = sub.add_parser("convert", help="annotations → validated native set + YOLO datasets")
+    s.add_argument("src", type=Path)
+    s.add_argument("--from", dest="from_", required=True, choices=["native", "cvat", "labelstudio", "labelme", "coco"])
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--images", type=Path)
+    s.add_argument("--label-map", type=Path, help="JSON {tool label: signscale class}")
+    s.set_defaults(fn=_cmd_convert)
+
+    s = sub.add_parser("train", help="CPU training of a part detector, ONNX export, registry row")
+    s.add_argument("dataset", type=Path, help="a dataset folder written by convert/synth, or a YOLO data.yaml")
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--stage", choices=["scene", "board", "both"], default="both")
+    s.add_argument("--epochs", type=int, default=60)
+    s.add_argument("--imgsz", type=int, default=None)
+    s.add_argument("--batch", type=int, default=16)
+    s.add_argument("--model", default="yolo11n")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--registry", type=Path)
+    s.set_defaults(fn=_cmd_train)
+
+    s = sub.add_parser("evaluate", help="detection metrics (and sizing metrics where truth exists)")
+    s.add_argument("--model", type=Path, required=True)
+    s.add_argument("dataset", type=Path)
+    s.add_argument("--out", type=Path)
+    s.set_defaults(fn=_cmd_evaluate)
+
+    s = sub.add_parser("build", help="bulk sizing-to-mesh over an image folder")
+    s.add_argument("images")
+    s.add_argument("--out", required=True)
+    s.add_argument("--camera", type=Path)
+    s.add_argument("--model", type=Path, help="folder with scene.onnx and board.onnx (default: shipped)")
+    s.add_argument("--workers", type=int, default=2)
+    s.add_argument("--dask", help="address of a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    s.add_argument("--force", action="store_true", help="redo images already done")
+    s.add_argument("--texture", action="store_true", help="put the rectified board photo on the asset")
+    s.add_argument("--batch-size", type=int, default=64)
+    s.set_defaults(fn=_cmd_build)
+
+    s = sub.add_parser("dashboard", help="static dataset-quality dashboard")
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--runs", type=Path, nargs="*", default=[])
+    s.add_argument("--datasets", type=Path, nargs="*", default=[])
+    s.add_argument("--registry", type=Path)
+    s.set_defaults(fn=_cmd_dashboard)
+
+    s = sub.add_parser("serve", help="scheduled deployments against a Prefect server")
+    s.add_argument("--images", type=Path, required=True)
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--annotations", type=Path)
+    s.add_argument("--cron", default="0 2 * * *")
+    s.add_argument("--retrain-cron", default="0 3 * * *")
+    s.set_defaults(fn=_cmd_serve)
+
+    s = sub.add_parser("catalog", help="compile or validate the parts / design catalogs")
+    csub = s.add_subparsers(dest="catalog_cmd", required=True)
+    c = csub.add_parser("build", help="compile catalogs/*.csv → Parquet (after validation)")
+    c.add_argument("--src", type=Path)
+    c.add_argument("--out", type=Path)
+    c = csub.add_parser("validate", help="check a parts or design catalog file")
+    c.add_argument("file", type=Path)
+    c.add_argument("--kind", choices=["parts", "design", "auto"], default="auto")
+    s.set_defaults(fn=_cmd_catalog)
+
+    s = sub.add_parser("asset", help="asset operations")
+    asub = s.add_subparsers(dest="asset_cmd", required=True)
+    c = asub.add_parser("rebuild", help="regenerate GLBs from an edited signs/parts.parquet")
+    c.add_argument("dir", type=Path)
+    c.add_argument("--texture", action="store_true")
+    s.set_defaults(fn=_cmd_asset)
+
+    s = sub.add_parser("suggest", help="model predictions as pre-annotations for a labelling tool")
+    s.add_argument("images", type=Path)
+    s.add_argument("--to", required=True, choices=["cvat", "labelstudio", "labelme"])
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--model", type=Path)
+    s.set_defaults(fn=_cmd_suggest)
+
+    s = sub.add_parser("retrain", help="retrain when the annotation set changed; promote if not worse")
+    s.add_argument("annotations", type=Path)
+    s.add_argument("--registry", type=Path, required=True)
+    s.add_argument("--epochs", type=int, default=30)
+    s.add_argument("--imgsz", type=int, default=None)
+    s.set_defaults(fn=_cmd_retrain)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    configure_offline()
+    args = build_parser().parse_args(argv)
+    fn: Callable[[argparse.Namespace], int] = args.fn
+    try:
+        return fn(args)
+    except KeyboardInterrupt:
+        print("signscale: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # one-line reason for whole-run failures
+        name = type(exc).__name__
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else name
+        print(f"signscale {args.cmd}: {name}: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,459 @@
+"""Every table signscale reads or writes, as pyarrow schemas, plus validated, atomic I/O.
+
+This module is the single owner of table layouts. Each table has a name (``"signs"``,
+``"parts_catalog"``...) registered in :data:`SCHEMAS`; :func:`read_table` and
+:func:`write_table` take that name, check the table against the schema and refuse a wrong
+one with a :class:`SchemaError` that names the column and the problem.
+
+Rules applied by :func:`validate`:
+
+* every schema column must be present (extra columns are kept, after the schema's own);
+* a column whose type differs is cast when the cast is lossless (``int64`` → ``float64``,
+  ``large_string`` → ``string``, ...); otherwise it is refused;
+* a non-nullable column must not contain nulls.
+
+Writes go to a temporary file in the destination folder and are renamed into place, so a
+reader sees the old file or the new one, never half a file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+SCHEMA_VERSION = "1"
+_META_NAME = b"signscale.table"
+_META_VERSION = b"signscale.schema_version"
+
+
+class SchemaError(ValueError):
+    """A table does not match its schema; the message names the table, column and problem."""
+
+
+def _f(name: str, typ: pa.DataType, nullable: bool = True, doc: str = "") -> pa.Field:
+    meta = {b"doc": doc.encode()} if doc else None
+    return pa.field(name, typ, nullable=nullable, metadata=meta)
+
+
+S, F64, I32, I64, B = pa.string(), pa.float64(), pa.int32(), pa.int64(), pa.bool_()
+QUAD = pa.list_(pa.float64(), 8)  # x1,y1,...,x4,y4 — corners TL, TR, BR, BL
+TS = pa.timestamp("us", tz="UTC")
+
+# ---------------------------------------------------------------- knowledge bases
+PARTS_CATALOG = pa.schema([
+    _f("id", S, False, "unique row id, e.g. general-arrow-shaft_width-H300"),
+    _f("road_class", S, False, "general | expressway"),
+    _f("part", S, False, "arrow | route_shield | text_line | border | ..."),
+    _f("dimension", S, False, "shaft_width | width | height | char_height | line_width ..."),
+    _f("value_mm", F64, False, "standard value in millimetres"),
+    _f("tolerance_mm", F64, False, "half-width of the manufacturing / design tolerance"),
+    _f("size_class", S, False, "character-height class the row belongs to, e.g. H300"),
+    _f("char_height_mm", F64, False, "character height H of the size class"),
+    _f("source", S, False, "citation of the standard the value comes from"),
+    _f("confirmed", B, False, "true when the source states the value explicitly"),
+    _f("notes", S, True),
+])
+
+DESIGN_CATALOG = pa.schema([
+    _f("design_id", S, False, "unique record id"),
+    _f("structure_type", S, False, "roadside | cantilever_l | cantilever_f | gantry"),
+    _f("road_class", S, False, "general | expressway"),
+    _f("board_width_mm", F64, False),
+    _f("board_height_mm", F64, False),
+    _f("board_thickness_mm", F64, False),
+    _f("column_count", I32, False, "1 (roadside single, cantilever) or 2 (two posts, gantry)"),
+    _f("column_diameter_mm", F64, False, "outer diameter of the support column (STK pipe)"),
+    _f("column_length_mm", F64, False, "column height above the road surface"),
+    _f("column_spacing_mm", F64, True, "centre distance between the two columns/legs"),
+    _f("arm_count", I32, False, "0 (roadside), 1 (L), 2 (F, gantry beams)"),
+    _f("arm_diameter_mm", F64, True),
+    _f("arm_length_mm", F64, True, "column centre to arm tip (gantry: beam length)"),
+    _f("arm_spacing_mm", F64, True, "vertical centre distance between the two arms/beams"),
+    _f("edge_to_column_mm", F64, False, "horizontal distance board edge → column centre"),
+    _f("clearance_mm", F64, False, "board bottom edge above the road"),
+    _f("char_height_mm", F64, False, "character height of the board layout"),
+    _f("source", S, False, "provenance: the rule that produced the record"),
+])
+
+# ---------------------------------------------------------------- annotations (native, table form)
+ANNOTATIONS = pa.schema([
+    _f("image", S, False, "image path relative to the image root (POSIX separators)"),
+    _f("width", I32, False),
+    _f("height", I32, False),
+    _f("part_id", S, False, "unique within the image"),
+    _f("sign_id", S, True, "group of parts forming one sign"),
+    _f("part", S, False, "a class of signscale.vocab.PART_CLASSES"),
+    _f("frame", S, False, "image | board"),
+    _f("board_id", S, True, "for frame=board: the part_id of the board quad"),
+    _f("quad", QUAD, False, "4 corners TL,TR,BR,BL; image px, or board-normalised u,v in [0,1]"),
+    _f("occluded", B, False),
+    _f("attributes", S, True, "JSON object of tool attributes"),
+    _f("source_format", S, False, "native | cvat | labelstudio | labelme | coco | synth"),
+])
+
+# ---------------------------------------------------------------- detector output
+DETECTIONS = pa.schema([
+    _f("image", S, False),
+    _f("det_id", S, False),
+    _f("stage", S, False, "scene | board"),
+    _f("part", S, False),
+    _f("confidence", F64, False),
+    _f("x1", F64, False), _f("y1", F64, False), _f("x2", F64, False), _f("y2", F64, False),
+    _f("quad", QUAD, True, "corner keypoints where the model predicts them"),
+    _f("frame", S, False, "image | board"),
+    _f("model_id", S, True),
+])
+
+# ---------------------------------------------------------------- build outputs (contract)
+SIGNS = pa.schema([
+    _f("image", S, False),
+    _f("sign_id", S, False),
+    _f("board_width_m", F64, True), _f("board_height_m", F64, True),
+    _f("board_width_lo_m", F64, True), _f("board_width_hi_m", F64, True),
+    _f("board_height_lo_m", F64, True), _f("board_height_hi_m", F64, True),
+    _f("road_class", S, True),
+    _f("structure_type", S, True),
+    _f("design_id", S, True),
+    _f("basis", S, False),
+    _f("column_diameter_m", F64, True), _f("column_height_m", F64, True),
+    _f("distance_m", F64, True),
+    _f("clearance_m", F64, True),
+    _f("asset", S, True),
+    _f("status", S, False, "ok | fallback | failed"),
+    # extensions
+    _f("size_class", S, True),
+    _f("char_height_mm", F64, True),
+    _f("confidence", F64, True),
+    _f("camera_source", S, True, "file | exif | default"),
+    _f("board_quad", QUAD, True),
+    _f("basis_detail", S, True, "JSON: references used/rejected, scales, design match"),
+    _f("lat", F64, True), _f("lon", F64, True), _f("heading_deg", F64, True),
+    _f("input_sha256", S, True),
+])
+
+PARTS = pa.schema([
+    _f("sign_id", S, False),
+    _f("part_id", S, False),
+    _f("part", S, False),
+    _f("source", S, False, "detected | design | annotated"),
+    _f("confidence", F64, True),
+    _f("x1", F64, True), _f("y1", F64, True), _f("x2", F64, True), _f("y2", F64, True),
+    _f("quad", QUAD, True),
+    _f("width_m", F64, True), _f("width_lo_m", F64, True), _f("width_hi_m", F64, True),
+    _f("height_m", F64, True), _f("height_lo_m", F64, True), _f("height_hi_m", F64, True),
+    _f("diameter_m", F64, True), _f("diameter_lo_m", F64, True), _f("diameter_hi_m", F64, True),
+    _f("length_m", F64, True), _f("length_lo_m", F64, True), _f("length_hi_m", F64, True),
+])
+
+FAILURES = pa.schema([
+    _f("image", S, False, "the input item (image, annotation file, row) that failed"),
+    _f("stage", S, False, "load | detect | size | assemble | convert | validate | ..."),
+    _f("error", S, False, "short machine-readable error kind"),
+    _f("message", S, False, "human-readable reason"),
+    _f("input_sha256", S, True),
+])
+
+# ---------------------------------------------------------------- ground truth (synth)
+TRUTH = pa.schema([
+    _f("image", S, False),
+    _f("sign_id", S, False),
+    _f("design_id", S, False),
+    _f("structure_type", S, False),
+    _f("road_class", S, False),
+    _f("size_class", S, False),
+    _f("char_height_mm", F64, False),
+    _f("board_width_m", F64, False), _f("board_height_m", F64, False),
+    _f("column_diameter_m", F64, False), _f("column_height_m", F64, False),
+    _f("arm_diameter_m", F64, True), _f("arm_length_m", F64, True),
+    _f("clearance_m", F64, False),
+    _f("distance_m", F64, False, "camera centre to board centre"),
+    _f("image_width", I32, False), _f("image_height", I32, False),
+    _f("fx", F64, False), _f("fy", F64, False), _f("cx", F64, False), _f("cy", F64, False),
+    _f("camera_model", S, False, "kitti | cityscapes | nuscenes | phone | ..."),
+    _f("camera_height_m", F64, False),
+    _f("rvec", pa.list_(F64, 3), False, "board-to-camera rotation (Rodrigues)"),
+    _f("tvec", pa.list_(F64, 3), False, "board centre in camera coordinates, metres"),
+    _f("board_quad", QUAD, False, "projected board corners TL,TR,BR,BL in px"),
+])
+
+TRUTH_PARTS = pa.schema([
+    _f("image", S, False),
+    _f("sign_id", S, False),
+    _f("part_id", S, False),
+    _f("part", S, False),
+    _f("width_m", F64, True),
+    _f("height_m", F64, True),
+    _f("stroke_m", F64, True, "arrow shaft width"),
+    _f("diameter_m", F64, True),
+    _f("length_m", F64, True),
+])
+
+# ---------------------------------------------------------------- models
+REGISTRY = pa.schema([
+    _f("model_id", S, False),
+    _f("stage", S, False, "scene | board"),
+    _f("path", S, False, "ONNX file, relative to the registry folder"),
+    _f("dataset_hash", S, False, "content hash of the training dataset"),
+    _f("params", S, False, "JSON of training parameters"),
+    _f("metrics", S, False, "JSON of evaluation metrics"),
+    _f("files", S, False, "JSON {file: sha256}"),
+    _f("created_at", TS, False),
+    _f("parent_model", S, True),
+    _f("promoted", B, False),
+    _f("notes", S, True),
+])
+
+EVALUATION = pa.schema([
+    _f("model_id", S, False),
+    _f("backend", S, False, "pytorch | onnx"),
+    _f("dataset_hash", S, False),
+    _f("split", S, False),
+    _f("part", S, False, "a class name, or 'all'"),
+    _f("precision", F64, True), _f("recall", F64, True),
+    _f("map50", F64, True), _f("map50_95", F64, True),
+    _f("corner_error_px", F64, True, "mean board-quad corner error (board rows / all)"),
+    _f("created_at", TS, False),
+])
+
+SIGNALS = pa.schema([
+    _f("sign_id", S, False),
+    _f("id", S, False, "OpenDRIVE signal id"),
+    _f("name", S, False),
+    _f("country", S, False),
+    _f("type", S, False),
+    _f("subtype", S, False),
+    _f("width", F64, False), _f("height", F64, False),
+    _f("zOffset", F64, True, "board bottom above the road"),
+    _f("hOffset", F64, False),
+    _f("s", F64, True), _f("t", F64, True),
+    _f("orientation", S, False),
+    _f("lat", F64, True), _f("lon", F64, True), _f("heading_deg", F64, True),
+    _f("xml", S, False, "the <signal> element"),
+])
+
+SCHEMAS: dict[str, pa.Schema] = {
+    "parts_catalog": PARTS_CATALOG,
+    "design_catalog": DESIGN_CATALOG,
+    "annotations": ANNOTATIONS,
+    "detections": DETECTIONS,
+    "signs": SIGNS,
+    "parts": PARTS,
+    "failures": FAILURES,
+    "truth": TRUTH,
+    "truth_parts": TRUTH_PARTS,
+    "registry": REGISTRY,
+    "evaluation": EVALUATION,
+    "signals": SIGNALS,
+}
+
+
+def schema_of(name: str) -> pa.Schema:
+    try:
+        return SCHEMAS[name]
+    except KeyError:
+        raise SchemaError(f"unknown table {name!r}; known: {', '.join(sorted(SCHEMAS))}") from None
+
+
+def _lossless(src: pa.DataType, dst: pa.DataType) -> bool:
+    if src == dst or pa.types.is_null(src):
+        return True
+    if pa.types.is_integer(src) and (pa.types.is_floating(dst) or pa.types.is_integer(dst)):
+        return True
+    if pa.types.is_floating(src) and pa.types.is_floating(dst):
+        return True
+    if (pa.types.is_string(src) or pa.types.is_large_string(src)) and pa.types.is_string(dst):
+        return True
+    if pa.types.is_dictionary(src):
+        return _lossless(src.value_type, dst)
+    if pa.types.is_timestamp(src) and pa.types.is_timestamp(dst):
+        return True
+    if (pa.types.is_list(src) or pa.types.is_large_list(src) or pa.types.is_fixed_size_list(src)) and (
+        pa.types.is_list(dst) or pa.types.is_fixed_size_list(dst)
+    ):
+        return _lossless(src.value_type, dst.value_type)
+    return False
+
+
+def validate(table: pa.Table, name: str) -> pa.Table:
+    """Check ``table`` against schema ``name``; return it cast to the schema (extras kept).
+
+    Raises:
+        SchemaError: naming the table, the column and the problem.
+    """
+    schema = schema_of(name)
+    problems: list[str] = []
+    columns: list[pa.ChunkedArray] = []
+    for field in schema:
+        if field.name not in table.column_names:
+            problems.append(f"column {field.name!r}: missing (expected {field.type})")
+            continue
+        col = table.column(field.name)
+        if not _lossless(col.type, field.type):
+            problems.append(f"column {field.name!r}: type {col.type}, expected {field.type}")
+            continue
+        try:
+            col = col.cast(field.type)
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
+            problems.append(f"column {field.name!r}: cannot convert {col.type} to {field.type}: {exc}")
+            continue
+        if not field.nullable and col.null_count:
+            problems.append(f"column {field.name!r}: {col.null_count} null value(s) in a required column")
+            continue
+        columns.append(col)
+    if problems:
+        raise SchemaError(f"table {name!r} does not match its schema: " + "; ".join(problems))
+    extras = [c for c in table.column_names if c not in schema.names]
+    out = pa.table(columns, schema=schema)
+    for c in extras:
+        out = out.append_column(table.schema.field(c), table.column(c))
+    meta = dict(out.schema.metadata or {})
+    meta.update({_META_NAME: name.encode(), _META_VERSION: SCHEMA_VERSION.encode()})
+    return out.replace_schema_metadata(meta)
+
+
+def to_table(data: Any, name: str) -> pa.Table:
+    """Build a validated table from a pyarrow Table, a pandas DataFrame or a list of row dicts."""
+    schema = schema_of(name)
+    if isinstance(data, pa.Table):
+        table = data
+    elif isinstance(data, list):
+        if not data:
+            return empty(name)
+        names = list(schema.names) + [k for k in data[0] if k not in schema.names]
+        cols = {n: [row.get(n) for row in data] for n in names}
+        arrays = []
+        for n in names:
+            typ = schema.field(n).type if n in schema.names else None
+            try:
+                arrays.append(pa.array(cols[n], type=typ))
+            except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, OverflowError) as exc:
+                raise SchemaError(f"table {name!r}: column {n!r}: {exc}") from None
+        table = pa.table(arrays, names=names)
+    else:  # pandas DataFrame
+        try:
+            table = pa.Table.from_pandas(data, preserve_index=False)
+        except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
+            raise SchemaError(f"table {name!r}: {exc}") from None
+    return validate(table, name)
+
+
+def empty(name: str) -> pa.Table:
+    """An empty table with the schema ``name``."""
+    return validate(schema_of(name).empty_table(), name)
+
+
+def _atomic_target(path: Path) -> tuple[int, str]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
+    path = Path(path)
+    fd, tmp = _atomic_target(path)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
+    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+
+
+def write_table(data: Any, path: str | os.PathLike, name: str) -> Path:
+    """Validate ``data`` against schema ``name`` and write it to ``path`` as Parquet, atomically."""
+    table = to_table(data, name)
+    path = Path(path)
+    fd, tmp = _atomic_target(path)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp, compression="zstd")
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_table(path: str | os.PathLike, name: str, columns: Iterable[str] | None = None) -> pa.Table:
+    """Read a Parquet (or CSV) file and validate it against schema ``name``.
+
+    Raises:
+        SchemaError: when the file is unreadable or a column is missing / of the wrong type.
+    """
+    path = Path(path)
+    try:
+        if path.suffix.lower() == ".csv":
+            table = read_csv(path, name)
+        else:
+            table = pq.read_table(path)
+    except FileNotFoundError:
+        raise SchemaError(f"table {name!r}: file not found: {path}") from None
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise SchemaError(f"table {name!r}: cannot read {path}: {exc}") from None
+    table = validate(table, name)
+    if columns is not None:
+        table = table.select(list(columns))
+    return table
+
+
+def read_csv(path: str | os.PathLike, name: str) -> pa.Table:
+    """Read a CSV with the column types of schema ``name`` (not yet validated)."""
+    import pyarrow.csv as pacsv
+
+    schema = schema_of(name)
+    header = Path(path).read_text(encoding="utf-8").splitlines()[:1]
+    present = header[0].split(",") if header else []
+    types = {f.name: f.type for f in schema if f.name in present and not pa.types.is_list(f.type)}
+    opts = pacsv.ConvertOptions(column_types=types, strings_can_be_null=True,
+                                true_values=["true", "True", "1"], false_values=["false", "False", "0"])
+    try:
+        return pacsv.read_csv(path, convert_options=opts)
+    except pa.ArrowInvalid as exc:
+        raise SchemaError(f"table {name!r}: {path}: {exc}") from None
+
+
+def table_name(path: str | os.PathLike) -> str | None:
+    """The schema name recorded in a Parquet file written by :func:`write_table`."""
+    meta = pq.read_schema(path).metadata or {}
+    value = meta.get(_META_NAME)
+    return value.decode() if value else None
+
+
+def rows(table: pa.Table) -> list[dict[str, Any]]:
+    return table.to_pylist()
+
+
+def concat(tables: Iterable[pa.Table], name: str) -> pa.Table:
+    tables = [validate(t, name) for t in tables]
+    if not tables:
+        return empty(name)
+    return validate(pa.concat_tables(tables, promote_options="default"), name)
+
+
+def describe(name: str) -> Mapping[str, str]:
+    """Column → ``type [required] doc`` for documentation."""
+    out = {}
+    for f in schema_of(name):
+        doc = (f.metadata or {}).get(b"doc", b"").decode()
+        out[f.name] = f"{f.type}{'' if f.nullable else ' (required)'} {doc}".strip()
+    return out

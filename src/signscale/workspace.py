@@ -1,0 +1,150 @@
+"""Every path signscale uses is asked for here, never built by hand elsewhere.
+
+Three kinds of folders:
+
+* the **bundled** resources of the project (catalogs, sample images, shipped models);
+* a **run** folder written by ``signscale build`` (the contract's output layout);
+* a **dataset** folder written by ``synth`` / ``convert`` (images, annotations, YOLO sets).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+
+
+class PathEscapeError(ValueError):
+    """A path taken from an input file points outside the folder it must stay in."""
+
+
+def project_root() -> Path:
+    """The repository root (where ``catalogs/`` and ``data/`` live)."""
+    env = os.environ.get("SIGNSCALE_ROOT")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        if (parent / "catalogs").is_dir() and (parent / "pyproject.toml").is_file():
+            return parent
+    return here.parents[2]
+
+
+def catalogs_dir() -> Path:
+    return project_root() / "catalogs"
+
+
+def parts_catalog_csv() -> Path:
+    return catalogs_dir() / "parts_catalog.csv"
+
+
+def parts_catalog_parquet() -> Path:
+    return catalogs_dir() / "parts_catalog.parquet"
+
+
+def design_catalog_csv() -> Path:
+    return catalogs_dir() / "design_catalog.csv"
+
+
+def design_catalog_parquet() -> Path:
+    return catalogs_dir() / "design_catalog.parquet"
+
+
+def data_dir() -> Path:
+    return project_root() / "data"
+
+
+def models_dir() -> Path:
+    return data_dir() / "models"
+
+
+def sample_images_dir() -> Path:
+    return data_dir() / "samples"
+
+
+def fonts_dir() -> Path:
+    return data_dir() / "fonts"
+
+
+def safe_join(root: str | os.PathLike, relative: str) -> Path:
+    """Resolve ``relative`` (from an annotation, manifest or archive) inside ``root``.
+
+    Raises:
+        PathEscapeError: for absolute paths, ``..`` escapes and symlinks leading outside.
+    """
+    if not isinstance(relative, str) or not relative or "\x00" in relative:
+        raise PathEscapeError(f"invalid path {relative!r}")
+    rel = relative.replace("\\", "/")
+    if rel.startswith("/") or PurePosixPath(rel).is_absolute() or (len(rel) > 1 and rel[1] == ":"):
+        raise PathEscapeError(f"absolute path not allowed: {relative!r}")
+    root_res = Path(root).resolve()
+    target = (root_res / rel).resolve()
+    if target != root_res and root_res not in target.parents:
+        raise PathEscapeError(f"path escapes its root {str(root)!r}: {relative!r}")
+    return target
+
+
+@dataclass(frozen=True)
+class RunDir:
+    """Output folder of ``signscale build`` (see the contract)."""
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    @property
+    def signs(self) -> Path: return self.root / "signs.parquet"
+    @property
+    def parts(self) -> Path: return self.root / "parts.parquet"
+    @property
+    def failures(self) -> Path: return self.root / "failures.parquet"
+    @property
+    def signals(self) -> Path: return self.root / "signals.parquet"
+    @property
+    def signals_xml(self) -> Path: return self.root / "signals.xodr.xml"
+    @property
+    def report(self) -> Path: return self.root / "report.json"
+    @property
+    def assets(self) -> Path: return self.root / "assets"
+    @property
+    def batches(self) -> Path: return self.root / ".batches"
+    @property
+    def lock(self) -> Path: return self.root / ".lock"
+
+    def asset(self, sign_id: str) -> Path:
+        return self.assets / f"{sign_id}.glb"
+
+    def asset_rel(self, sign_id: str) -> str:
+        return f"assets/{sign_id}.glb"
+
+
+@dataclass(frozen=True)
+class DatasetDir:
+    """A dataset folder: images + native annotations (+ truth), and derived YOLO sets."""
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    @property
+    def images(self) -> Path: return self.root / "images"
+    @property
+    def annotations(self) -> Path: return self.root / "annotations.json"
+    @property
+    def annotations_table(self) -> Path: return self.root / "annotations.parquet"
+    @property
+    def truth(self) -> Path: return self.root / "truth.parquet"
+    @property
+    def truth_parts(self) -> Path: return self.root / "truth_parts.parquet"
+    @property
+    def yolo_scene(self) -> Path: return self.root / "yolo" / "scene"
+    @property
+    def yolo_scene_pose(self) -> Path: return self.root / "yolo" / "scene_pose"
+    @property
+    def yolo_board(self) -> Path: return self.root / "yolo" / "board"
+    @property
+    def report(self) -> Path: return self.root / "convert_report.json"
+    @property
+    def invalid(self) -> Path: return self.root / "invalid.parquet"
