@@ -52,8 +52,8 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 
 
 def _cmd_build(a: argparse.Namespace) -> int:
-    from flows.build_assets import build_flow
-    report = build_flow(images=str(a.images), out=str(a.out), camera=str(a.camera) if a.camera else None,
+    from flows.build_assets import build
+    report = build(images=str(a.images), out=str(a.out), camera=str(a.camera) if a.camera else None,
                         model=str(a.model) if a.model else None, workers=a.workers, dask=a.dask,
                         force=a.force, texture=a.texture, batch_size=a.batch_size)
     return 0 if report is not None else 1
@@ -89,7 +89,7 @@ def _cmd_catalog(a: argparse.Namespace) -> int:
 
 
 def _cmd_asset(a: argparse.Namespace) -> int:
-    from flows.build_assets import rebuild_assets_flow
+    from flows.assets import rebuild_assets_flow
     rebuild_assets_flow(run_dir=str(a.dir), texture=a.texture)
     return 0
 

@@ -1,0 +1,158 @@
+"""Bulk sizing-to-mesh: ``signscale build`` and ``signscale demo`` as Prefect flows.
+
+The flow only wires :mod:`signscale.build.run`: plan (list + key inputs, resume), process
+batches as tasks (threads by default, a Dask cluster with ``dask=ADDRESS``), commit each
+finished batch from the flow process (the only writer), compact, report.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from prefect import flow, task
+from prefect.artifacts import create_markdown_artifact
+from prefect.cache_policies import NO_CACHE
+from prefect.futures import wait
+
+from signscale import schema
+from signscale.build import run as br
+from signscale.build.cameras import read_camera_file
+from signscale.build.pipeline import BuildContext
+from signscale.workspace import RunDir, models_dir, sample_images_dir
+
+
+@task(cache_policy=NO_CACHE, retries=0)
+def process_batch_task(batch: list[br.PlannedItem], ctx: BuildContext) -> br.BatchResult:
+    return br.process_batch(batch, ctx)
+
+
+def _task_runner(workers: int, dask: str | None):
+    if dask:
+        from prefect_dask import DaskTaskRunner
+
+        return DaskTaskRunner(address=dask)
+    from prefect.task_runners import ThreadPoolTaskRunner
+
+    return ThreadPoolTaskRunner(max_workers=max(1, workers))
+
+
+def _progress(total: int):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="img", file=sys.stderr, disable=total == 0 or not sys.stderr.isatty(),
+                smoothing=0.1, dynamic_ncols=True)
+
+
+def run_build(images: str, out: str, camera: str | None = None, model: str | None = None, workers: int = 2,
+              force: bool = False, texture: bool = False, batch_size: int = 64, submit=None) -> dict:
+    """The build driver (called inside the flow). ``submit(batch, ctx)`` returns a future."""
+    t_start = time.perf_counter()
+    run = RunDir(Path(out))
+    cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
+    mdir = Path(model) if model else models_dir()
+    with br.BuildLock(run):
+        plan = br.plan_build(images, run, force=force)
+        ctx = BuildContext(run=run, models_dir=mdir, cameras=cameras, texture=texture)
+        batches = list(plan.batches(max(1, batch_size)))
+        window = max(2, 2 * max(1, workers))
+        processed = 0
+        stage_seconds: dict[str, float] = {}
+        bar = _progress(len(plan.pending))
+        in_flight: list = []
+        try:
+            for batch in batches:
+                in_flight.append(submit(batch, ctx))
+                if len(in_flight) >= window:
+                    processed += _drain(run, in_flight, bar, stage_seconds, first_only=True)
+            processed += _drain(run, in_flight, bar, stage_seconds, first_only=False)
+        finally:
+            bar.close()
+        counts = br.compact(run, plan)
+        br.write_signals_xml(run)
+        br.prune_assets(run)
+        report = br.build_report(run, plan, counts, time.perf_counter() - t_start, processed, stage_seconds)
+        schema.atomic_write_json(run.report, report)
+    return report
+
+
+def _drain(run: RunDir, in_flight: list, bar, stage_seconds: dict, first_only: bool) -> int:
+    n = 0
+    while in_flight:
+        fut = in_flight.pop(0)
+        res: br.BatchResult = fut.result()
+        br.commit_batch(run, res)
+        for r in res.results:
+            for k, v in r.seconds.items():
+                stage_seconds[k] = stage_seconds.get(k, 0.0) + v
+        n += len(res.results)
+        bar.update(len(res.results))
+        if first_only:
+            break
+    return n
+
+
+def _report_markdown(report: dict, out: str) -> str:
+    lines = [f"# signscale build → `{out}`", "", "| metric | value |", "|---|---|"]
+    for k in ("images", "processed", "skipped", "signs", "parts", "failures", "seconds", "images_per_s"):
+        lines.append(f"| {k} | {report.get(k)} |")
+    if report.get("failures_by_stage"):
+        lines += ["", "| failed stage | count |", "|---|---|"]
+        lines += [f"| {k} | {v} |" for k, v in sorted(report["failures_by_stage"].items())]
+    return "\n".join(lines)
+
+
+@flow(name="build-assets", log_prints=True)
+def build_flow(images: str, out: str, camera: str | None = None, model: str | None = None, workers: int = 2,
+               dask: str | None = None, force: bool = False, texture: bool = False, batch_size: int = 64) -> dict:
+    """Bulk sizing-to-mesh over an image folder (local path or fsspec URL)."""
+    def submit(batch, ctx):
+        return process_batch_task.submit(batch, ctx)
+
+    report = run_build(images, out, camera=camera, model=model, workers=workers, force=force,
+                       texture=texture, batch_size=batch_size, submit=submit)
+    create_markdown_artifact(markdown=_report_markdown(report, out), key="build-report",
+                             description="signscale build report")
+    return report
+
+
+def build(images: str, out: str, *, dask: str | None = None, workers: int = 2, **kw) -> dict:
+    """Run :func:`build_flow` with the task runner chosen by ``dask`` / ``workers``."""
+    f = build_flow.with_options(task_runner=_task_runner(workers, dask))
+    return f(images=images, out=out, dask=dask, workers=workers, **kw)
+
+
+@flow(name="demo")
+def demo_flow(out: str = "demo-out") -> dict:
+    """The main job on the bundled defaults: sample images + shipped models + catalogs."""
+    samples = sample_images_dir()
+    cam = samples / "cameras.csv"
+    report = build_flow.with_options(task_runner=_task_runner(2, None))(
+        images=str(samples / "images"), out=out, camera=str(cam) if cam.exists() else None)
+    print_summary(out, samples)
+    return report
+
+
+def print_summary(out: str, samples: Path | None = None) -> None:
+    """Print the signs table (and the error against truth where the samples carry it)."""
+    import pandas as pd
+
+    run = RunDir(Path(out))
+    signs = schema.read_table(run.signs, "signs").to_pandas()
+    cols = ["image", "sign_id", "status", "road_class", "structure_type", "board_width_m", "board_height_m",
+            "distance_m", "clearance_m", "basis"]
+    truth_path = samples / "truth.parquet" if samples else None
+    if truth_path is not None and truth_path.exists() and len(signs):
+        truth = schema.read_table(truth_path, "truth").to_pandas()[["image", "board_width_m", "board_height_m"]]
+        truth = truth.rename(columns={"board_width_m": "true_w_m", "board_height_m": "true_h_m"})
+        truth["image"] = truth["image"].map(lambda p: Path(p).name)
+        signs["_img"] = signs["image"].map(lambda p: Path(p).name)
+        merged = signs.merge(truth, left_on="_img", right_on="image", how="left", suffixes=("", "_t"))
+        merged["w_err_%"] = (merged["board_width_m"] / merged["true_w_m"] - 1) * 100
+        signs = merged
+        cols += ["true_w_m", "w_err_%"]
+    with pd.option_context("display.width", 200, "display.max_columns", 20, "display.precision", 3):
+        print(signs[[c for c in cols if c in signs.columns]].to_string(index=False) if len(signs) else "no signs")
+    rep = run.report
+    print(f"\nassets: {run.assets}/  tables: {run.signs}, {run.parts}, {run.failures}  report: {rep}")

@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# Set up signscale on a fresh clone: a virtual environment in .venv with the package installed.
+#   scripts/setup.sh            runtime only (build / demo: onnxruntime, no torch)
+#   scripts/setup.sh --full     + training (torch, ultralytics), Dask, test tools, and the system
+#                               packages the tests use (Japanese font, Chromium, Node modules)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+FULL=0
+[ "${1:-}" = "--full" ] && FULL=1
+PY=${PYTHON:-python3}
+
+if [ ! -x .venv/bin/python ]; then
+  "$PY" -m venv .venv
+fi
+. .venv/bin/activate
+python -m pip install -q --upgrade pip wheel setuptools >/dev/null
+
+if [ "$FULL" = 1 ]; then
+  # torch and torchvision first and together: on machines with a local wheel cache this takes
+  # them from disk; elsewhere pip resolves the ranges in pyproject.toml as usual.
+  if ! python -c "import torch, torchvision" >/dev/null 2>&1; then
+    python -m pip install -q "torch==2.14.1" "torchvision==0.29.1" 2>/dev/null \
+      || python -m pip install -q "torch>=2.2,<=2.14.1" "torchvision>=0.17,<=0.29.1"
+  fi
+  python -m pip install -q -e ".[train,dask,dev]"
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    need=()
+    fc-list 2>/dev/null | grep -qi ipagothic || need+=(fonts-ipafont-gothic)
+    command -v chromium >/dev/null || need+=(chromium)
+    command -v node >/dev/null || need+=(nodejs npm)
+    if [ ${#need[@]} -gt 0 ]; then
+      apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
+    fi
+  fi
+  if [ -f package.json ] && command -v npm >/dev/null; then
+    if [ -f package-lock.json ]; then npm ci --silent --no-audit --no-fund >/dev/null; else npm install --silent --no-audit --no-fund >/dev/null; fi
+  fi
+else
+  python -m pip install -q -e .
+fi
+echo "signscale set up in $(pwd)/.venv"

@@ -1,0 +1,100 @@
+"""Listing and reading the input images of a build, from a local folder or an fsspec URL.
+
+Every candidate is an :class:`InputItem`; things that look like images but cannot be read
+(a directory named ``x.jpg``, a symlink loop, a dangling link) are still listed, with a
+``problem``, so that they become rows of ``failures.parquet`` instead of disappearing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".gif")
+
+
+@dataclass(frozen=True)
+class InputItem:
+    rel: str  # path relative to the image root, POSIX separators
+    url: str  # absolute local path or fsspec URL
+    problem: str | None = None  # why it cannot be read, found while listing
+
+
+def is_url(path: str) -> bool:
+    return "://" in str(path) and not str(path).startswith("file://")
+
+
+def _strip_file_scheme(path: str) -> str:
+    return path[len("file://"):] if str(path).startswith("file://") else str(path)
+
+
+def _list_local(root: Path) -> Iterator[InputItem]:
+    if not root.is_dir():
+        raise FileNotFoundError(f"image folder not found or not a folder: {root}")
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
+        dirnames.sort()
+        base = Path(dirpath)
+        names = sorted(filenames + [d for d in dirnames if d.lower().endswith(IMAGE_EXTENSIONS)])
+        for name in names:
+            if not name.lower().endswith(IMAGE_EXTENSIONS) or name.startswith("."):
+                continue
+            full = base / name
+            rel = full.relative_to(root).as_posix()
+            problem = None
+            try:
+                st = full.stat()  # follows links: ELOOP / ENOENT for broken ones
+                if full.is_dir():
+                    problem = "is a directory, not an image file"
+                elif not full.is_file():
+                    problem = "not a regular file"
+                elif not os.access(full, os.R_OK):
+                    problem = "permission denied"
+                del st
+            except OSError as exc:
+                problem = f"cannot access: {exc.strerror or exc}"
+            yield InputItem(rel, str(full), problem)
+
+
+def list_images(root: str) -> Iterator[InputItem]:
+    """All image candidates under ``root`` (recursively), sorted by relative path."""
+    if not is_url(root):
+        yield from _list_local(Path(_strip_file_scheme(root)))
+        return
+    import fsspec
+
+    fs, base = fsspec.core.url_to_fs(root)
+    if not fs.isdir(base):
+        raise FileNotFoundError(f"image folder not found: {root}")
+    proto = fs.protocol[0] if isinstance(fs.protocol, (tuple, list)) else fs.protocol
+    found = fs.find(base, withdirs=True, detail=True)
+    base_s = base.rstrip("/")
+    for path in sorted(found):
+        info = found[path]
+        name = path.rsplit("/", 1)[-1]
+        if not name.lower().endswith(IMAGE_EXTENSIONS) or name.startswith("."):
+            continue
+        rel = path[len(base_s):].lstrip("/")
+        problem = "is a directory, not an image file" if info.get("type") == "directory" else None
+        yield InputItem(rel, f"{proto}://{path}", problem)
+
+
+def read_bytes(item: InputItem, limit: int) -> bytes:
+    """Read an input's bytes (at most ``limit`` + 1, so oversize files are detected cheaply)."""
+    if not is_url(item.url):
+        with open(item.url, "rb") as fh:
+            return fh.read(limit + 1)
+    import fsspec
+
+    with fsspec.open(item.url, "rb") as fh:
+        return fh.read(limit + 1)
+
+
+def content_key(rel: str, data: bytes) -> tuple[str, str]:
+    """(content sha256, item key). The key covers path and content: a changed or renamed
+    image is a new input; the same bytes at the same path are always the same input."""
+    sha = hashlib.sha256(data).hexdigest()
+    key = hashlib.sha256(f"{rel}\0{sha}".encode()).hexdigest()
+    return sha, key

@@ -1,0 +1,123 @@
+"""Load one input image safely: size limits, formats, EXIF orientation, colour conversion.
+
+Every problem raises :class:`ImageLoadError` with a short ``kind`` (the ``error`` column of
+``failures.parquet``) and a readable message.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+#: Largest image accepted (pixels). 20000×20000 (400 MP) is refused before decoding.
+MAX_PIXELS = 120_000_000
+#: Smallest side accepted (pixels): below this no sign part can be measured.
+MIN_SIDE = 32
+#: Largest file accepted (bytes).
+MAX_BYTES = 256 * 1024 * 1024
+
+
+class ImageLoadError(Exception):
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
+
+
+@dataclass
+class LoadedImage:
+    bgr: np.ndarray  # H×W×3 uint8, EXIF orientation applied
+    exif: dict[str, Any] = field(default_factory=dict)  # selected tags (FocalLengthIn35mmFilm, GPS, ...)
+
+    @property
+    def width(self) -> int:
+        return int(self.bgr.shape[1])
+
+    @property
+    def height(self) -> int:
+        return int(self.bgr.shape[0])
+
+
+_EXIF_TAGS = {0x920A: "FocalLength", 0xA405: "FocalLengthIn35mmFilm", 0x010F: "Make", 0x0110: "Model"}
+
+
+def _exif(img) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    try:
+        ex = img.getexif()
+    except Exception:  # corrupt EXIF must not fail the image
+        return out
+    if not ex:
+        return out
+    try:
+        sub = ex.get_ifd(0x8769)  # Exif IFD
+    except Exception:
+        sub = {}
+    for tag, name in _EXIF_TAGS.items():
+        v = sub.get(tag, ex.get(tag))
+        if v is not None:
+            try:
+                out[name] = float(v) if name.startswith("Focal") else str(v).strip("\x00 ")
+            except (TypeError, ValueError):
+                pass
+    try:
+        gps = ex.get_ifd(0x8825)
+    except Exception:
+        gps = {}
+    if gps:
+        out["GPS"] = {int(k): v for k, v in gps.items()}
+    return out
+
+
+def decode_image(data: bytes, name: str = "<image>") -> LoadedImage:
+    """Decode image bytes to BGR uint8 with EXIF orientation applied.
+
+    Handles JPEG/PNG/TIFF/WebP/BMP/GIF (first frame), 16-bit, grayscale, RGBA, CMYK.
+
+    Raises:
+        ImageLoadError: kinds ``empty``, ``too_large``, ``too_small``, ``not_an_image``,
+            ``truncated``, ``decode_error``.
+    """
+    from PIL import Image, ImageOps, UnidentifiedImageError
+
+    if not data:
+        raise ImageLoadError("empty", f"{name}: file is empty (0 bytes)")
+    if len(data) > MAX_BYTES:
+        raise ImageLoadError("too_large", f"{name}: file is {len(data)} bytes (limit {MAX_BYTES})")
+    Image.MAX_IMAGE_PIXELS = None  # we check ourselves, before decoding
+    try:
+        img = Image.open(io.BytesIO(data))
+    except UnidentifiedImageError:
+        raise ImageLoadError("not_an_image", f"{name}: not a recognised image format") from None
+    except Exception as exc:
+        raise ImageLoadError("decode_error", f"{name}: cannot open image: {exc}") from None
+    w, h = img.size
+    if w * h > MAX_PIXELS:
+        raise ImageLoadError("too_large", f"{name}: {w}x{h} px exceeds the {MAX_PIXELS // 1_000_000} MP limit")
+    if min(w, h) < MIN_SIDE:
+        raise ImageLoadError("too_small", f"{name}: {w}x{h} px is below the {MIN_SIDE} px minimum side")
+    exif = _exif(img)
+    try:
+        img.load()
+        img = ImageOps.exif_transpose(img)
+    except OSError as exc:
+        kind = "truncated" if "truncated" in str(exc).lower() or "broken" in str(exc).lower() else "decode_error"
+        raise ImageLoadError(kind, f"{name}: {exc}") from None
+    except Exception as exc:
+        raise ImageLoadError("decode_error", f"{name}: {exc}") from None
+    mode = img.mode
+    if mode in ("I;16", "I;16B", "I;16L", "I"):
+        arr = np.asarray(img, dtype=np.float64)
+        hi = arr.max() if arr.size else 1.0
+        arr = np.clip(arr / (hi if hi > 255 else 255.0) * 255.0, 0, 255).astype(np.uint8)
+        rgb = np.stack([arr] * 3, axis=-1)
+    else:
+        if mode != "RGB":
+            img = img.convert("RGB")  # L, LA, P, RGBA (alpha dropped), CMYK, YCbCr...
+        rgb = np.asarray(img, dtype=np.uint8)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ImageLoadError("decode_error", f"{name}: unexpected decoded shape {rgb.shape}")
+    bgr = np.ascontiguousarray(rgb[:, :, ::-1])
+    return LoadedImage(bgr=bgr, exif=exif)

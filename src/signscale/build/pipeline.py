@@ -1,0 +1,216 @@
+"""One image end to end: load → detect → size → assemble → table rows.
+
+:func:`process_image` never raises for a bad item: every problem becomes a failure row with
+the stage it happened in (``load``, ``camera``, ``detect``, ``size``, ``assemble``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..workspace import RunDir
+from .cameras import CameraTable
+from .inputs import InputItem, content_key, read_bytes
+from .load import MAX_BYTES, ImageLoadError, decode_image
+
+#: Board corner noise (px) assumed when the detector gives no keypoint confidence.
+STAGES = ("load", "camera", "detect", "size", "assemble")
+
+
+@dataclass
+class BuildContext:
+    """Everything a worker needs to process images (loaded once per worker process)."""
+
+    run: RunDir
+    models_dir: Path
+    cameras: CameraTable
+    texture: bool = False
+    camera_height_m: float = 1.5
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def resources(self) -> dict[str, Any]:
+        """Detectors and catalogs, loaded lazily once per process and shared by threads."""
+        key = str(self.models_dir)
+        res = _RESOURCES.get(key)
+        if res is None:
+            from ..catalogs import load_design_catalog, load_parts_catalog
+            from ..detect.onnx import load_detectors
+
+            scene, board = load_detectors(self.models_dir)
+            res = {"scene": scene, "board": board, "parts_catalog": load_parts_catalog(),
+                   "design_catalog": load_design_catalog()}
+            _RESOURCES[key] = res
+        return res
+
+
+_RESOURCES: dict[str, dict[str, Any]] = {}
+
+
+@dataclass
+class ImageResult:
+    key: str
+    image: str
+    sha256: str | None
+    signs: list[dict] = field(default_factory=list)
+    parts: list[dict] = field(default_factory=list)
+    signals: list[dict] = field(default_factory=list)
+    failures: list[dict] = field(default_factory=list)
+    assets: dict[str, bytes] = field(default_factory=dict)  # asset path (relative to the run) → GLB
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+def _fail(res: ImageResult, stage: str, error: str, message: str) -> ImageResult:
+    res.failures.append({"image": res.image, "stage": stage, "error": error,
+                         "message": message.strip().splitlines()[0][:500] if message.strip() else error,
+                         "input_sha256": res.sha256})
+    return res
+
+
+def _iv(iv, attr: str = "value"):
+    return None if iv is None else float(getattr(iv, attr))
+
+
+def sign_row(est, image: str, sha: str, asset: str | None, camera_source: str, geo: dict | None) -> dict:
+    """The ``signs`` row of one SignEstimate."""
+    board = next((p for p in est.parts if p.part == "board"), None)
+    quad = None if board is None or board.quad is None else [float(v) for v in np.asarray(board.quad).reshape(-1)]
+    return {
+        "image": image, "sign_id": est.sign_id,
+        "board_width_m": _iv(est.board_width), "board_height_m": _iv(est.board_height),
+        "board_width_lo_m": _iv(est.board_width, "lo"), "board_width_hi_m": _iv(est.board_width, "hi"),
+        "board_height_lo_m": _iv(est.board_height, "lo"), "board_height_hi_m": _iv(est.board_height, "hi"),
+        "road_class": est.road_class, "structure_type": est.structure_type, "design_id": est.design_id,
+        "basis": est.basis,
+        "column_diameter_m": _iv(est.column_diameter), "column_height_m": _iv(est.column_height),
+        "distance_m": _iv(est.distance), "clearance_m": _iv(est.clearance),
+        "asset": asset, "status": est.status, "size_class": est.size_class,
+        "char_height_mm": est.char_height_mm, "confidence": est.confidence,
+        "camera_source": camera_source, "board_quad": quad,
+        "basis_detail": json.dumps(est.basis_detail, default=_json_default, sort_keys=True),
+        "lat": (geo or {}).get("lat"), "lon": (geo or {}).get("lon"), "heading_deg": (geo or {}).get("heading_deg"),
+        "input_sha256": sha,
+    }
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    return str(o)
+
+
+def part_rows(est) -> list[dict]:
+    """The ``parts`` rows of one SignEstimate (detected and design-inferred parts)."""
+    out = []
+    for p in est.parts:
+        row: dict[str, Any] = {"sign_id": est.sign_id, "part_id": p.part_id, "part": p.part, "source": p.source,
+                               "confidence": None if p.confidence is None else float(p.confidence),
+                               "x1": None, "y1": None, "x2": None, "y2": None, "quad": None}
+        if p.quad is not None:
+            q = np.asarray(p.quad, dtype=float).reshape(4, 2)
+            row.update(x1=float(q[:, 0].min()), y1=float(q[:, 1].min()), x2=float(q[:, 0].max()),
+                       y2=float(q[:, 1].max()), quad=[float(v) for v in q.reshape(-1)])
+        for dim in ("width", "height", "diameter", "length"):
+            iv = p.dims.get(dim)
+            row[f"{dim}_m"] = _iv(iv)
+            row[f"{dim}_lo_m"] = _iv(iv, "lo")
+            row[f"{dim}_hi_m"] = _iv(iv, "hi")
+        out.append(row)
+    return out
+
+
+def _finite(v) -> bool:
+    return v is not None and isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
+    """Run the whole pipeline on one input; bad input becomes failure rows, never an exception."""
+    import time
+
+    res = ImageResult(key=item.rel, image=item.rel, sha256=None)
+    if item.problem:
+        return _fail(res, "load", "unreadable", f"{item.rel}: {item.problem}")
+    t0 = time.perf_counter()
+    try:
+        data = read_bytes(item, MAX_BYTES)
+    except OSError as exc:
+        return _fail(res, "load", "unreadable", f"{item.rel}: {exc.strerror or exc}")
+    res.sha256, res.key = content_key(item.rel, data)
+    try:
+        img = decode_image(data, item.rel)
+    except ImageLoadError as exc:
+        return _fail(res, "load", exc.kind, str(exc))
+    del data
+    res.seconds["load"] = time.perf_counter() - t0
+
+    try:
+        camera = ctx.cameras.camera_for(item.rel, img.width, img.height, img.exif)
+    except ValueError as exc:
+        return _fail(res, "camera", "bad_camera", str(exc))
+
+    t0 = time.perf_counter()
+    try:
+        r = ctx.resources()
+        from ..detect.onnx import detect_sign_parts
+
+        observations = detect_sign_parts(img.bgr, r["scene"], r["board"])
+    except Exception as exc:  # a failing stage is recorded, the batch goes on
+        return _fail(res, "detect", type(exc).__name__, f"{exc}\n{traceback.format_exc(limit=1)}")
+    res.seconds["detect"] = time.perf_counter() - t0
+    observations = sorted(observations, key=lambda o: (float(np.mean(o.board.quad[:, 0])),
+                                                        float(np.mean(o.board.quad[:, 1]))))
+    from ..size import estimate_sign
+
+    for k, obs in enumerate(observations):
+        obs.sign_id = f"{res.key[:16]}-{k}"
+        t0 = time.perf_counter()
+        try:
+            est = estimate_sign(obs, camera, r["parts_catalog"], r["design_catalog"], img.bgr,
+                                camera_height_m=ctx.camera_height_m)
+        except Exception as exc:
+            _fail(res, "size", type(exc).__name__, f"sign {obs.sign_id}: {exc}")
+            continue
+        res.seconds["size"] = res.seconds.get("size", 0.0) + time.perf_counter() - t0
+        t0 = time.perf_counter()
+        asset = None
+        geo = None
+        if est.status != "failed":
+            try:
+                asset, glb, geo, signal = _assemble(est, img, obs, ctx)
+                res.assets[asset] = glb
+                res.signals.append(signal)
+            except Exception as exc:
+                _fail(res, "assemble", type(exc).__name__, f"sign {obs.sign_id}: {exc}")
+                asset = None
+        res.seconds["assemble"] = res.seconds.get("assemble", 0.0) + time.perf_counter() - t0
+        res.signs.append(sign_row(est, item.rel, res.sha256, asset, camera.source, geo))
+        res.parts.extend(part_rows(est))
+    return res
+
+
+def _assemble(est, img, obs, ctx: BuildContext):
+    from ..assemble import build_asset, export_glb, geo_place, read_exif_gps, signal_record, spec_from_estimate
+
+    geo = None
+    gps = read_exif_gps(img.exif) if img.exif.get("GPS") else None
+    if gps and est.tvec is not None:
+        lat, lon, heading = geo_place(gps["lat"], gps["lon"], gps.get("heading_deg"), est.tvec)
+        geo = {"lat": lat, "lon": lon, "heading_deg": heading}
+    spec = spec_from_estimate(est)
+    texture = None
+    if ctx.texture:
+        from ..assemble import board_texture
+
+        texture = board_texture(img.bgr, obs.board.quad, spec)
+    rel = ctx.run.asset_rel(est.sign_id)
+    glb = export_glb(build_asset(spec, texture=texture))
+    signal = signal_record(spec, geo=geo)
+    return rel, glb, geo, signal

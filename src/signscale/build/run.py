@@ -1,0 +1,321 @@
+"""Batch logic of ``signscale build``: plan, resume, commit per batch, compact, lock, report.
+
+Layout of a run folder (``signscale.workspace.RunDir``)::
+
+    DIR/signs.parquet parts.parquet failures.parquet signals.parquet signals.xodr.xml report.json
+    DIR/assets/<sign_id>.glb
+    DIR/.batches/<batch_id>.<table>.parquet   one part file per batch and table
+    DIR/.batches/<batch_id>.done.json         written last: the batch's commit record
+    DIR/.lock                                 held (flock) while a build writes
+
+Crash safety: a batch counts only once its ``done.json`` exists (written atomically after
+its part files and assets). A run killed at any point leaves at most an uncommitted batch,
+whose part files are removed and redone on the next run. The top-level tables are derived
+from the committed batches by :func:`compact`, filtered to the inputs present now, so a
+resumed run ends with exactly the rows of an uninterrupted run.
+
+Inputs are keyed by content: key = sha256(relative path, sha256(bytes)). A rerun skips keys
+already committed; ``force`` clears the batches and assets first.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import hashlib
+import json
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .. import schema
+from ..workspace import RunDir
+from .inputs import InputItem, content_key, list_images, read_bytes
+from .load import MAX_BYTES
+from .pipeline import BuildContext, ImageResult, process_image
+
+TABLES = ("signs", "parts", "failures", "signals")
+KEY_COL = "_key"
+
+
+class BuildLockedError(RuntimeError):
+    """Another build holds the run folder's lock."""
+
+
+class BuildLock:
+    """An exclusive advisory lock on the run folder (released automatically if the holder dies)."""
+
+    def __init__(self, run: RunDir):
+        self.run = run
+        self._fh = None
+
+    def __enter__(self) -> "BuildLock":
+        self.run.root.mkdir(parents=True, exist_ok=True)
+        fh = open(self.run.lock, "a+")
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EAGAIN, errno.EACCES):
+                raise
+            fh.seek(0)
+            holder = fh.read().strip() or "unknown"
+            fh.close()
+            raise BuildLockedError(f"another build is writing to {self.run.root} (holder: {holder}); "
+                                   "wait for it to finish") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()} since {time.strftime('%Y-%m-%dT%H:%M:%S')}\n")
+        fh.flush()
+        self._fh = fh
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._fh is not None:
+            fcntl.flock(self._fh.fileno(), fcntl.LOCK_UN)
+            self._fh.close()
+            self._fh = None
+
+
+@dataclass(frozen=True)
+class PlannedItem:
+    rel: str
+    url: str
+    key: str
+    sha256: str | None
+    problem: str | None = None
+
+
+@dataclass
+class Plan:
+    items: list[PlannedItem]  # every input present now, in path order
+    pending: list[PlannedItem]  # those not yet committed
+    done_keys: set[str] = field(default_factory=set)
+
+    def batches(self, size: int) -> Iterator[list[PlannedItem]]:
+        for i in range(0, len(self.pending), size):
+            yield self.pending[i:i + size]
+
+
+def _item_key(item: InputItem) -> PlannedItem:
+    if item.problem:
+        key = hashlib.sha256(f"{item.rel}\0problem\0{item.problem}".encode()).hexdigest()
+        return PlannedItem(item.rel, item.url, key, None, item.problem)
+    try:
+        data = read_bytes(item, MAX_BYTES)
+    except OSError as exc:
+        problem = f"cannot read: {exc.strerror or exc}"
+        key = hashlib.sha256(f"{item.rel}\0problem\0{problem}".encode()).hexdigest()
+        return PlannedItem(item.rel, item.url, key, None, problem)
+    sha, key = content_key(item.rel, data)
+    return PlannedItem(item.rel, item.url, key, sha)
+
+
+def committed_keys(run: RunDir) -> set[str]:
+    keys: set[str] = set()
+    for manifest in sorted(run.batches.glob("*.done.json")):
+        keys.update(json.loads(manifest.read_text())["keys"])
+    return keys
+
+
+def clean_uncommitted(run: RunDir) -> int:
+    """Remove part files of batches without a commit record (left by a killed run)."""
+    if not run.batches.is_dir():
+        return 0
+    done = {p.name[: -len(".done.json")] for p in run.batches.glob("*.done.json")}
+    n = 0
+    for p in run.batches.iterdir():
+        bid = p.name.split(".", 1)[0]
+        if p.name.startswith(".") or bid not in done:
+            p.unlink(missing_ok=True)
+            n += 1
+    return n
+
+
+def reset(run: RunDir) -> None:
+    """``--force``: forget every committed batch and asset."""
+    for d in (run.batches, run.assets):
+        if d.is_dir():
+            shutil.rmtree(d)
+
+
+def plan_build(images: str, run: RunDir, force: bool = False) -> Plan:
+    """List and key every input; decide which still need processing."""
+    if force:
+        reset(run)
+    run.batches.mkdir(parents=True, exist_ok=True)
+    clean_uncommitted(run)
+    done = committed_keys(run)
+    items = [_item_key(it) for it in list_images(images)]
+    seen: set[str] = set()
+    pending = []
+    for it in items:
+        if it.key not in done and it.key not in seen:
+            pending.append(it)
+        seen.add(it.key)
+    return Plan(items=items, pending=pending, done_keys=done)
+
+
+def batch_id(batch: Iterable[PlannedItem]) -> str:
+    h = hashlib.sha256()
+    for it in batch:
+        h.update(it.key.encode())
+    return "b-" + h.hexdigest()[:24]
+
+
+@dataclass
+class BatchResult:
+    batch_id: str
+    keys: list[str]
+    results: list[ImageResult]
+    seconds: float
+
+
+def process_batch(batch: list[PlannedItem], ctx: BuildContext) -> BatchResult:
+    """Process a batch of inputs (runs on a worker: thread, process or Dask worker)."""
+    t0 = time.perf_counter()
+    results = []
+    for it in batch:
+        res = process_image(InputItem(it.rel, it.url, it.problem), ctx)
+        res.key = it.key  # the planned key (same as computed from the bytes read)
+        results.append(res)
+    return BatchResult(batch_id(batch), [it.key for it in batch], results, time.perf_counter() - t0)
+
+
+def _rows_with_key(results: list[ImageResult], attr: str) -> list[dict]:
+    out = []
+    for r in results:
+        for row in getattr(r, attr):
+            out.append({**row, KEY_COL: r.key})
+    return out
+
+
+def commit_batch(run: RunDir, br: BatchResult) -> None:
+    """Write a batch's assets and part files, then its commit record (atomic, in that order)."""
+    for r in br.results:
+        for rel, glb in r.assets.items():
+            schema.atomic_write_bytes(run.root / rel, glb)
+    for name in TABLES:
+        rows = _rows_with_key(br.results, name)
+        table = schema.to_table(rows, name) if rows else _empty_with_key(name)
+        schema.write_table(table, run.batches / f"{br.batch_id}.{name}.parquet", name)
+    stats = {"seconds": br.seconds, "n": len(br.results),
+             "stage_seconds": _sum_seconds(br.results), "images": [r.image for r in br.results]}
+    schema.atomic_write_json(run.batches / f"{br.batch_id}.done.json",
+                             {"batch_id": br.batch_id, "keys": br.keys, "committed_at": time.time(), **stats})
+
+
+def _empty_with_key(name: str) -> pa.Table:
+    t = schema.empty(name)
+    return t.append_column(pa.field(KEY_COL, pa.string()), pa.array([], pa.string()))
+
+
+def _sum_seconds(results: list[ImageResult]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for r in results:
+        for k, v in r.seconds.items():
+            out[k] = out.get(k, 0.0) + v
+    return out
+
+
+def compact(run: RunDir, plan: Plan) -> dict[str, int]:
+    """Derive the top-level tables from the committed batches, for the inputs present now.
+
+    Streams batch files into one Parquet writer per table, so memory stays bounded by one
+    batch. Rows are ordered by input path then by batch order; every key appears once.
+    """
+    order = {it.key: i for i, it in enumerate(plan.items)}
+    manifests = sorted(run.batches.glob("*.done.json"))
+    owner: dict[str, str] = {}
+    for m in manifests:
+        doc = json.loads(m.read_text())
+        for k in doc["keys"]:
+            if k in order and k not in owner:
+                owner[k] = doc["batch_id"]
+    # batches in input order of their first key → row order follows the input order
+    batch_order = sorted({b for b in owner.values()},
+                         key=lambda b: min(order[k] for k, o in owner.items() if o == b))
+    counts = {}
+    for name in TABLES:
+        target = getattr(run, name)
+        sch = schema.schema_of(name)
+        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+        n = 0
+        writer = pq.ParquetWriter(tmp, _with_meta(sch, name), compression="zstd")
+        try:
+            for b in batch_order:
+                part = run.batches / f"{b}.{name}.parquet"
+                t = pq.read_table(part)
+                if t.num_rows == 0:
+                    continue
+                keys = t.column(KEY_COL).to_pylist()
+                mask = pa.array([owner.get(k) == b for k in keys])
+                t = t.filter(mask)
+                if t.num_rows == 0:
+                    continue
+                # sort rows of this batch by input order (stable within an image)
+                kept = t.column(KEY_COL).to_pylist()
+                idx = sorted(range(t.num_rows), key=lambda i: order[kept[i]])
+                t = t.take(pa.array(idx, pa.int64())).drop_columns([KEY_COL])
+                t = schema.validate(t, name).select(sch.names)
+                writer.write_table(t.cast(sch))
+                n += t.num_rows
+        finally:
+            writer.close()
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+        counts[name] = n
+    return counts
+
+
+def _with_meta(sch: pa.Schema, name: str) -> pa.Schema:
+    return schema.validate(sch.empty_table(), name).schema
+
+
+def prune_assets(run: RunDir) -> int:
+    """Remove GLBs no row of ``signs.parquet`` refers to (stale inputs, forced reruns)."""
+    if not run.assets.is_dir():
+        return 0
+    keep = {a for a in pq.read_table(run.signs, columns=["asset"]).column("asset").to_pylist() if a}
+    n = 0
+    for p in run.assets.glob("*.glb"):
+        if f"assets/{p.name}" not in keep:
+            p.unlink()
+            n += 1
+    return n
+
+
+def write_signals_xml(run: RunDir) -> None:
+    t = pq.read_table(run.signals, columns=["xml"])
+    body = "\n".join(x for x in t.column("xml").to_pylist() if x)
+    schema.atomic_write_text(run.signals_xml, "<signals>\n" + body + ("\n" if body else "") + "</signals>\n")
+
+
+def build_report(run: RunDir, plan: Plan, counts: dict[str, int], seconds: float,
+                 processed: int, stage_seconds: dict[str, float]) -> dict:
+    fails = pq.read_table(run.failures, columns=["stage", "error"]).to_pylist()
+    by_stage: dict[str, int] = {}
+    for f in fails:
+        by_stage[f["stage"]] = by_stage.get(f["stage"], 0) + 1
+    signs = pq.read_table(run.signs, columns=["status"]).column("status").to_pylist()
+    status: dict[str, int] = {}
+    for s in signs:
+        status[s] = status.get(s, 0) + 1
+    return {
+        "images": len(plan.items), "processed": processed, "skipped": len(plan.items) - len(plan.pending),
+        "signs": counts.get("signs", 0), "parts": counts.get("parts", 0), "failures": counts.get("failures", 0),
+        "failures_by_stage": by_stage, "signs_by_status": status, "seconds": round(seconds, 3),
+        "images_per_s": round(processed / seconds, 3) if seconds > 0 and processed else None,
+        "stage_seconds": {k: round(v, 3) for k, v in stage_seconds.items()},
+        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+def plan_to_dicts(batch: list[PlannedItem]) -> list[dict]:
+    return [asdict(it) for it in batch]
