@@ -207,6 +207,9 @@ REGISTRY = pa.schema([
     _f("parent_model", S, True),
     _f("promoted", B, False),
     _f("notes", S, True),
+    # extensions
+    _f("promoted_at", TS, True, "when the row was last promoted (null: never)"),
+    _f("imgsz", I32, True, "network input size (square) the ONNX file was exported at"),
 ])
 
 EVALUATION = pa.schema([
@@ -219,6 +222,13 @@ EVALUATION = pa.schema([
     _f("map50", F64, True), _f("map50_95", F64, True),
     _f("corner_error_px", F64, True, "mean board-quad corner error (board rows / all)"),
     _f("created_at", TS, False),
+    # extensions
+    _f("stage", S, True, "scene | board"),
+    _f("n_images", I32, True),
+    _f("n_instances", I32, True, "ground-truth instances of the class (all: of every class)"),
+    _f("corner_error_median_px", F64, True, "median board-quad corner error"),
+    _f("confusion", S, True, "JSON {labels, matrix[pred][true]} at conf 0.25, IoU 0.5 (part='all' rows)"),
+    _f("ms_per_image", F64, True, "mean inference time incl. pre/post-processing"),
 ])
 
 SIGNALS = pa.schema([

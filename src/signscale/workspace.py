@@ -58,6 +58,11 @@ def models_dir() -> Path:
     return data_dir() / "models"
 
 
+def shipped_models() -> "ModelsDir":
+    """The models shipped with the package (``data/models``)."""
+    return ModelsDir(models_dir())
+
+
 def sample_images_dir() -> Path:
     return data_dir() / "samples"
 
@@ -148,3 +153,36 @@ class DatasetDir:
     def report(self) -> Path: return self.root / "convert_report.json"
     @property
     def invalid(self) -> Path: return self.root / "invalid.parquet"
+
+
+@dataclass(frozen=True)
+class ModelsDir:
+    """A models folder: the registry, one sub-folder per trained model, the promoted ONNX files.
+
+    Layout::
+
+        registry.parquet          schema ``registry`` (one row per trained model)
+        scene.onnx, board.onnx    copies of the promoted model of each stage (what ``build`` loads)
+        <model_id>/               model.onnx, weights.pt (weights-only state), best.pt, results.csv, ...
+    """
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    @property
+    def registry(self) -> Path: return self.root / "registry.parquet"
+    @property
+    def lock(self) -> Path: return self.root / ".registry.lock"
+
+    def current(self, stage: str) -> Path:
+        """The promoted ONNX file of ``stage`` (``scene`` | ``board``)."""
+        return self.root / f"{stage}.onnx"
+
+    def model(self, model_id: str) -> Path:
+        return self.root / model_id
+
+    def partial(self, model_id: str) -> Path:
+        """Where a model is trained before it is complete (renamed to :meth:`model` at the end)."""
+        return self.root / f".{model_id}.partial"
