@@ -71,6 +71,11 @@ def _exif(img) -> dict[str, Any]:
     return out
 
 
+def _kind(exc: Exception) -> str:
+    text = str(exc).lower()
+    return "truncated" if any(w in text for w in ("truncated", "broken", "premature")) else "decode_error"
+
+
 def decode_image(data: bytes, name: str = "<image>") -> LoadedImage:
     """Decode image bytes to BGR uint8 with EXIF orientation applied.
 
@@ -92,7 +97,7 @@ def decode_image(data: bytes, name: str = "<image>") -> LoadedImage:
     except UnidentifiedImageError:
         raise ImageLoadError("not_an_image", f"{name}: not a recognised image format") from None
     except Exception as exc:
-        raise ImageLoadError("decode_error", f"{name}: cannot open image: {exc}") from None
+        raise ImageLoadError(_kind(exc), f"{name}: cannot open image: {exc}") from None
     w, h = img.size
     if w * h > MAX_PIXELS:
         raise ImageLoadError("too_large", f"{name}: {w}x{h} px exceeds the {MAX_PIXELS // 1_000_000} MP limit")
@@ -102,11 +107,8 @@ def decode_image(data: bytes, name: str = "<image>") -> LoadedImage:
     try:
         img.load()
         img = ImageOps.exif_transpose(img)
-    except OSError as exc:
-        kind = "truncated" if "truncated" in str(exc).lower() or "broken" in str(exc).lower() else "decode_error"
-        raise ImageLoadError(kind, f"{name}: {exc}") from None
     except Exception as exc:
-        raise ImageLoadError("decode_error", f"{name}: {exc}") from None
+        raise ImageLoadError(_kind(exc), f"{name}: {exc}") from None
     mode = img.mode
     if mode in ("I;16", "I;16B", "I;16L", "I"):
         arr = np.asarray(img, dtype=np.float64)

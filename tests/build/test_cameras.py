@@ -1,0 +1,44 @@
+"""Camera file parsing and the intrinsics fallback chain (file → * → EXIF → default FOV)."""
+
+from __future__ import annotations
+
+import pytest
+
+from signscale.build.cameras import CameraFileError, read_camera_file
+
+
+def _write(tmp_path, text, name="cam.csv"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_per_image_default_and_fallbacks(tmp_path):
+    t = read_camera_file(_write(tmp_path, "image,fx,fy,cx,cy\na.jpg,1000,1001,640,360\n*,800,800,320,240\n"))
+    assert t.camera_for("a.jpg", 1280, 720).fx == 1000
+    assert t.camera_for("b.jpg", 640, 480).fx == 800
+    assert t.camera_for("b.jpg", 640, 480).source == "file"
+    none = read_camera_file(None)
+    assert none.camera_for("x", 1280, 720, {"FocalLengthIn35mmFilm": 36.0}).source == "exif"
+    cam = none.camera_for("x", 1280, 720, {})
+    assert cam.source == "default" and abs(cam.hfov_deg - 60.0) < 1e-6
+
+
+@pytest.mark.parametrize("row, reason", [
+    pytest.param("a.jpg,0,800,1,1", "positive", id="zero-focal"),
+    pytest.param("a.jpg,-5,800,1,1", "positive", id="negative-focal"),
+    pytest.param("a.jpg,abc,800,1,1", "not a number", id="text-focal"),
+    pytest.param("a.jpg,inf,800,1,1", "not finite", id="inf-focal"),
+])
+def test_bad_rows_fail_only_their_image(tmp_path, row, reason):
+    t = read_camera_file(_write(tmp_path, f"image,fx,fy,cx,cy\n{row}\nb.jpg,900,900,1,1\n"))
+    with pytest.raises(ValueError, match=reason):
+        t.camera_for("a.jpg", 100, 100)
+    assert t.camera_for("b.jpg", 100, 100).fx == 900
+
+
+def test_missing_columns_refuse_the_file(tmp_path):
+    with pytest.raises(CameraFileError, match="missing column"):
+        read_camera_file(_write(tmp_path, "image,fx\na.jpg,1\n"))
+    with pytest.raises(CameraFileError, match="not found"):
+        read_camera_file(tmp_path / "nope.csv")

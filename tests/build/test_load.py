@@ -1,0 +1,88 @@
+"""Image loading: every kind of bad image gives a specific error kind; odd-but-valid ones load."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from signscale.build.load import ImageLoadError, decode_image
+
+
+def _png(arr, mode=None) -> bytes:
+    buf = io.BytesIO()
+    Image.fromarray(arr, mode=mode).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def _jpeg(img: Image.Image, **kw) -> bytes:
+    buf = io.BytesIO()
+    img.save(buf, format="JPEG", **kw)
+    return buf.getvalue()
+
+
+RGB = (np.arange(64 * 80 * 3) % 251).astype(np.uint8).reshape(64, 80, 3)
+
+
+@pytest.mark.parametrize("data, kind", [
+    pytest.param(b"", "empty", id="zero-bytes"),
+    pytest.param(b"hello, I am text pretending to be a jpeg", "not_an_image", id="text-file"),
+    pytest.param(_jpeg(Image.fromarray(RGB))[:300], "truncated", id="truncated-jpeg"),
+    pytest.param(_png(RGB)[:120], "truncated", id="truncated-png"),
+    pytest.param(_png(np.zeros((1, 1, 3), np.uint8)), "too_small", id="1x1"),
+])
+def test_bad_images_have_specific_kinds(data, kind):
+    with pytest.raises(ImageLoadError) as e:
+        decode_image(data, "x.jpg")
+    assert e.value.kind == kind, str(e.value)
+    assert "x.jpg" in str(e.value)
+
+
+def test_huge_declared_size_refused_before_decoding():
+    # a 20000×20000 PNG header with a tiny body: must be refused from the header alone
+    img = Image.new("L", (20000, 20000))
+    buf = io.BytesIO()
+    img.save(buf, format="PNG", compress_level=1)
+    with pytest.raises(ImageLoadError) as e:
+        decode_image(buf.getvalue(), "big.png")
+    assert e.value.kind == "too_large"
+
+
+@pytest.mark.parametrize("make", [
+    pytest.param(lambda: _png(RGB[:, :, 0]), id="grayscale"),
+    pytest.param(lambda: _png(np.dstack([RGB, np.full(RGB.shape[:2], 128, np.uint8)])), id="rgba"),
+    pytest.param(lambda: _png((RGB[:, :, 0].astype(np.uint16) * 257)), id="16-bit"),
+    pytest.param(lambda: _jpeg(Image.fromarray(RGB).convert("CMYK")), id="cmyk-jpeg"),
+])
+def test_odd_but_valid_images_load_as_bgr(make):
+    img = decode_image(make(), "ok")
+    assert img.bgr.dtype == np.uint8 and img.bgr.shape == (64, 80, 3)
+
+
+def test_exif_rotation_is_applied():
+    im = Image.fromarray(RGB)
+    exif = Image.Exif()
+    exif[0x0112] = 6  # rotate 90° CW on display
+    data = _jpeg(im, exif=exif.tobytes())
+    out = decode_image(data, "rot.jpg")
+    assert out.bgr.shape[:2] == (80, 64)
+
+
+def test_animated_gif_first_frame():
+    frames = [Image.fromarray(np.full((40, 50, 3), v, np.uint8)) for v in (10, 200)]
+    buf = io.BytesIO()
+    frames[0].save(buf, format="GIF", save_all=True, append_images=frames[1:])
+    out = decode_image(buf.getvalue(), "anim.gif")
+    assert out.bgr.shape == (40, 50, 3)
+
+
+def test_exif_focal_length_is_read():
+    im = Image.fromarray(RGB)
+    exif = Image.Exif()
+    ifd = exif.get_ifd(0x8769)
+    ifd[0xA405] = 28
+    data = _jpeg(im, exif=exif.tobytes())
+    out = decode_image(data, "f.jpg")
+    assert out.exif.get("FocalLengthIn35mmFilm") == 28.0

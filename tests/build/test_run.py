@@ -1,0 +1,120 @@
+"""Batch logic with a fake per-image pipeline: resume, no duplicates, stale inputs, lock."""
+
+from __future__ import annotations
+
+import pyarrow.parquet as pq
+import pytest
+
+from signscale.build import run as br
+from signscale.build.cameras import CameraTable
+from signscale.build.pipeline import BuildContext, ImageResult
+from signscale.workspace import RunDir
+
+
+def fake_process(item, ctx):
+    if item.problem:
+        r = ImageResult(key=item.rel, image=item.rel, sha256=None)
+        r.failures.append({"image": item.rel, "stage": "load", "error": "unreadable", "message": item.problem})
+        return r
+    data = open(item.url, "rb").read()
+    from signscale.build.inputs import content_key
+
+    sha, key = content_key(item.rel, data)
+    r = ImageResult(key=key, image=item.rel, sha256=sha)
+    if data.startswith(b"BAD"):
+        r.failures.append({"image": item.rel, "stage": "load", "error": "not_an_image", "message": "bad",
+                           "input_sha256": sha})
+        return r
+    n = len(data) % 3  # 0..2 signs per image, deterministic
+    for k in range(n):
+        sid = f"{key[:16]}-{k}"
+        r.signs.append({"image": item.rel, "sign_id": sid, "basis": "test", "status": "ok",
+                        "asset": f"assets/{sid}.glb"})
+        r.parts.append({"sign_id": sid, "part_id": "board", "part": "board", "source": "detected"})
+        r.assets[f"assets/{sid}.glb"] = b"glTF" + sid.encode()
+    return r
+
+
+@pytest.fixture
+def images(tmp_path):
+    d = tmp_path / "imgs"
+    (d / "sub").mkdir(parents=True)
+    for i in range(11):
+        (d / ("sub" if i % 2 else "") / f"im{i:02d}.jpg").write_bytes(b"x" * (i + 1))
+    (d / "bad.jpg").write_bytes(b"BAD")
+    (d / "notes.txt").write_text("ignored")
+    (d / "dir.jpg").mkdir()
+    return d
+
+
+def _run(images, out, batch_size=3, force=False, stop_after=None):
+    run = RunDir(out)
+    ctx = BuildContext(run=run, models_dir=out, cameras=CameraTable())
+    with br.BuildLock(run):
+        plan = br.plan_build(str(images), run, force=force)
+        for i, batch in enumerate(plan.batches(batch_size)):
+            if stop_after is not None and i >= stop_after:
+                return None
+            br.commit_batch(run, br.process_batch(batch, ctx))
+        counts = br.compact(run, plan)
+        br.prune_assets(run)
+        return plan, counts
+
+
+def _rows(out, name):
+    return sorted(map(lambda r: tuple(sorted(r.items())), pq.read_table(out / f"{name}.parquet").to_pylist()))
+
+
+def test_resume_gives_same_rows_as_clean_run(images, tmp_path, monkeypatch):
+    monkeypatch.setattr(br, "process_image", fake_process)
+    clean = tmp_path / "clean"
+    _, counts = _run(images, clean)
+    assert counts["failures"] == 2  # bad.jpg and the directory named dir.jpg
+    killed = tmp_path / "killed"
+    assert _run(images, killed, stop_after=2) is None
+    # a half-written batch (part file without commit record) must be discarded
+    (killed / ".batches" / "b-deadbeef.signs.parquet").write_bytes(b"partial")
+    plan, _ = _run(images, killed)
+    assert len(plan.pending) == len(plan.items) - 6
+    for name in ("signs", "parts", "failures"):
+        assert _rows(killed, name) == _rows(clean, name)
+    ids = [r["sign_id"] for r in pq.read_table(killed / "signs.parquet").to_pylist()]
+    assert len(ids) == len(set(ids))
+    assert sorted(p.name for p in (killed / "assets").iterdir()) == sorted(p.name for p in (clean / "assets").iterdir())
+
+
+def test_rerun_skips_everything_and_force_redoes(images, tmp_path, monkeypatch):
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out)
+    first = _rows(out, "signs")
+    plan, _ = _run(images, out)
+    assert plan.pending == []
+    assert _rows(out, "signs") == first
+    plan, _ = _run(images, out, force=True)
+    assert len(plan.pending) == len(plan.items)
+    assert _rows(out, "signs") == first
+
+
+def test_changed_and_removed_inputs_replace_their_rows(images, tmp_path, monkeypatch):
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out)
+    (images / "im00.jpg").unlink()
+    (images / "im02.jpg").write_bytes(b"y" * 5)  # new content → 2 signs instead of 0
+    _run(images, out)
+    signs = pq.read_table(out / "signs.parquet").to_pylist()
+    assert not any(r["image"] == "im00.jpg" for r in signs)
+    assert sum(r["image"] == "im02.jpg" for r in signs) == 2
+    assets = {p.name for p in (out / "assets").iterdir()}
+    assert assets == {r["asset"].split("/")[1] for r in signs}
+
+
+def test_second_build_on_same_folder_is_refused(tmp_path):
+    run = RunDir(tmp_path / "o")
+    with br.BuildLock(run):
+        with pytest.raises(br.BuildLockedError, match="another build is writing"):
+            with br.BuildLock(run):
+                pass
+    with br.BuildLock(run):  # released after the first one ended
+        pass
