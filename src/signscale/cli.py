@@ -69,7 +69,7 @@ def _cmd_dashboard(a: argparse.Namespace) -> int:
 def _cmd_serve(a: argparse.Namespace) -> int:
     from flows.serve import serve
     serve(images=str(a.images), out=str(a.out), annotations=str(a.annotations) if a.annotations else None,
-          cron=a.cron, retrain_cron=a.retrain_cron)
+          cron=a.cron, retrain_cron=a.retrain_cron, interval_s=a.interval)
     return 0
 
 
@@ -173,6 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--annotations", type=Path)
     s.add_argument("--cron", default="0 2 * * *")
     s.add_argument("--retrain-cron", default="0 3 * * *")
+    s.add_argument("--interval", type=float, help="run every N seconds instead of the crons")
     s.set_defaults(fn=_cmd_serve)
 
     s = sub.add_parser("catalog", help="compile or validate the parts / design catalogs")

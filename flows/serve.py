@@ -1,0 +1,55 @@
+"""``signscale serve``: long-running deployments against a Prefect server.
+
+* ``scheduled-build`` — the bulk build over a configured image root on a cron (or interval)
+  schedule; it processes new images only (the build resumes: committed inputs are skipped).
+* ``retrain-on-annotations`` — the retraining flow over an annotation set; it trains only when
+  the annotation content hash differs from the promoted model's.
+
+Needs a real Prefect server (ephemeral mode never runs schedules)::
+
+    .venv/bin/prefect server start --host 127.0.0.1 --port 4200 &
+    export PREFECT_API_URL=http://127.0.0.1:4200/api
+    signscale serve --images /data/photos --out /data/assets --annotations /data/annotations
+"""
+
+from __future__ import annotations
+
+import os
+from datetime import timedelta
+
+from prefect import flow, serve as prefect_serve
+
+
+@flow(name="scheduled-build")
+def scheduled_build_flow(images: str, out: str, camera: str | None = None, model: str | None = None,
+                         workers: int = 2) -> dict:
+    """One scheduled bulk build (new images only)."""
+    from flows.build_assets import build_flow
+
+    return build_flow(images=images, out=out, camera=camera, model=model, workers=workers)
+
+
+def deployments(images: str, out: str, annotations: str | None = None, cron: str | None = "0 2 * * *",
+                retrain_cron: str | None = "0 3 * * *", interval_s: float | None = None,
+                registry: str | None = None) -> list:
+    """The deployments ``serve`` runs (``interval_s`` overrides the crons, e.g. for tests)."""
+    sched = {"interval": timedelta(seconds=interval_s)} if interval_s else {"cron": cron}
+    deps = [scheduled_build_flow.to_deployment(name="scheduled-build",
+                                               parameters={"images": images, "out": out}, **sched)]
+    if annotations:
+        from flows.retrain import retrain_flow
+
+        rsched = {"interval": timedelta(seconds=interval_s)} if interval_s else {"cron": retrain_cron}
+        reg = registry or os.path.join(out, "models")
+        deps.append(retrain_flow.to_deployment(name="retrain-on-annotations",
+                                               parameters={"annotations": annotations, "registry": reg}, **rsched))
+    return deps
+
+
+def serve(images: str, out: str, annotations: str | None = None, cron: str = "0 2 * * *",
+          retrain_cron: str = "0 3 * * *", interval_s: float | None = None) -> None:
+    """Serve the deployments until interrupted. Requires ``PREFECT_API_URL`` to point at a server."""
+    if not os.environ.get("PREFECT_API_URL"):
+        raise RuntimeError("signscale serve needs a Prefect server: start `prefect server start --host 127.0.0.1` "
+                           "and set PREFECT_API_URL=http://127.0.0.1:4200/api")
+    prefect_serve(*deployments(images, out, annotations, cron, retrain_cron, interval_s))
