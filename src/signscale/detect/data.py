@@ -1,0 +1,204 @@
+"""YOLO dataset discovery, parsing and content hashing for the detector stages.
+
+A *dataset* argument is either a dataset folder written by the annotation converter (or the
+synthesiser) — see :class:`signscale.workspace.DatasetDir` — or the ``data.yaml`` of one YOLO
+set. Per stage:
+
+* ``scene``: ``<ds>/yolo/scene_pose/data.yaml`` (pose, ``kpt_shape: [4, 3]``, classes
+  ``board, column, arm``);
+* ``board``: ``<ds>/yolo/board/data.yaml`` (detect, classes ``arrow, route_shield,
+  text_line, sub_panel``).
+
+Both hold ``images/{train,val,test}`` and ``labels/{train,val,test}`` (YOLO text labels:
+``cls cx cy w h`` normalised, pose rows followed by ``x y v`` per keypoint).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..workspace import DatasetDir
+
+STAGES = ("scene", "board")
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+
+
+class DatasetError(ValueError):
+    """A dataset folder or data.yaml is missing, malformed or not of the requested stage."""
+
+
+def _load_yaml(path: Path) -> dict:
+    import yaml  # PyYAML (a dependency of ultralytics and prefect)
+
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DatasetError(f"data.yaml not found: {path}") from None
+    except yaml.YAMLError as exc:
+        raise DatasetError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise DatasetError(f"{path}: expected a mapping at the top level")
+    return data
+
+
+@dataclass(frozen=True)
+class YoloSet:
+    """One parsed YOLO ``data.yaml``.
+
+    Attributes:
+        yaml: the data.yaml path; root: the folder its split paths are relative to.
+        names: class names in index order; kpt_shape: ``(4, 3)`` for pose sets, else None.
+    """
+
+    yaml: Path
+    root: Path
+    names: tuple[str, ...]
+    kpt_shape: tuple[int, int] | None
+    splits: dict[str, str]
+
+    @property
+    def stage(self) -> str:
+        return "scene" if self.kpt_shape else "board"
+
+    def images_dir(self, split: str) -> Path:
+        if split not in self.splits:
+            raise DatasetError(f"{self.yaml}: no {split!r} split (has: {', '.join(sorted(self.splits))})")
+        return self.root / self.splits[split]
+
+    def labels_dir(self, split: str) -> Path:
+        """YOLO's rule: the last ``images`` path component replaced by ``labels``."""
+        parts = list(self.images_dir(split).parts)
+        for i in range(len(parts) - 1, -1, -1):
+            if parts[i] == "images":
+                parts[i] = "labels"
+                return Path(*parts)
+        raise DatasetError(f"{self.yaml}: split {split!r} path has no 'images' component")
+
+    def images(self, split: str) -> list[Path]:
+        d = self.images_dir(split)
+        if not d.is_dir():
+            return []
+        return sorted(p for p in d.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+
+    def label_for(self, image: Path, split: str) -> Path:
+        rel = image.relative_to(self.images_dir(split))
+        return (self.labels_dir(split) / rel).with_suffix(".txt")
+
+
+def read_yolo_set(path: str | Path) -> YoloSet:
+    """Parse a YOLO data.yaml (``path``, ``train``/``val``/``test``, ``names``, ``kpt_shape``)."""
+    path = Path(path)
+    data = _load_yaml(path)
+    names = data.get("names")
+    if isinstance(names, dict):
+        names = [names[k] for k in sorted(names)]
+    if not isinstance(names, list) or not names:
+        raise DatasetError(f"{path}: 'names' must be a non-empty list or index mapping")
+    root = Path(data.get("path") or path.parent)
+    if not root.is_absolute():
+        root = (path.parent / root).resolve()
+    if not root.is_dir():  # a moved dataset: fall back to the yaml's folder
+        root = path.parent
+    splits = {s: str(data[s]) for s in ("train", "val", "test") if isinstance(data.get(s), str)}
+    kpt = data.get("kpt_shape")
+    return YoloSet(path, root, tuple(str(n) for n in names), tuple(int(v) for v in kpt) if kpt else None, splits)
+
+
+def resolve_data_yaml(dataset: str | Path, stage: str) -> Path:
+    """The data.yaml of ``stage`` for a dataset folder or a data.yaml path.
+
+    Raises:
+        DatasetError: when the folder has no such YOLO set, or a given yaml is of the other stage.
+    """
+    if stage not in STAGES:
+        raise DatasetError(f"unknown stage {stage!r}; expected one of {STAGES}")
+    p = Path(dataset)
+    if p.is_file():
+        ys = read_yolo_set(p)
+        if ys.stage != stage:
+            raise DatasetError(f"{p}: is a {ys.stage}-stage set (kpt_shape {ys.kpt_shape}), not {stage}")
+        return p
+    if not p.is_dir():
+        raise DatasetError(f"dataset not found: {p}")
+    ds = DatasetDir(p)
+    y = (ds.yolo_scene_pose if stage == "scene" else ds.yolo_board) / "data.yaml"
+    if not y.is_file():
+        raise DatasetError(f"{p}: no {stage}-stage YOLO set at {y} (run `signscale convert` first)")
+    return y
+
+
+def stages_of(dataset: str | Path, stage: str) -> list[str]:
+    """Which stages to handle for ``stage`` in ``scene | board | both`` and a dataset argument."""
+    if stage == "both":
+        p = Path(dataset)
+        if p.is_file():
+            return [read_yolo_set(p).stage]
+        return list(STAGES)
+    if stage not in STAGES:
+        raise DatasetError(f"unknown stage {stage!r}; expected scene, board or both")
+    return [stage]
+
+
+def dataset_hash(data_yaml: str | Path) -> str:
+    """Content hash (sha256 hex) of a YOLO set: class names, keypoint shape, and every image and
+    label file of every split (relative path + bytes). Independent of where the set lives."""
+    ys = read_yolo_set(data_yaml)
+    h = hashlib.sha256()
+    h.update(json.dumps({"names": ys.names, "kpt_shape": ys.kpt_shape}).encode())
+    for split in sorted(ys.splits):
+        for img in ys.images(split):
+            rel = img.relative_to(ys.root).as_posix()
+            h.update(f"\0img:{rel}\0".encode())
+            h.update(hashlib.sha256(img.read_bytes()).digest())
+            lab = ys.label_for(img, split)
+            if lab.is_file():
+                h.update(f"\0lab:{lab.relative_to(ys.root).as_posix()}\0".encode())
+                h.update(hashlib.sha256(lab.read_bytes()).digest())
+    return h.hexdigest()
+
+
+@dataclass
+class GroundTruth:
+    """Labels of one image in pixels: ``classes (n,)``, ``boxes (n, 4)`` xyxy, ``keypoints (n, k, 2)``."""
+
+    image: Path
+    width: int
+    height: int
+    classes: np.ndarray
+    boxes: np.ndarray
+    keypoints: np.ndarray | None
+
+
+def read_labels(label: Path, width: int, height: int, nk: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Parse one YOLO label file into pixel arrays (see :class:`GroundTruth`).
+
+    Raises:
+        DatasetError: naming the file and line of a malformed row.
+    """
+    classes, boxes, kpts = [], [], []
+    if label.is_file():
+        for ln, line in enumerate(label.read_text(encoding="utf-8").splitlines(), 1):
+            vals = line.split()
+            if not vals:
+                continue
+            if len(vals) < 5 + nk * 3 or (nk and len(vals) != 5 + nk * 3):
+                raise DatasetError(f"{label}:{ln}: expected {5 + nk * 3} values, got {len(vals)}")
+            try:
+                v = [float(x) for x in vals]
+            except ValueError:
+                raise DatasetError(f"{label}:{ln}: non-numeric value") from None
+            cx, cy, bw, bh = v[1] * width, v[2] * height, v[3] * width, v[4] * height
+            classes.append(int(v[0]))
+            boxes.append([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2])
+            if nk:
+                k = np.asarray(v[5:5 + nk * 3]).reshape(nk, 3)
+                kpts.append(k[:, :2] * [width, height])
+    c = np.asarray(classes, dtype=int)
+    b = np.asarray(boxes, dtype=float).reshape(-1, 4)
+    k = np.asarray(kpts, dtype=float).reshape(-1, nk, 2) if nk else None
+    return c, b, k
