@@ -20,6 +20,7 @@ from signscale import schema
 from signscale.build import run as br
 from signscale.build.cameras import read_camera_file
 from signscale.build.pipeline import BuildContext
+from signscale.build.remote import RemoteRun, is_local, local_assets, local_path
 from signscale.workspace import RunDir, models_dir, sample_images_dir
 
 
@@ -49,11 +50,18 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
               force: bool = False, texture: bool = False, batch_size: int = 64, submit=None) -> dict:
     """The build driver (called inside the flow). ``submit(batch, ctx)`` returns a future."""
     t_start = time.perf_counter()
-    run = RunDir(Path(out))
+    remote = None if is_local(out) else RemoteRun(out)
+    run = remote.local if remote else RunDir(local_path(out))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
     mdir = Path(model) if model else models_dir()
     with br.BuildLock(run):
-        plan = br.plan_build(images, run, force=force)
+        if remote:
+            if force:
+                br.reset(run)
+                remote.fs.rm(remote._remote(".batches"), recursive=True) if remote.fs.exists(
+                    remote._remote(".batches")) else None
+            remote.pull()
+        plan = br.plan_build(images, run, force=force and not remote)
         ctx = BuildContext(run=run, models_dir=mdir, cameras=cameras, texture=texture)
         batches = list(plan.batches(max(1, batch_size)))
         window = max(2, 2 * max(1, workers))
@@ -65,8 +73,8 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
             for batch in batches:
                 in_flight.append(submit(batch, ctx))
                 if len(in_flight) >= window:
-                    processed += _drain(run, in_flight, bar, stage_seconds, first_only=True)
-            processed += _drain(run, in_flight, bar, stage_seconds, first_only=False)
+                    processed += _drain(run, in_flight, bar, stage_seconds, first_only=True, remote=remote)
+            processed += _drain(run, in_flight, bar, stage_seconds, first_only=False, remote=remote)
         finally:
             bar.close()
         counts = br.compact(run, plan)
@@ -74,15 +82,21 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
         br.prune_assets(run)
         report = br.build_report(run, plan, counts, time.perf_counter() - t_start, processed, stage_seconds)
         schema.atomic_write_json(run.report, report)
+        if remote:
+            remote.push_outputs([p.name for p in (run.signs, run.parts, run.failures, run.signals,
+                                                   run.signals_xml, run.report)])
+            remote.prune_assets(local_assets(run))
     return report
 
 
-def _drain(run: RunDir, in_flight: list, bar, stage_seconds: dict, first_only: bool) -> int:
+def _drain(run: RunDir, in_flight: list, bar, stage_seconds: dict, first_only: bool, remote=None) -> int:
     n = 0
     while in_flight:
         fut = in_flight.pop(0)
         res: br.BatchResult = fut.result()
         br.commit_batch(run, res)
+        if remote:
+            remote.push_batch(res.batch_id, [a for r in res.results for a in r.assets], br.TABLES)
         for r in res.results:
             for k, v in r.seconds.items():
                 stage_seconds[k] = stage_seconds.get(k, 0.0) + v
