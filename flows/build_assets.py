@@ -58,8 +58,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
         if remote:
             if force:
                 br.reset(run)
-                remote.fs.rm(remote._remote(".batches"), recursive=True) if remote.fs.exists(
-                    remote._remote(".batches")) else None
+                remote.clear_batches()
             remote.pull()
         plan = br.plan_build(images, run, force=force and not remote)
         ctx = BuildContext(run=run, models_dir=mdir, cameras=cameras, texture=texture)

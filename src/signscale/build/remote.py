@@ -56,6 +56,12 @@ class RemoteRun:
                 n += 1
         return n
 
+    def clear_batches(self) -> None:
+        """``--force``: forget the committed batches on the URL too."""
+        path = self._remote(".batches")
+        if self.fs.exists(path):
+            self.fs.rm(path, recursive=True)
+
     def push(self, rel_paths: list[str]) -> None:
         """Upload files of the staging folder (paths relative to it), each atomically."""
         for rel in rel_paths:
