@@ -1,0 +1,138 @@
+"""Loading, writing and compiling the parts and design catalogs.
+
+File formats:
+
+* ``catalogs/parts_catalog.csv`` / ``.parquet`` — schema ``parts_catalog``
+  (:data:`signscale.schema.PARTS_CATALOG`): one row per (road class, part, dimension,
+  size class), millimetres.
+* ``catalogs/design_catalog.csv`` / ``.parquet`` — schema ``design_catalog``
+  (:data:`signscale.schema.DESIGN_CATALOG`): one row per structure record, millimetres;
+  empty cells are nulls (optional columns such as ``arm_length_mm`` of a roadside post).
+
+CSV files are UTF-8 with a header row, comma-separated, ``true``/``false`` for booleans.
+The CSV is the editable source; the Parquet is compiled from it (:func:`compile_catalog`)
+and is what the other stages load by default.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from pathlib import Path
+from typing import Any, Iterable
+
+import pyarrow as pa
+
+from signscale import schema, workspace
+
+from .records import DesignRecord
+
+KINDS = {"parts": "parts_catalog", "design": "design_catalog"}
+
+
+class CatalogError(ValueError):
+    """A catalog file is unusable; the message lists every problem (row and reason)."""
+
+    def __init__(self, message: str, problems: list | None = None):
+        super().__init__(message)
+        self.problems = list(problems or [])
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        if v != v:  # NaN
+            return ""
+        return f"{v:.10g}"
+    return str(v)
+
+
+def rows_to_csv_text(rows: Iterable[dict[str, Any]], name: str) -> str:
+    """Render rows as CSV text with the column order of schema ``name`` (extras appended)."""
+    rows = list(rows)
+    cols = list(schema.schema_of(name).names)
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for r in rows:
+        w.writerow([_fmt(r.get(c)) for c in cols])
+    return buf.getvalue()
+
+
+def write_catalog_csv(rows: Iterable[dict[str, Any]], path: str | os.PathLike, name: str) -> Path:
+    """Write catalog rows as CSV (atomically). ``name``: ``parts_catalog`` | ``design_catalog``."""
+    return schema.atomic_write_text(path, rows_to_csv_text(rows, name))
+
+
+def compile_catalog(src: str | os.PathLike, out: str | os.PathLike, name: str) -> pa.Table:
+    """Read catalog CSV ``src`` with the schema's types and write it to Parquet ``out``.
+
+    Does not check the content (call :mod:`signscale.catalogs.validate` first).
+
+    Raises:
+        SchemaError: a column is missing or a cell cannot be converted.
+    """
+    table = schema.validate(schema.read_csv(src, name), name)
+    schema.write_table(table, out, name)
+    return table
+
+
+def _default(kind: str) -> Path:
+    pq_path = workspace.parts_catalog_parquet() if kind == "parts" else workspace.design_catalog_parquet()
+    if pq_path.is_file():
+        return pq_path
+    return workspace.parts_catalog_csv() if kind == "parts" else workspace.design_catalog_csv()
+
+
+def load_parts_catalog(path: str | os.PathLike | None = None, validate: bool = True) -> pa.Table:
+    """The parts catalog as a pyarrow Table of schema ``parts_catalog``.
+
+    Args:
+        path: Parquet or CSV file; default the bundled ``catalogs/parts_catalog.parquet``
+            (the CSV when the Parquet has not been compiled).
+        validate: also check the content (:func:`validate_parts_catalog`).
+
+    Raises:
+        SchemaError: wrong columns / types. CatalogError: content problems (listed).
+    """
+    p = Path(path) if path is not None else _default("parts")
+    table = schema.read_table(p, "parts_catalog")
+    if validate:
+        from .validate import validate_parts_catalog
+        problems = validate_parts_catalog(table, label=p.name)
+        if problems:
+            raise CatalogError(f"{p}: {len(problems)} problem(s):\n" + "\n".join(map(str, problems)), problems)
+    return table
+
+
+def load_design_catalog(path: str | os.PathLike | None = None, validate: bool = True) -> list[DesignRecord]:
+    """The design catalog as :class:`DesignRecord` objects, in file order.
+
+    Args:
+        path: Parquet or CSV file; default the bundled ``catalogs/design_catalog.parquet``.
+        validate: also check the content (:func:`validate_design_catalog`, without the
+            cross-check against the parts catalog).
+
+    Raises:
+        SchemaError: wrong columns / types. CatalogError: content problems (listed).
+    """
+    p = Path(path) if path is not None else _default("design")
+    table = schema.read_table(p, "design_catalog")
+    if validate:
+        from .validate import validate_design_catalog
+        problems = validate_design_catalog(table, label=p.name, parts=None)
+        if problems:
+            raise CatalogError(f"{p}: {len(problems)} problem(s):\n" + "\n".join(map(str, problems)), problems)
+    return [DesignRecord.from_row(r) for r in table.to_pylist()]
+
+
+def load_design_table(path: str | os.PathLike | None = None) -> pa.Table:
+    """The design catalog as a pyarrow Table of schema ``design_catalog`` (schema-checked only)."""
+    p = Path(path) if path is not None else _default("design")
+    return schema.read_table(p, "design_catalog")
