@@ -279,10 +279,10 @@ def validate_parts_catalog(src: Any, label: str | None = None) -> list[Problem]:
     """
     sch = schema.PARTS_CATALOG
     lab, unit, cols, rows, problems = read_rows(src, label)
+    if not cols:
+        return problems or [Problem(lab, None, None, None, "no columns")]
     head, absent = _header_problems(lab, cols, sch)
     problems += head
-    if not cols:
-        return problems
     seen_id: dict = {}
     seen_key: dict = {}
     for line, row in rows:
@@ -356,10 +356,10 @@ def validate_design_catalog(src: Any, label: str | None = None, parts: Any = "bu
     """
     sch = schema.DESIGN_CATALOG
     lab, unit, cols, rows, problems = read_rows(src, label)
+    if not cols:
+        return problems or [Problem(lab, None, None, None, "no columns")]
     head, absent = _header_problems(lab, cols, sch)
     problems += head
-    if not cols:
-        return problems
     classes = _size_classes_of(parts)
     seen_id: dict = {}
     mm_cols = [f.name for f in sch if f.name.endswith("_mm")]

@@ -1,0 +1,95 @@
+"""flows/catalogs.py: build plan, the Prefect build flow, and the CLI build command."""
+
+from __future__ import annotations
+
+import shutil
+
+import pyarrow.parquet as pq
+import pytest
+
+from signscale import schema, workspace
+from signscale.catalogs import CatalogError
+from flows.catalogs import catalog_build_flow, plan_build
+
+
+@pytest.fixture()
+def src_dir(tmp_path):
+    d = tmp_path / "src"
+    d.mkdir()
+    for name in ("parts_catalog.csv", "design_catalog.csv"):
+        shutil.copy(workspace.catalogs_dir() / name, d / name)
+    return d
+
+
+@pytest.mark.parametrize("files,single,out,expected", [
+    (["parts_catalog.csv", "design_catalog.csv"], None, None,
+     [("parts", "src/parts_catalog.parquet"), ("design", "src/design_catalog.parquet")]),
+    (["design_catalog.csv"], None, "outdir", [("design", "outdir/design_catalog.parquet")]),
+    (["design_catalog.csv"], "design_catalog.csv", "x.parquet", [("design", "x.parquet")]),
+    (["parts_catalog.csv"], "parts_catalog.csv", None, [("parts", "src/parts_catalog.parquet")]),
+], ids=["folder-both", "folder-design-out", "single-to-file", "single-default"])
+def test_plan_build(tmp_path, files, single, out, expected):
+    d = tmp_path / "src"
+    d.mkdir()
+    for f in files:
+        shutil.copy(workspace.catalogs_dir() / f, d / f)
+    src = d / single if single else d
+    jobs = plan_build(str(src), str(tmp_path / out) if out else None)
+    assert [(k, str(p.relative_to(tmp_path))) for k, _, p in jobs] == expected
+
+
+@pytest.mark.parametrize("setup,reason", [
+    ("empty-folder", "no parts_catalog.csv or design_catalog.csv"),
+    ("missing", "catalog source not found"),
+    ("unknown-columns", "cannot tell the catalog kind"),
+], ids=lambda v: v)
+def test_plan_build_refuses(tmp_path, setup, reason):
+    if setup == "empty-folder":
+        src = tmp_path
+    elif setup == "missing":
+        src = tmp_path / "nope.csv"
+    else:
+        src = tmp_path / "x.csv"
+        src.write_text("a,b\n1,2\n")
+    with pytest.raises(CatalogError, match=reason):
+        plan_build(str(src), None)
+
+
+def test_build_flow_compiles_both(prefect_harness, src_dir, tmp_path):
+    out = tmp_path / "out"
+    report = catalog_build_flow(src=str(src_dir), out=str(out))
+    assert [c["kind"] for c in report["catalogs"]] == ["parts", "design"]
+    for name in ("parts_catalog", "design_catalog"):
+        t = schema.read_table(out / f"{name}.parquet", name)
+        assert schema.table_name(out / f"{name}.parquet") == name
+        assert t.to_pylist() == schema.read_table(src_dir / f"{name}.csv", name).to_pylist()
+
+
+def test_build_flow_refuses_broken_source_and_writes_nothing(prefect_harness, src_dir, tmp_path):
+    lines = (src_dir / "design_catalog.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    cells = lines[1].split(",")
+    cells[header.index("board_width_mm")] = "wide"
+    lines[1] = ",".join(cells)
+    cells = lines[40].split(",")
+    cells[header.index("clearance_mm")] = "4200"
+    lines[40] = ",".join(cells)
+    (src_dir / "design_catalog.csv").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    with pytest.raises(CatalogError) as ei:
+        catalog_build_flow(src=str(src_dir), out=str(out))
+    msg = str(ei.value)
+    assert "2 problem(s)" in msg and "line 2 " in msg and "line 41 " in msg and "'wide' is not a number" in msg
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_cli_build(prefect_harness, src_dir, tmp_path, capsys):
+    from signscale.cli import main
+
+    out = tmp_path / "cli-out"
+    assert main(["catalog", "build", "--src", str(src_dir / "parts_catalog.csv"), "--out", str(out)]) == 0
+    assert pq.read_table(out / "parts_catalog.parquet").num_rows > 0
+    (src_dir / "bad.csv").write_text("id,road_class,part\nx,urban,sign\n")
+    assert main(["catalog", "build", "--src", str(src_dir / "bad.csv"), "--out", str(out)]) != 0
+    err = capsys.readouterr().err
+    assert "unknown road class 'urban'" in err and "unknown part 'sign'" in err
