@@ -228,7 +228,7 @@ class Detector:
         self.end2end = bool(end2end)
         self.path = path
         self.metadata = dict(metadata or {})
-        self.input_name = session.get_inputs()[0].name
+        self.input_name = session.get_inputs()[0].name if session is not None else None
 
     @property
     def nc(self) -> int:
@@ -461,3 +461,24 @@ def detect_sign_parts(image: np.ndarray, scene_det: Detector, board_det: Detecto
             s.parts.append(Observation(d.part, uv, "board", d.confidence, "detected", f"{s.sign_id}-{d.part}-{n}",
                                        {"box_crop_px": [float(v) for v in d.box]}))
     return signs
+
+
+def load_detectors(models_dir: str | os.PathLike, intra_op_threads: int = 1) -> tuple[Detector, Detector | None]:
+    """The two stages of a models folder: ``<dir>/scene.onnx`` (required) and ``<dir>/board.onnx``
+    (``None`` when absent: the sizing then works from the board quad and design catalog only).
+
+    Raises:
+        ModelError: when ``scene.onnx`` is missing or either file is not a detector of its stage.
+    """
+    d = Path(models_dir)
+    scene_path, board_path = d / "scene.onnx", d / "board.onnx"
+    if not scene_path.is_file():
+        raise ModelError(f"{d}: no scene.onnx (train with `signscale train`, or pass --model DIR)")
+    scene = Detector.load(scene_path, intra_op_threads)
+    if scene.task != "pose" or scene.names[:1] != SCENE_PARTS[:1] or scene.nk != 4:
+        raise ModelError(f"{scene_path}: not a scene-stage model (task {scene.task}, classes {list(scene.names)}, "
+                         f"kpt_shape {scene.kpt_shape}; expected pose, {list(SCENE_PARTS)}, [4, 3])")
+    board = Detector.load(board_path, intra_op_threads) if board_path.is_file() else None
+    if board is not None and board.task != "detect":
+        raise ModelError(f"{board_path}: not a board-stage detect model (task {board.task})")
+    return scene, board

@@ -43,6 +43,7 @@ from ..env import configure_offline
 from ..workspace import ModelsDir
 from .data import dataset_hash, read_yolo_set
 from .registry import Registry, now_utc, sha256_file
+from .torch_backend import STATE_FORMAT
 
 OPSET = 17
 #: Default input sizes (see README "Detectors" for the speed/accuracy measurements).
@@ -56,7 +57,6 @@ _FONT_CANDIDATES = (
     "/usr/share/fonts/opentype/ipafont-gothic/ipag.ttf",
     "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
 )
-STATE_FORMAT = "signscale-yolo-state-v1"
 
 
 class TrainError(RuntimeError):
