@@ -224,3 +224,35 @@ def test_parts_catalog_size_classes_and_confirmation(parts):
         if not r["confirmed"]:
             assert r["notes"], r["id"]
         assert 0 < r["tolerance_mm"] < r["value_mm"]
+
+
+# ------------------------------------------------------------------ lookups
+def test_size_classes_and_part_dimension(parts):
+    from signscale.catalogs import part_dimension, size_classes
+
+    gen = size_classes(parts, "general")
+    assert [h for _, h in gen] == sorted(h for _, h in gen)
+    assert ("H300", 300.0) in gen and ("H100", 100.0) in gen
+    row = part_dimension(parts, "expressway", "arrow", "shaft_width", "H500")
+    assert row.value_mm == 180.0 and row.confirmed is False
+    with pytest.raises(KeyError, match="general, arrow, shaft_width, H999"):
+        part_dimension(parts, "general", "arrow", "shaft_width", "H999")
+
+
+@pytest.mark.parametrize("structure_type,key,expected", [
+    ("cantilever_f", "arm_spacing_per_height", dr.ARM_SPACING_RATIO["cantilever_f"]),
+    ("gantry", "arm_spacing_per_height", dr.ARM_SPACING_RATIO["gantry"]),
+    ("roadside", "arm_spacing_per_height", None),
+    ("cantilever_l", "column_spacing_per_width", None),
+], ids=["f-arms", "gantry-beams", "roadside-no-arms", "l-no-spacing"])
+def test_design_ratios(records, structure_type, key, expected):
+    from signscale.catalogs import design_ratios, records_of
+
+    rs = records_of(records, structure_type=structure_type)
+    assert rs
+    for r in rs:
+        v = design_ratios(r)[key]
+        if expected is None:
+            assert v is None
+        else:
+            assert v == pytest.approx(expected, abs=25.0 / r.board_height_mm)
