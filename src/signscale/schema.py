@@ -97,6 +97,15 @@ ANNOTATIONS = pa.schema([
     _f("source_format", S, False, "native | cvat | labelstudio | labelme | coco | synth"),
 ])
 
+#: Items of an annotation conversion that failed validation (``signscale convert``).
+INVALID = pa.schema([
+    _f("file", S, False, "annotation file the item came from"),
+    _f("image", S, False, "image name as written in the file ('' for file-level problems)"),
+    _f("part_id", S, True, "part id; null for image- or file-level problems"),
+    _f("error", S, False, "machine-readable kind: vertex_count, self_intersecting, out_of_bounds, ..."),
+    _f("message", S, False, "human-readable reason"),
+])
+
 # ---------------------------------------------------------------- detector output
 DETECTIONS = pa.schema([
     _f("image", S, False),
@@ -245,12 +254,15 @@ SIGNALS = pa.schema([
     _f("orientation", S, False),
     _f("lat", F64, True), _f("lon", F64, True), _f("heading_deg", F64, True),
     _f("xml", S, False, "the <signal> element"),
+    # extensions
+    _f("countryRevision", S, True, "revision of the country's sign catalogue the type/subtype refer to"),
 ])
 
 SCHEMAS: dict[str, pa.Schema] = {
     "parts_catalog": PARTS_CATALOG,
     "design_catalog": DESIGN_CATALOG,
     "annotations": ANNOTATIONS,
+    "invalid": INVALID,
     "detections": DETECTIONS,
     "signs": SIGNS,
     "parts": PARTS,

@@ -34,13 +34,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
 
 from .. import schema
 from .model import AnnotatedPart, AnnotationSet, ImageAnnotation
+
+if TYPE_CHECKING:
+    from .common import ReadResult
 
 FORMAT = "signscale-native"
 VERSION = 1
@@ -168,3 +171,54 @@ def from_table(table: pa.Table) -> AnnotationSet:
                                       r["sign_id"], r["board_id"], r["occluded"],
                                       json.loads(r["attributes"]) if r["attributes"] else {}))
     return AnnotationSet(list(by_image.values()), source_format=fmt)
+
+
+def loads_result(text: str, name: str = "<native>") -> "ReadResult":
+    """Lenient parse for conversion: a malformed part or image entry becomes an issue, not an error.
+
+    Raises:
+        AnnotationFileError: bad JSON, not a native document, wrong version, no image list.
+    """
+    from .common import AnnotationFileError, Issue, ReadResult, parse_json
+
+    doc = parse_json(text, name)
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise AnnotationFileError(f"{name}: not a {FORMAT} document (missing \"format\": \"{FORMAT}\")")
+    if doc.get("version") != VERSION:
+        raise AnnotationFileError(f"{name}: unsupported version {doc.get('version')!r} (expected {VERSION})")
+    images = doc.get("images")
+    if not isinstance(images, list):
+        raise AnnotationFileError(f"{name}: \"images\" must be a list")
+    meta = doc.get("meta") if isinstance(doc.get("meta"), dict) else {}
+    res = ReadResult(AnnotationSet(source_format=str(meta.get("source_format", "native")), meta=meta))
+    for i, im in enumerate(images):
+        where = f"images[{i}]"
+        if not isinstance(im, dict) or not isinstance(im.get("image"), str):
+            res.issues.append(Issue(name, "", None, "image_missing", f"{where} needs an \"image\" file name"))
+            continue
+        img = im["image"]
+        try:
+            w, h = int(im.get("width") or 0), int(im.get("height") or 0)
+        except (TypeError, ValueError):
+            res.issues.append(Issue(name, img, None, "missing_size", f"{where}: width/height must be integers"))
+            continue
+        parts_raw = im.get("parts", [])
+        if not isinstance(parts_raw, list):
+            res.issues.append(Issue(name, img, None, "bad_points", f"{where}: \"parts\" must be a list"))
+            continue
+        out = ImageAnnotation(img, w, h)
+        for j, raw in enumerate(parts_raw):
+            try:
+                out.parts.append(_parse_part(raw, f"{where}.parts[{j}]"))
+            except NativeFormatError as exc:
+                pid = str(raw.get("id")) if isinstance(raw, dict) and raw.get("id") is not None else None
+                res.issues.append(Issue(name, img, pid, "bad_points", str(exc)))
+        res.annotations.images.append(out)
+    return res
+
+
+def read(path: str | Path) -> "ReadResult":
+    """:func:`loads_result` of a file (size-capped, UTF-8)."""
+    from .common import read_text
+
+    return loads_result(read_text(path), str(path))

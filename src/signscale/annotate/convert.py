@@ -1,0 +1,278 @@
+"""Conversion pipeline (library side of ``signscale convert``): files in → validated set + datasets out.
+
+Steps (each a function, so the Prefect flow can wrap them as tasks):
+
+1. :func:`plan` — the annotation files of ``src`` (a file, or a folder searched recursively
+   for ``*.xml`` (cvat) / ``*.json`` (the others); for ``native`` a folder holding
+   ``annotations.json`` means just that file) and, per file, the folder its image names are
+   relative to: ``images`` when given; else for ``native`` the file's folder (or its
+   ``meta.images_root``), for ``labelme`` the ``src`` folder (image names get the JSON's
+   sub-folder prepended, as LabelMe's ``imagePath`` is relative to the JSON), for the others
+   the file's folder.
+2. :func:`load_and_validate` — read one file (a malformed file becomes one ``malformed_file``
+   issue) and validate it against its images (:func:`signscale.annotate.validate.validate_set`).
+3. :func:`signscale.annotate.validate.merge_results` — one set; an image annotated in two files
+   keeps the first.
+4. :func:`write_native_set` — ``DatasetDir(out)``: images linked into ``images/``, the valid set
+   as ``annotations.json`` (native, ``meta.images_root = "images"``) and
+   ``annotations.parquet`` (schema ``annotations``), the issues as ``invalid.parquet`` (schema
+   ``invalid``).
+5. :func:`write_datasets` — the YOLO scene, scene-pose and board-crop datasets
+   (:mod:`signscale.annotate.yolo`).
+6. :func:`build_report` — the report dict (also written to ``DatasetDir.report``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from typing import Any, Callable
+
+from .. import schema, vocab
+from ..workspace import DatasetDir, PathEscapeError, safe_join
+from . import coco, cvat, labelme, labelstudio, native, yolo
+from .common import AnnotationFileError, Issue, ReadResult, read_text
+from .labels import LabelMap, as_label_map
+from .model import AnnotationSet
+from .validate import ValidationResult, merge_results, validate_set
+
+FORMATS: tuple[str, ...] = ("native", "cvat", "labelstudio", "labelme", "coco")
+_EXT = {"native": ".json", "cvat": ".xml", "labelstudio": ".json", "labelme": ".json", "coco": ".json"}
+#: JSON files signscale itself writes into dataset folders; never taken as input.
+_OWN_FILES = {"convert_report.json", "crops.json"}
+
+
+class ConvertError(ValueError):
+    """The conversion cannot start (unknown format, no input files, bad label map)."""
+
+
+@dataclass(frozen=True)
+class SourceFile:
+    """One annotation file and the folder its image names are relative to."""
+
+    path: Path
+    images_root: Path
+    prefix: str = ""  # LabelMe: sub-folder of the JSON inside src, prepended to image names
+
+
+def _reader(fmt: str) -> Callable[[str, str, LabelMap], ReadResult]:
+    if fmt == "native":
+        return lambda text, name, lm: native.loads_result(text, name)
+    return {"cvat": cvat.loads, "labelstudio": labelstudio.loads, "labelme": labelme.loads, "coco": coco.loads}[fmt]
+
+
+def _native_root(path: Path) -> Path:
+    """The image root of a native file: its folder, or ``meta.images_root`` inside it."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8-sig"))
+        rel = doc.get("meta", {}).get("images_root") if isinstance(doc, dict) else None
+        if isinstance(rel, str) and rel:
+            return safe_join(path.parent, rel)
+    except (OSError, ValueError, AttributeError, PathEscapeError):
+        pass
+    return path.parent
+
+
+def plan(src: str | Path, fmt: str, images: str | Path | None = None,
+         exclude: str | Path | None = None) -> list[SourceFile]:
+    """The files to read and their image roots (see module docstring).
+
+    Raises:
+        ConvertError: unknown format, missing ``src``, or no matching files.
+    """
+    if fmt not in FORMATS:
+        raise ConvertError(f"unknown format {fmt!r}; one of {', '.join(FORMATS)}")
+    src = Path(src)
+    if not src.exists():
+        raise ConvertError(f"source {src} does not exist")
+    img_root = Path(images) if images is not None else None
+    if img_root is not None and not img_root.is_dir():
+        raise ConvertError(f"--images {img_root} is not a folder")
+    if src.is_file():
+        files = [src]
+    elif fmt == "native" and (src / "annotations.json").is_file():
+        files = [src / "annotations.json"]
+    else:
+        ex = Path(exclude).resolve() if exclude is not None else None
+        files = []
+        for f in sorted(src.rglob(f"*{_EXT[fmt]}")):
+            rel = f.relative_to(src)
+            if any(part.startswith(".") for part in rel.parts) or f.name in _OWN_FILES or not f.is_file():
+                continue
+            if ex is not None and ex != src.resolve() and (ex == f.resolve() or ex in f.resolve().parents):
+                continue
+            if fmt != "native" and f.name == "annotations.json" and (f.parent / "convert_report.json").exists():
+                continue  # a signscale dataset folder inside src
+            files.append(f)
+    if not files:
+        raise ConvertError(f"no {fmt} annotation files ({_EXT[fmt]}) found in {src}")
+    out = []
+    for f in files:
+        if img_root is not None:
+            out.append(SourceFile(f, img_root))
+        elif fmt == "native":
+            out.append(SourceFile(f, _native_root(f)))
+        elif fmt == "labelme" and src.is_dir():
+            prefix = f.parent.relative_to(src).as_posix()
+            out.append(SourceFile(f, src, "" if prefix == "." else prefix))
+        else:
+            out.append(SourceFile(f, f.parent))
+    return out
+
+
+def _prefixed(name: str, prefix: str) -> str:
+    """LabelMe image name relative to src; unsafe names are left for validation to refuse."""
+    n = name.replace("\\", "/")
+    if not prefix or not n or n.startswith("/") or ".." in PurePosixPath(n).parts or (len(n) > 1 and n[1] == ":"):
+        return n
+    return f"{prefix}/{n}"
+
+
+def load_and_validate(source: SourceFile, fmt: str, label_map: LabelMap | None = None,
+                      bounds_tol: float = 0.005) -> tuple[ValidationResult, dict[str, int]]:
+    """Read and validate one file.
+
+    Returns:
+        (validation result with the reader's issues first, ignored-label counts).
+    """
+    lm = label_map or LabelMap()
+    name = str(source.path)
+    try:
+        rr = _reader(fmt)(read_text(source.path), name, lm)
+    except AnnotationFileError as exc:
+        res = ValidationResult(AnnotationSet(source_format=fmt), file=name)
+        res.issues.append(Issue(name, "", None, "malformed_file", str(exc)))
+        return res, {}
+    if source.prefix:
+        for im in rr.annotations.images:
+            im.image = _prefixed(im.image, source.prefix)
+        for iss in rr.issues:
+            iss.image = _prefixed(iss.image, source.prefix)
+    res = validate_set(rr.annotations, source.images_root, file=name, bounds_tol=bounds_tol)
+    res.issues[:0] = rr.issues
+    return res, dict(rr.ignored)
+
+
+def write_native_set(merged: ValidationResult, out: str | Path) -> dict[str, str]:
+    """Write images, ``annotations.json``, ``annotations.parquet`` and ``invalid.parquet`` to ``out``.
+
+    Returns:
+        ``{"annotations": path, "annotations_table": path, "invalid": path, "images": path}``.
+    """
+    ds = DatasetDir(Path(out))
+    ds.root.mkdir(parents=True, exist_ok=True)
+    for name, info in merged.images.items():
+        yolo.place_image(info.path, safe_join(ds.images, name))
+    aset = merged.valid
+    aset.meta = {**{k: v for k, v in aset.meta.items() if k != "images_root"}, "images_root": "images",
+                 "source_format": aset.source_format}
+    native.save(aset, ds.annotations)
+    schema.write_table(native.to_table(aset), ds.annotations_table, "annotations")
+    schema.write_table([i.to_dict() for i in merged.issues], ds.invalid, "invalid")
+    return {"annotations": str(ds.annotations), "annotations_table": str(ds.annotations_table),
+            "invalid": str(ds.invalid), "images": str(ds.images)}
+
+
+def write_datasets(merged: ValidationResult, out: str | Path, long_side: int = 640) -> dict[str, Any]:
+    """Write the three YOLO datasets into ``DatasetDir(out)``; returns their summaries."""
+    ds = DatasetDir(Path(out))
+    sums = yolo.write_scene_datasets(merged.valid, merged.images, ds.yolo_scene, ds.yolo_scene_pose)
+    sums["board"] = yolo.write_board_dataset(merged.valid, merged.images, ds.yolo_board, long_side=long_side)
+    return sums
+
+
+def build_report(merged: ValidationResult, *, src: str, fmt: str, out: str, files: list[str],
+                 ignored: dict[str, int], datasets: dict[str, Any] | None = None,
+                 outputs: dict[str, str] | None = None) -> dict[str, Any]:
+    """The conversion report (JSON-serialisable).
+
+    Keys: ``source``, ``format``, ``out``, ``files`` (read), ``malformed_files``, ``images``
+    (valid images), ``valid_parts``, ``invalid_parts`` (part-level issues), ``invalid_images``
+    (image-level issues), ``invalid`` (every issue: ``file, image, part_id, error, message``),
+    ``errors`` (count per error kind), ``per_class`` (valid parts per class), ``per_split``
+    (``{split: {"images": n, "parts": {class: n}}}`` by the content-hash split),
+    ``ignored_labels``, ``datasets`` (summaries), ``outputs`` (paths), ``notes``.
+    """
+    per_class = {c: 0 for c in vocab.PART_CLASSES}
+    per_split = {s: {"images": 0, "parts": {c: 0 for c in vocab.PART_CLASSES}} for s in yolo.SPLITS}
+    for im in merged.valid.images:
+        info = merged.images.get(im.image)
+        split = yolo.split_of(info.sha256) if info else None
+        if split:
+            per_split[split]["images"] += 1
+        for p in im.parts:
+            per_class[p.part] = per_class.get(p.part, 0) + 1
+            if split:
+                per_split[split]["parts"][p.part] += 1
+    issues = [i.to_dict() for i in merged.issues]
+    notes = []
+    for key, d in (datasets or {}).items():
+        notes += [f"{key}: {n}" for n in d.get("notes", [])]
+        notes += [f"{key}: board {f['board_id']} of {f['image']} not rectified: {f['message']}"
+                  for f in d.get("failed", [])]
+    return {
+        "source": src, "format": fmt, "out": out, "files": files,
+        "malformed_files": sum(1 for i in issues if i["error"] == "malformed_file"),
+        "images": len(merged.valid.images),
+        "valid_parts": sum(per_class.values()),
+        "invalid_parts": sum(1 for i in issues if i["part_id"] is not None),
+        "invalid_images": sum(1 for i in issues if i["part_id"] is None and i["error"] != "malformed_file"),
+        "invalid": issues,
+        "errors": dict(Counter(i["error"] for i in issues)),
+        "per_class": per_class, "per_split": per_split, "ignored_labels": ignored,
+        "datasets": datasets or {}, "outputs": outputs or {}, "notes": notes,
+    }
+
+
+def report_markdown(report: dict[str, Any], max_rows: int = 200) -> str:
+    """A Markdown rendering of the report (for the Prefect artifact)."""
+    lines = [f"# Annotation conversion: {report['format']} → {report['out']}", "",
+             f"- files read: {len(report['files'])} (malformed: {report['malformed_files']})",
+             f"- valid images: {report['images']}, valid parts: {report['valid_parts']}",
+             f"- invalid parts: {report['invalid_parts']}, invalid images: {report['invalid_images']}", "",
+             "| class | valid parts | " + " | ".join(yolo.SPLITS) + " |", "|---|---|" + "---|" * len(yolo.SPLITS)]
+    for c, n in report["per_class"].items():
+        lines.append(f"| {c} | {n} | " + " | ".join(str(report["per_split"][s]["parts"].get(c, 0))
+                                                   for s in yolo.SPLITS) + " |")
+    lines.append("| images | " + str(report["images"]) + " | " +
+                 " | ".join(str(report["per_split"][s]["images"]) for s in yolo.SPLITS) + " |")
+    if report["errors"]:
+        lines += ["", "| error | count |", "|---|---|"] + [f"| {k} | {v} |" for k, v in sorted(report["errors"].items())]
+    if report["invalid"]:
+        lines += ["", "## Invalid items", "", "| file | image | part | error | message |", "|---|---|---|---|---|"]
+        for i in report["invalid"][:max_rows]:
+            msg = str(i["message"]).replace("|", "\\|")
+            lines.append(f"| {Path(i['file']).name} | {i['image']} | {i['part_id'] or ''} | {i['error']} | {msg} |")
+        if len(report["invalid"]) > max_rows:
+            lines.append(f"| … | | | | {len(report['invalid']) - max_rows} more in invalid.parquet |")
+    if report["notes"]:
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in report["notes"]]
+    return "\n".join(lines) + "\n"
+
+
+def convert(src: str | Path, fmt: str, out: str | Path, images: str | Path | None = None,
+            label_map: LabelMap | dict | str | Path | None = None, long_side: int = 640) -> dict[str, Any]:
+    """Run the whole conversion without Prefect (see module docstring); returns the report.
+
+    Raises:
+        ConvertError: the run cannot start (bad format, no files, bad label map).
+    """
+    try:
+        lm = as_label_map(label_map)
+    except ValueError as exc:
+        raise ConvertError(str(exc)) from None
+    sources = plan(src, fmt, images, exclude=out)
+    results, ignored = [], Counter()
+    for s in sources:
+        r, ign = load_and_validate(s, fmt, lm)
+        results.append(r)
+        ignored.update(ign)
+    merged = merge_results(results)
+    outputs = write_native_set(merged, out)
+    datasets = write_datasets(merged, out, long_side)
+    report = build_report(merged, src=str(src), fmt=fmt, out=str(out), files=[str(s.path) for s in sources],
+                          ignored=dict(ignored), datasets=datasets, outputs=outputs)
+    schema.atomic_write_json(DatasetDir(Path(out)).report, report)
+    return report
