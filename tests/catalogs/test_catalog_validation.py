@@ -127,7 +127,7 @@ def test_every_broken_design_row_is_listed_in_one_file(tmp_path):
     rows = copy.deepcopy(DESIGN)
     edits: dict[int, dict[str, str]] = {}
     expected: dict[int, str] = {}
-    for k, (case, idx, change, reason) in enumerate(DESIGN_CASES):
+    for case, idx, change, reason in DESIGN_CASES:
         rows.append(dict(DESIGN[idx], design_id=f"broken-{case}"))
         edits[len(rows) - 1] = change
         expected[len(rows) + 1] = reason
