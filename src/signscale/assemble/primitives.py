@@ -1,0 +1,135 @@
+"""Parametric mesh primitives as plain arrays (no trimesh): boxes, capped cylinders, quads.
+
+Every primitive returns a :class:`MeshData` with float32-ready vertices (metres), int faces
+wound counter-clockwise seen from outside, per-vertex unit normals (flat faces get their own
+vertices, so edges stay sharp) and optional UVs (OpenGL convention: v = 0 at the bottom).
+
+Cylinders use :data:`SEGMENTS` sides (a multiple of 4) with a vertex at angle 0, so their
+extent along both cross-section axes is exactly the diameter — bounding boxes of exported
+assets therefore equal the input dimensions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Sides of a cylinder (multiple of 4: extreme vertices lie on both cross-section axes).
+SEGMENTS = 32
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass
+class MeshData:
+    """A triangle mesh: ``vertices`` (N, 3), ``faces`` (M, 3) int, ``normals`` (N, 3), ``uv`` (N, 2) or None."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    uv: np.ndarray | None = None
+
+    def translated(self, offset) -> "MeshData":
+        return MeshData(self.vertices + np.asarray(offset, dtype=float), self.faces, self.normals, self.uv)
+
+    @property
+    def bounds(self) -> np.ndarray:
+        return np.array([self.vertices.min(axis=0), self.vertices.max(axis=0)])
+
+
+# (normal, u axis, v axis) with u × v = normal, for the 6 faces of an axis-aligned box
+_BOX_FACES = {
+    "+x": ((1, 0, 0), (0, 1, 0), (0, 0, 1)),
+    "-x": ((-1, 0, 0), (0, 0, 1), (0, 1, 0)),
+    "+y": ((0, 1, 0), (0, 0, 1), (1, 0, 0)),
+    "-y": ((0, -1, 0), (1, 0, 0), (0, 0, 1)),
+    "+z": ((0, 0, 1), (1, 0, 0), (0, 1, 0)),
+    "-z": ((0, 0, -1), (0, 1, 0), (1, 0, 0)),
+}
+
+
+def box(size, center=(0.0, 0.0, 0.0), faces: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")) -> MeshData:
+    """An axis-aligned box of ``size`` (sx, sy, sz) around ``center``; ``faces`` picks which sides to emit.
+
+    Raises:
+        ValueError: for a non-positive size or an unknown face name.
+    """
+    size = np.asarray(size, dtype=float)
+    if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
+        raise ValueError(f"box size must be 3 positive finite numbers, got {size.tolist()}")
+    half = size / 2
+    c = np.asarray(center, dtype=float)
+    verts, norms, tris = [], [], []
+    for k, name in enumerate(faces):
+        if name not in _BOX_FACES:
+            raise ValueError(f"unknown box face {name!r}; expected one of {sorted(_BOX_FACES)}")
+        n, u, v = (np.asarray(a, dtype=float) for a in _BOX_FACES[name])
+        base = c + n * half
+        hu, hv = u * half, v * half
+        quad = [base - hu - hv, base + hu - hv, base + hu + hv, base - hu + hv]
+        verts.extend(quad)
+        norms.extend([n] * 4)
+        o = 4 * k
+        tris.extend([(o, o + 1, o + 2), (o, o + 2, o + 3)])
+    return MeshData(np.array(verts), np.array(tris, dtype=np.int64), np.array(norms))
+
+
+def quad_xy(width: float, height: float, center=(0.0, 0.0, 0.0)) -> MeshData:
+    """A ``width`` × ``height`` rectangle in the XY plane facing +Z, UV (0,0) bottom-left → (1,1) top-right."""
+    if not (width > 0 and height > 0):
+        raise ValueError(f"quad size must be positive, got {width!r} x {height!r}")
+    c = np.asarray(center, dtype=float)
+    hw, hh = width / 2, height / 2
+    verts = c + np.array([[-hw, -hh, 0], [hw, -hh, 0], [hw, hh, 0], [-hw, hh, 0]], dtype=float)
+    faces = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int64)
+    normals = np.tile([0.0, 0.0, 1.0], (4, 1))
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float)
+    return MeshData(verts, faces, normals, uv)
+
+
+def cylinder(radius: float, length: float, axis: str = "y", start=(0.0, 0.0, 0.0),
+             segments: int = SEGMENTS) -> MeshData:
+    """A capped cylinder of ``radius`` from ``start`` along +``axis`` for ``length`` metres.
+
+    The side has smooth normals; each cap has its own vertices with the flat cap normal.
+
+    Raises:
+        ValueError: for non-positive sizes, an unknown axis or a segment count that is not a
+            multiple of 4 (≥ 8).
+    """
+    if not (radius > 0 and length > 0 and np.isfinite(radius) and np.isfinite(length)):
+        raise ValueError(f"cylinder radius and length must be positive, got {radius!r}, {length!r}")
+    if axis not in _AXES:
+        raise ValueError(f"unknown axis {axis!r}; expected x, y or z")
+    if segments < 8 or segments % 4:
+        raise ValueError(f"segments must be a multiple of 4 and >= 8, got {segments}")
+    n = segments
+    th = 2 * np.pi * np.arange(n) / n
+    cs, sn = np.cos(th), np.sin(th)
+    # canonical frame: axis = +Y, cross-section in (x, z)
+    ring = np.stack([radius * cs, np.zeros(n), radius * sn], axis=1)
+    radial = np.stack([cs, np.zeros(n), sn], axis=1)
+    top = ring + [0.0, length, 0.0]
+    i = np.arange(n)
+    j = (i + 1) % n
+    side_v = np.vstack([ring, top])
+    side_n = np.vstack([radial, radial])
+    side_f = np.vstack([np.stack([i, n + i, n + j], axis=1), np.stack([i, n + j, j], axis=1)])
+    # caps: centre + ring with flat normals
+    o_top = 2 * n
+    top_v = np.vstack([[0.0, length, 0.0], top])
+    top_f = np.stack([np.zeros(n, dtype=np.int64), 1 + j, 1 + i], axis=1) + o_top
+    o_bot = o_top + n + 1
+    bot_v = np.vstack([[0.0, 0.0, 0.0], ring])
+    bot_f = np.stack([np.zeros(n, dtype=np.int64), 1 + i, 1 + j], axis=1) + o_bot
+    verts = np.vstack([side_v, top_v, bot_v])
+    normals = np.vstack([side_n, np.tile([0.0, 1.0, 0.0], (n + 1, 1)), np.tile([0.0, -1.0, 0.0], (n + 1, 1))])
+    faces = np.vstack([side_f, top_f, bot_f]).astype(np.int64)
+    if axis != "y":
+        # proper rotations taking +Y to the requested axis (winding and handedness preserved)
+        rot = {"x": np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 1]], dtype=float),   # y → x
+               "z": np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=float)}[axis]  # y → z
+        verts = verts @ rot.T
+        normals = normals @ rot.T
+    return MeshData(verts + np.asarray(start, dtype=float), faces, normals)
