@@ -5,6 +5,7 @@ Set at import time, before any test module imports prefect, ultralytics or onnxr
 
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
 import tempfile
@@ -13,6 +14,8 @@ from pathlib import Path
 import pytest
 
 _BASE = Path(tempfile.mkdtemp(prefix="signscale-tests-"))
+# registered first, so it runs last: after Prefect's own atexit hooks that still use PREFECT_HOME
+atexit.register(shutil.rmtree, _BASE, True)
 for _name in ("home", "tmp", "prefect", "yolo", "mpl", "dask"):
     (_BASE / _name).mkdir()
 os.environ.update({
@@ -57,6 +60,3 @@ def real_street_dir() -> Path:
         pytest.skip("../shared/real-street not present")
     return d
 
-
-def pytest_sessionfinish(session, exitstatus):
-    shutil.rmtree(_BASE, ignore_errors=True)
