@@ -1,0 +1,464 @@
+"""The sizing engine: one sign's dimensions with 90 % intervals and their basis.
+
+Steps (see the package README section "Sizing" and the modules named):
+
+1. **Board plane** (:mod:`signscale.geometry.rectify`): homography, true aspect ratio.
+2. **References** (:mod:`.references`), **size-class hypotheses and robust fusion**
+   (:mod:`.fusion`): each (road class, size class) hypothesis of the parts catalog is fused;
+   its score = consistency of the references (Σ (r/σ)²) + 4 per rejected reference + the best
+   design-record score of that class (board size near a record, structure ratios, colour;
+   :mod:`.failsafe`) + 9 when the design catalog has no record of that class. The lowest
+   score wins; the runner-up is recorded.
+3. **Fail-safe** (:mod:`.failsafe`): when there is no usable reference, the references
+   conflict (spread > ``conflict_spread``, or two that disagree, or most rejected), or the
+   reference-based board is not within ``design_tolerance`` of any design record of its class,
+   every design record is scored on the measured ratios (plus the references' robust centre as
+   a weak size prior with σ ≥ 15 % when there are any) and the best record's dimensions are
+   used: status ``fallback``, basis ``design:<id>``. In the ``ok`` case the best record of the
+   chosen class still supplies the column/arm dimensions that were not measured.
+4. **Perspective and depth** (:mod:`signscale.geometry.pnp`), with intrinsics only: IPPE pose
+   → distance (camera → board centre) and clearance = camera height prior + the board bottom's
+   height above the camera (gravity = the board's vertical axis, i.e. camera pitch estimated
+   from the board, which is assumed plumb). Columns are measured by back-projecting their
+   image edges onto the board plane: diameter = silhouette px × the column's own depth / f.
+5. **Uncertainty**: Monte Carlo over board-corner and box-edge pixel noise, stroke noise, the
+   aspect and the catalog tolerances (uniform ±tol) for ``ok``; the spread of the design
+   candidates within ``ambiguity_margin`` for ``fallback``; both multiplied by the fitted
+   calibration factor (:mod:`.config`) and turned into 90 % intervals (± 1.645 σ in log).
+6. **Basis**: :attr:`SignEstimate.basis_detail` (JSON-serialisable dict) — references with
+   their implied board sizes, rejected/skipped references and why, hypothesis scores
+   (chosen and runner-up), design record, score terms and candidates, aspect method, pose.
+
+Statuses and bases:
+
+* ``ok`` / ``parts:<kinds>`` — reference-based (``single_reference`` noted when only one);
+* ``fallback`` / ``design:<id>`` — fail-safe (``status_reason`` says why: ``no_reference``,
+  ``conflicting_references``, ``non_standard_size``);
+* ``failed`` / ``failed:<reason>`` — ``invalid_board_quad``, ``board_too_small``,
+  ``board_edge_on``, ``board_not_in_image_frame``, ``no_reference_no_design``.
+
+Without intrinsics (``camera`` None or ``camera.source == 'default'``) the aspect comes from
+the estimated focal length or the default camera, and ``distance``/``clearance`` are None.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ..catalogs.records import DesignRecord
+from ..geometry.camera import Camera
+from ..geometry.homography import HomographyError, apply_homography, board_homography
+from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
+from ..geometry.quad import QuadError
+from ..geometry.rectify import BoardGeometryError, BoardPlane, rectify_board
+from .config import REFERENCE_PRIORITY, Z90, SizingConfig
+from .failsafe import StructureObs, measure_structure, rank_records
+from .fusion import CatalogIndex, Fusion, Hypothesis, fuse, group_items, solve_wls
+from .model import Interval, PartEstimate, SignEstimate, SignObservation
+from .references import Measurement, board_colour, box_extent, measure_references
+
+try:  # the standard pipe sizes live with the design rules
+    from ..catalogs.design_rules import STK_DIAMETERS_MM
+except ImportError:  # pragma: no cover - catalogs package always ships them
+    STK_DIAMETERS_MM = (60.5, 76.3, 89.1, 101.6, 114.3, 139.8, 165.2, 190.7, 216.3, 267.4, 318.5, 355.6, 406.4)
+
+REJECT_PENALTY = 4.0
+NO_CLASS_RECORD_PENALTY = 9.0
+FALLBACK_PRIOR_SIGMA = 0.15
+DESIGN_PIPE_PRIOR = 2.0  # log-prior bonus of the matched record's pipe size when snapping
+
+
+def _r(x: float | None, n: int = 4) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), n)
+
+
+def _interval(value: float, sigma_log: float) -> Interval:
+    return Interval(value, value * math.exp(-Z90 * sigma_log), value * math.exp(Z90 * sigma_log))
+
+
+def _failed(obs: SignObservation, reason: str, message: str, detail: dict | None = None) -> SignEstimate:
+    d = {"status_reason": reason, "error": message}
+    d.update(detail or {})
+    return SignEstimate(sign_id=obs.sign_id, status="failed", basis=f"failed:{reason}", basis_detail=d)
+
+
+def _perturbed(plane: BoardPlane, config: SizingConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(corner noise, perturbed board homography) pairs, deterministic per sign."""
+    rng = np.random.default_rng(config.seed)
+    out = []
+    for _ in range(config.n_monte_carlo):
+        d = rng.normal(0.0, config.corner_sigma_px, (4, 2))
+        try:
+            out.append((d, board_homography(plane.quad_px + d)))
+        except (QuadError, HomographyError):
+            continue
+    return out
+
+
+def _mc_sizes(fusion: Fusion, meas: list[Measurement], plane: BoardPlane, pert, config: SizingConfig,
+              rng: np.random.Generator) -> np.ndarray:
+    """Monte-Carlo (log W, log H) draws for a fusion with a fixed inlier set."""
+    inl = set(fusion.inliers)
+    by_id = {(m.part_id, m.dimension): m for m in meas if m.part_id in inl}
+    log_a = math.log(plane.aspect)
+    draws = []
+    for d, hj in pert:
+        noise: dict[str, float] = {}
+        for (pid, dim), m in by_id.items():
+            if m.uv is not None:
+                px = apply_homography(plane.H, m.uv) + rng.normal(0.0, config.box_sigma_px, (4, 2))
+                uvj = apply_homography(np.linalg.inv(hj), px)
+                du, dv = box_extent(uvj)
+                ext = du if m.axis == "w" else dv
+                noise[f"{pid}/{dim}"] = -(math.log(max(ext, 1e-9)) - math.log(m.value))
+            else:
+                noise[f"{pid}/{dim}"] = float(rng.normal(0.0, m.sigma))
+        groups = [dict(g) for g in fusion.groups]
+        # re-average with noise: rebuild from items
+        gi = []
+        for g in groups:
+            ys = [noise.get(f"{pid}/{dim}", 0.0) for (pid, dim) in by_id if pid in g["parts"]
+                  and (by_id[(pid, dim)].axis == g["axis"])]
+            tol = g["s_tol"] * math.sqrt(3.0)
+            g["y"] = g["y"] + (float(np.mean(ys)) if ys else 0.0) + float(rng.uniform(-tol, tol))
+            gi.append(g)
+        la = log_a + float(rng.normal(0.0, plane.aspect_sigma))
+        try:
+            lw, lh, _, _, _ = solve_wls(gi, la, plane.aspect_sigma)
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        draws.append((lw, lh))
+    return np.array(draws) if draws else np.zeros((0, 2))
+
+
+def _snap_pipe(d_mm: float, sigma: float, prior_mm: float | None) -> tuple[float, dict[str, Any]]:
+    best, best_lp = None, -math.inf
+    for c in STK_DIAMETERS_MM:
+        lp = -0.5 * ((math.log(d_mm) - math.log(c)) / max(sigma, 0.02)) ** 2
+        if prior_mm is not None and abs(c - prior_mm) < 0.5:
+            lp += DESIGN_PIPE_PRIOR
+        if lp > best_lp:
+            best, best_lp = c, lp
+    return float(best), {"measured_mm": round(d_mm, 1), "sigma": round(sigma, 3), "snapped_mm": best}
+
+
+def _hypothesis_order(h: Hypothesis) -> tuple:
+    return (h.road_class, h.char_height_mm)
+
+
+def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, design_catalog: list[DesignRecord],
+                  image: np.ndarray | None = None, *, camera_height_m: float = 1.5,
+                  config: SizingConfig | None = None) -> SignEstimate:
+    """Estimate one sign's dimensions (pure; no I/O).
+
+    Args:
+        obs: the sign's board quad (frame ``image``, px) and its parts: reference parts in frame
+            ``board`` (normalised u, v) or ``image`` (px); ``column``/``arm`` in frame ``image``.
+        camera: intrinsics, or None. A camera with ``source == 'default'`` counts as no
+            intrinsics (no distance / clearance).
+        parts_catalog: pyarrow Table with schema ``parts_catalog`` (or a list of row dicts).
+        design_catalog: the design records.
+        image: the photo as H×W×3 uint8 **BGR** (OpenCV order), needed for arrow strokes and
+            the board colour; None disables both.
+        camera_height_m: prior camera height above the road (documented default 1.5 m;
+            σ = ``config.camera_height_sigma_m``).
+        config: settings; default :meth:`SizingConfig.default` (with the fitted calibration).
+
+    Returns:
+        A :class:`SignEstimate` (never raises for bad geometry: status ``failed`` instead).
+
+    Raises:
+        ValueError: malformed catalogs (a parts-catalog row without its columns).
+    """
+    cfg = config or SizingConfig.default()
+    cat = CatalogIndex.from_table(parts_catalog)
+    design = list(design_catalog or [])
+    intrinsics = camera is not None and camera.source != "default"
+    if obs.board.frame != "image":
+        return _failed(obs, "board_not_in_image_frame", f"board quad frame is {obs.board.frame!r}, expected 'image'")
+    try:
+        plane = rectify_board(obs.board.quad, camera if intrinsics else None, (obs.image_width, obs.image_height),
+                              corner_sigma_px=cfg.corner_sigma_px, max_view_angle_deg=cfg.max_view_angle_deg,
+                              min_side_px=cfg.min_board_side_px, seed=cfg.seed)
+    except BoardGeometryError as e:
+        return _failed(obs, e.reason, str(e))
+    pert = _perturbed(plane, cfg)
+    detail: dict[str, Any] = {
+        "aspect": {"value": _r(plane.aspect), "sigma_log": _r(plane.aspect_sigma), "method": plane.aspect_method,
+                   "focal_px": _r(plane.focal_px, 1), "view_angle_deg": _r(plane.view_angle_deg, 2),
+                   **{k: (_r(v) if isinstance(v, float) else v) for k, v in plane.detail.items()}},
+        "camera": {"intrinsics": intrinsics, "source": camera.source if camera else None,
+                   "camera_height_prior_m": camera_height_m},
+        "calibration": {"ok": cfg.calibration_ok, "fallback": cfg.calibration_fallback,
+                        "source": cfg.calibration_source},
+    }
+    meas, skipped = measure_references(obs.parts, plane, image, cfg)
+    colour = board_colour(image, plane) if image is not None else None
+    struct = measure_structure(obs.parts, plane, (obs.image_width, obs.image_height), intrinsics, cfg,
+                               [h for _, h in pert])
+    detail["skipped_references"] = skipped
+    detail["colour"] = colour
+    detail["structure_ratios"] = {k: {"value": _r(math.exp(v)), "sigma_log": _r(s)} for k, (v, s) in struct.ratios.items()}
+    if struct.elevation is not None:
+        detail["structure_ratios"]["elevation"] = {"value": _r(struct.elevation), "sigma": _r(struct.elevation_sigma)}
+    if struct.notes:
+        detail["structure_notes"] = struct.notes
+    cam_h = camera_height_m if intrinsics else None
+    score_kw = {"colour": colour, "camera_height_m": cam_h, "config": cfg}
+
+    # ---- hypotheses
+    hyp_rows = []
+    for hyp in cat.hypotheses:
+        f = fuse(meas, cat, hyp, plane.aspect, plane.aspect_sigma, cfg)
+        if f is None:
+            continue
+        recs = [r for r in design if r.road_class == hyp.road_class and abs(r.char_height_mm - hyp.char_height_mm) < 0.5]
+        pen = 0.0
+        if not recs:
+            pen = NO_CLASS_RECORD_PENALTY
+            recs = [r for r in design if r.road_class == hyp.road_class] or design
+        ranked = rank_records(recs, struct, size=(f.log_w, f.log_h, f.sigma_w, f.sigma_h), **score_kw) if recs else []
+        dscore = ranked[0][0] if ranked else 0.0
+        total = f.consistency + REJECT_PENALTY * len(f.rejected) + dscore + pen
+        hyp_rows.append((total, hyp, f, ranked))
+    hyp_rows.sort(key=lambda x: (x[0], _hypothesis_order(x[1])))
+    if hyp_rows:
+        detail["size_class"] = {
+            "chosen": hyp_rows[0][1].key, "score": _r(hyp_rows[0][0], 3),
+            "runner_up": hyp_rows[1][1].key if len(hyp_rows) > 1 else None,
+            "runner_up_score": _r(hyp_rows[1][0], 3) if len(hyp_rows) > 1 else None,
+            "scores": {h.key: _r(t, 3) for t, h, _, _ in hyp_rows}}
+
+    status, reason = "ok", None
+    fusion: Fusion | None = hyp_rows[0][2] if hyp_rows else None
+    if fusion is None:
+        status, reason = "fallback", "no_reference"
+    else:
+        detail["references"] = fusion.references
+        detail["rejected_references"] = fusion.rejected
+        detail["reference_spread"] = _r(fusion.spread)
+        if len(fusion.inliers) == 1:
+            detail["single_reference"] = True
+        if fusion.conflict:
+            status, reason = "fallback", "conflicting_references"
+        else:
+            cls_recs = [r for r in design if r.road_class == fusion.hypothesis.road_class
+                        and abs(r.char_height_mm - fusion.hypothesis.char_height_mm) < 0.5]
+            near = min((max(abs(fusion.log_w - math.log(r.board_width_mm)), abs(fusion.log_h - math.log(r.board_height_mm))), r.design_id)
+                       for r in cls_recs) if cls_recs else None
+            detail["nearest_standard_size"] = ({"design_id": near[1], "max_log_deviation": _r(near[0])} if near else None)
+            if near is None or near[0] > cfg.design_tolerance:
+                status, reason = "fallback", "non_standard_size"
+    if status == "fallback" and not design and fusion is not None:
+        status, reason = "ok", f"{reason}; no design catalog to fall back on"
+    detail["status_reason"] = reason or "references_consistent"
+
+    rng = np.random.default_rng(cfg.seed + 1)
+    est = SignEstimate(sign_id=obs.sign_id, status=status, basis="")
+    if status == "ok":
+        assert fusion is not None
+        hyp = fusion.hypothesis
+        draws = _mc_sizes(fusion, meas, plane, pert, cfg, rng)
+        sw = max(float(np.std(draws[:, 0])) if len(draws) > 3 else 0.0, fusion.sigma_w)
+        sh = max(float(np.std(draws[:, 1])) if len(draws) > 3 else 0.0, fusion.sigma_h)
+        k = cfg.calibration_ok
+        W, H = fusion.width_mm / 1000.0, fusion.height_mm / 1000.0
+        est.board_width, est.board_height = _interval(W, k * sw), _interval(H, k * sh)
+        sig_w, sig_h = k * sw, k * sh
+        est.road_class, est.size_class, est.char_height_mm = hyp.road_class, hyp.size_class, hyp.char_height_mm
+        kinds = [p for p in REFERENCE_PRIORITY if any(r["part"] == p and r["status"] == "used" for r in fusion.references)]
+        est.basis = "parts:" + "+".join(kinds)
+        ranked = hyp_rows[0][3]
+        rec = ranked[0][1] if ranked else None
+        detail["uncertainty"] = {"method": "monte_carlo", "draws": int(len(draws)), "sigma_log_w": _r(sw),
+                                 "sigma_log_h": _r(sh), "calibration": k}
+        if ranked:
+            detail["design"] = {"design_id": rec.design_id, "score": _r(ranked[0][0], 3), "terms": ranked[0][2],
+                                "role": "fills column/arm dimensions not measured",
+                                "candidates": [{"design_id": r.design_id, "score": _r(s, 3)} for s, r, _ in ranked[:5]]}
+    else:
+        if not design:
+            return _failed(obs, "no_reference_no_design", "no usable reference and an empty design catalog", detail)
+        size_prior = None
+        if fusion is not None:
+            acc = [math.log(r["implied_board_height_mm"]) for r in fusion.references]
+            lh = float(np.median(acc))
+            sp = max(FALLBACK_PRIOR_SIGMA, fusion.spread, float(np.ptp(acc)) / 2 if len(acc) > 1 else 0.0)
+            size_prior = (lh + math.log(plane.aspect), lh, sp, sp)
+            detail["fallback_size_prior"] = {"board_height_mm": _r(math.exp(lh), 1), "sigma_log": _r(sp),
+                                             "from": "median implied height of all references (weak prior)"}
+        ranked = rank_records(design, struct, size=size_prior, **score_kw)
+        best_s, rec, terms = ranked[0]
+        cands = [(s, r) for s, r, _ in ranked if s <= best_s + cfg.ambiguity_margin]
+        wts = np.array([math.exp(-0.5 * (s - best_s)) for s, _ in cands])
+        lw = np.array([math.log(r.board_width_mm / rec.board_width_mm) for _, r in cands])
+        lhh = np.array([math.log(r.board_height_mm / rec.board_height_mm) for _, r in cands])
+        sw = math.sqrt(float(np.sum(wts * lw ** 2) / np.sum(wts)) + 0.02 ** 2)
+        sh = math.sqrt(float(np.sum(wts * lhh ** 2) / np.sum(wts)) + 0.02 ** 2)
+        k = cfg.calibration_fallback
+        sig_w, sig_h = k * sw, k * sh
+        W, H = rec.board_width_m, rec.board_height_m
+        est.board_width, est.board_height = _interval(W, sig_w), _interval(H, sig_h)
+        est.road_class, est.char_height_mm = rec.road_class, rec.char_height_mm
+        est.size_class = f"H{int(round(rec.char_height_mm))}"
+        est.basis = f"design:{rec.design_id}"
+        detail["design"] = {"design_id": rec.design_id, "score": _r(best_s, 3), "terms": terms,
+                            "role": "fail-safe: dimensions taken from the record",
+                            "candidates": [{"design_id": r.design_id, "score": _r(s, 3),
+                                            "board_mm": [r.board_width_mm, r.board_height_mm]} for s, r, _ in ranked[:5]],
+                            "n_within_margin": len(cands)}
+        detail["uncertainty"] = {"method": "design_match_spread", "sigma_log_w": _r(sw), "sigma_log_h": _r(sh),
+                                 "calibration": k}
+    est.design = rec
+    est.structure_type = rec.structure_type if rec else None
+    est.confidence = _r(math.exp(-Z90 * max(sig_w, sig_h)), 4)
+
+    # ---- perspective: pose, distance, clearance
+    W_m, H_m = est.board_width.value, est.board_height.value
+    pose = None
+    if intrinsics:
+        try:
+            pose = board_pose(plane.quad_px, W_m, H_m, camera)
+        except PoseError as e:
+            detail["pose_error"] = str(e)
+    if pose is not None:
+        est.rvec, est.tvec = pose.rvec, pose.tvec
+        ds = []
+        for _, hj in pert:
+            m = np.linalg.solve(camera.K, hj)
+            lam = np.linalg.norm(m[:, 1])
+            ds.append(np.linalg.norm((m[:, 2] + 0.5 * m[:, 0] + 0.5 * m[:, 1]) / lam))
+        s_d = float(np.std(np.log(ds))) if len(ds) > 3 else 0.0
+        sd_tot = math.hypot(sig_h, cfg.calibration_ok * s_d)
+        est.distance = _interval(pose.distance_m, sd_tot)
+        detail["pose"] = {"method": "solvePnP IPPE", "reproj_rms_px": _r(pose.reproj_rms_px, 4),
+                          "alt_reproj_rms_px": _r(pose.alt_reproj_rms_px, 4), "ambiguous": pose.ambiguous,
+                          "distance_m": _r(pose.distance_m, 3)}
+        if struct.elevation is not None:
+            e = struct.elevation
+            clr = camera_height_m + e * H_m
+            s_c = math.sqrt((e * H_m * sig_h) ** 2 + (struct.elevation_sigma * H_m) ** 2 + cfg.camera_height_sigma_m ** 2)
+            est.clearance = Interval(clr, clr - Z90 * s_c, clr + Z90 * s_c)
+            detail["clearance"] = {"camera_height_prior_m": camera_height_m, "bottom_above_camera_m": _r(e * H_m, 3),
+                                   "pitch": "estimated from the board's vertical axis (board assumed plumb)"}
+
+    # ---- parts
+    rel_w, rel_h = sig_w, sig_h
+    src = "annotated" if obs.board.source == "annotated" else "detected"
+    est.parts.append(PartEstimate(obs.board.part_id or f"{obs.sign_id}-board", "board", src, obs.board.confidence,
+                                  plane.quad_px.copy(), {"width": est.board_width, "height": est.board_height}))
+    for i, o in enumerate(obs.parts):
+        if o.part in ("column", "arm"):
+            continue
+        try:
+            uv = o.quad if o.frame == "board" else plane.px_to_uv(o.quad)
+        except ValueError:
+            continue
+        du, dv = box_extent(np.asarray(uv, dtype=float))
+        q_px = plane.uv_to_px(uv) if o.frame == "board" else np.asarray(o.quad, dtype=float)
+        dims = {"width": _interval(du * W_m, rel_w), "height": _interval(dv * H_m, rel_h)}
+        est.parts.append(PartEstimate(o.part_id or f"{obs.sign_id}-{o.part}-{i}", o.part,
+                                      "annotated" if o.source == "annotated" else "detected",
+                                      o.confidence, q_px, dims))
+    col_detail = []
+    for c in struct.columns:
+        depth = None
+        if pose is not None:
+            q = c["quad"]
+            mid_l, mid_r = (q[0] + q[3]) / 2, (q[1] + q[2]) / 2
+            pc, _ = backproject_to_plane(np.array([mid_l, mid_r]), camera, pose.rvec, pose.tvec)
+            depth = float(np.mean(pc[:, 2]))
+            d_m = float(np.linalg.norm(mid_r - mid_l)) * depth / camera.fx
+        else:
+            d_m = c["du"] * W_m
+        s_d = math.hypot(c["sigma_d"], rel_w, 0.05)
+        snapped, sd = _snap_pipe(d_m * 1000.0, s_d, rec.column_diameter_mm if rec else None)
+        sd["depth_m"] = _r(depth, 3)
+        col_detail.append({"part_id": c["part_id"], **sd})
+        dims = {"diameter": _interval(snapped / 1000.0, cfg.calibration_ok * 0.06)}
+        if c["full_length"]:
+            dims["length"] = _interval(c["dv"] * H_m, math.hypot(c["sigma_l"], rel_h))
+        elif rec:
+            dims["length"] = _interval(rec.column_length_m, rel_h)
+        obs_c = next(o for o in obs.parts if o.part_id == c["part_id"])
+        est.parts.append(PartEstimate(c["part_id"], "column", "annotated" if obs_c.source == "annotated" else "detected",
+                                      obs_c.confidence, c["quad"], dims))
+    if col_detail:
+        detail["columns"] = col_detail
+    for a in struct.arms:
+        obs_a = next(o for o in obs.parts if o.part_id == a["part_id"])
+        dims = {"length": _interval(a["du"] * W_m, rel_w)}
+        th = a["dv"] * H_m * 1000.0
+        if th > 0:
+            snapped, _ = _snap_pipe(th, math.hypot(math.sqrt(2) * cfg.box_sigma_px / max(a["thickness_px"], 0.5), rel_h),
+                                    rec.arm_diameter_mm if rec and rec.arm_diameter_mm else None)
+            dims["diameter"] = _interval(snapped / 1000.0, cfg.calibration_ok * 0.06)
+        est.parts.append(PartEstimate(a["part_id"], "arm", "annotated" if obs_a.source == "annotated" else "detected",
+                                      obs_a.confidence, a["quad"], dims))
+    # fill from the design record
+    if rec is not None:
+        n_col_seen = len(struct.columns)
+        for j in range(n_col_seen, rec.column_count):
+            est.parts.append(PartEstimate(f"{obs.sign_id}-column-design-{j}", "column", "design", None, None,
+                                          {"diameter": _interval(rec.column_diameter_m, 0.02),
+                                           "length": _interval(rec.column_length_m, max(rel_h, 0.02))}))
+        for j in range(len(struct.arms), rec.arm_count):
+            dims = {}
+            if rec.arm_diameter_mm:
+                dims["diameter"] = _interval(rec.arm_diameter_mm / 1000.0, 0.02)
+            if rec.arm_length_mm:
+                dims["length"] = _interval(rec.arm_length_mm / 1000.0, max(rel_w, 0.02))
+            est.parts.append(PartEstimate(f"{obs.sign_id}-arm-design-{j}", "arm", "design", None, None, dims))
+    cols = [p for p in est.parts if p.part == "column"]
+    if cols:
+        est.column_diameter = cols[0].dims.get("diameter")
+        est.column_height = cols[0].dims.get("length")
+    arms_e = [p for p in est.parts if p.part == "arm"]
+    if arms_e:
+        est.arm_diameter = arms_e[0].dims.get("diameter")
+        est.arm_length = (_interval(rec.arm_length_mm / 1000.0, max(rel_w, 0.02)) if rec and rec.arm_length_mm
+                          else arms_e[0].dims.get("length"))
+    est.basis_detail = detail
+    return est
+
+
+def estimate_no_failsafe(obs: SignObservation, camera: Camera | None, parts_catalog, image: np.ndarray | None = None,
+                         *, config: SizingConfig | None = None, road_class: str | None = None) -> SignEstimate:
+    """The paper's method without the fail-safe (a benchmark baseline, paper §3.1).
+
+    One reference only — the most confident one (ties broken by
+    :data:`~signscale.size.config.REFERENCE_PRIORITY`) — with the paper's fixed size class:
+    ``H300`` on general roads, ``H500`` on expressways; the road class is taken from the board
+    colour (or ``road_class`` when given, else ``general``). No rejection, no design catalog.
+    """
+    cfg = config or SizingConfig.default()
+    cat = CatalogIndex.from_table(parts_catalog)
+    intrinsics = camera is not None and camera.source != "default"
+    try:
+        plane = rectify_board(obs.board.quad, camera if intrinsics else None, (obs.image_width, obs.image_height),
+                              corner_sigma_px=cfg.corner_sigma_px, max_view_angle_deg=cfg.max_view_angle_deg,
+                              min_side_px=cfg.min_board_side_px, seed=cfg.seed)
+    except BoardGeometryError as e:
+        return _failed(obs, e.reason, str(e))
+    meas, _ = measure_references(obs.parts, plane, image, cfg)
+    if road_class is None:
+        col = board_colour(image, plane) if image is not None else None
+        road_class = (col or {}).get("road_class") or "general"
+    sc = "H500" if road_class == "expressway" else "H300"
+    hyp = next((h for h in cat.hypotheses if h.road_class == road_class and h.size_class == sc), None)
+    if hyp is None or not meas:
+        return _failed(obs, "no_reference", "no usable reference")
+    prio = {p: i for i, p in enumerate(REFERENCE_PRIORITY)}
+    best_id = sorted(meas, key=lambda m: (-m.confidence, prio.get(m.part, 9), m.part_id))[0].part_id
+    one = [m for m in meas if m.part_id == best_id]
+    f = fuse(one, cat, hyp, plane.aspect, plane.aspect_sigma, cfg)
+    if f is None:
+        return _failed(obs, "no_reference", "reference has no catalog row")
+    W, H = f.width_mm / 1000.0, f.height_mm / 1000.0
+    return SignEstimate(sign_id=obs.sign_id, status="ok", basis=f"parts:{one[0].part}",
+                        board_width=_interval(W, f.sigma_w), board_height=_interval(H, f.sigma_h),
+                        road_class=road_class, size_class=sc, char_height_mm=hyp.char_height_mm,
+                        basis_detail={"reference": best_id, "method": "paper, no fail-safe"})

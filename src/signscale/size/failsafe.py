@@ -1,0 +1,265 @@
+"""Structure ratios measured in the photo and matching them to the design catalog (paper §3.2).
+
+**Measured ratios** (scale-free, in the board's plane; the column and arms of the supported
+structure stand in (or very near) the plane of the board they carry, so the board homography
+maps them — this is the pinhole correction with each point's own depth, see
+:func:`signscale.geometry.pnp.backproject_to_plane`):
+
+* ``aspect`` — board W/H (from :mod:`signscale.geometry.rectify`);
+* ``column_diameter`` — column diameter : board width (Δu of the column's silhouette);
+* ``column_length`` — column length : board height (Δv from the column's foot on the road to
+  its top; only when the column is not occluded and lies wholly inside the image);
+* ``column_spacing`` — centre distance of two columns/legs : board width;
+* ``arm_spacing`` — vertical distance of two arms/beams : board height;
+* ``edge_to_column`` — column centre → nearest board edge : board width;
+* ``elevation`` (intrinsics only) — height of the board's bottom edge above the camera :
+  board height, from the homography decomposition with K (gravity = the board's vertical
+  axis, so camera pitch is estimated, not assumed). The design record predicts
+  ``(clearance − camera_height) / board_height`` with the camera height prior.
+
+**Score** of a design record: Σ over the available terms of ((log measured − log record) / σ)²,
+σ = the measurement's σ ⊕ a per-term model slack (:data:`TERM_SLACK`), plus penalties when the
+record cannot carry what is seen (more columns or arms than the record has: 16 each) and when
+its road class contradicts the board colour (``colour_penalty`` × colour confidence). When a
+size prior is given (the references' fused board, or their robust centre in the fail-safe),
+``size_w``/``size_h`` terms compare it to the record's board.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..catalogs.records import DesignRecord
+from ..geometry.homography import apply_homography
+from ..geometry.pnp import backproject_to_plane
+from ..geometry.rectify import BoardPlane
+from .config import SizingConfig
+from .model import Observation
+
+#: Model slack (log σ floor) per ratio term: how far real structures may deviate from the record
+#: rule for reasons the photo cannot show (rounding to 50 mm, off-plane mounting, pipe wall...).
+TERM_SLACK: dict[str, float] = {"aspect": 0.02, "column_diameter": 0.10, "column_length": 0.03,
+                                "column_spacing": 0.04, "arm_spacing": 0.06, "edge_to_column": 0.15,
+                                "elevation": 0.05, "size_w": 0.02, "size_h": 0.02}
+COUNT_PENALTY = 16.0
+
+
+@dataclass
+class StructureObs:
+    """Scale-free structure measurements of one sign (see module doc).
+
+    ``ratios`` maps a term name to ``(log value, σ)``; ``columns`` / ``arms`` hold the measured
+    part geometry in board units for the metric part estimates.
+    """
+
+    ratios: dict[str, tuple[float, float]] = field(default_factory=dict)
+    n_columns: int = 0
+    n_arms: int = 0
+    columns: list[dict[str, Any]] = field(default_factory=list)
+    arms: list[dict[str, Any]] = field(default_factory=list)
+    elevation: float | None = None  # board-bottom height above the camera / board height
+    elevation_sigma: float | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def _edges_uv(plane: BoardPlane, quad_px: np.ndarray) -> dict[str, Any]:
+    uv = apply_homography(np.linalg.inv(plane.H), quad_px)
+    tl, tr, br, bl = uv
+    return {"uv": uv, "du": 0.5 * (abs(tr[0] - tl[0]) + abs(br[0] - bl[0])),
+            "dv": 0.5 * (abs(bl[1] - tl[1]) + abs(br[1] - tr[1])),
+            "cu": float(uv[:, 0].mean()), "cv": float(uv[:, 1].mean()),
+            "top_v": float(min(tl[1], tr[1])), "bottom_v": float(max(bl[1], br[1]))}
+
+
+def _px_sigma(length_px: float, sigma_px: float) -> float:
+    return math.sqrt(2.0) * sigma_px / max(length_px, 0.5)
+
+
+def elevation_ratio(h: np.ndarray, K: np.ndarray, aspect: float) -> float | None:
+    """Height of the board's bottom-edge centre above the camera, in board heights.
+
+    From K⁻¹H = λ[W r1 | Hb r2 | t_TL] with Hb = 1: λ = |K⁻¹h2|; the bottom centre is
+    (K⁻¹h3 + ½ K⁻¹h1 + K⁻¹h2)/λ (sign chosen so the board is in front of the camera); gravity
+    (down) is the board's y axis r2.
+    """
+    m = np.linalg.solve(K, h)
+    lam = np.linalg.norm(m[:, 1])
+    if lam <= 0:
+        return None
+    if (m[:, 2] / lam)[2] < 0:
+        lam = -lam
+    p = (m[:, 2] + 0.5 * m[:, 0] + m[:, 1]) / lam
+    g = m[:, 1] / lam
+    g = g / np.linalg.norm(g)
+    return float(-(p @ g))
+
+
+def plane_pose_units(plane: BoardPlane) -> tuple[np.ndarray, np.ndarray]:
+    """Board pose (rvec, tvec) in board-height units from the homography and the plane's camera.
+
+    Board object frame as :mod:`signscale.geometry.pnp` (origin at the board centre, x right,
+    y down) with the board's height = 1 and width = the aspect.
+    """
+    import cv2
+
+    K = plane.camera.K
+    m = np.linalg.solve(K, plane.H)
+    lam = np.linalg.norm(m[:, 1])
+    if (m[:, 2] / lam)[2] < 0:
+        lam = -lam
+    r1 = m[:, 0] / np.linalg.norm(m[:, 0]) * np.sign(lam)
+    r2 = m[:, 1] / lam
+    r1 = r1 - (r1 @ r2) * r2 / (r2 @ r2)
+    r1, r2 = r1 / np.linalg.norm(r1), r2 / np.linalg.norm(r2)
+    R = np.c_[r1, r2, np.cross(r1, r2)]
+    u, _, vt = np.linalg.svd(R)
+    R = u @ vt
+    t = (m[:, 2] + 0.5 * m[:, 0] + 0.5 * m[:, 1]) / lam
+    return cv2.Rodrigues(R)[0].reshape(3), t
+
+
+def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: tuple[int, int],
+                      intrinsics: bool, config: SizingConfig, perturbed_h: list[np.ndarray] | None = None
+                      ) -> StructureObs:
+    """Measure the structure ratios of a sign from its column/arm parts (image frame).
+
+    Args:
+        parts: all parts of the sign (only ``column`` and ``arm`` in frame ``image`` are used).
+        plane: the rectified board.
+        image_size: (width, height) px, to tell truncated columns.
+        intrinsics: whether ``plane.camera`` holds real intrinsics (enables ``elevation``).
+        config: pixel noise settings.
+        perturbed_h: board homographies under corner noise (for the elevation σ).
+    """
+    s = StructureObs()
+    s.ratios["aspect"] = (math.log(plane.aspect), plane.aspect_sigma)
+    w_img, h_img = image_size
+    cols = [p for p in parts if p.part == "column" and p.frame == "image"]
+    arms = [p for p in parts if p.part == "arm" and p.frame == "image"]
+    s.n_columns, s.n_arms = len(cols), len(arms)
+    for c in cols:
+        q = np.asarray(c.quad, dtype=float)
+        e = _edges_uv(plane, q)
+        if not np.all(np.isfinite(e["uv"])):
+            s.notes.append(f"column {c.part_id}: maps to infinity in the board plane; ignored")
+            continue
+        width_px = 0.5 * (np.linalg.norm(q[1] - q[0]) + np.linalg.norm(q[2] - q[3]))
+        length_px = 0.5 * (np.linalg.norm(q[3] - q[0]) + np.linalg.norm(q[2] - q[1]))
+        occluded = bool(c.attributes.get("occluded", False)) or bool(c.attributes.get("truncated", False))
+        inside = (q[:, 0].min() > 1 and q[:, 1].min() > 1 and q[:, 0].max() < w_img - 1
+                  and q[:, 1].max() < h_img - 1)
+        s.columns.append({"part_id": c.part_id, "du": e["du"], "dv": e["dv"], "cu": e["cu"],
+                          "width_px": float(width_px), "length_px": float(length_px),
+                          "full_length": inside and not occluded, "quad": q,
+                          "sigma_d": _px_sigma(width_px, config.box_sigma_px),
+                          "sigma_l": _px_sigma(length_px, config.box_sigma_px)})
+    if s.columns and plane.camera is not None:
+        # a column is a cylinder: its silhouette is not foreshortened, so its diameter is
+        # silhouette px × its own depth / f (depth from the board plane, board-height units)
+        rvec, tvec = plane_pose_units(plane)
+        for c in s.columns:
+            q = c["quad"]
+            mids = np.array([(q[0] + q[3]) / 2, (q[1] + q[2]) / 2])
+            pc, _ = backproject_to_plane(mids, plane.camera, rvec, tvec)
+            depth = float(np.mean(pc[:, 2]))
+            c["diameter_units"] = (float(np.linalg.norm(mids[1] - mids[0])) * depth / plane.camera.fx
+                                   if depth > 0 else float("nan"))
+    if s.columns:
+        c0 = min(s.columns, key=lambda c: c["sigma_d"])
+        dr = c0.get("diameter_units", c0["du"] * plane.aspect) / plane.aspect
+        if dr > 0 and math.isfinite(dr):
+            s.ratios["column_diameter"] = (math.log(dr), c0["sigma_d"])
+        full = [c for c in s.columns if c["full_length"] and c["dv"] > 0]
+        if full:
+            c1 = min(full, key=lambda c: c["sigma_l"])
+            s.ratios["column_length"] = (math.log(c1["dv"]), c1["sigma_l"])
+        cu = c0["cu"]
+        edge = -cu if cu < 0 else (cu - 1.0 if cu > 1 else min(cu, 1 - cu))
+        if edge > 0.02:
+            s.ratios["edge_to_column"] = (math.log(edge), 0.1)
+        if len(s.columns) >= 2:
+            us = sorted(c["cu"] for c in s.columns)
+            sp = us[-1] - us[0]
+            if sp > 0:
+                s.ratios["column_spacing"] = (math.log(sp), 0.03)
+    for a in arms:
+        q = np.asarray(a.quad, dtype=float)
+        e = _edges_uv(plane, q)
+        if not np.all(np.isfinite(e["uv"])):
+            continue
+        thick_px = 0.5 * (np.linalg.norm(q[3] - q[0]) + np.linalg.norm(q[2] - q[1]))
+        s.arms.append({"part_id": a.part_id, "du": e["du"], "dv": e["dv"], "cv": e["cv"],
+                       "thickness_px": float(thick_px), "quad": q})
+    if len(s.arms) >= 2:
+        vs = sorted(a["cv"] for a in s.arms)
+        sp = vs[-1] - vs[0]
+        if sp > 0:
+            s.ratios["arm_spacing"] = (math.log(sp), 0.04)
+    if intrinsics and plane.camera is not None:
+        e0 = elevation_ratio(plane.H, plane.camera.K, plane.aspect)
+        if e0 is not None:
+            es = [elevation_ratio(hh, plane.camera.K, plane.aspect) for hh in (perturbed_h or [])]
+            es = [x for x in es if x is not None]
+            sig = float(np.std(es)) if len(es) > 3 else 0.3
+            s.elevation, s.elevation_sigma = e0, sig
+    return s
+
+
+def score_record(rec: DesignRecord, s: StructureObs, *, size: tuple[float, float, float, float] | None,
+                 colour: dict[str, Any] | None, camera_height_m: float | None, config: SizingConfig
+                 ) -> tuple[float, dict[str, float]]:
+    """Score of one design record (lower is better) and its terms (see module doc).
+
+    Args:
+        rec: the record.
+        s: measured structure ratios.
+        size: optional (log W, log H, σ_logW, σ_logH) board-size prior in mm.
+        colour: :func:`signscale.size.references.board_colour` result or None.
+        camera_height_m: camera height prior for the elevation term (None disables it).
+        config: settings.
+    """
+    W, H = rec.board_width_mm, rec.board_height_mm
+    pred: dict[str, float] = {"aspect": W / H, "column_diameter": rec.column_diameter_mm / W,
+                              "column_length": rec.column_length_mm / H}
+    if rec.column_spacing_mm:
+        pred["column_spacing"] = rec.column_spacing_mm / W
+    if rec.arm_spacing_mm:
+        pred["arm_spacing"] = rec.arm_spacing_mm / H
+    if rec.edge_to_column_mm and rec.edge_to_column_mm > 0:
+        pred["edge_to_column"] = rec.edge_to_column_mm / W
+    terms: dict[str, float] = {}
+    for k, (lv, sg) in s.ratios.items():
+        if k not in pred:
+            continue
+        sig = math.hypot(sg, TERM_SLACK.get(k, 0.05))
+        terms[k] = ((lv - math.log(pred[k])) / sig) ** 2
+    if s.elevation is not None and camera_height_m is not None:
+        e_pred = (rec.clearance_mm / 1000.0 - camera_height_m) / (H / 1000.0)
+        sig = math.sqrt(s.elevation_sigma ** 2 + (config.camera_height_sigma_m / (H / 1000.0)) ** 2
+                        + (TERM_SLACK["elevation"] * max(abs(e_pred), 0.5)) ** 2)
+        terms["elevation"] = ((s.elevation - e_pred) / sig) ** 2
+    if size is not None:
+        lw, lh, sw, sh = size
+        terms["size_w"] = ((lw - math.log(W)) / math.hypot(sw, TERM_SLACK["size_w"])) ** 2
+        terms["size_h"] = ((lh - math.log(H)) / math.hypot(sh, TERM_SLACK["size_h"])) ** 2
+    if s.n_columns > rec.column_count:
+        terms["column_count"] = COUNT_PENALTY
+    if s.n_arms > rec.arm_count:
+        terms["arm_count"] = COUNT_PENALTY
+    if colour and colour.get("road_class") and colour["road_class"] != rec.road_class:
+        terms["colour"] = config.colour_penalty * float(colour.get("confidence", 0.0))
+    return float(sum(terms.values())), {k: round(v, 3) for k, v in terms.items()}
+
+
+def rank_records(records: list[DesignRecord], s: StructureObs, **kw) -> list[tuple[float, DesignRecord, dict]]:
+    """All records scored and sorted best first (ties broken by design id for determinism)."""
+    out = []
+    for r in records:
+        sc, t = score_record(r, s, **kw)
+        out.append((sc, r, t))
+    out.sort(key=lambda x: (x[0], x[1].design_id))
+    return out

@@ -1,0 +1,268 @@
+"""Size-class hypotheses and robust fusion of reference scales (paper §3.1, made robust).
+
+A **hypothesis** is a (road class, size class) pair of the parts catalog, e.g.
+(``general``, ``H300``). Under a hypothesis every measurement (see
+:mod:`signscale.size.references`) has a catalog value L ± tol and implies a board dimension:
+``log W = log L − log Δu`` (axis w) or ``log H = log L − log Δv`` (axis h).
+
+Fusion under one hypothesis, in log space:
+
+1. every reference part gives an implied board **height** (w-axis items go through the
+   measured aspect A: log H = log W − log A), with σ = its pixel noise ⊕ catalog tolerance
+   (a uniform ±tol has σ = tol/√3);
+2. the consensus is the confidence-weighted median of the implied heights; a reference whose
+   residual exceeds max(``reject_floor``, ``reject_nsigma``·σ) is **rejected** (the reason and
+   residual are recorded); with exactly two references that disagree nothing can be rejected
+   and the pair is flagged ``conflict``;
+3. the accepted items are fitted jointly for (log W, log H) by weighted least squares, with
+   the aspect as one more observation (log W − log H = log A ± σ_A). Items of the same catalog
+   (part, dimension) share that row's tolerance, so they are averaged first and the tolerance
+   is added once (it is a systematic, not independent, error). The covariance is inflated by
+   χ²/dof when the residuals are larger than their σ.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .config import SizingConfig
+from .references import Measurement
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    road_class: str
+    size_class: str
+    char_height_mm: float
+
+    @property
+    def key(self) -> str:
+        return f"{self.road_class}/{self.size_class}"
+
+
+@dataclass
+class CatalogIndex:
+    """Parts-catalog lookup: (road_class, size_class, part, dimension) → (value_mm, tol_mm, row id)."""
+
+    rows: dict[tuple[str, str, str, str], tuple[float, float, str]]
+    hypotheses: list[Hypothesis]
+
+    @classmethod
+    def from_table(cls, table) -> "CatalogIndex":
+        """Build from a ``parts_catalog`` pyarrow Table (or a list of row dicts).
+
+        Raises:
+            ValueError: a row lacks a required column or has a non-positive value.
+        """
+        recs = table.to_pylist() if hasattr(table, "to_pylist") else list(table)
+        rows: dict[tuple[str, str, str, str], tuple[float, float, str]] = {}
+        hyps: dict[tuple[str, str], Hypothesis] = {}
+        for i, r in enumerate(recs):
+            try:
+                key = (str(r["road_class"]), str(r["size_class"]), str(r["part"]), str(r["dimension"]))
+                val, tol = float(r["value_mm"]), float(r["tolerance_mm"])
+                h = float(r["char_height_mm"])
+            except (KeyError, TypeError, ValueError) as e:
+                raise ValueError(f"parts catalog row {i}: {e}") from None
+            if not (val > 0 and tol >= 0):
+                raise ValueError(f"parts catalog row {i} ({r.get('id')}): value_mm must be > 0 and tolerance >= 0")
+            rows[key] = (val, tol, str(r.get("id", "")))
+            hyps.setdefault((key[0], key[1]), Hypothesis(key[0], key[1], h))
+        order = sorted(hyps.values(), key=lambda x: (x.road_class, x.char_height_mm))
+        return cls(rows, order)
+
+    def lookup(self, hyp: Hypothesis, part: str, dimension: str) -> tuple[float, float, str] | None:
+        return self.rows.get((hyp.road_class, hyp.size_class, part, dimension))
+
+
+@dataclass
+class Fusion:
+    """Result of fusing the references under one hypothesis.
+
+    Attributes:
+        log_w, log_h: fused log board width / height (mm).
+        cov: 2×2 covariance of (log_w, log_h).
+        references: per reference part: id, part, implied W/H (mm), σ, residual, status.
+        inliers: part ids accepted.
+        rejected: ``{"part_id", "part", "reason", "residual"}`` per rejected reference.
+        unusable: references with no catalog row under this hypothesis.
+        spread: robust relative spread (log) of the accepted implied heights (0 for one).
+        conflict: the references disagree and cannot be reconciled (see module doc).
+        consistency: Σ (residual/σ)² over accepted references (hypothesis score part).
+        groups: fitted catalog groups (for the Monte Carlo).
+    """
+
+    hypothesis: Hypothesis
+    log_w: float
+    log_h: float
+    cov: np.ndarray
+    references: list[dict[str, Any]]
+    inliers: list[str]
+    rejected: list[dict[str, Any]]
+    unusable: list[str]
+    spread: float
+    conflict: bool
+    consistency: float
+    groups: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def width_mm(self) -> float:
+        return math.exp(self.log_w)
+
+    @property
+    def height_mm(self) -> float:
+        return math.exp(self.log_h)
+
+    @property
+    def sigma_w(self) -> float:
+        return math.sqrt(max(self.cov[0, 0], 0.0))
+
+    @property
+    def sigma_h(self) -> float:
+        return math.sqrt(max(self.cov[1, 1], 0.0))
+
+
+def weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    o = np.argsort(x)
+    x, w = x[o], w[o]
+    c = np.cumsum(w)
+    half = c[-1] / 2.0
+    i = int(np.searchsorted(c, half))
+    if abs(c[i] - half) < 1e-12 * c[-1] and i + 1 < len(x):
+        return float(0.5 * (x[i] + x[i + 1]))
+    return float(x[i])
+
+
+def _items(meas: list[Measurement], cat: CatalogIndex, hyp: Hypothesis):
+    items, unusable = [], []
+    for m in meas:
+        row = cat.lookup(hyp, m.part, m.dimension)
+        if row is None or m.value <= 0:
+            unusable.append(m.part_id)
+            continue
+        val, tol, rid = row
+        items.append({"m": m, "y": math.log(val) - math.log(m.value), "s_meas": m.sigma,
+                      "s_tol": tol / val / math.sqrt(3.0), "row": rid, "value_mm": val})
+    return items, sorted(set(unusable))
+
+
+def solve_wls(groups: list[dict[str, Any]], log_a: float, sigma_a: float) -> tuple[float, float, np.ndarray, float, int]:
+    """Joint WLS for (log W, log H) from grouped items and the aspect observation.
+
+    Each group is ``{"axis": 'w'|'h', "y": mean log value, "var": variance}``.
+
+    Returns:
+        (log_w, log_h, cov, chi2, dof)
+    """
+    rows, ys, ws = [], [], []
+    for g in groups:
+        rows.append([1.0, 0.0] if g["axis"] == "w" else [0.0, 1.0])
+        ys.append(g["y"])
+        ws.append(1.0 / g["var"])
+    rows.append([1.0, -1.0])
+    ys.append(log_a)
+    ws.append(1.0 / max(sigma_a, 1e-6) ** 2)
+    a, y, w = np.array(rows), np.array(ys), np.array(ws)
+    n = a.T @ (a * w[:, None])
+    if np.linalg.matrix_rank(n) < 2:
+        raise ValueError("references do not determine the board size")
+    cov = np.linalg.inv(n)
+    x = cov @ (a.T @ (w * y))
+    r = y - a @ x
+    chi2 = float(np.sum(w * r * r))
+    return float(x[0]), float(x[1]), cov, chi2, len(y) - 2
+
+
+def group_items(items: list[dict[str, Any]], noise: dict[str, float] | None = None) -> list[dict[str, Any]]:
+    """Average the items of each catalog row; add the row's tolerance once.
+
+    ``noise`` optionally perturbs each item's y (Monte Carlo): key ``part_id/dimension``.
+    """
+    by: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for it in items:
+        by.setdefault((it["row"], it["m"].axis), []).append(it)
+    groups = []
+    for (row, axis), its in by.items():
+        wts = np.array([1.0 / max(i["s_meas"], 1e-4) ** 2 for i in its])
+        ys = np.array([i["y"] + (noise or {}).get(f"{i['m'].part_id}/{i['m'].dimension}", 0.0) for i in its])
+        y = float(np.sum(wts * ys) / np.sum(wts))
+        var = 1.0 / float(np.sum(wts)) + its[0]["s_tol"] ** 2
+        groups.append({"row": row, "axis": axis, "y": y, "var": var, "n": len(its),
+                       "parts": [i["m"].part_id for i in its], "s_tol": its[0]["s_tol"]})
+    return groups
+
+
+def fuse(meas: list[Measurement], cat: CatalogIndex, hyp: Hypothesis, aspect: float, aspect_sigma: float,
+         config: SizingConfig) -> Fusion | None:
+    """Fuse the measurements under ``hyp`` (see module doc); None when none is usable."""
+    items, unusable = _items(meas, cat, hyp)
+    if not items:
+        return None
+    log_a = math.log(aspect)
+    refs: dict[str, dict[str, Any]] = {}
+    for it in items:
+        m = it["m"]
+        lh = it["y"] if m.axis == "h" else it["y"] - log_a
+        var = it["s_meas"] ** 2 + it["s_tol"] ** 2 + (aspect_sigma ** 2 if m.axis == "w" else 0.0)
+        r = refs.setdefault(m.part_id, {"part_id": m.part_id, "part": m.part, "conf": m.confidence,
+                                        "lh": [], "var": [], "dims": {}})
+        r["lh"].append(lh)
+        r["var"].append(var)
+        r["dims"][m.dimension] = round(math.exp(it["y"]), 1)
+    ids = list(refs)
+    lh = np.array([float(np.average(refs[i]["lh"], weights=1.0 / np.array(refs[i]["var"]))) for i in ids])
+    sd = np.array([math.sqrt(1.0 / float(np.sum(1.0 / np.array(refs[i]["var"])))) for i in ids])
+    conf = np.array([max(1e-3, refs[i]["conf"]) for i in ids])
+    centre = weighted_median(lh, conf)
+    resid = lh - centre
+    thr = np.maximum(config.reject_floor, config.reject_nsigma * sd)
+    conflict = False
+    if len(ids) == 2:
+        ok = np.ones(2, bool)
+        if abs(lh[0] - lh[1]) > max(thr):
+            conflict = True
+    else:
+        ok = np.abs(resid) <= thr
+        if ok.sum() == 0:
+            ok = np.abs(resid) == np.abs(resid).min()
+            conflict = True
+        elif len(ids) >= 3 and ok.sum() * 2 < len(ids):
+            conflict = True
+    rejected = []
+    for i, pid in enumerate(ids):
+        if not ok[i]:
+            rejected.append({"part_id": pid, "part": refs[pid]["part"],
+                             "reason": (f"implied board {100 * (math.exp(resid[i]) - 1):+.1f}% from the consensus "
+                                        f"(threshold {100 * (math.exp(thr[i]) - 1):.1f}%)"),
+                             "residual": round(float(resid[i]), 4)})
+    inl = [pid for i, pid in enumerate(ids) if ok[i]]
+    groups = group_items([it for it in items if it["m"].part_id in inl])
+    log_w, log_h, cov, chi2, dof = solve_wls(groups, log_a, aspect_sigma)
+    if dof > 0 and chi2 / dof > 1.0:
+        cov = cov * (chi2 / dof)
+    acc = lh[ok]
+    if len(acc) >= 2:
+        spread = float(1.4826 * np.median(np.abs(acc - np.median(acc)))) if len(acc) >= 3 else float(np.ptp(acc) / 2)
+    else:
+        spread = 0.0
+    if spread > config.conflict_spread:
+        conflict = True
+    consistency = float(np.sum((resid[ok] / sd[ok]) ** 2)) if ok.any() else 0.0
+    ref_rows = []
+    for i, pid in enumerate(ids):
+        ref_rows.append({"part_id": pid, "part": refs[pid]["part"], "catalog_mm": refs[pid]["dims"],
+                         "implied_board_height_mm": round(math.exp(lh[i]), 1),
+                         "implied_board_width_mm": round(math.exp(lh[i] + log_a), 1),
+                         "sigma": round(float(sd[i]), 4), "residual": round(float(resid[i]), 4),
+                         "status": "used" if ok[i] else "rejected"})
+    return Fusion(hyp, log_w, log_h, cov, ref_rows, inl, rejected, unusable, spread, conflict, consistency, groups)
+
+
+def fuse_fixed(groups_items: list[dict[str, Any]], log_a: float, sigma_a: float) -> tuple[float, float]:
+    """(log W, log H) from already-grouped items (Monte Carlo re-fit with a fixed inlier set)."""
+    lw, lh, _, _, _ = solve_wls(groups_items, log_a, sigma_a)
+    return lw, lh
