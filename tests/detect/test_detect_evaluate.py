@@ -1,0 +1,108 @@
+"""Metrics (table-driven on synthetic predictions) and the evaluate flow on the tiny model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from signscale import schema
+from signscale.detect.data import GroundTruth
+from signscale.detect.evaluate import compute_metrics
+from signscale.detect.onnx import Detection
+from signscale.detect.workflow import promotion_decision
+
+NAMES = ("board", "column", "arm")
+BOX = np.array([10.0, 10.0, 50.0, 30.0])
+KP = np.array([[10, 10], [50, 10], [50, 30], [10, 30]], float)
+
+
+def _gt(classes, boxes, kps=None):
+    return GroundTruth(None, 100, 100, np.array(classes, int), np.array(boxes, float).reshape(-1, 4),
+                       None if kps is None else np.array(kps, float))
+
+
+def _d(cid, conf, box, kp=None):
+    return Detection(NAMES[cid], cid, conf, np.array(box, float), kp)
+
+
+CASES = {
+    # name: (gts, preds, expected {metric: value})
+    "perfect": ([_gt([0], [BOX], [KP])], [[_d(0, 0.9, BOX, KP)]],
+                {"map50": 0.995, "precision": 1.0, "recall": 1.0, "corner_error_px": 0.0}),
+    "missed": ([_gt([0], [BOX], [KP])], [[]], {"map50": 0.0, "recall": 0.0, "corner_error_px": None}),
+    "false-positive": ([_gt([0], [BOX], [KP])], [[_d(0, 0.9, BOX, KP), _d(0, 0.8, [60, 60, 90, 90], KP)]],
+                       {"precision": 0.5, "recall": 1.0, "map50": 0.995}),
+    "wrong-class": ([_gt([0], [BOX], [KP])], [[_d(1, 0.9, BOX, KP)]], {"map50": 0.0, "precision": 0.0}),
+    "corner-offset": ([_gt([0], [BOX], [KP])], [[_d(0, 0.9, BOX, KP + [3, 4])]], {"corner_error_px": 5.0}),
+    "low-iou": ([_gt([0], [BOX], [KP])], [[_d(0, 0.9, [30, 10, 70, 30], KP)]],
+                {"map50": 0.0, "corner_error_px": None}),
+    "below-conf": ([_gt([0], [BOX], [KP])], [[_d(0, 0.1, BOX, KP)]],
+                   {"map50": 0.995, "recall": 0.0, "corner_error_px": None}),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_compute_metrics(name):
+    gts, preds, expect = CASES[name]
+    m = compute_metrics(gts, preds, NAMES, corner_class=0)
+    got = m.to_dict()
+    for k, v in expect.items():
+        if v is None:
+            assert got[k] is None, k
+        else:
+            assert got[k] == pytest.approx(v, abs=1e-6), k
+
+
+def test_confusion_matrix():
+    gts = [_gt([0, 1], [BOX, [60, 10, 70, 90]], [KP, KP])]
+    preds = [[_d(1, 0.9, BOX, KP), _d(1, 0.8, [60, 10, 70, 90], KP), _d(2, 0.7, [0, 80, 10, 90], KP)]]
+    m = compute_metrics(gts, preds, NAMES, corner_class=0)
+    c = np.array(m.confusion)  # [pred][true], index 3 = background
+    assert c[1, 0] == 1 and c[1, 1] == 1 and c[2, 3] == 1 and c.sum() == 3
+
+
+def test_compute_metrics_length_mismatch():
+    with pytest.raises(ValueError, match="prediction lists"):
+        compute_metrics([_gt([0], [BOX])], [], NAMES)
+
+
+@pytest.mark.parametrize("stage,cand,cur,expect", [
+    ("board", {"map50": 0.5}, None, True),
+    ("board", {"map50": 0.796}, {"map50": 0.8}, True),
+    ("board", {"map50": 0.79}, {"map50": 0.8}, False),
+    ("scene", {"map50": 0.9, "corner_error_px": 2.4}, {"map50": 0.9, "corner_error_px": 2.0}, True),
+    ("scene", {"map50": 0.9, "corner_error_px": 2.6}, {"map50": 0.9, "corner_error_px": 2.0}, False),
+    ("scene", {"map50": 0.9, "corner_error_px": None}, {"map50": 0.9, "corner_error_px": 2.0}, False),
+    ("board", {"map50": 0.9, "corner_error_px": 9.0}, {"map50": 0.9, "corner_error_px": 2.0}, True),
+], ids=["no-current", "within-tolerance", "worse-map", "corner-within", "corner-worse", "corner-missing",
+        "board-ignores-corners"])
+def test_promotion_decision(stage, cand, cur, expect):
+    ok, reason = promotion_decision(stage, cand, cur)
+    assert ok is expect and reason
+
+
+def test_evaluate_flow_both_backends(trained, toy_ds, tmp_path, prefect_harness):
+    from flows.evaluate import evaluate_flow
+
+    out, res = trained
+    report = evaluate_flow(model=str(out), dataset=str(toy_ds.root), out=str(tmp_path))
+    t = schema.read_table(tmp_path / "evaluation.parquet", "evaluation").to_pandas()
+    assert set(t["backend"]) == {"onnx", "pytorch"}
+    assert set(t["model_id"]) == {res["scene"]["model_id"], res["board"]["model_id"]}
+    for rep in report["models"]:
+        a, b = rep["onnx"], rep["pytorch"]
+        assert a["n_images"] == b["n_images"] == 4
+        assert a["map50"] == pytest.approx(b["map50"], abs=0.02)
+        assert len(a["confusion"]["matrix"]) == len(a["confusion"]["labels"])
+    scene_all = t[(t.stage == "scene") & (t.part == "all")]
+    assert len(scene_all) == 2
+
+
+@pytest.mark.parametrize("model", ["missing-file", "unknown-id"])
+def test_resolve_models_errors(tmp_path, model):
+    from signscale.detect.onnx import ModelError
+    from signscale.detect.workflow import resolve_models
+
+    arg = str(tmp_path) if model == "missing-file" else "no-such-model"
+    with pytest.raises(ModelError):
+        resolve_models(arg, registry=tmp_path)

@@ -1,0 +1,134 @@
+"""Training + export + registry (tiny toy data), dataset hashing, registry updates."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from signscale import schema
+from signscale.detect.data import DatasetError, dataset_hash, resolve_data_yaml, stages_of
+from signscale.detect.registry import Registry, RegistryError, sha256_file
+from signscale.detect.train import TrainError, train_stage
+
+
+@pytest.mark.parametrize("stage", ["scene", "board"])
+def test_training_wrote_model_and_registry_row(trained, toy_ds, stage):
+    out, res = trained
+    reg = Registry(out)
+    row = reg.get(res[stage]["model_id"])
+    assert row["stage"] == stage and row["promoted"] is True and row["imgsz"] == 64
+    data = toy_ds.yolo_scene_pose if stage == "scene" else toy_ds.yolo_board
+    assert row["dataset_hash"] == dataset_hash(data / "data.yaml")
+    files = json.loads(row["files"])
+    assert {f.split("/")[-1] for f in files} >= {"model.onnx", "weights.pt", "best.pt"}
+    for rel, digest in files.items():
+        assert sha256_file(out / rel) == digest
+    params = json.loads(row["params"])
+    assert params["epochs"] == 1 and params["seed"] == 0 and params["opset"] == 17
+    metrics = json.loads(row["metrics"])
+    assert 0.0 <= metrics["onnx"]["map50"] <= 1.0 and metrics["onnx"]["split"] == "test"
+    assert (out / f"{stage}.onnx").read_bytes() == reg.file(row).read_bytes()
+    assert schema.table_name(reg.path) == "registry"
+
+
+@pytest.mark.parametrize("stage,which,imgsz,epochs,match", [
+    ("scene", "board", 64, 1, "board-stage set"),
+    ("board", "board", 70, 1, "multiple of 32"),
+    ("board", "board", 64, 0, "epochs and batch"),
+    ("nope", "board", 64, 1, "unknown stage"),
+], ids=["stage-mismatch", "bad-imgsz", "zero-epochs", "unknown-stage"])
+def test_train_rejects_bad_arguments(toy_ds, tmp_path, stage, which, imgsz, epochs, match):
+    y = (toy_ds.yolo_board if which == "board" else toy_ds.yolo_scene_pose) / "data.yaml"
+    with pytest.raises(TrainError, match=match):
+        train_stage(y, stage, tmp_path, epochs=epochs, imgsz=imgsz, batch=4)
+    assert not (tmp_path / "registry.parquet").exists()
+
+
+def test_failed_export_leaves_registry_unchanged(models_copy, toy_ds, monkeypatch):
+    from ultralytics import YOLO
+
+    out, _ = models_copy
+    before = (out / "registry.parquet").read_bytes()
+
+    def boom(self, **kw):
+        raise RuntimeError("simulated crash during export")
+
+    monkeypatch.setattr(YOLO, "export", boom)
+    with pytest.raises(TrainError, match="simulated crash"):
+        train_stage(toy_ds.yolo_board / "data.yaml", "board", out, epochs=1, imgsz=64, batch=4)
+    assert (out / "registry.parquet").read_bytes() == before
+    assert len([p for p in out.iterdir() if p.is_dir() and p.name.startswith("board-")]) == 1
+
+
+@pytest.mark.parametrize("change", ["label", "image", "move", "none"])
+def test_dataset_hash(toy_ds, tmp_path, change):
+    src = toy_ds.yolo_board
+    dst = tmp_path / "board"
+    shutil.copytree(src, dst)
+    y = dst / "data.yaml"
+    y.write_text(y.read_text().replace(str(src.resolve()), str(dst.resolve())))
+    if change == "label":
+        lab = next((dst / "labels" / "train").glob("*.txt"))
+        lab.write_text(lab.read_text().replace("0 ", "1 ", 1))
+    elif change == "image":
+        img = next((dst / "images" / "test").glob("*.png"))
+        img.write_bytes(img.read_bytes() + b"\0")
+    same = dataset_hash(y) == dataset_hash(src / "data.yaml")
+    assert same == (change in ("move", "none"))
+
+
+@pytest.mark.parametrize("arg,stage,expect", [
+    ("folder", "scene", "scene_pose/data.yaml"), ("folder", "board", "board/data.yaml"),
+    ("pose-yaml", "scene", "scene_pose/data.yaml"),
+    ("pose-yaml", "board", DatasetError), ("missing", "scene", DatasetError), ("empty-dir", "board", DatasetError),
+], ids=["folder-scene", "folder-board", "yaml", "yaml-wrong-stage", "missing", "no-yolo-sets"])
+def test_resolve_data_yaml(toy_ds, tmp_path, arg, stage, expect):
+    p = {"folder": toy_ds.root, "pose-yaml": toy_ds.yolo_scene_pose / "data.yaml", "missing": tmp_path / "x",
+         "empty-dir": tmp_path}[arg]
+    if expect is DatasetError:
+        with pytest.raises(DatasetError):
+            resolve_data_yaml(p, stage)
+    else:
+        assert resolve_data_yaml(p, stage).as_posix().endswith(expect)
+
+
+def test_stages_of(toy_ds):
+    assert stages_of(toy_ds.root, "both") == ["scene", "board"]
+    assert stages_of(toy_ds.yolo_board / "data.yaml", "both") == ["board"]
+    with pytest.raises(DatasetError):
+        stages_of(toy_ds.root, "all")
+
+
+@pytest.mark.parametrize("op", ["duplicate", "promote-unknown", "update-unknown", "get-unknown"])
+def test_registry_errors(models_copy, op):
+    out, res = models_copy
+    reg = Registry(out / "registry.parquet")
+    row = reg.get(res["board"]["model_id"])
+    before = reg.path.read_bytes()
+    with pytest.raises(RegistryError):
+        if op == "duplicate":
+            reg.add({k: row[k] for k in ("model_id", "stage", "path", "dataset_hash", "params", "metrics", "files")})
+        elif op == "promote-unknown":
+            reg.promote("nope")
+        elif op == "update-unknown":
+            reg.update("nope", notes="x")
+        else:
+            reg.get("nope")
+    assert reg.path.read_bytes() == before
+
+
+def test_registry_promotion_switches_flag(models_copy):
+    out, res = models_copy
+    reg = Registry(out)
+    old = reg.get(res["board"]["model_id"])
+    new = dict(old, model_id="board-second", promoted=False, notes=None, promoted_at=None)
+    new.pop("created_at")
+    reg.add(new)
+    reg.promote("board-second", note="test")
+    rows = {r["model_id"]: r for r in reg.rows()}
+    assert rows["board-second"]["promoted"] and rows["board-second"]["promoted_at"] is not None
+    assert not rows[old["model_id"]]["promoted"] and "superseded by board-second" in rows[old["model_id"]]["notes"]
+    assert rows[res["scene"]["model_id"]]["promoted"]  # other stage untouched
+    assert reg.promoted("board")["model_id"] == "board-second"
