@@ -36,7 +36,7 @@ import hashlib
 import re
 import warnings
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 
@@ -137,30 +137,33 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def resolve_image(root: Path, name: str) -> Path:
-    """The file of image ``name`` under ``root``.
+def resolve_image(root: Path, name: str) -> tuple[Path, str]:
+    """The file of image ``name`` under ``root``, and the name it was found under.
 
     Looks at ``root/name``, then ``root/images/name`` (dataset folders), then, for Label Studio
-    upload names ``<8 hex>-<file>``, at ``<file>`` in both places.
+    upload names ``<8 hex>-<file>``, at ``<file>`` in both places (the returned name is then
+    ``<file>``).
 
     Raises:
         PathEscapeError: ``name`` is absolute or escapes ``root``.
         FileNotFoundError: no regular file found.
     """
-    candidates = [safe_join(root, name)]
-    if (Path(root) / "images").is_dir():
-        candidates.append(safe_join(Path(root) / "images", name))
-    m = _UPLOAD_PREFIX.match(Path(name).name)
+    root = Path(root)
+    sub = root / "images"
+    names = [name]
+    m = _UPLOAD_PREFIX.match(PurePosixPath(name).name)
     if m:
-        stripped = str(Path(name).with_name(m.group(1)).as_posix())
-        candidates += [safe_join(root, stripped)]
-        if (Path(root) / "images").is_dir():
-            candidates.append(safe_join(Path(root) / "images", stripped))
-    for c in candidates:
-        if c.is_file():
-            return c
-    if candidates[0].exists():
-        raise FileNotFoundError(f"{candidates[0]} is not a regular file")
+        names.append(str(PurePosixPath(name).with_name(m.group(1))))
+    first = safe_join(root, name)
+    for n in names:
+        for base in (root, sub):
+            if base is sub and not sub.is_dir():
+                continue
+            c = safe_join(base, n)
+            if c.is_file():
+                return c, n
+    if first.exists():
+        raise FileNotFoundError(f"{first} is not a regular file")
     raise FileNotFoundError(f"not found under {root}")
 
 
@@ -254,7 +257,7 @@ def validate_set(aset: AnnotationSet, images_root: str | Path | None = None, *, 
         width, height = int(im.width or 0), int(im.height or 0)
         if root is not None:
             try:
-                path = resolve_image(root, name)
+                path, found_as = resolve_image(root, name)
             except PathEscapeError as exc:
                 issue("unsafe_path", f"image path refused: {exc}")
                 continue
@@ -276,6 +279,12 @@ def validate_set(aset: AnnotationSet, images_root: str | Path | None = None, *, 
                 hint = " (EXIF orientation swaps the sides)" if (width, height) == (h, w) else ""
                 issue("image_size_mismatch", f"annotated as {width}×{height} px but the image is {w}×{h} px{hint}")
                 continue
+            if found_as != name:  # Label Studio upload prefix stripped
+                if found_as in seen_images:
+                    issue("duplicate_image", f"image {found_as!r} is annotated more than once")
+                    continue
+                name = found_as
+                seen_images.add(name)
             res.images[name] = ImageInfo(name, path, digest, w, h, fmt, trailing)
         elif width <= 0 or height <= 0:
             issue("missing_size", "image width/height unknown (no size in the annotation and no image root)")

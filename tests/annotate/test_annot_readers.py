@@ -1,0 +1,221 @@
+"""Readers per format, table-driven: a good scene plus one bad item per case, in each tool's shape."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import annot_fixtures as fx
+from signscale.annotate import convert as cv
+from signscale.annotate import cvat, labelstudio
+from signscale.annotate.common import AnnotationFileError
+
+FORMATS = ("cvat", "labelstudio", "labelme", "coco", "native")
+INSIDE = [[160, 90], [170, 90], [170, 100], [160, 100]]  # inside the board
+
+
+def _add_shape(spec, s):
+    spec[0]["shapes"].append(s)
+    return spec
+
+
+def _add_image(spec, name, paint=False, data=None):
+    spec.append({"name": name, "w": fx.W, "h": fx.H, "paint": paint, "data": data,
+                 "shapes": [fx.shape("x1", "arrow", INSIDE)]})
+    return spec
+
+
+# case id → (spec mutation, expected error, level: "part" | "image"), formats it applies to
+CASES = {
+    "vertex_count_3": (lambda s: _add_shape(s, fx.shape("bad", "arrow", INSIDE[:3])), "vertex_count", "part"),
+    "vertex_count_5": (lambda s: _add_shape(s, fx.shape("bad", "arrow", INSIDE + [[165, 101]])), "vertex_count",
+                       "part"),
+    "self_intersecting": (lambda s: _add_shape(s, fx.shape("bad", "arrow", [INSIDE[0], INSIDE[2], INSIDE[1],
+                                                                             INSIDE[3]])), "self_intersecting", "part"),
+    "zero_area": (lambda s: _add_shape(s, fx.shape("bad", "arrow", [[160, 90], [165, 95], [170, 100], [162, 92]])),
+                  "zero_area", "part"),
+    "out_of_bounds": (lambda s: _add_shape(s, fx.shape("bad", "pole", [[300, 100], [360, 100], [360, 200],
+                                                                        [300, 200]])), "out_of_bounds", "part"),
+    "non_finite": (lambda s: _add_shape(s, fx.shape("bad", "arrow", [[math.nan, 90]] + INSIDE[1:])), "non_finite",
+                   "part"),
+    "unknown_class": (lambda s: _add_shape(s, fx.shape("bad", "car wheel", INSIDE)), "unknown_class", "part"),
+    "board_missing": (lambda s: _add_shape(s, fx.shape("bad", "arrow", [[10, 150], [30, 150], [30, 170],
+                                                                         [10, 170]])), "board_missing", "part"),
+    "duplicate_id": (lambda s: _add_shape(s, fx.shape("a1", "text", INSIDE)), "duplicate_id", "part"),
+    "image_missing": (lambda s: _add_image(s, "not_there.jpg"), "image_missing", "image"),
+    "unsafe_path": (lambda s: _add_image(s, "../escape.jpg"), "unsafe_path", "image"),
+    "image_unreadable": (lambda s: _add_image(s, "broken.jpg", data=b"\xff\xd8\xff\xe0 not really a jpeg"),
+                         "image_unreadable", "image"),
+    "image_size_mismatch": (lambda s: _add_image(s, "small.jpg", paint=True) or s, "image_size_mismatch", "image"),
+}
+# ids exist only where the format carries them; CVAT and LabelMe number shapes themselves
+NOT_FOR = {"duplicate_id": {"cvat", "labelme"}}
+MATRIX = [(f, c) for c in CASES for f in FORMATS if f not in NOT_FOR.get(c, set())]
+
+
+def _materialise(fmt, case, tmp_path):
+    mutate, error, level = CASES[case]
+    spec = mutate(fx.deep(fx.good_spec()))
+    root = tmp_path / "src"
+    fx.paint_all(root, [im for im in spec if ".." not in im["name"]])
+    for im in spec:
+        if im.get("data") is not None:
+            (root / im["name"]).write_bytes(im["data"])
+    if case == "image_size_mismatch":  # annotated 320×240, file is 64×48
+        fx.paint_image(root / "small.jpg", {"w": 64, "h": 48, "shapes": []})
+    if case == "duplicate_id" and fmt == "coco":
+        spec[0]["shapes"][-1]["coco_id"] = fx.coco_ann_id(0, 2)
+    src = fx.write_format(fmt, spec, root)
+    return spec, src, error, level
+
+
+def _run(fmt, src):
+    sources = cv.plan(src, fmt)
+    results = [cv.load_and_validate(s, fmt) for s in sources]
+    from signscale.annotate.validate import merge_results
+
+    return merge_results([r for r, _ in results])
+
+
+@pytest.mark.parametrize("fmt,case", MATRIX, ids=[f"{f}-{c}" for f, c in MATRIX])
+def test_bad_item_reported_good_items_kept(fmt, case, tmp_path):
+    spec, src, error, level = _materialise(fmt, case, tmp_path)
+    merged = _run(fmt, src)
+    assert [i.error for i in merged.issues] == [error], [i.to_dict() for i in merged.issues]
+    issue = merged.issues[0]
+    if level == "part":
+        k = len(spec[0]["shapes"]) - 1 if case != "duplicate_id" else 2
+        assert issue.part_id == fx.expected_pid(fmt, 0, k, "bad" if case != "duplicate_id" else "a1")
+        assert issue.image == "scene_a.jpg"
+    else:  # Label Studio names uploads <8 hex>-<file>
+        assert issue.part_id is None and issue.image.endswith(spec[1]["name"].lstrip("./"))
+    assert issue.message and issue.file
+    # every good part of the good scene goes through
+    good = merged.valid.images[0]
+    assert good.image == "scene_a.jpg"
+    assert sorted(p.part for p in good.parts) == ["arrow", "board", "column", "text_line"]
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_good_scene_fields(fmt, tmp_path):
+    spec = fx.good_spec()
+    root = tmp_path / "src"
+    fx.paint_all(root, spec)
+    src = fx.write_format(fmt, spec, root)
+    merged = _run(fmt, src)
+    assert merged.issues == []
+    im = merged.valid.images[0]
+    assert (im.width, im.height) == (fx.W, fx.H)
+    by = {p.part: p for p in im.parts}
+    np.testing.assert_allclose(by["board"].quad, fx.BOARD, atol=1e-9)  # canonical order TL, TR, BR, BL
+    np.testing.assert_allclose(by["column"].quad, [[150, 120], [160, 120], [160, 238], [150, 238]], atol=1e-9)
+    assert by["column"].occluded and not by["board"].occluded
+    assert float(by["board"].attributes["aspect"]) == 2.0
+    # grouping: arrow/text inside the board get its id and sign; the column its sign
+    assert by["arrow"].board_id == by["board"].part_id == by["text_line"].board_id
+    assert by["arrow"].sign_id == by["board"].sign_id == by["column"].sign_id == by["text_line"].sign_id
+    if fmt in ("cvat", "labelme", "native"):
+        assert by["board"].sign_id == "g1"  # the tool's group id
+
+
+@pytest.mark.parametrize("fmt,text", [
+    ("cvat", "<annotations><image id='0' name='a.jpg'>"),
+    ("cvat", "<?xml version='1.0'?><!DOCTYPE a [<!ENTITY x 'y'>]><annotations>&x;</annotations>"),
+    ("cvat", "<root/>"),
+    ("labelstudio", "[{\"data\": "),
+    ("labelstudio", "{\"not\": \"tasks\"}"),
+    ("labelme", "{\"shapes\": 3}"),
+    ("coco", "{\"images\": []}"),
+    ("native", "{\"format\": \"other\"}"),
+    ("native", "\xff\xfe garbage"),
+], ids=["cvat-truncated", "cvat-entity", "cvat-wrong-root", "ls-truncated", "ls-not-list", "labelme-no-shapes",
+        "coco-no-annotations", "native-wrong-format", "native-garbage"])
+def test_malformed_file_one_error_others_continue(fmt, text, tmp_path):
+    spec = fx.good_spec()
+    root = tmp_path / "src"
+    fx.paint_all(root, spec)
+    fx.write_format(fmt, spec, root, name="good")
+    ext = ".xml" if fmt == "cvat" else ".json"
+    bad = root / f"zz_bad{ext}"
+    bad.write_text(text, encoding="utf-8")
+    if fmt == "native":  # a native folder means annotations.json; give the files explicitly
+        merged = merge_two(fmt, [root / "good.json", bad])
+    else:
+        merged = _run(fmt, root)
+    assert [(i.error, i.file) for i in merged.issues] == [("malformed_file", str(bad))]
+    assert str(bad) in merged.issues[0].message
+    assert len(merged.valid.images) == 1 and len(merged.valid.images[0].parts) == 4
+
+
+def merge_two(fmt, files):
+    from signscale.annotate.validate import merge_results
+
+    results = []
+    for f in files:
+        results += [cv.load_and_validate(s, fmt)[0] for s in cv.plan(f, fmt)]
+    return merge_results(results)
+
+
+@pytest.mark.parametrize("fmt", ["cvat", "labelme", "coco"])
+def test_duplicate_image_across_entries(fmt, tmp_path):
+    spec = fx.good_spec() + fx.good_spec()
+    root = tmp_path / "src"
+    fx.paint_all(root, spec[:1])
+    fx.write_format(fmt, spec, root)
+    merged = _run(fmt, root)
+    assert [i.error for i in merged.issues] == ["duplicate_image"]
+    assert len(merged.valid.images) == 1
+
+
+@pytest.mark.parametrize("fmt,shapes,expect", [
+    ("cvat", '<box label="board" xtl="100" ytl="50" xbr="200" ybr="100" rotation="90"/>',
+     [[125, 25], [175, 25], [175, 125], [125, 125]]),
+    ("cvat", '<box label="board" xtl="100" ytl="50" xbr="200" ybr="100" rotation="30"/>',
+     fx.rotated([[100, 50], [200, 50], [200, 100], [100, 100]], 30, np.array([150, 75]))),
+], ids=["cvat-box-rot90", "cvat-box-rot30"])
+def test_cvat_rotated_box(fmt, shapes, expect):
+    xml = f'<annotations><image id="0" name="a.jpg" width="320" height="240">{shapes}</image></annotations>'
+    rr = cvat.loads(xml)
+    from signscale.geometry.quad import order_corners
+
+    np.testing.assert_allclose(order_corners(rr.annotations.images[0].parts[0].quad), order_corners(expect),
+                               atol=1e-9)
+
+
+@pytest.mark.parametrize("rotation", [0, 20], ids=["ls-rect", "ls-rect-rot20"])
+def test_labelstudio_rectangle_percent_and_rotation(rotation):
+    task = [{"data": {"image": "http://host/data/local-files/?d=imgs%2Fa.jpg"}, "annotations": [{"result": [
+        {"id": "r", "type": "rectanglelabels", "original_width": 400, "original_height": 200, "image_rotation": 0,
+         "value": {"x": 25, "y": 10, "width": 50, "height": 40, "rotation": rotation, "rectanglelabels": ["board"]}}]}]}]
+    import json
+
+    rr = labelstudio.loads(json.dumps(task))
+    im = rr.annotations.images[0]
+    assert im.image == "a.jpg" and (im.width, im.height) == (400, 200)
+    expect = fx.rotated([[100, 20], [300, 20], [300, 100], [100, 100]], rotation, np.array([100, 20]))
+    np.testing.assert_allclose(im.parts[0].quad, expect, atol=1e-9)
+
+
+def test_ignored_labels_are_counted_not_invalid(tmp_path):
+    spec = fx.good_spec()
+    spec[0]["shapes"].append(fx.shape("car", "car", [[0, 0], [10, 0], [10, 10], [0, 10]]))
+    root = tmp_path / "src"
+    fx.paint_all(root, spec)
+    src = fx.write_format("cvat", spec, root)
+    from signscale.annotate.labels import LabelMap
+
+    (s,) = cv.plan(src, "cvat")
+    res, ignored = cv.load_and_validate(s, "cvat", LabelMap({"car": None}))
+    assert res.issues == [] and ignored == {"car": 1}
+
+
+def test_reader_rejects_huge_file(tmp_path, monkeypatch):
+    from signscale.annotate import common
+
+    p = tmp_path / "big.xml"
+    p.write_text("<annotations>" + " " * 2000 + "</annotations>")
+    monkeypatch.setattr(common, "MAX_FILE_BYTES", 1000)
+    with pytest.raises(AnnotationFileError, match="larger than the limit"):
+        cvat.read(p)
