@@ -7,7 +7,6 @@ the stage it happened in (``load``, ``camera``, ``detect``, ``size``, ``assemble
 from __future__ import annotations
 
 import json
-import math
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +19,6 @@ from .cameras import CameraTable
 from .inputs import InputItem, content_key, read_bytes
 from .load import MAX_BYTES, ImageLoadError, decode_image
 
-#: Board corner noise (px) assumed when the detector gives no keypoint confidence.
 STAGES = ("load", "camera", "detect", "size", "assemble")
 
 
@@ -33,7 +31,6 @@ class BuildContext:
     cameras: CameraTable
     texture: bool = False
     camera_height_m: float = 1.5
-    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def resources(self) -> dict[str, Any]:
         """Detectors and catalogs, loaded lazily once per process and shared by threads."""
@@ -127,10 +124,6 @@ def part_rows(est) -> list[dict]:
     return out
 
 
-def _finite(v) -> bool:
-    return v is not None and isinstance(v, (int, float)) and math.isfinite(v)
-
-
 def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
     """Run the whole pipeline on one input; bad input becomes failure rows, never an exception."""
     import time
@@ -159,18 +152,16 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
     t0 = time.perf_counter()
     try:
         r = ctx.resources()
-        from ..detect.onnx import detect_sign_parts
+        from ..detect.onnx import TwoStageConfig, detect_sign_parts
 
-        observations = detect_sign_parts(img.bgr, r["scene"], r["board"])
+        # sign ids: <first 16 hex of the input key>-<k>, boards left to right → stable across runs
+        observations = detect_sign_parts(img.bgr, r["scene"], r["board"], TwoStageConfig(sign_id_prefix=res.key[:16]))
     except Exception as exc:  # a failing stage is recorded, the batch goes on
         return _fail(res, "detect", type(exc).__name__, f"{exc}\n{traceback.format_exc(limit=1)}")
     res.seconds["detect"] = time.perf_counter() - t0
-    observations = sorted(observations, key=lambda o: (float(np.mean(o.board.quad[:, 0])),
-                                                        float(np.mean(o.board.quad[:, 1]))))
     from ..size import estimate_sign
 
-    for k, obs in enumerate(observations):
-        obs.sign_id = f"{res.key[:16]}-{k}"
+    for obs in observations:
         t0 = time.perf_counter()
         try:
             est = estimate_sign(obs, camera, r["parts_catalog"], r["design_catalog"], img.bgr,

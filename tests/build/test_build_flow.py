@@ -1,0 +1,184 @@
+"""The bulk build end to end with the shipped models: CLI, SIGKILL + resume, Dask, fsspec, demo."""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+SIGNSCALE = [sys.executable, "-m", "signscale.cli"]
+
+
+def _env(api_url: str) -> dict:
+    env = dict(os.environ)
+    env["PREFECT_API_URL"] = api_url
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO / "src"), str(REPO)])
+    return env
+
+
+def _rows(out: Path, name: str, drop=()):
+    rows = pq.read_table(out / f"{name}.parquet").to_pylist()
+    return sorted(tuple(sorted((k, str(v)) for k, v in r.items() if k not in drop)) for r in rows)
+
+
+@pytest.fixture(scope="module")
+def images(sample_images, tmp_path_factory):
+    """The bundled samples plus a corrupt file, an empty file and a folder named like an image."""
+    d = tmp_path_factory.mktemp("imgs")
+    for p in sorted(sample_images.glob("*.jpg")):
+        shutil.copy(p, d / p.name)
+    (d / "corrupt.jpg").write_bytes(b"\xff\xd8\xff\xe0 this is not really a jpeg")
+    (d / "empty.png").write_bytes(b"")
+    (d / "folder.jpg").mkdir()
+    return d
+
+
+@pytest.fixture(scope="module")
+def clean_run(images, shipped_models, prefect_api_url, tmp_path_factory):
+    out = tmp_path_factory.mktemp("clean")
+    r = subprocess.run(SIGNSCALE + ["build", str(images), "--out", str(out), "--batch-size", "2"],
+                       env=_env(prefect_api_url), capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return out
+
+
+def test_build_outputs_follow_the_contract(clean_run, images):
+    signs = pq.read_table(clean_run / "signs.parquet").to_pylist()
+    assert signs, "the shipped models found no sign in the bundled samples"
+    for s in signs:
+        assert s["status"] in ("ok", "fallback", "failed")
+        if s["status"] != "failed":
+            assert (clean_run / s["asset"]).is_file()
+            assert s["board_width_lo_m"] <= s["board_width_m"] <= s["board_width_hi_m"]
+    fails = {f["image"]: f for f in pq.read_table(clean_run / "failures.parquet").to_pylist()}
+    assert fails["corrupt.jpg"]["stage"] == "load" and fails["corrupt.jpg"]["error"] == "not_an_image"
+    assert fails["empty.png"]["error"] == "empty"
+    assert fails["folder.jpg"]["error"] == "unreadable"
+    parts = pq.read_table(clean_run / "parts.parquet").to_pylist()
+    assert {p["sign_id"] for p in parts} == {s["sign_id"] for s in signs}
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_sigkill_then_resume_equals_clean_run(seed, clean_run, images, prefect_api_url, tmp_path):
+    out = tmp_path / "killed"
+    env = _env(prefect_api_url)
+    proc = subprocess.Popen(SIGNSCALE + ["build", str(images), "--out", str(out), "--batch-size", "2"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rng = random.Random(seed)
+    deadline = time.time() + 300
+    # wait for the first committed batch, then kill at a random moment after it
+    while time.time() < deadline and proc.poll() is None and not list((out / ".batches").glob("*.done.json")):
+        time.sleep(0.05)
+    time.sleep(rng.uniform(0.0, 1.5))
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    r = subprocess.run(SIGNSCALE + ["build", str(images), "--out", str(out), "--batch-size", "2"],
+                       env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for name in ("signs", "parts", "failures"):
+        assert _rows(out, name) == _rows(clean_run, name), name
+    ids = [s["sign_id"] for s in pq.read_table(out / "signs.parquet").to_pylist()]
+    assert len(ids) == len(set(ids))
+    assert sorted(p.name for p in (out / "assets").iterdir()) == sorted(p.name for p in (clean_run / "assets").iterdir())
+    assert not [p for p in out.rglob("*.tmp")], "temporary files left behind"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_dask_cluster_gives_the_local_result(clean_run, images, prefect_api_url, tmp_path):
+    port = _free_port()
+    env = _env(prefect_api_url)
+    env["DASK_TEMPORARY_DIRECTORY"] = str(tmp_path / "dask")
+    bindir = Path(sys.executable).parent
+    procs = [subprocess.Popen([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--dashboard-address", "127.0.0.1:0"], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    addr = f"tcp://127.0.0.1:{port}"
+    try:
+        for _ in range(2):
+            procs.append(subprocess.Popen([str(bindir / "dask"), "worker", addr, "--nthreads", "1",
+                                           "--no-dashboard", "--host", "127.0.0.1"], env=env,
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        from distributed import Client
+
+        with Client(addr, timeout=60) as c:
+            c.wait_for_workers(2, timeout=120)
+        out = tmp_path / "dask-out"
+        r = subprocess.run(SIGNSCALE + ["build", str(images), "--out", str(out), "--batch-size", "2",
+                                        "--dask", addr], env=env, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-3000:]
+        for name in ("signs", "parts", "failures"):
+            assert _rows(out, name) == _rows(clean_run, name), name
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def test_fsspec_urls_for_images_and_output(clean_run, images, prefect_harness, tmp_path):
+    """memory:// needs no network: the images are read and the outputs written through fsspec."""
+    import fsspec
+
+    from flows.build_assets import build
+
+    fs = fsspec.filesystem("memory")
+    for p in sorted(images.glob("*")):
+        if p.is_file():
+            fs.pipe_file(f"/in/{p.name}", p.read_bytes())
+    report = build("memory://in", "memory://out", workers=1, batch_size=2)
+    assert report["images"] == len([p for p in images.glob("*") if p.is_file()])
+    local = tmp_path / "fetched"
+    local.mkdir()
+    for name in ("signs.parquet", "parts.parquet", "failures.parquet", "report.json"):
+        fs.get_file(f"/out/{name}", str(local / name))
+    drop = ("image",)
+    assert _rows(local, "signs", drop) == _rows(clean_run, "signs", drop)
+    assets = fs.find("/out/assets")
+    assert len(assets) == len([s for s in pq.read_table(clean_run / "signs.parquet").to_pylist() if s["asset"]])
+    assert not [p for p in fs.find("/out") if p.endswith(".upload")]
+
+
+def test_locked_output_folder_is_refused(images, prefect_api_url, tmp_path):
+    from signscale.build.run import BuildLock
+    from signscale.workspace import RunDir
+
+    out = tmp_path / "locked"
+    with BuildLock(RunDir(out)):
+        r = subprocess.run(SIGNSCALE + ["build", str(images), "--out", str(out)], env=_env(prefect_api_url),
+                           capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0
+    assert "another build is writing" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_demo_output_loads_in_duckdb(prefect_api_url, tmp_path):
+    import duckdb
+
+    out = tmp_path / "demo-out"
+    r = subprocess.run(SIGNSCALE + ["demo", "--out", str(out)], env=_env(prefect_api_url),
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "assets:" in r.stdout
+    n = duckdb.sql(f"SELECT count(*) FROM '{out / 'signs.parquet'}'").fetchone()[0]
+    assert n >= 1
+    assert n == len(list((out / "assets").glob("*.glb"))) + duckdb.sql(
+        f"SELECT count(*) FROM '{out / 'signs.parquet'}' WHERE asset IS NULL").fetchone()[0]
