@@ -1,0 +1,155 @@
+"""Homography, rectification and PnP on exact projections of a board at known poses."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from signscale.geometry.camera import Camera
+from signscale.geometry.homography import (HomographyError, UNIT_SQUARE, apply_homography, board_homography,
+                                           estimate_homography)
+from signscale.geometry.pnp import backproject_to_plane, board_object_points, board_pose
+from signscale.geometry.quad import QuadError
+from signscale.geometry.rectify import BoardGeometryError, focal_from_rectangle, rectify_board, warp_board_region
+
+CAM = Camera(1266.417, 1266.417, 816.267, 491.507, 1600, 900, "truth")
+
+
+def pose(yaw_deg, pitch_deg, t):
+    y, p = math.radians(yaw_deg), math.radians(pitch_deg)
+    ry = np.array([[math.cos(y), 0, math.sin(y)], [0, 1, 0], [-math.sin(y), 0, math.cos(y)]])
+    rx = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
+    return cv2.Rodrigues(rx @ ry)[0].reshape(3), np.asarray(t, float)
+
+
+def project_board(W, H, rvec, tvec, cam=CAM):
+    px, _ = cv2.projectPoints(board_object_points(W, H), rvec, tvec, cam.K, None)
+    return px.reshape(4, 2)
+
+
+POSES = [  # (W, H, yaw, pitch, tvec)
+    pytest.param(2.8, 2.2, 0.0, 0.0, (0.0, -1.0, 20.0), id="frontal"),
+    pytest.param(2.8, 2.2, 25.0, 8.0, (3.0, -4.5, 30.0), id="yaw25-pitch8"),
+    pytest.param(8.0, 2.8, -35.0, 3.0, (-6.0, -5.0, 60.0), id="gantry-far-yaw-35"),
+    pytest.param(1.2, 1.2, 40.0, 15.0, (2.0, -1.0, 12.0), id="small-near-oblique"),
+]
+
+
+@pytest.mark.parametrize("src,dst", [
+    pytest.param(UNIT_SQUARE, [[10, 20], [300, 35], [280, 260], [5, 240]], id="unit-to-quad"),
+    pytest.param([[0, 0], [4, 0], [4, 3], [0, 3], [2, 1.5]], [[1, 1], [9, 2], [8, 7], [0, 6], [4.4, 3.9]], id="five-points"),
+])
+def test_homography_round_trip(src, dst):
+    h = estimate_homography(src, dst)
+    if len(src) == 4:
+        assert np.allclose(apply_homography(h, src), dst, atol=1e-9)
+    back = apply_homography(np.linalg.inv(h), apply_homography(h, src))
+    assert np.allclose(back, src, atol=1e-9)
+
+
+@pytest.mark.parametrize("dst,exc", [
+    pytest.param([[0, 0], [1, 1], [2, 2], [3, 3]], HomographyError, id="collinear"),
+    pytest.param([[0, 0], [1, 0]], HomographyError, id="too-few"),
+    pytest.param([[0, 0], [np.nan, 0], [1, 1], [0, 1]], HomographyError, id="nan"),
+])
+def test_homography_degenerate(dst, exc):
+    with pytest.raises(exc):
+        estimate_homography(UNIT_SQUARE[: len(dst)], dst)
+
+
+@pytest.mark.parametrize("quad", [
+    pytest.param([[0, 0], [10, 10], [10, 0], [0, 10]], id="self-intersecting"),
+    pytest.param([[0, 0], [10, 0], [3, 3], [0, 10]], id="non-convex"),
+])
+def test_board_homography_rejects_bad_quads(quad):
+    with pytest.raises(QuadError):
+        board_homography(quad)
+
+
+@pytest.mark.parametrize("W,H,yaw,pitch,t", POSES)
+def test_aspect_with_intrinsics_exact(W, H, yaw, pitch, t):
+    rvec, tvec = pose(yaw, pitch, t)
+    plane = rectify_board(project_board(W, H, rvec, tvec), CAM)
+    assert plane.aspect_method == "intrinsics"
+    assert plane.aspect == pytest.approx(W / H, rel=5e-3)
+    assert plane.orthogonality < 1e-6
+
+
+@pytest.mark.parametrize("W,H,yaw,pitch,t", POSES)
+def test_pnp_distance_and_pose_exact(W, H, yaw, pitch, t):
+    rvec, tvec = pose(yaw, pitch, t)
+    p = board_pose(project_board(W, H, rvec, tvec), W, H, CAM)
+    assert p.distance_m == pytest.approx(np.linalg.norm(tvec), rel=5e-3)
+    assert np.allclose(p.tvec, tvec, atol=5e-3 * np.linalg.norm(tvec))
+    assert p.reproj_rms_px < 1e-6
+
+
+def test_backprojection_to_plane_recovers_board_points():
+    rvec, tvec = pose(20, 5, (2.0, -3.0, 25.0))
+    pts = np.array([[0.3, -0.2, 0.0], [-1.0, 0.9, 0.0], [4.0, 3.0, 0.0]])  # last one off the board, in its plane
+    px, _ = cv2.projectPoints(pts, rvec, tvec, CAM.K, None)
+    cam_pts, board_pts = backproject_to_plane(px.reshape(-1, 2), CAM, rvec, tvec)
+    assert np.allclose(board_pts, pts, atol=1e-6)
+    r = cv2.Rodrigues(rvec)[0]
+    assert np.allclose(cam_pts[:, 2], (pts @ r.T + tvec)[:, 2], atol=1e-6)
+
+
+CENTRED = Camera(1266.417, 1266.417, 800.0, 450.0, 1600, 900, "truth")
+
+
+def test_focal_from_rectangle_when_well_conditioned():
+    rvec, tvec = pose(35, 20, (2.0, -3.0, 15.0))
+    quad = project_board(2.8, 2.2, rvec, tvec, CENTRED)
+    h = board_homography(quad)
+    assert focal_from_rectangle(h, CENTRED.cx, CENTRED.cy) == pytest.approx(CENTRED.fx, rel=1e-6)
+    plane = rectify_board(quad, None, (CENTRED.width, CENTRED.height), corner_sigma_px=0.3)
+    assert plane.aspect_method == "focal_from_rectangle"
+    assert plane.focal_px == pytest.approx(CENTRED.fx, rel=5e-3)
+    assert plane.aspect == pytest.approx(2.8 / 2.2, rel=5e-3)
+
+
+def test_no_intrinsics_ill_conditioned_uses_documented_default():
+    rvec, tvec = pose(10, 0, (1.0, 0.0, 30.0))  # no pitch: vertical edges stay parallel
+    plane = rectify_board(project_board(2.8, 2.2, rvec, tvec), None, (CAM.width, CAM.height))
+    assert plane.aspect_method == "default_fov"
+    assert "focal_ill_conditioned" in plane.detail
+    assert plane.aspect == pytest.approx(2.8 / 2.2, rel=0.02)
+    assert plane.aspect_sigma > 0
+
+
+@pytest.mark.parametrize("quad,reason", [
+    pytest.param([[0, 0], [10, 10], [10, 0], [0, 10]], "invalid_board_quad", id="self-intersecting"),
+    pytest.param([[0, 0], [2, 0], [2, 2], [0, 2]], "board_too_small", id="tiny"),
+    pytest.param([[100, 100], [np.inf, 100], [200, 200], [100, 200]], "invalid_board_quad", id="non-finite"),
+])
+def test_rectify_degenerate(quad, reason):
+    with pytest.raises(BoardGeometryError) as ei:
+        rectify_board(quad, CAM)
+    assert ei.value.reason == reason
+
+
+def test_rectify_edge_on_board():
+    rvec, tvec = pose(86, 0, (0.0, 0.0, 20.0))
+    with pytest.raises(BoardGeometryError) as ei:
+        rectify_board(project_board(2.8, 2.2, rvec, tvec), CAM)
+    assert ei.value.reason == "board_edge_on"
+
+
+def test_warp_board_region_puts_content_where_it_belongs():
+    # a fronto-parallel texture (board 400 x 200 px) with a white square at u 0.25-0.5, v 0.25-0.75
+    tex = np.zeros((200, 400, 3), np.uint8)
+    tex[50:150, 100:200] = 255
+    rvec, tvec = pose(25, 6, (0.5, -0.5, 12.0))
+    quad = project_board(2.0, 1.0, rvec, tvec)
+    m = cv2.getPerspectiveTransform(np.float32([[0, 0], [400, 0], [400, 200], [0, 200]]), np.float32(quad))
+    img = cv2.warpPerspective(tex, m, (CAM.width, CAM.height), flags=cv2.INTER_LINEAR)
+    plane = rectify_board(quad, CAM)
+    crop, _ = warp_board_region(img, plane, (0.0, 0.0, 1.0, 1.0), 100.0)
+    assert crop.shape[:2] == (100, 200)
+    white = crop[..., 0] > 127
+    ys, xs = np.nonzero(white)
+    assert xs.min() == pytest.approx(50, abs=2) and xs.max() == pytest.approx(99, abs=2)
+    assert ys.min() == pytest.approx(25, abs=2) and ys.max() == pytest.approx(74, abs=2)

@@ -1,0 +1,119 @@
+"""Reference measurement in the photo: arrow stroke width, board colour; oracle grouping."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import CAM, project, rot
+from signscale.annotate.model import AnnotatedPart, ImageAnnotation
+from signscale.geometry.rectify import rectify_board
+from signscale.size import SizingConfig, observations_from_annotations
+from signscale.size.model import Observation
+from signscale.size.references import StrokeError, board_colour, measure_references, measure_stroke
+
+BLUE, GREEN, WHITE = (156, 79, 29), (79, 125, 10), (245, 245, 245)
+
+
+def render(kind="straight", ground=BLUE, W=2.8, H=2.2, stroke_mm=150.0, distance=25.0, yaw=20.0, blur=0.8,
+           tex_px_per_m=400):
+    """A photo of a board with one white arrow; returns (image, board quad px, arrow uv box)."""
+    tw, th = int(W * tex_px_per_m), int(H * tex_px_per_m)
+    tex = np.zeros((th, tw, 3), np.uint8)
+    tex[:] = ground
+    s = stroke_mm / 1000 * tex_px_per_m
+    x0, y0, x1, y1 = 0.6 * tw, 0.15 * th, 0.8 * tw, 0.85 * th
+    cx = (x0 + x1) / 2
+    head_l = 1.6 * s
+    if kind == "straight":
+        cv2.rectangle(tex, (int(round(cx - s / 2)), int(round(y0 + head_l))), (int(round(cx + s / 2)) - 1, int(y1)), WHITE, -1)
+    else:  # turn: vertical stem then horizontal bar to the right
+        cv2.rectangle(tex, (int(round(cx - s / 2)), int(round(y0 + head_l + 2 * s))), (int(round(cx + s / 2)), int(y1)), WHITE, -1)
+        cv2.rectangle(tex, (int(round(cx - s / 2)), int(round(y0 + head_l + 2 * s))), (int(x1 - head_l), int(round(y0 + head_l + 3 * s))), WHITE, -1)
+    head = np.array([[cx, y0], [cx + 1.25 * s, y0 + head_l], [cx - 1.25 * s, y0 + head_l]], np.int32)
+    cv2.fillPoly(tex, [head], WHITE)
+    R = rot(yaw, 4.0)
+    t = np.array([-1.0, -4.0, distance])
+    corners = np.array([[-W / 2, -H / 2, 0], [W / 2, -H / 2, 0], [W / 2, H / 2, 0], [-W / 2, H / 2, 0]])
+    quad = project(corners, R, t)
+    ss = 4  # supersample, then area-average: an anti-aliased photo
+    m = cv2.getPerspectiveTransform(np.float32([[0, 0], [tw, 0], [tw, th], [0, th]]), np.float32(quad * ss - 0.5))
+    big = np.full((CAM.height * ss, CAM.width * ss, 3), 120, np.uint8)
+    cv2.warpPerspective(tex, m, (CAM.width * ss, CAM.height * ss), dst=big, flags=cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_TRANSPARENT)
+    img = cv2.resize(big, (CAM.width, CAM.height), interpolation=cv2.INTER_AREA)
+    if blur:
+        img = cv2.GaussianBlur(img, (0, 0), blur)
+    uv = np.array([[x0 / tw, y0 / th], [x1 / tw, y0 / th], [x1 / tw, y1 / th], [x0 / tw, y1 / th]])
+    return img, quad, uv
+
+
+@pytest.mark.parametrize("kind,distance,yaw,blur", [
+    pytest.param("straight", 20.0, 15.0, 0.0, id="straight-near-sharp"),
+    pytest.param("straight", 35.0, -25.0, 1.0, id="straight-far-blurred"),
+    pytest.param("turn", 25.0, 10.0, 0.7, id="turn-arrow"),
+])
+def test_stroke_width_is_measured_not_the_box(kind, distance, yaw, blur):
+    img, quad, uv = render(kind, distance=distance, yaw=yaw, blur=blur)
+    plane = rectify_board(quad, CAM)
+    axis, value, sigma, det = measure_stroke(img, plane, uv)
+    true = 0.150 / (2.8 if axis == "w" else 2.2)
+    assert abs(value / true - 1) < max(0.04, 2.5 * sigma), (axis, value, true, det)
+    assert det["stroke_photo_px"] > 2
+
+
+def test_stroke_low_contrast_raises():
+    img, quad, uv = render()
+    flat = np.full_like(img, 100)
+    with pytest.raises(StrokeError):
+        measure_stroke(flat, rectify_board(quad, CAM), uv)
+
+
+@pytest.mark.parametrize("ground,road", [pytest.param(BLUE, "general", id="blue"),
+                                          pytest.param(GREEN, "expressway", id="green")])
+def test_board_colour_gives_road_class(ground, road):
+    img, quad, _ = render(ground=ground)
+    c = board_colour(img, rectify_board(quad, CAM))
+    assert c["road_class"] == road and c["confidence"] > 0.5
+
+
+def test_arrow_reference_with_image(parts_catalog):
+    img, quad, uv = render()
+    plane = rectify_board(quad, CAM)
+    meas, skipped = measure_references([Observation("arrow", uv, "board", part_id="a")], plane, img, SizingConfig())
+    assert not skipped and meas[0].dimension == "shaft_width" and meas[0].method == "stroke"
+
+
+def _ann(parts):
+    return ImageAnnotation("x.jpg", 1600, 900, parts)
+
+
+SQ = [[0.1, 0.1], [0.2, 0.1], [0.2, 0.2], [0.1, 0.2]]
+BQ = [[100, 100], [400, 110], [400, 300], [100, 290]]
+
+
+@pytest.mark.parametrize("parts,expect", [
+    pytest.param([AnnotatedPart("b", "board", BQ, sign_id="s1"),
+                  AnnotatedPart("r", "route_shield", SQ, "board", sign_id="s1", board_id="b")],
+                 {"s1": ["r"]}, id="sign-id"),
+    pytest.param([AnnotatedPart("b", "board", BQ),
+                  AnnotatedPart("r", "route_shield", SQ, "board", board_id="b"),
+                  AnnotatedPart("c", "column", BQ)],
+                 {"b": ["r", "c"]}, id="no-sign-id-single-board"),
+    pytest.param([AnnotatedPart("b1", "board", BQ, sign_id="s1"), AnnotatedPart("b2", "board", BQ, sign_id="s2"),
+                  AnnotatedPart("r", "route_shield", SQ, "board", board_id="b2"),
+                  AnnotatedPart("a", "arrow", BQ, "image", sign_id="s1", occluded=True),
+                  AnnotatedPart("orphan", "column", BQ)],
+                 {"s1": ["a"], "s2": ["r"]}, id="two-signs-orphan-dropped"),
+    pytest.param([AnnotatedPart("r", "route_shield", SQ, "board", board_id="zz")], {}, id="no-board"),
+])
+def test_observations_from_annotations(parts, expect):
+    signs = observations_from_annotations(_ann(parts))
+    got = {s.sign_id: [p.part_id for p in s.parts] for s in signs}
+    assert got == expect
+    for s in signs:
+        assert s.board.frame == "image" and s.board.source == "annotated"
+        for p in s.parts:
+            if p.part_id == "a":
+                assert p.frame == "image" and p.attributes["occluded"] is True
