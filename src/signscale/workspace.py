@@ -120,6 +120,14 @@ class RunDir:
     def asset(self, sign_id: str) -> Path:
         return self.assets / f"{sign_id}.glb"
 
+    def batch_manifests(self) -> list[Path]:
+        """Commit records ``.batches/<batch_id>.done.json`` of the committed batches, sorted."""
+        return sorted(self.batches.glob("*.done.json")) if self.batches.is_dir() else []
+
+    def batch_table(self, batch_id: str, name: str) -> Path:
+        """Part file of table ``name`` (signs, parts, failures, signals) of one batch."""
+        return self.batches / f"{batch_id}.{name}.parquet"
+
     def asset_rel(self, sign_id: str) -> str:
         return f"assets/{sign_id}.glb"
 
@@ -153,6 +161,41 @@ class DatasetDir:
     def report(self) -> Path: return self.root / "convert_report.json"
     @property
     def invalid(self) -> Path: return self.root / "invalid.parquet"
+    @property
+    def detections(self) -> Path:
+        """Detector output over ``images/`` (schema ``detections``, image frame), cached by the dashboard."""
+        return self.root / "detections.parquet"
+
+
+@dataclass(frozen=True)
+class DashboardDir:
+    """Output folder of ``signscale dashboard``: a static site (no server, relative links).
+
+    Layout::
+
+        index.html                 summary page (links to every section)
+        <section>.html             annotations, detectors, mistakes, sizing, runs
+        img/<name>.png             plots
+        thumbs/<name>.jpg          thumbnails
+        summary.json               the summary numbers (also the Prefect artifact)
+    """
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    @property
+    def index(self) -> Path: return self.root / "index.html"
+    @property
+    def img(self) -> Path: return self.root / "img"
+    @property
+    def thumbs(self) -> Path: return self.root / "thumbs"
+    @property
+    def summary(self) -> Path: return self.root / "summary.json"
+
+    def page(self, section: str) -> Path:
+        return self.root / f"{section}.html"
 
 
 @dataclass(frozen=True)
@@ -182,6 +225,13 @@ class ModelsDir:
 
     def model(self, model_id: str) -> Path:
         return self.root / model_id
+
+    def evaluation_tables(self) -> list[Path]:
+        """``evaluation.parquet`` files (schema ``evaluation``) written by ``signscale evaluate`` into
+        the folder itself or a model's sub-folder, sorted."""
+        if not self.root.is_dir():
+            return []
+        return sorted(self.root.glob("evaluation.parquet")) + sorted(self.root.glob("*/evaluation.parquet"))
 
     def partial(self, model_id: str) -> Path:
         """Where a model is trained before it is complete (renamed to :meth:`model` at the end)."""
