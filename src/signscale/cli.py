@@ -26,7 +26,9 @@ def _cmd_demo(a: argparse.Namespace) -> int:
 
 def _cmd_synth(a: argparse.Namespace) -> int:
     from flows.synthesize import synth_flow
-    synth_flow(out=str(a.out), n=a.n, seed=a.seed, width=a.width, height=a.height)
+    report = synth_flow(out=str(a.out), n=a.n, seed=a.seed, width=a.width, height=a.height, workers=a.workers)
+    print(f"{report['images']} image(s), {report['signs']} sign(s), {report['parts']} part(s) in {a.out} "
+          f"({report['images_per_s']} img/s), {report['failures']} failed")
     return 0
 
 
@@ -90,7 +92,10 @@ def _cmd_catalog(a: argparse.Namespace) -> int:
 
 def _cmd_asset(a: argparse.Namespace) -> int:
     from flows.assets import rebuild_assets_flow
-    rebuild_assets_flow(run_dir=str(a.dir), texture=a.texture)
+    report = rebuild_assets_flow(run_dir=str(a.dir), texture=a.texture, images=str(a.images) if a.images else None,
+                                 design_catalog=str(a.design_catalog) if a.design_catalog else None)
+    print(f"{report['rebuilt']} asset(s) rebuilt in {report['run_dir']}/assets, {len(report['skipped'])} skipped, "
+          f"{len(report['failures'])} failed")
     return 0
 
 
@@ -120,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--width", type=int, default=1280)
     s.add_argument("--height", type=int, default=720)
+    s.add_argument("--workers", type=int, default=2, help="render processes (outputs do not depend on it)")
     s.set_defaults(fn=_cmd_synth)
 
     s = sub.add_parser("convert", help="annotations → validated native set + YOLO datasets")
@@ -190,7 +196,10 @@ def build_parser() -> argparse.ArgumentParser:
     asub = s.add_subparsers(dest="asset_cmd", required=True)
     c = asub.add_parser("rebuild", help="regenerate GLBs from an edited signs/parts.parquet")
     c.add_argument("dir", type=Path)
-    c.add_argument("--texture", action="store_true")
+    c.add_argument("--texture", action="store_true", help="put the rectified board photo on each board front")
+    c.add_argument("--images", type=Path, help="image folder the run's signs.image paths are relative to "
+                                               "(needed with --texture)")
+    c.add_argument("--design-catalog", type=Path, help="design catalog file (default: the bundled one)")
     s.set_defaults(fn=_cmd_asset)
 
     s = sub.add_parser("suggest", help="model predictions as pre-annotations for a labelling tool")

@@ -193,10 +193,10 @@ class StructureSpec:
                                 f"with {self.column_count} column(s) and {self.arm_count} arm(s)")
             if not _finite(v) or v <= 0:
                 raise SpecError(f"{who}: {name} must be a positive finite length in metres, got {v!r}")
-        for name in ("edge_to_column", "clearance"):
-            v = getattr(self, name)
-            if not _finite(v) or v < 0:
-                raise SpecError(f"{who}: {name} must be a finite length >= 0 m, got {v!r}")
+        if not _finite(self.clearance) or self.clearance < 0:
+            raise SpecError(f"{who}: clearance must be a finite length >= 0 m, got {self.clearance!r}")
+        if not _finite(self.edge_to_column):
+            raise SpecError(f"{who}: edge_to_column must be a finite length in metres, got {self.edge_to_column!r}")
         for name in DIMENSIONS:
             v = getattr(self, name)
             if v is not None and _finite(v) and v > 100.0:
@@ -231,8 +231,8 @@ class StructureSpec:
                 raise SpecError(f"{who}: beam length {self.arm_length:.3f} m is shorter than the leg spacing "
                                 f"{self.column_spacing:.3f} m")
         if self.structure_type == "roadside":
-            if e > w:
-                raise SpecError(f"{who}: edge_to_column {e:.3f} m is wider than the board ({w:.3f} m): "
+            if e < 0 or e > w:
+                raise SpecError(f"{who}: edge_to_column {e:.3f} m is outside [0, board width {w:.3f} m]: "
                                 f"a roadside board must cover its column")
             if self.column_count == 2 and self.column_spacing > w - e + 1e-9:
                 raise SpecError(f"{who}: column 1 at {self.column_spacing:.3f} m lies beyond the board's right edge "

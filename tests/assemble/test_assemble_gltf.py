@@ -1,0 +1,256 @@
+"""Assembly and GLB export: node tree, dimensions in metres, extras, materials, trimesh round trip."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+import pytest
+
+import assemble_fixtures as fx
+from signscale.assemble import (board_texture, build_asset, export_glb, layout, read_asset, spec_from_design,
+                                spec_from_estimate, write_asset)
+from signscale.assemble.primitives import box, cylinder, quad_xy
+from signscale.assemble.texture import TextureError
+
+TYPES = ["roadside", "roadside2", "cantilever_l", "cantilever_f", "gantry"]
+MM = 1e-3
+
+
+def glb_json(data: bytes) -> dict:
+    magic, version, length = struct.unpack_from("<4sII", data, 0)
+    assert magic == b"glTF" and version == 2 and length == len(data)
+    n, kind = struct.unpack_from("<I4s", data, 12)
+    assert kind == b"JSON"
+    return json.loads(data[20:20 + n])
+
+
+def texture_image(h: int = 96, w: int = 128) -> np.ndarray:
+    img = np.zeros((h, w, 3), np.uint8)
+    img[:, :, 2] = 160
+    img[: h // 2, : w // 2] = 255  # white top-left quadrant
+    return img
+
+
+@pytest.fixture(params=TYPES)
+def spec(request, design_by_type):
+    rec = design_by_type[request.param]
+    w, h = rec.board_width_mm / 1000 * 1.07, rec.board_height_mm / 1000 * 0.96
+    return spec_from_estimate(fx.make_estimate(rec, sign_id=f"sign-{request.param}", w=w, h=h))
+
+
+def expected_names(s) -> set[str]:
+    names = {s.sign_id, "structure", "board", "board_front"}
+    names |= {f"column_{i}" for i in range(s.column_count)} | {f"base_plate_{i}" for i in range(s.column_count)}
+    names |= {f"arm_{k}" for k in range(s.arm_count)}
+    if s.arm_count:
+        names |= {f"joint_{j}" for j in range(s.arm_count * s.column_count)} | {"bracket_0", "bracket_1"}
+    return names
+
+
+@pytest.mark.parametrize("textured", [False, True], ids=["plain", "textured"])
+def test_round_trip_keeps_names_extras_and_bounds(spec, textured):
+    scene = build_asset(spec, texture=texture_image() if textured else None)
+    data = export_glb(scene)
+    back = read_asset(data)
+    assert set(back["nodes"]) == expected_names(spec)
+    g = scene.graph
+    for name in expected_names(spec):
+        parent = g.transforms.parents[name]
+        want = g.transforms.edge_data[(parent, name)].get("metadata")
+        assert back["extras"][name] == want, name
+        if parent != g.base_frame:
+            assert back["parents"][name] == parent, name
+    assert back["parents"][spec.sign_id] not in expected_names(spec)  # the root hangs off the scene
+    np.testing.assert_allclose(back["bounds"], scene.bounds, atol=1e-6)
+
+
+def test_hierarchy_sign_structure_parts(spec):
+    back = read_asset(export_glb(build_asset(spec)))
+    p = back["parents"]
+    assert p["structure"] == spec.sign_id and p["board"] == spec.sign_id and p["board_front"] == "board"
+    for n in back["nodes"]:
+        if n.split("_")[0] in ("column", "arm", "joint", "bracket") or n.startswith("base_plate"):
+            assert p[n] == "structure", n
+
+
+def test_part_bounds_equal_the_input_dimensions(spec):
+    nb = read_asset(export_glb(build_asset(spec)))["node_bounds"]
+    size = lambda b: b[1] - b[0]  # noqa: E731
+    board = nb["board"]
+    np.testing.assert_allclose(size(board), [spec.board_width, spec.board_height, spec.board_thickness], atol=MM)
+    assert board[0][1] == pytest.approx(spec.clearance, abs=MM)
+    # board edge to column 0 centre (roadside: the board's left edge lies left of the column)
+    edge = -board[0][0] if spec.structure_type == "roadside" else board[0][0]
+    assert edge == pytest.approx(spec.edge_to_column, abs=MM)
+    front = nb["board_front"]
+    assert front[0][2] == pytest.approx(board[1][2], abs=MM)  # front face on the +Z side
+    for i in range(spec.column_count):
+        c = nb[f"column_{i}"]
+        np.testing.assert_allclose(size(c), [spec.column_diameter, spec.column_height, spec.column_diameter],
+                                   atol=MM)
+        assert c[0][1] == pytest.approx(0.0, abs=MM)
+        assert nb[f"base_plate_{i}"][0][1] == pytest.approx(0.0, abs=MM)
+    if spec.column_count == 2:
+        dx = (nb["column_1"][0][0] + nb["column_1"][1][0] - nb["column_0"][0][0] - nb["column_0"][1][0]) / 2
+        assert dx == pytest.approx(spec.column_spacing, abs=MM)
+    np.testing.assert_allclose((nb["column_0"][0] + nb["column_0"][1])[[0, 2]] / 2, [0.0, 0.0], atol=MM)
+    for k in range(spec.arm_count):
+        a = nb[f"arm_{k}"]
+        np.testing.assert_allclose(size(a), [spec.arm_length, spec.arm_diameter, spec.arm_diameter], atol=MM)
+        assert a[0][0] == pytest.approx(0.0, abs=MM)
+        assert a[1][1] <= spec.column_height + MM
+    if spec.arm_count == 2:
+        gap = (nb["arm_0"][0][1] - nb["arm_1"][0][1])
+        assert gap == pytest.approx(spec.arm_spacing, abs=MM)
+
+
+@pytest.mark.parametrize("road, channel", [("general", 2), ("expressway", 1)], ids=["blue", "green"])
+def test_board_front_colour_by_road_class(design_by_type, road, channel):
+    rec = next(r for r in [design_by_type[t] for t in TYPES] if r.road_class == "general")
+    s = spec_from_design(rec)
+    from dataclasses import replace
+    s = replace(s, road_class=road)
+    tree = glb_json(export_glb(build_asset(s)))
+    mats = {m["name"]: m for m in tree["materials"]}
+    front = mats[f"signscale_board_front_{road}"]["pbrMetallicRoughness"]["baseColorFactor"]
+    assert int(np.argmax(front[:3])) == channel
+    steel = mats["signscale_galvanised_steel"]["pbrMetallicRoughness"]
+    assert steel.get("metallicFactor", 1.0) == pytest.approx(1.0)
+    assert "signscale_board_back_aluminium" in mats
+    node_mesh = {n["name"]: tree["meshes"][n["mesh"]] for n in tree["nodes"] if "mesh" in n}
+    mat_name = lambda node: tree["materials"][node_mesh[node]["primitives"][0]["material"]]["name"]  # noqa: E731
+    assert mat_name("board_front").startswith("signscale_board_front")
+    assert mat_name("board") == "signscale_board_back_aluminium"
+    assert mat_name("column_0") == "signscale_galvanised_steel"
+
+
+def test_texture_goes_on_the_front_face_only(spec):
+    tree = glb_json(export_glb(build_asset(spec, texture=texture_image())))
+    assert len(tree["images"]) == 1 and len(tree["textures"]) == 1
+    for n in tree["nodes"]:
+        if "mesh" not in n:
+            continue
+        prim = tree["meshes"][n["mesh"]]["primitives"][0]
+        mat = tree["materials"][prim["material"]]
+        has_tex = "baseColorTexture" in mat.get("pbrMetallicRoughness", {})
+        assert has_tex == (n["name"] == "board_front"), n["name"]
+        assert ("TEXCOORD_0" in prim["attributes"]) == (n["name"] == "board_front")
+        assert "NORMAL" in prim["attributes"]
+
+
+def test_extras_carry_dimensions_sources_intervals_and_basis(spec):
+    ex = read_asset(export_glb(build_asset(spec)))["extras"]
+    root = ex[spec.sign_id]
+    assert root["basis"] == spec.basis and root["units"] == "m" and root["structure_type"] == spec.structure_type
+    assert root["dimensions_m"]["board_width"] == pytest.approx(spec.board_width)
+    assert root["provenance"]["board_width"]["source"] == "detected"
+    assert root["provenance"]["board_width"]["interval_m"] == pytest.approx(spec.info("board_width").interval())
+    assert root["lat"] is None and root["lon"] is None
+    board = ex["board"]
+    assert board["source"] == "detected" and board["basis"] == spec.basis
+    assert board["dimensions_m"] == pytest.approx({"width": spec.board_width, "height": spec.board_height,
+                                                   "thickness": spec.board_thickness})
+    assert board["interval_m"]["width"] == pytest.approx(spec.info("board_width").interval())
+    col = ex["column_0"]
+    assert col["part"] == "column" and col["source"] == "design"
+    assert col["dimensions_m"]["height"] == pytest.approx(spec.column_height)
+    assert col["role"] == ("leg" if spec.structure_type == "gantry" else "column")
+    if spec.arm_count:
+        assert ex["arm_0"]["dimensions_m"]["length"] == pytest.approx(spec.arm_length)
+        assert ex["joint_0"]["part"] == "joint" and "rule" in ex["joint_0"]
+    assert ex["structure"]["dimensions_m"]["clearance"] == pytest.approx(spec.clearance)
+
+
+def test_export_is_deterministic(spec):
+    assert export_glb(build_asset(spec)) == export_glb(build_asset(spec))
+
+
+def test_write_asset_is_atomic_and_complete(spec, tmp_path):
+    path = tmp_path / "assets" / f"{spec.sign_id}.glb"
+    n = write_asset(spec, path)
+    assert path.stat().st_size == n and list(path.parent.iterdir()) == [path]
+    assert read_asset(path)["nodes"]
+
+
+def test_part_meshes_are_closed_and_wound_outwards(spec):
+    import trimesh
+
+    for node in layout(spec):
+        m = node.mesh
+        v, f, n = m.vertices, m.faces, m.normals
+        np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-9)
+        face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        assert np.all(np.einsum("ij,ij->i", face_n, n[f[:, 0]]) > 0), node.name
+        if node.part in ("column", "arm", "joint", "base_plate", "bracket"):
+            t = trimesh.Trimesh(v, f, process=True)
+            assert t.is_watertight and t.volume > 0, node.name
+
+
+PRIM_ERRORS = [
+    ("box-2d", lambda: box((1.0, 1.0)), "box size"),
+    ("box-negative", lambda: box((1.0, -1.0, 1.0)), "box size"),
+    ("box-face", lambda: box((1, 1, 1), faces=("+w",)), "unknown box face"),
+    ("cyl-radius", lambda: cylinder(0.0, 1.0), "positive"),
+    ("cyl-axis", lambda: cylinder(0.1, 1.0, axis="w"), "unknown axis"),
+    ("cyl-segments", lambda: cylinder(0.1, 1.0, segments=10), "multiple of 4"),
+    ("quad", lambda: quad_xy(0.0, 1.0), "positive"),
+]
+
+
+@pytest.mark.parametrize("name, make, message", PRIM_ERRORS, ids=[p[0] for p in PRIM_ERRORS])
+def test_primitives_refuse_bad_sizes(name, make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+@pytest.mark.parametrize("axis, along", [("x", 0), ("y", 1), ("z", 2)], ids=["x", "y", "z"])
+def test_cylinder_extent_is_exact_on_every_axis(axis, along):
+    c = cylinder(0.15, 2.0, axis=axis, start=(1.0, 2.0, 3.0))
+    size = c.bounds[1] - c.bounds[0]
+    want = np.full(3, 0.3)
+    want[along] = 2.0
+    np.testing.assert_allclose(size, want, atol=1e-12)
+    assert c.bounds[0][along] == pytest.approx([1.0, 2.0, 3.0][along])
+
+
+def test_board_texture_rectifies_and_orients(spec):
+    import cv2
+
+    # a photo with the board seen in perspective: top-left quadrant white, rest blue (BGR)
+    board = np.zeros((200, 300, 3), np.uint8)
+    board[:] = (160, 60, 20)
+    board[:100, :150] = 255
+    quad = np.array([[120, 80], [520, 110], [510, 380], [130, 400]], np.float32)
+    m = cv2.getPerspectiveTransform(np.float32([[0, 0], [300, 0], [300, 200], [0, 200]]), quad)
+    photo = cv2.warpPerspective(board, m, (640, 480), borderValue=(0, 0, 0))
+    tex = board_texture(photo, quad, spec)
+    th, tw = tex.shape[:2]
+    assert tw & (tw - 1) == 0 and th & (th - 1) == 0 and tex.dtype == np.uint8
+    assert tex[th // 4, tw // 4].min() > 200                      # white stays top-left
+    assert tuple(tex[3 * th // 4, 3 * tw // 4]) == pytest.approx((20, 60, 160), abs=12)  # RGB now
+
+
+TEX_ERRORS = [
+    ("grey-float", lambda: board_texture(np.zeros((10, 10, 3), float), np.zeros((4, 2))), "uint8"),
+    ("shape", lambda: board_texture(np.zeros((10,), np.uint8), np.zeros((4, 2))), "H x W"),
+    ("quad-size", lambda: board_texture(np.zeros((10, 10, 3), np.uint8), [1, 2, 3]), "4 \\(x, y\\)"),
+    ("bow-tie", lambda: board_texture(np.zeros((50, 50, 3), np.uint8), [[0, 0], [40, 40], [40, 0], [0, 40]]),
+     "self-intersecting"),
+    ("nan", lambda: board_texture(np.zeros((50, 50, 3), np.uint8), [[0, 0], [40, np.nan], [40, 40], [0, 40]]),
+     "non-finite"),
+    ("channels", lambda: board_texture(np.zeros((50, 50, 3), np.uint8), [[0, 0], [40, 0], [40, 40], [0, 40]],
+                                       channels="hsv"), "channels"),
+]
+
+
+@pytest.mark.parametrize("name, call, message", TEX_ERRORS, ids=[t[0] for t in TEX_ERRORS])
+def test_board_texture_errors(name, call, message):
+    with pytest.raises(TextureError, match=message):
+        call()
+
+
+def test_bad_texture_array_is_refused(spec):
+    with pytest.raises(ValueError, match="texture must be"):
+        build_asset(spec, texture=np.zeros((4, 4), np.uint8))
