@@ -111,6 +111,75 @@ def _crossings(profile: np.ndarray, level: float = 0.5) -> list[tuple[float, flo
     return out
 
 
+def blurred_box_width(q: np.ndarray) -> float | None:
+    """Width (px) of a box profile blurred by an unknown Gaussian, from one sampled profile.
+
+    ``q`` is the background-subtracted intensity across one stroke. With the integral I,
+    variance V and peak P of the profile, a box of width w and contrast A blurred by σ has
+    I = A·w, V = w²/12 + σ², P = A·erf(w / (2√2 σ)); w is solved by bisection. This needs
+    neither the white level nor the blur, so thin strokes (a few photo px) are unbiased where
+    a 0.5-threshold width is not. Returns None for a profile with no mass.
+    """
+    q = np.clip(np.asarray(q, dtype=float), 0.0, None)
+    i = float(q.sum())
+    if i <= 0:
+        return None
+    x = np.arange(len(q)) + 0.5
+    m = float((x * q).sum() / i)
+    v = float(((x - m) ** 2 * q).sum() / i)
+    peak = float(q.max())
+    wmax = math.sqrt(12.0 * v)
+    if wmax <= 0:
+        return None
+
+    def f(w: float) -> float:
+        sig2 = v - w * w / 12.0
+        if sig2 <= 1e-12:
+            return i / w - peak
+        return (i / w) * math.erf(w / (2.0 * math.sqrt(2.0 * sig2))) - peak
+
+    lo, hi = 1e-3 * wmax, wmax * (1 - 1e-9)
+    if f(hi) >= 0:  # sharper than the model: flat top
+        return i / peak
+    if f(lo) <= 0:  # more peaked than a Gaussian (noise): contrast-free fallback
+        return i / peak
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if f(mid) > 0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _run_widths(profile: np.ndarray, ext: int) -> list[float]:
+    """Sub-pixel widths of the white runs of one profile (runs touching the border dropped).
+
+    A run is found by its 0.5-level crossings; its width is :func:`blurred_box_width` of the
+    profile over the run widened by ``ext`` px on each side (clipped halfway to the
+    neighbouring runs).
+    """
+    runs = _crossings(profile)
+    out = []
+    n = len(profile)
+    for k, (xs, xe, touches) in enumerate(runs):
+        if touches:
+            continue
+        lo = int(math.floor(xs)) - ext
+        hi = int(math.ceil(xe)) + ext
+        if k > 0:
+            lo = max(lo, int(math.ceil((runs[k - 1][1] + xs) / 2)))
+        if k + 1 < len(runs):
+            hi = min(hi, int(math.floor((xe + runs[k + 1][0]) / 2)))
+        lo, hi = max(lo, 0), min(hi, n)
+        if lo == 0 or hi == n:
+            continue
+        w = blurred_box_width(profile[lo:hi])
+        if w is not None:
+            out.append(w)
+    return out
+
+
 def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
                    stroke_sigma_px: float = 0.35) -> tuple[str, float, float, dict[str, Any]]:
     """Stroke (shaft) width of a white arrow inside a board-frame box.
@@ -148,12 +217,13 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
     g = crop.astype(float)
     if g.ndim == 3:
         g = g.min(axis=2)
-    bg, fg = np.percentile(g, 15), np.percentile(g, 97)
+    bg, fg = np.percentile(g, 15), np.percentile(g, 99.5)
     if fg - bg < 30:
         raise StrokeError(f"no white stroke (contrast {fg - bg:.0f} grey levels)")
     p = np.clip((g - bg) / (fg - bg), 0.0, 1.0)
-    runs_h = [e - s for row in p for s, e, t in _crossings(row) if not t]
-    runs_v = [e - s for col in p.T for s, e, t in _crossings(col) if not t]
+    ext = int(math.ceil(2.0 * up))  # ≈ 2 photo px of blur on each side
+    runs_h = [w for row in p for w in _run_widths(row, ext)]
+    runs_v = [w for col in p.T for w in _run_widths(col, ext)]
     widths = np.array(runs_h + runs_v, dtype=float)
     is_h = np.array([True] * len(runs_h) + [False] * len(runs_v))
     min_run = max(2.0, 0.8 * up)
@@ -180,9 +250,10 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
     else:
         axis, value = "h", w_px / ppu
         photo_px = value * ppu_v
-    if photo_px < 1.0:
-        raise StrokeError(f"stroke only {photo_px:.2f} px wide in the photo")
-    sigma = math.hypot(stroke_sigma_px / photo_px, scatter)
+    if photo_px < 2.0:
+        raise StrokeError(f"stroke only {photo_px:.2f} px wide in the photo (< 2 px: unresolved)")
+    # edge noise, run scatter, and the blur/stroke confusion of strokes only a few px wide
+    sigma = math.sqrt((stroke_sigma_px / photo_px) ** 2 + scatter ** 2 + (0.5 * (1.5 / photo_px) ** 2) ** 2)
     detail = {"stroke_photo_px": round(photo_px, 3), "runs": int(use.sum()),
               "direction": "horizontal" if horizontal else "vertical", "upsample": round(up, 2)}
     return axis, float(value), float(sigma), detail
