@@ -165,6 +165,14 @@ class DatasetDir:
     def detections(self) -> Path:
         """Detector output over ``images/`` (schema ``detections``, image frame), cached by the dashboard."""
         return self.root / "detections.parquet"
+    @property
+    def synth_report(self) -> Path: return self.root / "synth_report.json"
+    @property
+    def failures(self) -> Path: return self.root / "failures.parquet"
+
+    def image(self, name: str) -> Path:
+        """Path of image ``name`` (a plain file name) inside ``images/``."""
+        return safe_join(self.images, name)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,79 @@
+"""Determinism of the scene generator and the ``signscale synth`` flow / CLI."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import pytest
+
+from signscale import schema
+from signscale.annotate import native
+from signscale.catalogs import load_design_catalog, load_parts_catalog
+from signscale.synth.batch import SceneFailure, render_many
+from signscale.synth.params import SceneConfig
+from signscale.synth.scene import render_scene
+from signscale.workspace import DatasetDir
+
+
+@pytest.fixture(scope="module")
+def catalogs():
+    return load_design_catalog(), load_parts_catalog()
+
+
+def _digest(results) -> list[str]:
+    return [hashlib.sha256(r.jpeg + json.dumps(r.truth, sort_keys=True, default=str).encode()).hexdigest()
+            for r in results]
+
+
+def test_same_seed_same_bytes(catalogs):
+    recs, parts = catalogs
+    cfg = SceneConfig(width=480, height=270)
+    a = [render_scene(5, i, recs, parts, cfg) for i in range(3)]
+    b = [render_scene(5, i, recs, parts, cfg) for i in range(3)]
+    assert _digest(a) == _digest(b)
+    c = render_scene(6, 0, recs, parts, cfg)
+    assert c.jpeg != a[0].jpeg  # another seed gives another scene
+
+
+def test_workers_do_not_change_outputs(catalogs):
+    recs, parts = catalogs
+    cfg = SceneConfig(width=320, height=180)
+    one = list(render_many(9, range(4), recs, parts, cfg, workers=1))
+    two = list(render_many(9, range(4), recs, parts, cfg, workers=2))
+    assert not any(isinstance(r, SceneFailure) for r in one + two)
+    assert _digest(one) == _digest(two)
+
+
+def test_cli_synth_writes_a_dataset(tmp_path, prefect_harness):
+    from signscale.cli import main
+
+    out = tmp_path / "ds"
+    rc = main(["synth", "--out", str(out), "--n", "3", "--seed", "4", "--width", "320", "--height", "180",
+               "--workers", "1"])
+    assert rc == 0
+    ds = DatasetDir(out)
+    assert sorted(p.name for p in ds.images.iterdir()) == [f"synth-4-{i:06d}.jpg" for i in range(3)]
+    aset = native.load(ds.annotations)
+    assert len(aset) == 3
+    truth = schema.read_table(ds.truth, "truth")
+    parts = schema.read_table(ds.truth_parts, "truth_parts")
+    ann = schema.read_table(ds.annotations_table, "annotations")
+    assert truth.num_rows >= 3
+    assert ann.num_rows == parts.num_rows == aset.n_parts()
+    assert set(truth.column("sign_id").to_pylist()) == set(ann.column("sign_id").to_pylist())
+    report = json.loads(ds.synth_report.read_text())
+    assert report["seed"] == 4 and report["images"] == 3 and report["failures"] == 0
+    assert schema.read_table(ds.failures, "failures").num_rows == 0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    pytest.param({"n": -1}, "--n must be", id="negative-n"),
+    pytest.param({"n": 1, "width": 10}, "at least 64", id="tiny-image"),
+])
+def test_synthesize_rejects_bad_arguments(tmp_path, kwargs, match):
+    from flows.synthesize import synthesize
+
+    args = {"out": str(tmp_path / "x"), "seed": 0, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        synthesize(**args)
