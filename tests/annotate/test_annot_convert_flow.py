@@ -1,0 +1,113 @@
+"""The convert flow / CLI end to end, whole-run errors, label maps."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import annot_fixtures as fx
+from signscale import schema
+from signscale.annotate import convert as cv
+from signscale.annotate import native
+from signscale.annotate.labels import LabelMap, LabelMapError, normalise
+from signscale.workspace import DatasetDir
+
+
+def _cvat_folder(tmp_path):
+    spec = fx.good_spec()
+    spec[0]["shapes"].append(fx.shape("x", "guide post", [[20, 100], [30, 100], [30, 230], [20, 230]]))
+    spec[0]["shapes"].append(fx.shape("t", "tree", [[0, 0], [9, 0], [9, 9], [0, 9]]))
+    spec[0]["shapes"].append(fx.shape("bad", "arrow", [[120, 60], [140, 60], [130, 70]]))
+    root = tmp_path / "src"
+    fx.paint_all(root / "imgs", spec)
+    fx.write_format("cvat", spec, root)
+    (root / "zz_broken.xml").write_text("<annotations><image", encoding="utf-8")
+    lm = tmp_path / "labels.json"
+    lm.write_text(json.dumps({"guide post": "column", "tree": None}))
+    return root, lm
+
+
+def test_convert_flow_end_to_end(prefect_harness, tmp_path):
+    from prefect.artifacts import Artifact
+
+    from flows.convert_annotations import convert_flow
+
+    src, lm = _cvat_folder(tmp_path)
+    out = tmp_path / "out"
+    report = convert_flow(src=str(src), fmt="cvat", out=str(out), images=str(src / "imgs"), label_map=str(lm))
+    assert report["valid_parts"] == 5 and report["per_class"]["column"] == 2
+    assert sorted((i["error"], i["part_id"]) for i in report["invalid"]) == [("malformed_file", None),
+                                                                              ("vertex_count", "p6")]
+    assert set(report["invalid"][0]) == {"file", "image", "part_id", "error", "message"}
+    assert report["ignored_labels"] == {"tree": 1}
+    ds = DatasetDir(out)
+    assert json.loads(ds.report.read_text()) == json.loads(json.dumps(report))
+    back = native.load(ds.annotations)
+    assert back.n_parts() == 5 and (ds.images / "scene_a.jpg").is_file()
+    assert schema.read_table(ds.annotations_table, "annotations").num_rows == 5
+    assert schema.read_table(ds.invalid, "invalid").num_rows == 2
+    for d in (ds.yolo_scene, ds.yolo_scene_pose, ds.yolo_board):
+        assert (d / "data.yaml").is_file()
+    art = Artifact.get("convert-report")
+    assert art is not None and "vertex_count" in art.data and "malformed_file" in art.data
+
+
+def test_cli_convert_native_dataset_folder(prefect_harness, tmp_path, capsys):
+    from signscale.cli import main
+
+    src, _ = _cvat_folder(tmp_path)
+    first = cv.convert(src, "cvat", tmp_path / "ds", images=src / "imgs", label_map={"guide post": "column"})
+    # the written dataset folder is itself a native source; images default to that folder
+    rc = main(["convert", str(tmp_path / "ds"), "--from", "native", "--out", str(tmp_path / "again")])
+    assert rc == 0, capsys.readouterr().err
+    again = json.loads(DatasetDir(tmp_path / "again").report.read_text())
+    assert again["valid_parts"] == first["valid_parts"] == 5 and again["invalid"] == []
+    rc = main(["convert", str(tmp_path / "nothing"), "--from", "coco", "--out", str(tmp_path / "x")])
+    assert rc != 0 and "does not exist" in capsys.readouterr().err
+
+
+def test_convert_native_in_place(tmp_path):
+    src, _ = _cvat_folder(tmp_path)
+    cv.convert(src, "cvat", tmp_path / "ds", images=src / "imgs")
+    before = (tmp_path / "ds" / "images" / "scene_a.jpg").stat().st_ino
+    rep = cv.convert(tmp_path / "ds", "native", tmp_path / "ds")
+    assert rep["invalid"] == [] and rep["valid_parts"] == 4
+    assert (tmp_path / "ds" / "images" / "scene_a.jpg").stat().st_ino == before
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"fmt": "yolo"}, "unknown format"),
+    ({"src": "missing"}, "does not exist"),
+    ({"src": "empty"}, "no cvat annotation files"),
+    ({"images": "missing-images"}, "is not a folder"),
+    ({"label_map": {"sign": "signboard"}}, "not a part class"),
+    ({"label_map": "bad-map"}, "malformed JSON"),
+], ids=["unknown-format", "missing-src", "no-files", "missing-images", "bad-class-in-map", "bad-map-json"])
+def test_whole_run_errors(kwargs, match, tmp_path):
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "bad-map").write_text("{oops")
+    args = {"src": str(tmp_path / "empty"), "fmt": "cvat", "out": str(tmp_path / "out")}
+    for k, v in kwargs.items():
+        args[k] = str(tmp_path / v) if k in ("src", "images") or (k == "label_map" and isinstance(v, str)) else v
+    with pytest.raises(cv.ConvertError, match=match):
+        cv.convert(**args)
+
+
+@pytest.mark.parametrize("label,expected", [
+    ("Sign Board", "board"), ("sign_board", "board"), ("SIGN-BOARD", "board"), ("support column", "column"),
+    ("Pole", "column"), ("arrow", "arrow"), ("Route Number", "route_shield"), ("text", "text_line"),
+    ("text_line", "text_line"), ("sub panel", "sub_panel"), ("beam", "arm"), ("zebra", "zebra"),
+], ids=lambda v: str(v).replace(" ", "_"))
+def test_default_label_map(label, expected):
+    assert LabelMap().resolve(label) == expected
+
+
+def test_label_map_overrides_and_ignore(tmp_path):
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps({"Pole": "arm", "Car": None}))
+    lm = LabelMap.from_file(p)
+    assert lm.resolve("pole") == "arm" and lm.resolve("car") is None and lm.ignored("CAR")
+    assert lm.resolve("sign board") == "board" and normalise("  A__b -c ") == "a b c"
+    with pytest.raises(LabelMapError, match="'x' maps to 'y'"):
+        LabelMap({"x": "y"})
