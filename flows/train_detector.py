@@ -39,8 +39,8 @@ def train_flow(dataset: str, out: str, stage: str = "both", epochs: int = 60, im
                promote: str = "if-none", extra_args: dict[str, Any] | None = None) -> dict[str, Any]:
     """Train the scene and/or board stage on ``dataset`` (a dataset folder or a data.yaml).
 
-    ``imgsz`` default: scene 640, board 320. Models, registry and promoted ``scene.onnx`` /
-    ``board.onnx`` go to ``out`` (registry: ``registry`` if given). ``promote``: ``if-none`` |
+    ``imgsz`` default: scene 480, board 320 (:data:`signscale.detect.train.DEFAULT_IMGSZ`).
+    Models, registry and promoted ``scene.onnx`` / ``board.onnx`` go to ``out`` (registry: ``registry`` if given). ``promote``: ``if-none`` |
     ``always`` | ``never``.
 
     Returns:

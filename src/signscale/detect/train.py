@@ -46,8 +46,10 @@ from .registry import Registry, now_utc, sha256_file
 from .torch_backend import STATE_FORMAT
 
 OPSET = 17
-#: Default input sizes (see README "Detectors" for the speed/accuracy measurements).
-DEFAULT_IMGSZ = {"scene": 640, "board": 320}
+#: Default input sizes. Measured on 2 shared cores (yolo11n-pose, batch 16): 640 px ≈ 0.8 s and
+#: 480 px ≈ 0.25 s per image per epoch, so 640 cannot train the shipped scene model within the
+#: 60-minute budget; board crops at 320 px ≈ 0.14 s per image per epoch.
+DEFAULT_IMGSZ = {"scene": 480, "board": 320}
 STAGE_SPECS = {
     "scene": {"task": "pose", "suffix": "-pose"},
     "board": {"task": "detect", "suffix": ""},
