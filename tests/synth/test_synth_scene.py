@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from signscale.catalogs import load_design_catalog, load_parts_catalog
-from signscale.synth.layout import part_sizes
+from signscale.synth.layout import part_sizes, rasterize
 from signscale.synth.params import SceneConfig
 from signscale.synth.scene import SceneError, render_scene
 
@@ -108,7 +108,8 @@ def test_reference_part_sizes_follow_the_catalog(clean_scenes, catalogs):
             lay = sign.layout
             sz = part_sizes(parts, lay.road_class, lay.sizes.char_height_mm)
             assert sz.sources["shaft_width"].startswith("catalog:")
-            s = sign.labels.shape[1] / lay.width_mm
+            s = 10.0 / sz.shaft_width_mm  # re-rasterise so the stroke is 10 texels wide
+            _, labels = rasterize(lay, s, with_labels=True)
             for k, p in enumerate(lay.parts):
                 if p.part == "text_line":
                     want = sz.char_height_mm * (0.5 if p.attributes["script"] == "latin" else 1.0)
@@ -118,7 +119,7 @@ def test_reference_part_sizes_follow_the_catalog(clean_scenes, catalogs):
                 elif p.part == "arrow":
                     assert p.stroke_mm == pytest.approx(sz.shaft_width_mm)
                     # measure the drawn stem width near the arrow's tail
-                    m = sign.labels == k + 1
+                    m = labels == k + 1
                     x1, y1, x2, y2 = (int(round(v * s)) for v in p.box)
                     if p.attributes.get("direction") in ("left", "right"):
                         col = int(x1 + 0.1 * (x2 - x1)) if p.attributes["direction"] == "right" else int(x1 + 0.9 * (x2 - x1))
@@ -126,9 +127,8 @@ def test_reference_part_sizes_follow_the_catalog(clean_scenes, catalogs):
                     else:
                         row = int(y1 + 0.93 * (y2 - y1))
                         width_px = m[min(row, m.shape[0] - 1)].sum()
-                    if p.stroke_mm * s >= 6:
-                        assert width_px / s == pytest.approx(p.stroke_mm, abs=2.0 / s), (p.attributes, width_px / s)
-                        n_arrows += 1
+                    assert width_px / s == pytest.approx(p.stroke_mm, abs=1.5 / s), (p.attributes, width_px / s)
+                    n_arrows += 1
     assert n_arrows >= 1
 
 

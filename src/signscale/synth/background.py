@@ -18,9 +18,19 @@ from .render import Canvas
 
 Drawable = tuple[float, Callable[[Canvas, Pose], None]]
 
+#: Facade colours (BGR): concrete greys, beige and white tiles, brown brick, dark cladding.
+FACADES: tuple[tuple[int, int, int], ...] = (
+    (150, 150, 150), (175, 178, 180), (120, 124, 128), (160, 175, 190), (185, 195, 205), (200, 202, 204),
+    (95, 110, 135), (80, 95, 120), (105, 105, 110), (140, 150, 165), (210, 212, 215), (70, 72, 78),
+)
+#: Window colours (BGR): dark glass, sky reflections, lit interiors.
+WINDOWS: tuple[tuple[int, int, int], ...] = ((70, 62, 55), (120, 105, 90), (55, 55, 58), (160, 150, 135), (140, 120, 100))
+
 
 def _col(rng: np.random.Generator, base, spread: float = 18.0) -> tuple[int, int, int]:
-    return tuple(int(np.clip(b + rng.normal(0, spread), 0, 255)) for b in base)  # type: ignore[return-value]
+    """``base`` BGR with a common brightness change (σ = spread) and a small per-channel tint."""
+    common = rng.normal(0, spread)
+    return tuple(int(np.clip(b + common + rng.normal(0, spread * 0.2), 0, 255)) for b in base)  # type: ignore[return-value]
 
 
 def sky(canvas: Canvas, pose: Pose, rng: np.random.Generator) -> str:
@@ -121,9 +131,8 @@ def buildings(rng: np.random.Generator, road: dict, pose: Pose) -> list[Drawable
                 xa, xb = edge - setback - depth, edge - setback
             else:
                 xa, xb = edge + setback, edge + setback + depth
-            facade = _col(rng, rng.choice([(150, 150, 150), (120, 130, 140), (170, 175, 185), (95, 100, 110),
-                                           (190, 185, 175), (110, 120, 150)]), 20)
-            win = _col(rng, rng.choice([(80, 70, 60), (130, 110, 90), (60, 60, 60), (150, 140, 120)]), 15)
+            facade = _col(rng, FACADES[int(rng.integers(len(FACADES)))], 14)
+            win = _col(rng, WINDOWS[int(rng.integers(len(WINDOWS)))], 12)
             params = (xa, xb, y, y + length, height, facade, win, side, rng.uniform(0.8, 1.6),
                       rng.uniform(1.6, 3.2), rng.uniform(2.8, 3.6), rng.random() < 0.75)
             centre = np.array([(xa + xb) / 2, y + length / 2, height / 3])
@@ -179,13 +188,13 @@ def _building_fn(params):
 
 def tree(x: float, y: float, rng: np.random.Generator) -> Callable[[Canvas, Pose], None]:
     """A street tree: trunk and a clump of foliage blobs (world position x, y)."""
-    h_trunk = rng.uniform(1.5, 3.5)
-    crown_r = rng.uniform(1.2, 3.5)
+    h_trunk = rng.uniform(1.8, 3.5)
+    crown_r = rng.uniform(0.9, 2.4)
     crown_z = h_trunk + crown_r * rng.uniform(0.6, 1.0)
     n = int(rng.integers(5, 11))
     offs = rng.normal(0, crown_r * 0.45, (n, 3))
     radii = crown_r * rng.uniform(0.45, 0.8, n)
-    base = np.array(_col(rng, (60, 110, 70), 15), float)
+    base = np.array(_col(rng, (55, 100, 65), 12), float)
     cols = [np.clip(base * rng.uniform(0.6, 1.25), 0, 255) for _ in range(n)]
     trunk = _col(rng, (60, 70, 85), 10)
 

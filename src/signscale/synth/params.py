@@ -15,7 +15,8 @@ relative principal point at the output size, square pixels):
   roll −1.5° … +1.5° about the forward axis, plus the "aim" fraction below.
 * phones: aimed at the sign; pitch / yaw = direction to the board centre + an offset of up to
   ±35 % of the half field of view; roll −4° … +4°.
-* ``distance_m``: 10 – 80 m from the camera centre to the board centre.
+* ``distance_m``: 10 – 80 m from the camera centre to the board centre, denser near:
+  d = 10 + 70 · u^1.6 with u uniform in [0, 1) (median ≈ 34 m).
 * ``lateral_offset_m``: camera −12 … +12 m across the road from the board centre (phones up
   to ±18 m: sidewalks, side streets).
 * ``board_yaw_deg``: the structure is turned about the vertical by −35° … +35° (roads that
@@ -44,7 +45,9 @@ Light and nuisances (probabilities per scene):
 * sky: overcast grey (45 %), hazy blue (40 %), evening (15 %).
 * sun elevation 10° – 75°, azimuth 0 – 360°; ambient 0.35 – 0.7.
 * night-ish exposure 12 %; sun glare 15 %; cast shadow on the board 25 %;
-  partial occluder in front of the sign 35 %; a second sign structure 30 %;
+  partial occluder in front of the sign 35 %; a second sign structure 30 %; a structure
+  for the opposite direction seen from behind (grey back face, not annotated) 20 %;
+  clutter in front that hides more than half of the main board is removed;
   Gaussian or motion blur 45 % (sigma 0.3 – 1.6 px); sensor noise sigma 1 – 6;
   JPEG quality 45 – 95.
 """
@@ -79,6 +82,7 @@ class SceneRanges:
     phone_aim_jitter: float = 0.35
     phone_roll_deg: tuple[float, float] = (-4.0, 4.0)
     distance_m: tuple[float, float] = (10.0, 80.0)
+    distance_power: float = 1.6
     lateral_offset_m: tuple[float, float] = (-12.0, 12.0)
     phone_lateral_offset_m: tuple[float, float] = (-18.0, 18.0)
     board_yaw_deg: tuple[float, float] = (-35.0, 35.0)
@@ -106,6 +110,8 @@ class SceneRanges:
     shadow_p: float = 0.25
     occluder_p: float = 0.35
     second_sign_p: float = 0.30
+    back_sign_p: float = 0.20
+    min_main_visible: float = 0.5
     blur_p: float = 0.45
     blur_sigma_px: tuple[float, float] = (0.3, 1.6)
     noise_sigma: tuple[float, float] = (1.0, 6.0)

@@ -216,6 +216,10 @@ def _post(img: np.ndarray, rng: np.random.Generator, r: SceneRanges, ids: np.nda
     h, w = img.shape[:2]
     f = img.astype(np.float32)
     boards = np.isin(ids, board_ids) if board_ids else np.zeros((h, w), bool)
+    # surface grain: low-amplitude, slightly blurred multiplicative noise (dirt, material texture)
+    grain = rng.standard_normal((h // 3 + 1, w // 3 + 1), dtype=np.float32)
+    grain = cv2.resize(cv2.GaussianBlur(grain, (0, 0), 0.8), (w, h), interpolation=cv2.INTER_LINEAR)
+    f *= (1 + float(rng.uniform(0.02, 0.07)) * grain)[:, :, None]
     if rng.random() < r.shadow_p and signs and signs[0].board_quad is not None:
         q = signs[0].board_quad
         # a soft shadow band (structure / tree) across part of the main board
@@ -286,7 +290,8 @@ def _place_sign(rng, r: SceneRanges, rec, road, pose_fn, cam: Camera, fixed_pose
                 continue
         else:
             pose = fixed_pose
-        d = rng.uniform(*dist_range)
+        u = rng.random()
+        d = dist_range[0] + (dist_range[1] - dist_range[0]) * u ** r.distance_power
         zc = rec.clearance_mm / 1000 + rec.board_height_mm / 2000
         dx, dz = bx - pose.C[0], zc - pose.C[2]
         rest = d * d - dx * dx - dz * dz
@@ -403,42 +408,61 @@ def render_scene(seed: int, index: int, records: list[DesignRecord], parts: Any,
     canvas = Canvas(cam)
     sky_kind = bg.sky(canvas, pose, rng)
     bg.ground(canvas, pose, rng, road)
-    drawables: list[bg.Drawable] = []
-    drawables += bg.buildings(rng, road, pose)
+    # (depth, kind, fn): kind "clutter" | "sign" | "occluder"
+    items: list[tuple[float, str, Any]] = [(d, "clutter", fn) for d, fn in bg.buildings(rng, road, pose)]
     for side in (-1, 1):
-        if rng.random() < 0.6:
-            x = (road["x_left"] - road["sidewalk"] * 0.6) if side < 0 else (road["x_right"] + road["sidewalk"] * 0.6)
-            for yy in pose.C[1] + rng.uniform(4, 12) + np.arange(int(rng.integers(2, 9))) * rng.uniform(8, 14):
-                drawables.append((float(np.hypot(x - pose.C[0], yy - pose.C[1])), bg.tree(x, yy, rng)))
+        if rng.random() < 0.5:
+            x = (road["x_left"] - road["sidewalk"] * 0.75) if side < 0 else (road["x_right"] + road["sidewalk"] * 0.75)
+            for yy in pose.C[1] + rng.uniform(6, 16) + np.arange(int(rng.integers(2, 7))) * rng.uniform(9, 16):
+                items.append((float(np.hypot(x - pose.C[0], yy - pose.C[1])), "clutter", bg.tree(x, yy, rng)))
     if rng.random() < 0.7:
-        drawables += bg.utility_poles_and_wires(rng, road, pose)
+        items += [(d, "clutter", fn) for d, fn in bg.utility_poles_and_wires(rng, road, pose)]
     for _ in range(int(rng.integers(0, 5))):
         side = -1 if rng.random() < 0.5 else 1
         x = (road["x_left"] - rng.uniform(0.3, 1.5)) if side < 0 else (road["x_right"] + rng.uniform(0.3, 1.5))
         yy = pose.C[1] + rng.uniform(6, 90)
-        drawables.append((float(np.hypot(x - pose.C[0], yy - pose.C[1])), bg.pole_with_sign(x, yy, rng)))
+        items.append((float(np.hypot(x - pose.C[0], yy - pose.C[1])), "clutter", bg.pole_with_sign(x, yy, rng)))
+    if cfg.nuisances and rng.random() < r.back_sign_p:
+        back = _back_facing_sign(rng, r, records, road, pose)
+        if back is not None:
+            items.append((back[0], "clutter", lambda c, p, b=back[1]: _draw_sign(c, b, p, light_w, ambient, metal, 1.0)))
     board_shade = float(np.clip(ambient + (1 - ambient) * (0.5 + 0.5 * max(0.0, float(np.dot(main_st.normal, light_w)))), 0.55, 1.1))
     for sign in signs:
         depth = float(np.linalg.norm(sign.structure.t_wb - pose.C))
-        drawables.append((depth, lambda c, p, sign=sign: _draw_sign(c, sign, p, light_w, ambient, metal, board_shade)))
+        items.append((depth, "sign", lambda c, p, sign=sign: _draw_sign(c, sign, p, light_w, ambient, metal, board_shade)))
     occluder = None
     if cfg.nuisances and rng.random() < r.occluder_p:
         occluder = _occluder(rng, signs[0], pose)
         if occluder is not None:
-            drawables.append(occluder)
-    drawables.sort(key=lambda d: -d[0])
-    for _, fn in drawables:
-        fn(canvas, pose)
+            items.append((occluder[0], "occluder", occluder[1]))
 
     # how much of each part its own sign leaves visible (no clutter)
-    self_counts: dict[int, int] = {}
     own = Canvas(cam, ids_only=True)
     for sign in sorted(signs, key=lambda s_: -np.linalg.norm(s_.structure.t_wb - pose.C)):
         _draw_sign(own, sign, pose, light_w, ambient, metal, 1.0, draw_texture=False)
     own_counts = np.bincount(own.ids.ravel(), minlength=next_id)
+    self_counts = {oid: int(own_counts[oid]) for oid in range(1, next_id)}
+
+    base_img, base_ids = canvas.img.copy(), canvas.ids.copy()
+    main_oid = signs[0].ids["s0-board"]
+    main_depth = float(np.linalg.norm(main_st.t_wb - pose.C))
+
+    def paint(selection) -> float:
+        canvas.img[:] = base_img
+        canvas.ids[:] = base_ids
+        for _, _, fn in sorted(selection, key=lambda it: -it[0]):
+            fn(canvas, pose)
+        return float((canvas.ids == main_oid).sum()) / max(1, self_counts[main_oid])
+
+    visible = paint(items)
+    if visible < r.min_main_visible:  # clutter in front hides the main board: drop it, then the occluder
+        items = [it for it in items if not (it[1] == "clutter" and it[0] < main_depth)]
+        visible = paint(items)
+        if visible < r.min_main_visible and occluder is not None:
+            items = [it for it in items if it[1] != "occluder"]
+            occluder = None
+            visible = paint(items)
     final_counts = np.bincount(canvas.ids.ravel(), minlength=next_id)
-    for oid in range(1, next_id):
-        self_counts[oid] = int(own_counts[oid])
 
     meta: dict[str, Any] = {"camera_model": model, "sky": sky_kind, "design_ids": [s_[0].design_id for s_ in structures],
                             "templates": [s_.layout.template for s_ in signs], "occluder": occluder is not None}
@@ -459,6 +483,19 @@ def render_scene(seed: int, index: int, records: list[DesignRecord], parts: Any,
     return SceneResult(img, enc.tobytes(), ann, truth, truth_parts, meta,
                        ids=canvas.ids if debug else None, object_parts=object_parts if debug else None,
                        signs=signs if debug else None)
+
+
+def _back_facing_sign(rng: np.random.Generator, r: SceneRanges, records: list[DesignRecord], road: dict,
+                      pose: Pose) -> tuple[float, SignInstance] | None:
+    """A structure for the opposite direction, seen from behind (grey back, not annotated)."""
+    rec = _choose_record(rng, records)
+    bx, mirrored, _ = _board_anchor(rng, r, rec, road)
+    x = (road["x_left"] + road["x_right"]) - bx  # mirror across the road centre
+    y = pose.C[1] + rng.uniform(15, 80)
+    st = build_structure(rec, x, y, math.pi + math.radians(rng.uniform(-20, 20)), not mirrored)
+    if np.dot(st.normal, pose.C - st.t_wb) >= 0:
+        return None
+    return float(np.linalg.norm(st.t_wb - pose.C)), SignInstance(-1, st, None, {})  # type: ignore[arg-type]
 
 
 def _overlap_boards(a: np.ndarray, b: np.ndarray) -> bool:
