@@ -43,3 +43,23 @@ def have_node_modules(*names: str) -> str | None:
     if missing:
         return f"npm packages {missing} missing under {NODE_MODULES} (run `npm ci` at the repo root)"
     return None
+
+
+def rows_of(est, image: str = "a.jpg"):
+    """signs / parts rows the way the contract describes them (metres, _lo_m/_hi_m)."""
+    iv = lambda i, a="value": None if i is None else getattr(i, a)  # noqa: E731
+    sign = {"image": image, "sign_id": est.sign_id, "status": est.status, "basis": est.basis,
+            "road_class": est.road_class, "structure_type": est.structure_type, "design_id": est.design_id,
+            "board_width_m": iv(est.board_width), "board_height_m": iv(est.board_height),
+            "board_width_lo_m": iv(est.board_width, "lo"), "board_width_hi_m": iv(est.board_width, "hi"),
+            "board_height_lo_m": iv(est.board_height, "lo"), "board_height_hi_m": iv(est.board_height, "hi"),
+            "column_diameter_m": iv(est.column_diameter), "column_height_m": iv(est.column_height),
+            "clearance_m": iv(est.clearance), "basis_detail": '{"references": ["arrow", "route_shield"]}'}
+    parts = []
+    for p in est.parts:
+        row = {"sign_id": est.sign_id, "part_id": p.part_id, "part": p.part, "source": p.source}
+        for d in ("width", "height", "diameter", "length"):
+            i = p.dims.get(d)
+            row.update({f"{d}_m": iv(i), f"{d}_lo_m": iv(i, "lo"), f"{d}_hi_m": iv(i, "hi")})
+        parts.append(row)
+    return sign, parts

@@ -87,32 +87,12 @@ def test_failed_estimate_is_refused(design_by_type):
         spec_from_estimate(est)
 
 
-def _rows_of(est):
-    """signs / parts rows the way the contract describes them (metres, _lo_m/_hi_m)."""
-    iv = lambda i, a="value": None if i is None else getattr(i, a)  # noqa: E731
-    sign = {"image": "a.jpg", "sign_id": est.sign_id, "status": est.status, "basis": est.basis,
-            "road_class": est.road_class, "structure_type": est.structure_type, "design_id": est.design_id,
-            "board_width_m": iv(est.board_width), "board_height_m": iv(est.board_height),
-            "board_width_lo_m": iv(est.board_width, "lo"), "board_width_hi_m": iv(est.board_width, "hi"),
-            "board_height_lo_m": iv(est.board_height, "lo"), "board_height_hi_m": iv(est.board_height, "hi"),
-            "column_diameter_m": iv(est.column_diameter), "column_height_m": iv(est.column_height),
-            "clearance_m": iv(est.clearance), "basis_detail": '{"references": ["arrow", "route_shield"]}'}
-    parts = []
-    for p in est.parts:
-        row = {"sign_id": est.sign_id, "part_id": p.part_id, "part": p.part, "source": p.source}
-        for d in ("width", "height", "diameter", "length"):
-            i = p.dims.get(d)
-            row.update({f"{d}_m": iv(i), f"{d}_lo_m": iv(i, "lo"), f"{d}_hi_m": iv(i, "hi")})
-        parts.append(row)
-    return sign, parts
-
-
 @pytest.mark.parametrize("key", TYPES)
 @pytest.mark.parametrize("measured", [False, True], ids=["design-column", "measured-column"])
 def test_rows_round_trip_equals_the_estimate(design_by_type, key, measured):
     rec = design_by_type[key]
     est = fx.make_estimate(rec, column_height=rec.column_length_mm / 1000 + 0.4 if measured else None)
-    sign, parts = _rows_of(est)
+    sign, parts = fx.rows_of(est)
     conflicts: list[str] = []
     a = spec_from_estimate(est)
     b = spec_from_rows(sign, parts, design=rec, conflicts=conflicts)
@@ -126,7 +106,7 @@ def test_rows_round_trip_equals_the_estimate(design_by_type, key, measured):
 def test_rows_edit_of_column_height_wins_and_is_reported(design_by_type):
     rec = design_by_type["cantilever_f"]
     est = fx.make_estimate(rec, column_height=8.0)
-    sign, parts = _rows_of(est)
+    sign, parts = fx.rows_of(est)
     sign["column_height_m"] = 9.5  # the user's edit in signs.parquet
     conflicts: list[str] = []
     s = spec_from_rows(sign, parts, design=rec, conflicts=conflicts)
@@ -138,7 +118,7 @@ def test_rows_edit_of_column_height_wins_and_is_reported(design_by_type):
 def test_rows_edit_in_parts_only_is_used_when_signs_has_none(design_by_type):
     rec = design_by_type["gantry"]
     est = fx.make_estimate(rec)
-    sign, parts = _rows_of(est)
+    sign, parts = fx.rows_of(est)
     parts.append({"sign_id": est.sign_id, "part_id": "arm-0", "part": "arm", "source": "annotated",
                   "diameter_m": 0.3, "length_m": rec.arm_length_mm / 1000 + 1.0})
     s = spec_from_rows(sign, parts, design=rec)
@@ -148,7 +128,7 @@ def test_rows_edit_in_parts_only_is_used_when_signs_has_none(design_by_type):
 
 def test_rows_value_outside_its_interval_counts_as_edited(design_by_type):
     rec = design_by_type["roadside"]
-    sign, parts = _rows_of(fx.make_estimate(rec, w=1.0, h=0.6))
+    sign, parts = fx.rows_of(fx.make_estimate(rec, w=1.0, h=0.6))
     sign["board_width_m"] = 1.4  # interval says 0.95–1.05
     s = spec_from_rows(sign, [], design=rec)
     assert s.board_width == 1.4 and s.info("board_width").source == "annotated"
@@ -156,7 +136,7 @@ def test_rows_value_outside_its_interval_counts_as_edited(design_by_type):
 
 def test_rows_overrides_of_layout_columns(design_by_type):
     rec = design_by_type["roadside2"]
-    sign, parts = _rows_of(fx.make_estimate(rec, w=3.0, h=2.0))
+    sign, parts = fx.rows_of(fx.make_estimate(rec, w=3.0, h=2.0))
     sign.update(column_spacing_m=1.2, edge_to_column_m=0.9, board_thickness_m=0.004)
     s = spec_from_rows(sign, parts, design=rec)
     assert (s.column_spacing, s.edge_to_column, s.board_thickness) == (1.2, 0.9, 0.004)
@@ -193,7 +173,7 @@ BAD_ROWS = [
 @pytest.mark.parametrize("name, change, message", BAD_ROWS, ids=[b[0] for b in BAD_ROWS])
 def test_bad_rows_get_a_specific_error(design_by_type, name, change, message):
     rec = design_by_type["cantilever_l"]
-    sign, parts = _rows_of(fx.make_estimate(rec))
+    sign, parts = fx.rows_of(fx.make_estimate(rec))
     sign.update(change)
     with pytest.raises(SpecError, match=message):
         spec_from_rows(sign, parts, design=rec)

@@ -154,5 +154,6 @@ try {
   await browser.close();
   server.close();
 }
+// exitCode (not process.exit) so that a large report on a pipe is flushed completely
+process.exitCode = allOk ? 0 : 1;
 process.stdout.write(JSON.stringify({ results }) + '\n');
-process.exit(allOk ? 0 : 1);

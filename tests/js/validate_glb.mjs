@@ -41,5 +41,6 @@ for (const file of files) {
   });
   if (issues.numErrors > 0 || issues.numWarnings > 0) ok = false;
 }
+// exitCode (not process.exit) so that a large report on a pipe is flushed completely
+process.exitCode = ok ? 0 : 1;
 process.stdout.write(JSON.stringify({ results }) + '\n');
-process.exit(ok ? 0 : 1);
