@@ -8,6 +8,8 @@ import os
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from PIL import Image
 
 from signscale.annotate.model import AnnotatedPart as P
@@ -186,3 +188,22 @@ def test_jpeg_without_end_marker_is_flagged_for_reencoding(tmp_path):
     (tmp_path / "a.jpg").write_bytes(data + b"trailing camera data")
     res = validate_set(AnnotationSet([ImageAnnotation("a.jpg", 64, 48, [])]), tmp_path)
     assert res.issues == [] and res.images["a.jpg"].jpeg_trailing
+
+
+coord = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64), st.floats(-20, 340))
+
+
+@settings(max_examples=300, deadline=None)
+@given(pts=st.lists(st.tuples(coord, coord), min_size=0, max_size=6))
+def test_random_quads_never_crash(pts):
+    """Any vertex list gives a specific issue or a canonical, simple, convex in-bounds quad."""
+    from signscale.geometry.quad import is_simple_quad
+
+    parts = [P("b", "board", pts if pts else np.zeros((0, 2))), P("a", "arrow", pts if pts else np.zeros((0, 2)))]
+    res = validate_set(AnnotationSet([ImageAnnotation("a.jpg", 320, 240, parts)]))
+    for i in res.issues:
+        assert i.error in {"vertex_count", "non_finite", "self_intersecting", "zero_area", "non_convex",
+                           "out_of_bounds", "board_missing"} and i.message
+    for p in res.valid.images[0].parts:
+        assert p.quad.shape == (4, 2) and np.all(np.isfinite(p.quad)) and is_simple_quad(p.quad)
+        assert np.argmin(p.quad.sum(axis=1)) == 0

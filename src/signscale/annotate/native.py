@@ -19,12 +19,33 @@ Example (``annotations/<set>/annotations.json``)::
       ]
     }
 
+Fields of an image: ``image`` (path relative to the image root, POSIX separators; never
+absolute, never ``..``), ``width`` and ``height`` (pixels, after EXIF orientation; 0 = take them
+from the file), ``parts``.
+
 Fields of a part: ``id`` (unique in the image), ``class`` (see
 :data:`signscale.vocab.PART_CLASSES`), ``frame`` (``image`` | ``board``), ``quad`` (4 corners
 TL, TR, BR, BL; pixels for ``image``, normalised board u, v for ``board``), ``board`` (the id
-of the board part whose quad defines the board frame; required for ``frame: board``),
+of the board part whose quad defines the board frame; required for ``frame: board``; on an
+image-frame arrow/route_shield/text_line/sub_panel it names the board the part lies on),
 ``sign`` (group id of the sign the part belongs to; optional), ``occluded`` (bool, default
-false), ``attributes`` (free JSON object, default ``{}``).
+false), ``attributes`` (free JSON object, default ``{}``; on a board, ``aspect`` = board
+width / height is used to rectify it).
+
+Frames: ``image`` = pixels, x right, y down, origin at the top-left corner of the top-left
+pixel. ``board`` = (u, v) ∈ [0, 1]² of the fronto-parallel board: (0, 0) = the board quad's TL
+corner, (1, 0) TR, (1, 1) BR, (0, 1) BL; a board point maps to pixels through the homography
+that sends the unit square onto the board quad (:mod:`signscale.annotate.frames`).
+
+Optional top-level ``meta`` (object): ``images_root`` (folder of the images, relative to the
+JSON file; ``signscale convert`` writes ``"images"``) and ``source_format`` (the tool the set
+came from). Without ``images_root`` the images are looked up next to the JSON file, then in
+its ``images/`` folder.
+
+:func:`load`/:func:`loads` are strict (any malformed item fails the file);
+:func:`read`/:func:`loads_result` are the lenient readers used by ``signscale convert`` (a
+malformed part becomes an issue; geometry is checked by
+:mod:`signscale.annotate.validate`).
 
 The table form (schema ``annotations``) has one row per part; :func:`to_table` and
 :func:`from_table` convert both ways without loss.

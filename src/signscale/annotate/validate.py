@@ -17,11 +17,11 @@ and per part, reporting the first failing check:
 * ``duplicate_id`` — a part id used earlier in the same image;
 * ``vertex_count`` — not exactly 4 vertices;
 * ``non_finite`` — NaN or infinite coordinates;
+* ``out_of_bounds`` — a vertex outside the image by more than ``bounds_tol`` × the image
+  width/height (board frame: outside [0, 1] by more than ``board_tol``);
 * ``self_intersecting`` / ``zero_area`` / ``non_convex`` — the quad (in the polygon's own
   vertex order) crosses itself, has (near) zero area, or is not convex (no perspective view of a
   rectangle is);
-* ``out_of_bounds`` — a vertex outside the image by more than ``bounds_tol`` × the image
-  width/height (board frame: outside [0, 1] by more than ``board_tol``);
 * ``bad_attribute`` — a board whose ``aspect`` attribute is not a positive number;
 * ``board_missing`` — a board-frame part whose ``board`` is absent, not a board, or invalid;
   an image-frame board-stage part that lies in no (valid) board.
@@ -194,6 +194,17 @@ def check_part(p: AnnotatedPart, width: int, height: int, *, bounds_tol: float =
         return "vertex_count", f"a quad needs exactly 4 vertices, got {n}"
     if not np.all(np.isfinite(q)):
         return "non_finite", "quad has NaN or infinite coordinates"
+    if p.frame == "image":
+        tx, ty = bounds_tol * width, bounds_tol * height
+        bad = (q[:, 0] < -tx) | (q[:, 0] > width + tx) | (q[:, 1] < -ty) | (q[:, 1] > height + ty)
+        if bad.any():
+            x, y = q[int(np.argmax(bad))]
+            return "out_of_bounds", (f"vertex ({x:.1f}, {y:.1f}) is outside the {width}×{height} image "
+                                     f"(tolerance {bounds_tol:.1%})")
+    else:
+        bad = np.any((q < -board_tol) | (q > 1 + board_tol), axis=1)
+        if bad.any():
+            return "out_of_bounds", f"board-frame vertex outside [0, 1] (tolerance {board_tol}): {q.round(4).tolist()}"
     area_min = 1e-8 if p.frame == "board" else 0.5
     if abs(quad_area(q)) < area_min and is_simple_quad(q):
         return "zero_area", f"quad has zero area ({abs(quad_area(q)):.3g})"
@@ -204,17 +215,6 @@ def check_part(p: AnnotatedPart, width: int, height: int, *, bounds_tol: float =
         return "zero_area", f"quad has zero area ({abs(quad_area(q)):.3g})"
     if not _convex(q):
         return "non_convex", "quad is not convex (or has three collinear corners)"
-    if p.frame == "image":
-        tx, ty = bounds_tol * width, bounds_tol * height
-        bad = (q[:, 0] < -tx) | (q[:, 0] > width + tx) | (q[:, 1] < -ty) | (q[:, 1] > height + ty)
-        if bad.any():
-            x, y = q[int(np.argmax(bad))]
-            return "out_of_bounds", (f"vertex ({x:.1f}, {y:.1f}) is outside the {width}×{height} image "
-                                     f"(tolerance {bounds_tol:.1%})")
-    else:
-        bad = (q < -board_tol) | (q > 1 + board_tol)
-        if bad.any():
-            return "out_of_bounds", f"board-frame vertex outside [0, 1] (tolerance {board_tol}): {q.round(4).tolist()}"
     if p.part == "board":
         try:
             attribute_aspect(p.attributes)
