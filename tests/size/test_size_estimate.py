@@ -185,6 +185,7 @@ def test_intervals_widen_with_pixel_noise_and_hold_truth(parts_catalog, design_c
     for i in range(n):
         obs, truth = make_scene(rec, distance=float(rng.uniform(20, 60)), yaw=float(rng.uniform(-30, 30)))
         obs.board.quad = obs.board.quad + rng.normal(0, 1.0, (4, 2))
+        obs.board.source = "detected"  # detector-grade corners: the 1 px noise model applies
         est = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=CFG)
         inside += est.board_width.lo <= truth["W"] <= est.board_width.hi
     assert inside / n >= 0.8

@@ -36,7 +36,10 @@ class SizingConfig:
     Attributes:
         corner_sigma_px: 1-σ pixel noise of the board corners (detector keypoints or a careful
             annotation), used for the Monte-Carlo intervals and the aspect uncertainty.
-        box_sigma_px: 1-σ pixel noise of each edge of a reference box.
+        box_sigma_px: 1-σ pixel noise of each edge of a *detected* reference box.
+        annotated_sigma_px: 1-σ pixel noise of annotated corners and box edges (a careful
+            annotation, or synthetic truth), used instead of ``corner_sigma_px`` /
+            ``box_sigma_px`` for observations with ``source == 'annotated'``.
         stroke_sigma_px: 1-σ error of a stroke width measured in the photo, px of the photo.
         n_monte_carlo: draws of the corner/box/catalog Monte Carlo.
         reject_floor: smallest log-residual at which a reference is rejected (≈ 5 %).
@@ -60,6 +63,7 @@ class SizingConfig:
 
     corner_sigma_px: float = 1.0
     box_sigma_px: float = 1.0
+    annotated_sigma_px: float = 0.3
     stroke_sigma_px: float = 0.35
     n_monte_carlo: int = 48
     reject_floor: float = 0.05

@@ -44,6 +44,7 @@ the estimated focal length or the default camera, and ``distance``/``clearance``
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -109,7 +110,7 @@ def _mc_sizes(fusion: Fusion, meas: list[Measurement], plane: BoardPlane, pert, 
         noise: dict[str, float] = {}
         for (pid, dim), m in by_id.items():
             if m.uv is not None:
-                px = apply_homography(plane.H, m.uv) + rng.normal(0.0, config.box_sigma_px, (4, 2))
+                px = apply_homography(plane.H, m.uv) + rng.normal(0.0, m.detail.get("box_sigma_px", config.box_sigma_px), (4, 2))
                 uvj = apply_homography(np.linalg.inv(hj), px)
                 du, dv = box_extent(uvj)
                 ext = du if m.axis == "w" else dv
@@ -174,6 +175,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         ValueError: malformed catalogs (a parts-catalog row without its columns).
     """
     cfg = config or SizingConfig.default()
+    if obs.board.source == "annotated":
+        cfg = replace(cfg, corner_sigma_px=cfg.annotated_sigma_px)
     cat = CatalogIndex.from_table(parts_catalog)
     design = list(design_catalog or [])
     intrinsics = camera is not None and camera.source != "default"

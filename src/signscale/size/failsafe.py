@@ -147,16 +147,19 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
         if not np.all(np.isfinite(e["uv"])):
             s.notes.append(f"column {c.part_id}: maps to infinity in the board plane; ignored")
             continue
+        sig_px = config.annotated_sigma_px if c.source == "annotated" else config.box_sigma_px
         width_px = 0.5 * (np.linalg.norm(q[1] - q[0]) + np.linalg.norm(q[2] - q[3]))
         length_px = 0.5 * (np.linalg.norm(q[3] - q[0]) + np.linalg.norm(q[2] - q[1]))
-        occluded = bool(c.attributes.get("occluded", False)) or bool(c.attributes.get("truncated", False))
+        # occlusion (e.g. by the board in front of a roadside post) does not shorten an annotated
+        # silhouette; a column cut by the image border or flagged truncated does not reach the road
+        occluded = bool(c.attributes.get("truncated", False)) or (
+            bool(c.attributes.get("occluded", False)) and c.source != "annotated")
         inside = (q[:, 0].min() > 1 and q[:, 1].min() > 1 and q[:, 0].max() < w_img - 1
                   and q[:, 1].max() < h_img - 1)
         s.columns.append({"part_id": c.part_id, "du": e["du"], "dv": e["dv"], "cu": e["cu"],
                           "width_px": float(width_px), "length_px": float(length_px),
                           "full_length": inside and not occluded, "quad": q,
-                          "sigma_d": _px_sigma(width_px, config.box_sigma_px),
-                          "sigma_l": _px_sigma(length_px, config.box_sigma_px)})
+                          "sigma_d": _px_sigma(width_px, sig_px), "sigma_l": _px_sigma(length_px, sig_px)})
     if s.columns and plane.camera is not None:
         # a column is a cylinder: its silhouette is not foreshortened, so its diameter is
         # silhouette px × its own depth / f (depth from the board plane, board-height units)

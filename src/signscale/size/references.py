@@ -294,13 +294,14 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
             continue
         ppu_u, ppu_v = px_per_unit(plane, centre)
         conf = float(o.confidence)
+        box_sigma = config.annotated_sigma_px if o.source == "annotated" else config.box_sigma_px
         if o.part == "route_shield":
             for dim, axis, ext, ppx in (("width", "w", du, ppu_u), ("height", "h", dv, ppu_v)):
                 if ext <= 0:
                     continue
                 px = ext * ppx
-                out.append(Measurement(pid, o.part, dim, axis, ext, math.sqrt(2) * config.box_sigma_px / px,
-                                       conf, "box", {"px": round(px, 2)}, uv))
+                out.append(Measurement(pid, o.part, dim, axis, ext, math.sqrt(2) * box_sigma / px,
+                                       conf, "box", {"px": round(px, 2), "box_sigma_px": box_sigma}, uv))
         elif o.part == "text_line":
             latin = str(o.attributes.get("script", "")).lower() == "latin"
             dim = "latin_cap_height" if latin else "char_height"
@@ -308,8 +309,9 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
                 skipped.append({"part_id": pid, "part": o.part, "reason": "zero-height text box"})
                 continue
             px = dv * ppu_v
-            out.append(Measurement(pid, o.part, dim, "h", dv, math.sqrt(2) * config.box_sigma_px / px,
-                                   conf, "box_height", {"px": round(px, 2), "script": "latin" if latin else "ja"}, uv))
+            out.append(Measurement(pid, o.part, dim, "h", dv, math.sqrt(2) * box_sigma / px,
+                                   conf, "box_height", {"px": round(px, 2), "script": "latin" if latin else "ja",
+                                                         "box_sigma_px": box_sigma}, uv))
         elif o.part == "arrow":
             if image is None:
                 skipped.append({"part_id": pid, "part": o.part,

@@ -1,0 +1,343 @@
+"""Benchmark of the sizing engine (issue 6) on held-out synthetic scenes.
+
+Usage::
+
+    python bench/bench_sizing.py [--n 500] [--seed 6006] [--calib-n 200] [--calib-seed 6001]
+                                 [--calibrate] [--cache DIR] [--workers 2] [--detections FILE]
+
+What it does, in one run:
+
+1. renders (or reuses, in ``--cache``) two synthetic sets with ``flows.synthesize.synthesize``:
+   a **validation** set (``--calib-seed``) and the **held-out test** set (``--seed``);
+2. ``--calibrate``: sizes the validation set with calibration factor 1 and fits the factors
+   k_ok / k_fallback so that 90 % of |log(estimate / truth)| fall within k · 1.645 σ (σ = the
+   engine's own 1-σ), board width and height pooled; writes ``data/sizing_calibration.json``;
+3. sizes the test set with the (fitted) calibration in these modes, all **oracle parts**
+   (annotations, so sizing error is measured apart from detection error):
+
+   * ``signscale`` — :func:`signscale.size.estimate_sign` with the truth intrinsics, the photo,
+     and the documented camera-height prior 1.5 m (not the scene's true camera height);
+   * ``signscale, no intrinsics`` — camera None;
+   * ``catalog prior`` — baseline: median board W and H of the design records of the sign's
+     (true) road class;
+   * ``paper, no fail-safe`` — baseline: :func:`signscale.size.estimate_no_failsafe` (the most
+     confident reference only, fixed H300/H500, road class from the colour);
+   * ``… 30 % corrupted`` — both methods again with 30 % of the reference parts corrupted
+     (half of those: one box edge shifted by 25–60 % of the box size; the other half:
+     relabelled as another reference class), same corruption for both;
+
+4. prints a markdown table and writes it to ``bench/results/sizing.md`` (plus
+   ``bench/results/sizing.json`` with every number).
+
+``--detections FILE`` (hook for the detected-parts bar, needs trained detectors): a
+``detections`` table (schema ``detections``) of the test images is used instead of the
+annotations; parts are grouped with the board whose image quad contains their centre
+(board-frame parts only when the image has one board).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "src"))
+sys.path.insert(0, str(REPO))
+
+from signscale import schema  # noqa: E402
+from signscale.annotate import native  # noqa: E402
+from signscale.catalogs import load_design_catalog, load_parts_catalog  # noqa: E402
+from signscale.catalogs.design_rules import STK_DIAMETERS_MM  # noqa: E402
+from signscale.geometry.camera import Camera  # noqa: E402
+from signscale.size import SizingConfig, estimate_no_failsafe, estimate_sign, observations_from_annotations  # noqa: E402
+from signscale.size.config import Z90, calibration_path  # noqa: E402
+from signscale.size.model import Observation, SignObservation  # noqa: E402
+from signscale.workspace import DatasetDir  # noqa: E402
+
+REF_KINDS = ("arrow", "route_shield", "text_line")
+
+
+def ensure_dataset(root: Path, n: int, seed: int, workers: int) -> DatasetDir:
+    ds = DatasetDir(root)
+    if ds.truth.is_file() and ds.annotations.is_file():
+        rep = json.loads((root / "synth_report.json").read_text()) if (root / "synth_report.json").is_file() else {}
+        if rep.get("n_requested") == n and rep.get("seed") == seed:
+            return ds
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    from flows.synthesize import synthesize
+    t0 = time.perf_counter()
+    synthesize(str(root), n, seed, workers=workers)
+    print(f"[bench] rendered {n} scenes (seed {seed}) in {time.perf_counter() - t0:.0f}s", file=sys.stderr)
+    return ds
+
+
+def corrupt(obs: SignObservation, rng: np.random.Generator, frac: float = 0.3) -> SignObservation:
+    """A copy of ``obs`` with ``frac`` of its reference parts corrupted (see module doc)."""
+    parts = []
+    for p in obs.parts:
+        q = Observation(p.part, p.quad.copy(), p.frame, p.confidence, p.source, p.part_id, dict(p.attributes))
+        if p.part in REF_KINDS and rng.random() < frac:
+            if rng.random() < 0.5:
+                w = q.quad[1, 0] - q.quad[0, 0]
+                h = q.quad[3, 1] - q.quad[0, 1]
+                k = rng.uniform(0.25, 0.6) * (1 if rng.random() < 0.5 else -1)
+                edge = rng.integers(4)
+                if edge == 0:
+                    q.quad[[1, 2], 0] += k * w
+                elif edge == 1:
+                    q.quad[[2, 3], 1] += k * h
+                elif edge == 2:
+                    q.quad[[0, 3], 0] -= k * w
+                else:
+                    q.quad[[0, 1], 1] -= k * h
+                q.attributes["corrupted"] = "shifted_edge"
+            else:
+                others = [c for c in REF_KINDS if c != p.part]
+                q.part = str(rng.choice(others))
+                q.attributes["corrupted"] = f"mislabelled_{p.part}"
+        parts.append(q)
+    return SignObservation(obs.sign_id, obs.board, parts, obs.image_width, obs.image_height)
+
+
+def observations_from_detections(path: Path) -> dict[str, list[SignObservation]]:
+    """Detected parts grouped into signs per image (see module doc)."""
+    from signscale.geometry.quad import Quad
+    t = schema.read_table(path, "detections").to_pylist()
+    by_img: dict[str, list[dict]] = {}
+    for r in t:
+        by_img.setdefault(r["image"], []).append(r)
+    out: dict[str, list[SignObservation]] = {}
+    for img, rows in by_img.items():
+        def quad(r):
+            return np.asarray(r["quad"], float).reshape(4, 2) if r.get("quad") else Quad.from_box(
+                r["x1"], r["y1"], r["x2"], r["y2"]).points
+        boards = [r for r in rows if r["part"] == "board"]
+        signs = [SignObservation(f"{img}-{b['det_id']}", Observation("board", quad(b), "image", b["confidence"],
+                                                                     "detected", b["det_id"]), [], 0, 0) for b in boards]
+        for r in rows:
+            if r["part"] == "board" or not signs:
+                continue
+            o = Observation(r["part"], quad(r), r["frame"], r["confidence"], "detected", r["det_id"])
+            if r["frame"] == "board":
+                if len(signs) == 1:
+                    signs[0].parts.append(o)
+                continue
+            c = o.quad.mean(axis=0)
+            best = min(signs, key=lambda s: float(np.linalg.norm(s.board.quad.mean(axis=0) - c)))
+            best.parts.append(o)
+        out[img] = signs
+    return out
+
+
+def load_set(ds: DatasetDir, detections: Path | None = None):
+    import cv2
+    aset = native.load(ds.annotations)
+    truth = {r["sign_id"]: r for r in schema.read_table(ds.truth, "truth").to_pylist()}
+    dets = observations_from_detections(detections) if detections else None
+    items = []
+    for im in aset.images:
+        img = cv2.imread(str(ds.images / im.image), cv2.IMREAD_COLOR)
+        signs = dets.get(im.image, []) if dets is not None else observations_from_annotations(im)
+        for s in signs:
+            s.image_width, s.image_height = im.width, im.height
+            tr = truth.get(s.sign_id)
+            if tr is None and dets is not None:  # match a detected board to the nearest truth board
+                cands = [t for t in truth.values() if t["image"] == im.image]
+                if cands:
+                    c = s.board.quad.mean(axis=0)
+                    tr = min(cands, key=lambda t: float(np.linalg.norm(np.asarray(t["board_quad"]).reshape(4, 2).mean(0) - c)))
+            if tr is None:
+                continue
+            items.append((s, tr, img))
+    return items
+
+
+def camera_of(tr) -> Camera:
+    return Camera(tr["fx"], tr["fy"], tr["cx"], tr["cy"], int(tr["image_width"]), int(tr["image_height"]), "truth")
+
+
+def rel_err(est, true) -> float:
+    return float(abs(est / true - 1.0))
+
+
+def pipe_index(d_m: float) -> int:
+    return int(np.argmin([abs(d_m * 1000 - s) for s in STK_DIAMETERS_MM]))
+
+
+def summarise(rows: list[dict], name: str) -> dict:
+    ok = [r for r in rows if r.get("w") is not None]
+    n = len(rows)
+    ew = np.array([rel_err(r["w"], r["tw"]) for r in ok]) if ok else np.array([np.nan])
+    eh = np.array([rel_err(r["h"], r["th"]) for r in ok]) if ok else np.array([np.nan])
+    out = {"method": name, "signs": n, "sized": len(ok),
+           "w_median": float(np.median(ew)), "w_p90": float(np.quantile(ew, 0.9)),
+           "h_median": float(np.median(eh)), "h_p90": float(np.quantile(eh, 0.9))}
+    cov = [r["cov"] for r in ok if r.get("cov") is not None]
+    out["coverage90"] = float(np.mean(cov)) if cov else None
+    col = [r["col_ok"] for r in ok if r.get("col_ok") is not None]
+    out["column_within_one_pipe"] = float(np.mean(col)) if col else None
+    dist = [r["dist_err"] for r in ok if r.get("dist_err") is not None]
+    out["distance_median"] = float(np.median(dist)) if dist else None
+    st = {}
+    for r in rows:
+        st[r.get("status", "?")] = st.get(r.get("status", "?"), 0) + 1
+    out["status"] = st
+    cls = [r["class_ok"] for r in ok if r.get("class_ok") is not None]
+    out["size_class_correct"] = float(np.mean(cls)) if cls else None
+    return out
+
+
+def run_ours(items, pc, dc, cfg, *, intrinsics=True, corrupt_seed=None):
+    rows, zs = [], {"ok": [], "fallback": []}
+    rng = np.random.default_rng(corrupt_seed) if corrupt_seed is not None else None
+    for s, tr, img in items:
+        obs = corrupt(s, rng) if rng is not None else s
+        cam = camera_of(tr) if intrinsics else None
+        e = estimate_sign(obs, cam, pc, dc, img, camera_height_m=1.5, config=cfg)
+        r = {"status": e.status, "tw": tr["board_width_m"], "th": tr["board_height_m"]}
+        if e.board_width is not None:
+            r["w"], r["h"] = e.board_width.value, e.board_height.value
+            r["cov"] = float(np.mean([e.board_width.lo <= tr["board_width_m"] <= e.board_width.hi,
+                                      e.board_height.lo <= tr["board_height_m"] <= e.board_height.hi]))
+            for iv, t in ((e.board_width, tr["board_width_m"]), (e.board_height, tr["board_height_m"])):
+                sig = math.log(iv.hi / iv.value) / Z90
+                if sig > 0:
+                    zs.setdefault(e.status, []).append(abs(math.log(iv.value / t)) / sig)
+            r["class_ok"] = (e.size_class == tr["size_class"] and e.road_class == tr["road_class"])
+            if e.column_diameter is not None:
+                r["col_ok"] = abs(pipe_index(e.column_diameter.value) - pipe_index(tr["column_diameter_m"])) <= 1
+            if e.distance is not None:
+                r["dist_err"] = rel_err(e.distance.value, tr["distance_m"])
+        rows.append(r)
+    return rows, zs
+
+
+def run_baselines(items, pc, dc, corrupt_seed=None):
+    prior = {}
+    for rc in ("general", "expressway"):
+        recs = [r for r in dc if r.road_class == rc]
+        prior[rc] = (float(np.median([r.board_width_m for r in recs])), float(np.median([r.board_height_m for r in recs])))
+    rows_p, rows_n = [], []
+    rng = np.random.default_rng(corrupt_seed) if corrupt_seed is not None else None
+    for s, tr, img in items:
+        w, h = prior[tr["road_class"]]
+        rows_p.append({"status": "prior", "w": w, "h": h, "tw": tr["board_width_m"], "th": tr["board_height_m"]})
+        obs = corrupt(s, rng) if rng is not None else s
+        e = estimate_no_failsafe(obs, camera_of(tr), pc, img)
+        r = {"status": e.status, "tw": tr["board_width_m"], "th": tr["board_height_m"]}
+        if e.board_width is not None:
+            r["w"], r["h"] = e.board_width.value, e.board_height.value
+            r["class_ok"] = e.size_class == tr["size_class"] and e.road_class == tr["road_class"]
+        rows_n.append(r)
+    return rows_p, rows_n
+
+
+def fit_calibration(zs: dict[str, list[float]], target: float = 0.9) -> dict[str, float]:
+    out = {}
+    for k in ("ok", "fallback"):
+        z = np.array(zs.get(k, []))
+        out[k] = float(np.clip(np.quantile(z, target) / Z90, 0.05, 20)) if len(z) >= 10 else 1.0
+        out[f"n_{k}"] = int(len(z))
+    return out
+
+
+def pct(x) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f} %"
+
+
+def markdown(results: list[dict], meta: dict) -> str:
+    lines = [f"# Sizing benchmark (issue 6)", "",
+             f"{meta['n_signs']} signs on {meta['n_images']} held-out synthetic images (seed {meta['seed']}), "
+             f"oracle parts (annotations{', detections: ' + meta['detections'] if meta.get('detections') else ''}); "
+             f"calibration: {meta['calibration']}. Generated by `python bench/bench_sizing.py "
+             f"{meta['argv']}` in {meta['wall_s']:.0f} s.", "",
+             "| method | sized | W median | W p90 | H median | H p90 | 90 % interval coverage | column ±1 pipe | distance median | size class correct | status |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        st = ", ".join(f"{k} {v}" for k, v in sorted(r["status"].items()))
+        lines.append(f"| {r['method']} | {r['sized']}/{r['signs']} | {pct(r['w_median'])} | {pct(r['w_p90'])} | "
+                     f"{pct(r['h_median'])} | {pct(r['h_p90'])} | {pct(r['coverage90'])} | "
+                     f"{pct(r['column_within_one_pipe'])} | {pct(r['distance_median'])} | {pct(r['size_class_correct'])} | {st} |")
+    lines += ["", "## Bars", ""]
+    for b in meta["bars"]:
+        lines.append(f"- {'PASS' if b['pass'] else 'FAIL'}: {b['bar']} — {b['value']}")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n", type=int, default=500)
+    ap.add_argument("--seed", type=int, default=6006)
+    ap.add_argument("--calib-n", type=int, default=200)
+    ap.add_argument("--calib-seed", type=int, default=6001)
+    ap.add_argument("--calibrate", action="store_true", help="fit and write data/sizing_calibration.json first")
+    ap.add_argument("--cache", type=Path, default=Path(os.environ.get("TMPDIR", "/tmp")) / "signscale-bench-sizing")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--detections", type=Path, default=None, help="detections table of the test images (hook)")
+    ap.add_argument("--results", type=Path, default=REPO / "bench" / "results")
+    a = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    pc, dc = load_parts_catalog(), load_design_catalog()
+    test = ensure_dataset(a.cache / f"test-{a.seed}-{a.n}", a.n, a.seed, a.workers)
+    if a.calibrate:
+        val = ensure_dataset(a.cache / f"val-{a.calib_seed}-{a.calib_n}", a.calib_n, a.calib_seed, a.workers)
+        vitems = load_set(val)
+        _, zs = run_ours(vitems, pc, dc, SizingConfig())
+        cal = fit_calibration(zs)
+        doc = {"calibration_ok": cal["ok"], "calibration_fallback": cal["fallback"],
+               "fitted_on": (f"bench/bench_sizing.py --calibrate: {len(vitems)} signs of synthetic validation set "
+                             f"seed {a.calib_seed} (n={a.calib_n}), oracle parts, truth intrinsics; "
+                             f"k = q90(|log err| / sigma) / 1.645 over board W and H"),
+               "n_ok": cal["n_ok"], "n_fallback": cal["n_fallback"], "seed": a.calib_seed, "target_coverage": 0.9}
+        schema.atomic_write_json(calibration_path(), doc)
+        print(f"[bench] calibration: {doc}", file=sys.stderr)
+    cfg = SizingConfig.default()
+    items = load_set(test, a.detections)
+    ours, _ = run_ours(items, pc, dc, cfg)
+    ours_nok, _ = run_ours(items, pc, dc, cfg, intrinsics=False)
+    prior, nofs = run_baselines(items, pc, dc)
+    ours_c, _ = run_ours(items, pc, dc, cfg, corrupt_seed=a.seed + 1)
+    _, nofs_c = run_baselines(items, pc, dc, corrupt_seed=a.seed + 1)
+    res = [summarise(ours, "signscale (intrinsics)"), summarise(ours_nok, "signscale (no intrinsics)"),
+           summarise(prior, "baseline: catalog prior"), summarise(nofs, "baseline: paper, no fail-safe"),
+           summarise(ours_c, "signscale, 30 % refs corrupted"), summarise(nofs_c, "paper no fail-safe, 30 % corrupted")]
+    r0, rp, rc, rnc = res[0], res[2], res[4], res[5]
+    med = max(r0["w_median"], r0["h_median"])
+    bars = [
+        {"bar": "oracle W,H median |rel err| <= 2 %", "value": f"W {pct(r0['w_median'])}, H {pct(r0['h_median'])}",
+         "pass": med <= 0.02},
+        {"bar": "oracle W,H p90 <= 6 %", "value": f"W {pct(r0['w_p90'])}, H {pct(r0['h_p90'])}",
+         "pass": max(r0["w_p90"], r0["h_p90"]) <= 0.06},
+        {"bar": ">= 5x lower median error than the catalog prior",
+         "value": f"{max(rp['w_median'], rp['h_median']) / max(med, 1e-9):.1f}x",
+         "pass": max(rp["w_median"], rp["h_median"]) >= 5 * med},
+        {"bar": "30 % corrupted: fail-safe at least halves the p90 of the no-fail-safe method",
+         "value": f"p90 W {pct(rc['w_p90'])} vs {pct(rnc['w_p90'])}, H {pct(rc['h_p90'])} vs {pct(rnc['h_p90'])}",
+         "pass": rc["w_p90"] <= 0.5 * rnc["w_p90"] and rc["h_p90"] <= 0.5 * rnc["h_p90"]},
+        {"bar": "90 % intervals cover 85-95 %", "value": pct(r0["coverage90"]),
+         "pass": r0["coverage90"] is not None and 0.85 <= r0["coverage90"] <= 0.95},
+        {"bar": "column diameter within one standard pipe size >= 80 %", "value": pct(r0["column_within_one_pipe"]),
+         "pass": (r0["column_within_one_pipe"] or 0) >= 0.8},
+        {"bar": "distance median |rel err| <= 5 % with intrinsics", "value": pct(r0["distance_median"]),
+         "pass": r0["distance_median"] is not None and r0["distance_median"] <= 0.05},
+    ]
+    meta = {"n_images": a.n, "n_signs": len(items), "seed": a.seed, "calibration": cfg.calibration_source,
+            "argv": " ".join(argv if argv is not None else sys.argv[1:]), "wall_s": time.perf_counter() - t0,
+            "bars": bars, "detections": str(a.detections) if a.detections else None}
+    md = markdown(res, meta)
+    print(md)
+    a.results.mkdir(parents=True, exist_ok=True)
+    schema.atomic_write_text(a.results / "sizing.md", md)
+    schema.atomic_write_json(a.results / "sizing.json", {"meta": meta, "results": res})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
