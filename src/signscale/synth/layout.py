@@ -669,6 +669,57 @@ def _tpl_expressway(b: _Builder) -> bool:
     return True
 
 
+def _tpl_columns(b: _Builder) -> bool:
+    """Wide boards (gantry / advance): 2–3 destination columns split by vertical dividers."""
+    H = b.H
+    x1, y1, x2, y2 = b.inner
+    bh = b.block_height()
+    gap = 0.6 * H + b.line
+    n_max = int(min(3, (x2 - x1 + gap) // (4.5 * H + gap)))
+    if n_max < 2 or y2 - y1 < bh:
+        return False
+    n = int(b.rng.integers(2, n_max + 1))
+    cw = (x2 - x1 - (n - 1) * gap) / n
+    hw, hl = b.head()
+    names = EXPRESSWAYS + PLACES if b.sz.road_class == "expressway" else PLACES
+    for i in range(n):
+        cx1 = x1 + i * (cw + gap)
+        cx2 = cx1 + cw
+        direction = "up"
+        if i == 0 and b.rng.random() < 0.5:
+            direction = "left"
+        elif i == n - 1 and b.rng.random() < 0.5:
+            direction = "right"
+        if direction == "up":
+            ah = min(y2 - y1, max(bh, 2.2 * hw))
+            ax1 = cx1 if b.rng.random() < 0.5 else cx2 - hw
+            ay1 = y1 + (y2 - y1 - ah) / 2
+            b.arrow("straight", (ax1, ay1, ax1 + hw, ay1 + ah), "up", head=(hw, hl))
+            tx1, tx2 = (ax1 + hw + 0.4 * H, cx2) if ax1 == cx1 else (cx1, ax1 - 0.4 * H)
+            ty1, ty2 = y1, y2
+        else:
+            aw = min(0.7 * cw, 2.4 * bh)
+            if y2 - y1 < hw + 0.4 * H + bh:
+                return False
+            ax1 = cx1 if direction == "left" else cx2 - aw
+            b.arrow("straight", (ax1, y1, ax1 + aw, y1 + hw), direction, head=(hw, hl))
+            tx1, tx2, ty1, ty2 = cx1, cx2, y1 + hw + 0.4 * H, y2
+        nrows = 2 if ty2 - ty1 >= 2 * bh + 0.3 * H and b.rng.random() < 0.6 else 1
+        rh = (ty2 - ty1) / nrows
+        for j in range(nrows):
+            b.place_text((tx1, ty1 + j * rh, tx2, ty1 + (j + 1) * rh), valign="center", names=names)
+        if i < n - 1:
+            xd = cx2 + gap / 2
+            b.shapes.append(Shape("poly", "white", [_rect(xd - b.line / 2, b.rim, xd + b.line / 2, b.h - b.rim)]))
+    if b.rng.random() < 0.5:
+        sw, sh = b.sz.shield_width_mm, b.sz.shield_height_mm
+        cands = [(x1 + k * (cw + gap) + 0.1 * H, y1) for k in range(n)] + \
+                [(x1 + k * (cw + gap) + cw - sw - 0.1 * H, y2 - sh) for k in range(n)]
+        b.rng.shuffle(cands)
+        b.try_shield_near([tuple(c) for c in cands])
+    return True
+
+
 def _tpl_single(b: _Builder) -> bool:
     """Fallback: one destination (and an arrow beside it when there is room)."""
     H = b.H
@@ -683,7 +734,7 @@ def _tpl_single(b: _Builder) -> bool:
 
 
 TEMPLATES = {"crossroad": _tpl_crossroad, "direction": _tpl_direction, "expressway": _tpl_expressway,
-             "single": _tpl_single}
+             "columns": _tpl_columns, "single": _tpl_single}
 
 
 def make_layout(width_mm: float, height_mm: float, sizes: PartSizes, rng: np.random.Generator,
@@ -691,8 +742,8 @@ def make_layout(width_mm: float, height_mm: float, sizes: PartSizes, rng: np.ran
     """Lay out a board of ``width_mm × height_mm`` for ``sizes`` (road class, H, part sizes).
 
     Templates are tried in a random order suited to the road class (general: crossroad
-    diagram or direction rows; expressway: panel board or direction rows); ``single`` is the
-    last resort. A board too small even for that gets only its border (no parts).
+    diagram or direction rows; expressway: panel board or direction rows; boards wider than
+    2 × their height: destination columns first); ``single`` is the last resort. A board too small even for that gets only its border (no parts).
 
     Raises:
         LayoutError: for a non-positive board size.
@@ -703,6 +754,8 @@ def make_layout(width_mm: float, height_mm: float, sizes: PartSizes, rng: np.ran
         order = ["crossroad", "direction"] if rng.random() < 0.6 else ["direction", "crossroad"]
     else:
         order = ["expressway", "direction"] if rng.random() < 0.75 else ["direction", "expressway"]
+    if width_mm > 2.0 * height_mm and rng.random() < 0.7:
+        order.insert(0, "columns")
     order.append("single")
     b = None
     used = "empty"

@@ -219,7 +219,7 @@ def _post(img: np.ndarray, rng: np.random.Generator, r: SceneRanges, ids: np.nda
     # surface grain: low-amplitude, slightly blurred multiplicative noise (dirt, material texture)
     grain = rng.standard_normal((h // 3 + 1, w // 3 + 1), dtype=np.float32)
     grain = cv2.resize(cv2.GaussianBlur(grain, (0, 0), 0.8), (w, h), interpolation=cv2.INTER_LINEAR)
-    f *= (1 + float(rng.uniform(0.02, 0.07)) * grain)[:, :, None]
+    f *= (1 + float(rng.uniform(0.01, 0.04)) * grain)[:, :, None]
     if rng.random() < r.shadow_p and signs and signs[0].board_quad is not None:
         q = signs[0].board_quad
         # a soft shadow band (structure / tree) across part of the main board
@@ -617,7 +617,7 @@ def _annotate(stem: str, signs: list[SignInstance], pose: Pose, cam: Camera, cam
             "column_diameter_m": rec.column_diameter_mm / 1000, "column_height_m": rec.column_length_mm / 1000,
             "arm_diameter_m": (rec.arm_diameter_mm / 1000) if rec.arm_diameter_mm else None,
             "arm_length_m": (rec.arm_length_mm / 1000) if rec.arm_length_mm else None,
-            "clearance_m": float(st.t_wb[2] - st.height / 2) if abs(st.R_wb[2, 1] + 1) < 1e-9 else rec.clearance_mm / 1000,
+            "clearance_m": float(st.t_wb[2] - st.height / 2),  # boards are vertical: centre height − H/2
             "distance_m": float(np.linalg.norm(t_cb)),
             "image_width": cam.width, "image_height": cam.height,
             "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "camera_model": model,
