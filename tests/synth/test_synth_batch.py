@@ -10,7 +10,6 @@ import pytest
 from signscale import schema
 from signscale.annotate import native
 from signscale.catalogs import load_design_catalog, load_parts_catalog
-from signscale.synth.batch import SceneFailure, render_many
 from signscale.synth.params import SceneConfig
 from signscale.synth.scene import render_scene
 from signscale.workspace import DatasetDir
@@ -36,13 +35,17 @@ def test_same_seed_same_bytes(catalogs):
     assert c.jpeg != a[0].jpeg  # another seed gives another scene
 
 
-def test_workers_do_not_change_outputs(catalogs):
-    recs, parts = catalogs
-    cfg = SceneConfig(width=320, height=180)
-    one = list(render_many(9, range(4), recs, parts, cfg, workers=1))
-    two = list(render_many(9, range(4), recs, parts, cfg, workers=2))
-    assert not any(isinstance(r, SceneFailure) for r in one + two)
-    assert _digest(one) == _digest(two)
+def test_dataset_bytes_do_not_depend_on_workers(tmp_path):
+    """Two runs with the same seed (1 vs 2 workers) write byte-identical files (report aside)."""
+    from flows.synthesize import synthesize
+
+    for name, workers in (("a", 1), ("b", 2)):
+        synthesize(str(tmp_path / name), 4, 9, width=320, height=180, workers=workers)
+    files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
+    files = [f for f in files if f.name != "synth_report.json"]
+    assert len([f for f in files if f.suffix == ".jpg"]) == 4
+    for f in files:
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
 
 
 def test_cli_synth_writes_a_dataset(tmp_path, prefect_harness):
@@ -65,6 +68,9 @@ def test_cli_synth_writes_a_dataset(tmp_path, prefect_harness):
     report = json.loads(ds.synth_report.read_text())
     assert report["seed"] == 4 and report["images"] == 3 and report["failures"] == 0
     assert schema.read_table(ds.failures, "failures").num_rows == 0
+    from signscale.annotate.validate import validate_set
+
+    assert validate_set(aset, ds.images).issues == []  # the annotation stage accepts the output
 
 
 @pytest.mark.parametrize("kwargs, match", [
