@@ -1,7 +1,7 @@
 """``signscale convert`` as a Prefect flow: annotations → validated native set + YOLO datasets.
 
-The flow only wires :mod:`signscale.annotate.convert`: plan the files, read and validate each
-file (one task per file; a malformed file is one issue and the others continue), merge, write
+The flow only wires :mod:`signscale.annotate.convert`: plan the files, read and validate them
+(one task per batch of files; a malformed file is one issue and the others continue), merge, write
 the native set, write the YOLO datasets, write the report (``DatasetDir.report``) and publish it
 as the markdown artifact ``convert-report``.
 """
@@ -22,9 +22,14 @@ from signscale.annotate.validate import ValidationResult, merge_results
 from signscale.workspace import DatasetDir
 
 
+#: files read and validated per task (a folder of thousands of LabelMe files is not thousands of task runs)
+FILES_PER_TASK = 200
+
+
 @task(cache_policy=NO_CACHE)
-def read_validate_task(source: cv.SourceFile, fmt: str, label_map: LabelMap) -> tuple[ValidationResult, dict]:
-    return cv.load_and_validate(source, fmt, label_map)
+def read_validate_task(sources: list[cv.SourceFile], fmt: str,
+                       label_map: LabelMap) -> list[tuple[ValidationResult, dict]]:
+    return [cv.load_and_validate(s, fmt, label_map) for s in sources]
 
 
 @task(cache_policy=NO_CACHE)
@@ -64,10 +69,10 @@ def convert_flow(src: str, fmt: str, out: str, images: str | None = None, label_
         raise cv.ConvertError(str(exc)) from None
     sources = cv.plan(src, fmt, images, exclude=out)
     results, ignored = [], Counter()
-    for s in sources:
-        r, ign = read_validate_task(s, fmt, lm)
-        results.append(r)
-        ignored.update(ign)
+    for i in range(0, len(sources), FILES_PER_TASK):
+        for r, ign in read_validate_task(sources[i:i + FILES_PER_TASK], fmt, lm):
+            results.append(r)
+            ignored.update(ign)
     merged = merge_results(results)
     outputs = write_native_task(merged, out)
     datasets = write_datasets_task(merged, out, long_side)

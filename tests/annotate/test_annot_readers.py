@@ -130,8 +130,11 @@ def test_good_scene_fields(fmt, tmp_path):
     ("coco", "{\"images\": []}"),
     ("native", "{\"format\": \"other\"}"),
     ("native", "\xff\xfe garbage"),
+    ("labelstudio", "[{\"data\": {\"image\": \"a.jpg\"}, \"annotations\": 5}]"),
+    ("coco", "{\"images\": 1, \"annotations\": []}"),
 ], ids=["cvat-truncated", "cvat-entity", "cvat-wrong-root", "ls-truncated", "ls-not-list", "labelme-no-shapes",
-        "coco-no-annotations", "native-wrong-format", "native-garbage"])
+        "coco-no-annotations", "native-wrong-format", "native-garbage", "ls-annotations-not-list",
+        "coco-images-not-list"])
 def test_malformed_file_one_error_others_continue(fmt, text, tmp_path):
     spec = fx.good_spec()
     root = tmp_path / "src"

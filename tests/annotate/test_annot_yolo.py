@@ -8,7 +8,6 @@ import logging
 import cv2
 import numpy as np
 import pytest
-import yaml
 
 from signscale import vocab
 from signscale.annotate import convert as cv
@@ -79,6 +78,8 @@ def _pairs(dataset):
     ("yolo_board", False, vocab.BOARD_PARTS),
 ], ids=["scene", "scene-pose", "board"])
 def test_ultralytics_accepts_labels_without_warnings(converted, name, keypoint, classes):
+    pytest.importorskip("ultralytics")  # the `train` extra
+    yaml = pytest.importorskip("yaml")
     from ultralytics.data.utils import verify_image_label
 
     base, report = converted
@@ -110,6 +111,8 @@ def test_ultralytics_accepts_labels_without_warnings(converted, name, keypoint, 
 @pytest.mark.parametrize("name,task", [("yolo_scene", "detect"), ("yolo_scene_pose", "pose"),
                                        ("yolo_board", "detect")], ids=["scene", "scene-pose", "board"])
 def test_ultralytics_dataset_builds_without_warnings(converted, name, task):
+    pytest.importorskip("ultralytics")  # the `train` extra
+    yaml = pytest.importorskip("yaml")
     from ultralytics.data.dataset import YOLODataset
     from ultralytics.utils import LOGGER
 

@@ -130,6 +130,12 @@ def _prefixed(name: str, prefix: str) -> str:
     return f"{prefix}/{n}"
 
 
+def _malformed(name: str, fmt: str, message: str) -> ValidationResult:
+    res = ValidationResult(AnnotationSet(source_format=fmt), file=name)
+    res.issues.append(Issue(name, "", None, "malformed_file", message))
+    return res
+
+
 def load_and_validate(source: SourceFile, fmt: str, label_map: LabelMap | None = None,
                       bounds_tol: float = 0.005) -> tuple[ValidationResult, dict[str, int]]:
     """Read and validate one file.
@@ -142,9 +148,10 @@ def load_and_validate(source: SourceFile, fmt: str, label_map: LabelMap | None =
     try:
         rr = _reader(fmt)(read_text(source.path), name, lm)
     except AnnotationFileError as exc:
-        res = ValidationResult(AnnotationSet(source_format=fmt), file=name)
-        res.issues.append(Issue(name, "", None, "malformed_file", str(exc)))
-        return res, {}
+        return _malformed(name, fmt, str(exc)), {}
+    except (TypeError, ValueError, KeyError, AttributeError, IndexError, RecursionError) as exc:
+        # a parseable file whose structure the reader did not expect (e.g. a number where a list belongs)
+        return _malformed(name, fmt, f"{name}: unexpected {fmt} structure ({type(exc).__name__}: {exc})"), {}
     if source.prefix:
         for im in rr.annotations.images:
             im.image = _prefixed(im.image, source.prefix)
