@@ -58,16 +58,21 @@ window.inspectGlb = async (url, render) => {
   });
   const out = { nodes, parents, userData, bounds, sceneBounds: box(root), png: null };
   if (render) {
-    const canvas = document.getElementById('c');
-    const renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
+    // supersampling instead of MSAA: the software rasteriser's MSAA lets hidden edges bleed through
+    const canvas = document.createElement('canvas');
+    canvas.width = 2 * ${size[0]};
+    canvas.height = 2 * ${size[1]};
+    const renderer = new THREE.WebGLRenderer({ canvas, antialias: false, preserveDrawingBuffer: true,
+      logarithmicDepthBuffer: true });
     renderer.outputColorSpace = THREE.SRGBColorSpace;
     renderer.toneMapping = THREE.NeutralToneMapping;
     const scene = new THREE.Scene();
     scene.background = new THREE.Color(0xdfe9f3);
     const pmrem = new THREE.PMREMGenerator(renderer);
     scene.environment = pmrem.fromScene(new RoomEnvironment(), 0.04).texture;
-    scene.add(new THREE.HemisphereLight(0xffffff, 0x667755, 1.2));
-    const sun = new THREE.DirectionalLight(0xffffff, 2.0);
+    scene.environmentIntensity = 0.7;
+    scene.add(new THREE.HemisphereLight(0xffffff, 0x667755, 0.5));
+    const sun = new THREE.DirectionalLight(0xffffff, 1.6);
     sun.position.set(5, 12, 10);
     scene.add(sun);
     const [lo, hi] = out.sceneBounds;
@@ -79,12 +84,18 @@ window.inspectGlb = async (url, render) => {
     ground.position.set(c.x, -0.001, c.z);
     scene.add(ground);
     scene.add(root);
-    const cam = new THREE.PerspectiveCamera(35, canvas.width / canvas.height, 0.5, extent * 20);
     const dist = extent * 1.9;
+    // near plane far out: the software renderer's depth buffer is coarse, and the board is 2 mm thick
+    const cam = new THREE.PerspectiveCamera(35, canvas.width / canvas.height, dist * 0.3, dist * 6);
     cam.position.set(c.x - dist * 0.35, c.y + dist * 0.12, c.z + dist);
     cam.lookAt(c);
     renderer.render(scene, cam);
-    out.png = canvas.toDataURL('image/png');
+    const small = document.getElementById('c');
+    const ctx = small.getContext('2d');
+    ctx.imageSmoothingEnabled = true;
+    ctx.imageSmoothingQuality = 'high';
+    ctx.drawImage(canvas, 0, 0, small.width, small.height);
+    out.png = small.toDataURL('image/png');
     renderer.dispose();
   }
   return out;
