@@ -156,7 +156,7 @@ def test_rebuild_with_texture_puts_the_photo_on_the_board(run):
     import json
     import struct
 
-    data = r.asset(f"s2-cantilever_l").read_bytes()
+    data = r.asset("s2-cantilever_l").read_bytes()
     n = struct.unpack_from("<I", data, 12)[0]
     tree = json.loads(data[20:20 + n])
     assert len(tree["images"]) == 1

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import assemble_fixtures as fx
-from signscale.assemble import (board_texture, build_asset, export_glb, layout, read_asset, spec_from_design,
-                                spec_from_estimate, write_asset)
+from signscale.assemble import (asset_bounds, board_texture, build_asset, export_glb, part_layout, read_asset,
+                                spec_from_design, spec_from_estimate, write_asset)
 from signscale.assemble.primitives import box, cylinder, quad_xy
 from signscale.assemble.texture import TextureError
 
@@ -163,6 +163,10 @@ def test_extras_carry_dimensions_sources_intervals_and_basis(spec):
     assert ex["structure"]["dimensions_m"]["clearance"] == pytest.approx(spec.clearance)
 
 
+def test_asset_bounds_match_the_exported_scene(spec):
+    np.testing.assert_allclose(asset_bounds(spec), read_asset(export_glb(build_asset(spec)))["bounds"], atol=1e-6)
+
+
 def test_export_is_deterministic(spec):
     assert export_glb(build_asset(spec)) == export_glb(build_asset(spec))
 
@@ -177,7 +181,7 @@ def test_write_asset_is_atomic_and_complete(spec, tmp_path):
 def test_part_meshes_are_closed_and_wound_outwards(spec):
     import trimesh
 
-    for node in layout(spec):
+    for node in part_layout(spec):
         m = node.mesh
         v, f, n = m.vertices, m.faces, m.normals
         np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-9)

@@ -353,6 +353,17 @@ def _basis_detail(v: Any) -> dict[str, Any]:
     return {"value": str(v)}
 
 
+def _applies(dim: str, column_count: int, arm_count: int) -> bool:
+    """Whether ``dim`` exists for a structure with these counts (spacing needs two, arms need one)."""
+    if dim == "column_spacing":
+        return column_count == 2
+    if dim == "arm_spacing":
+        return arm_count == 2
+    if dim.startswith("arm_"):
+        return arm_count > 0
+    return dim in DIMENSIONS
+
+
 class _Builder:
     """Collects values with provenance, then fills the rest from the (adapted) design record."""
 
@@ -424,10 +435,7 @@ class _Builder:
             arm_spacing=v.get("arm_spacing") if arm_count == 2 else None,
             edge_to_column=v["edge_to_column"], clearance=v["clearance"],
             design_id=rec.design_id if rec else None,
-            provenance={k: p for k, p in self.prov.items()
-                        if k in DIMENSIONS and (k not in ("column_spacing",) or column_count == 2)
-                        and (not k.startswith("arm_") or arm_count)
-                        and (k != "arm_spacing" or arm_count == 2)},
+            provenance={k: p for k, p in self.prov.items() if _applies(k, int(column_count), int(arm_count))},
             **meta,
         )
         return spec
@@ -478,9 +486,7 @@ def spec_from_estimate(est: Any, *, lat: float | None = None, lon: float | None 
                             ("clearance", "clearance", "board")):
         iv = getattr(est, attr, None)
         if iv is not None and _num(iv.value) is not None:
-            src = board_src if part == "board" else part_src(part, "detected")
-            if part == "board":
-                src = part_src("board", board_src)
+            src = part_src(part, board_src if part == "board" else "detected")
             b.put(dim, _num(iv.value), _iv_info(iv, src))
     part_dims = {"column": (("diameter", "column_diameter"), ("length", "column_height"),
                             ("height", "column_height")),
