@@ -258,3 +258,29 @@ def test_board_texture_errors(name, call, message):
 def test_bad_texture_array_is_refused(spec):
     with pytest.raises(ValueError, match="texture must be"):
         build_asset(spec, texture=np.zeros((4, 4), np.uint8))
+
+
+def test_every_catalog_record_assembles_at_any_plausible_board_size(designs):
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from signscale.assemble import SpecError
+
+    ids = sorted(designs)
+
+    @settings(max_examples=60, deadline=None, derandomize=True)
+    @given(st.sampled_from(ids), st.floats(0.6, 1.6), st.floats(0.6, 1.6))
+    def check(did, kw, kh):
+        rec = designs[did]
+        est = fx.make_estimate(rec, w=rec.board_width_m * kw, h=rec.board_height_m * kh)
+        try:
+            spec = spec_from_estimate(est)
+        except SpecError as exc:  # only a board that no longer fits its gantry may be refused
+            assert rec.structure_type == "gantry" and "between the legs" in str(exc)
+            return
+        b = asset_bounds(spec)
+        board = [n for n in part_layout(spec) if n.name == "board"][0]
+        assert board.dimensions["width"] == pytest.approx(rec.board_width_m * kw)
+        assert b[0][1] == pytest.approx(0.0) and b[1][1] >= spec.clearance + spec.board_height - 1e-9
+
+    check()

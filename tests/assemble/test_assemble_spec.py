@@ -57,9 +57,13 @@ def test_spec_from_estimate_keeps_measured_board_and_adapts_the_design(design_by
         assert s.edge_to_column == pytest.approx(rec.edge_to_column_mm / 1000)
     if rec.structure_type == "gantry":  # board stays centred on the span
         assert s.edge_to_column + s.board_width / 2 == pytest.approx(rec.column_spacing_mm / 2000)
-    if rec.structure_type == "roadside":  # board centre keeps its offset from column 0
+    if rec.structure_type == "roadside":  # post spacing and board centre scale with the board width
+        k = w / (rec.board_width_mm / 1000)
         d_centre = rec.board_width_mm / 2000 - rec.edge_to_column_mm / 1000
-        assert s.board_width / 2 - s.edge_to_column == pytest.approx(d_centre)
+        assert s.board_width / 2 - s.edge_to_column == pytest.approx(d_centre * k)
+        if rec.column_count == 2:
+            assert s.column_spacing == pytest.approx(rec.column_spacing_mm / 1000 * k)
+            assert s.edge_to_column * 2 + s.column_spacing == pytest.approx(s.board_width)
     if rec.arm_count == 2:
         assert s.arm_spacing / s.board_height == pytest.approx(rec.arm_spacing_mm / rec.board_height_mm)
 
@@ -198,3 +202,12 @@ def test_spec_validation_counts_and_provenance(design_by_type):
         replace(s, lat=math.nan)
     t = s.with_dims(column_height=s.column_height + 1)
     assert t.info("column_height").source == "annotated" and isinstance(t, StructureSpec)
+
+
+def test_rows_without_a_record_use_the_bundled_catalog(design_by_type):
+    rec = design_by_type["cantilever_f"]
+    sign, parts = fx.rows_of(fx.make_estimate(rec))
+    assert spec_from_rows(sign, parts).dims() == spec_from_rows(sign, parts, design=rec).dims()
+    sign["design_id"] = "cantilever_f-nowhere-00"
+    with pytest.raises(SpecError, match="not in the bundled design catalog"):
+        spec_from_rows(sign, parts)

@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field, fields, replace
+from functools import lru_cache
 from typing import Any, Iterable, Mapping
 
 from ..catalogs.records import DesignRecord
@@ -309,8 +310,9 @@ def _design_layout(rec: DesignRecord, board_w: float, board_h: float, clearance:
     * column height keeps the record's top margin above the board top edge
       (``column_length - clearance - board_height``), so it grows 1:1 with board height;
     * arm / beam spacing keeps its ratio to the board height;
-    * roadside: the board centre keeps its offset from column 0 (``w/2 - edge``);
-      gantry: the board centre keeps its position on the span;
+    * roadside: post spacing and the board centre's offset from column 0 (``w/2 - edge``)
+      keep their ratio to the board width (rule: spacing = 0.6 w, board centred on the posts);
+      gantry: the span stays (it is set by the road) and the board centre keeps its place;
       cantilevers: the near board edge keeps its distance from the column, and the arm keeps
       its overhang beyond the far board edge (``arm_length - edge - board_width``).
     """
@@ -322,9 +324,13 @@ def _design_layout(rec: DesignRecord, board_w: float, board_h: float, clearance:
     out["arm_spacing"] = None if rec.arm_spacing_mm is None else rec.arm_spacing_mm / 1000 * board_h / h_d
     arm_len_d = None if rec.arm_length_mm is None else rec.arm_length_mm / 1000
     st = rec.structure_type
+    sp_d = None if rec.column_spacing_mm is None else rec.column_spacing_mm / 1000
+    out["column_spacing"] = sp_d
     if st == "roadside":
-        centre = w_d / 2 - e_d  # board centre, measured from column 0
+        k = board_w / w_d
+        centre = (w_d / 2 - e_d) * k  # board centre, measured from column 0
         out["edge_to_column"] = max(0.0, board_w / 2 - centre)
+        out["column_spacing"] = None if sp_d is None else sp_d * k
         out["arm_length"] = arm_len_d
     elif st == "gantry":
         centre = e_d + w_d / 2
@@ -406,11 +412,9 @@ class _Builder:
             rule = note if same_board else f"{note}, adapted to the board by the design rules"
             self.put("board_thickness", rec.board_thickness_mm / 1000, DimInfo("design", note=note))
             self.put("column_diameter", rec.column_diameter_mm / 1000, DimInfo("design", note=note))
-            self.put("column_spacing", None if rec.column_spacing_mm is None else rec.column_spacing_mm / 1000,
-                     DimInfo("design", note=note))
             self.put("arm_diameter", None if rec.arm_diameter_mm is None else rec.arm_diameter_mm / 1000,
                      DimInfo("design", note=note))
-            for dim in ("column_height", "arm_spacing", "edge_to_column", "arm_length"):
+            for dim in ("column_height", "column_spacing", "arm_spacing", "edge_to_column", "arm_length"):
                 self.put(dim, adapted[dim], DimInfo("design", note=rule))
         column_count = counts.get("column_count")
         arm_count = counts.get("arm_count")
@@ -518,8 +522,9 @@ def spec_from_rows(sign_row: Mapping[str, Any], part_rows: Iterable[Mapping[str,
             with ``part`` ``column`` (``diameter_m``, ``length_m`` or ``height_m`` = its
             height) and ``arm`` (``diameter_m``, ``length_m``), with their ``_lo_m/_hi_m``
             and ``source``.
-        design: the design record named by ``sign_row['design_id']`` (the caller looks it
-            up); needed for every layout value the rows do not give.
+        design: the design record named by ``sign_row['design_id']``; needed for every
+            layout value the rows do not give. ``None``: looked up by id in the bundled
+            design catalog (:func:`bundled_design`).
         conflicts: if given, one message is appended per dimension whose sign-level and
             part-level values differ (the sign-level value wins; it is then treated as an
             edit: source ``annotated``, no interval).
@@ -534,6 +539,10 @@ def spec_from_rows(sign_row: Mapping[str, Any], part_rows: Iterable[Mapping[str,
     if sign_row.get("status") == "failed":
         raise SpecError(f"{who}: status is 'failed'; there is nothing to assemble")
     did = sign_row.get("design_id")
+    if design is None and did:
+        design = bundled_design(str(did))
+        if design is None:
+            raise SpecError(f"{who}: design_id {did!r} is not in the bundled design catalog")
     if design is not None and did and design.design_id != did:
         raise SpecError(f"{who}: design record {design.design_id!r} passed, but the row names {did!r}")
     status = sign_row.get("status") or "ok"
@@ -610,6 +619,18 @@ def spec_from_rows(sign_row: Mapping[str, Any], part_rows: Iterable[Mapping[str,
     return b.finish(sign_row.get("structure_type") or None, sign_row.get("road_class") or None, design, counts,
                     basis=str(sign_row.get("basis") or ""), basis_detail=_basis_detail(sign_row.get("basis_detail")),
                     status=status, **geo)
+
+
+@lru_cache(maxsize=1)
+def _bundled_designs() -> dict[str, DesignRecord]:
+    from ..catalogs import load_design_catalog
+
+    return {r.design_id: r for r in load_design_catalog()}
+
+
+def bundled_design(design_id: str) -> DesignRecord | None:
+    """The record ``design_id`` of the bundled design catalog (loaded once), or ``None``."""
+    return _bundled_designs().get(design_id)
 
 
 def _design_value(rec: DesignRecord, dim: str) -> float:
