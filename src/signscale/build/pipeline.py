@@ -195,7 +195,8 @@ def _assemble(est, img, obs, ctx: BuildContext):
     if gps and est.tvec is not None:
         lat, lon, heading = geo_place(gps["lat"], gps["lon"], gps.get("heading_deg"), est.tvec)
         geo = {"lat": lat, "lon": lon, "heading_deg": heading}
-    spec = spec_from_estimate(est)
+    spec = spec_from_estimate(est, **({"lat": geo["lat"], "lon": geo["lon"], "heading_deg": geo["heading_deg"]}
+                                      if geo else {}))
     texture = None
     if ctx.texture:
         from ..assemble import board_texture
