@@ -149,6 +149,7 @@ def demo_flow(out: str = "demo-out") -> dict:
 
 def print_summary(out: str, samples: Path | None = None) -> None:
     """Print the signs table (and the error against truth where the samples carry it)."""
+    import numpy as np
     import pandas as pd
 
     run = RunDir(Path(out))
@@ -157,15 +158,23 @@ def print_summary(out: str, samples: Path | None = None) -> None:
             "distance_m", "clearance_m", "basis"]
     truth_path = samples / "truth.parquet" if samples else None
     if truth_path is not None and truth_path.exists() and len(signs):
-        truth = schema.read_table(truth_path, "truth").to_pandas()[["image", "board_width_m", "board_height_m"]]
-        truth = truth.rename(columns={"board_width_m": "true_w_m", "board_height_m": "true_h_m"})
-        truth["image"] = truth["image"].map(lambda p: Path(p).name)
-        signs["_img"] = signs["image"].map(lambda p: Path(p).name)
-        merged = signs.merge(truth, left_on="_img", right_on="image", how="left", suffixes=("", "_t"))
-        merged["w_err_%"] = (merged["board_width_m"] / merged["true_w_m"] - 1) * 100
-        signs = merged
-        cols += ["true_w_m", "w_err_%"]
-    with pd.option_context("display.width", 200, "display.max_columns", 20, "display.precision", 3):
+        truth = schema.read_table(truth_path, "truth").to_pandas()
+        true_w, true_h = [], []
+        for _, s in signs.iterrows():
+            cand = truth[truth["image"].map(lambda p: Path(p).name) == Path(s["image"]).name]
+            if s["board_quad"] is None or cand.empty:
+                true_w.append(np.nan)
+                true_h.append(np.nan)
+                continue
+            c = np.asarray(s["board_quad"], float).reshape(4, 2).mean(0)
+            d = [np.linalg.norm(np.asarray(q, float).reshape(4, 2).mean(0) - c) for q in cand["board_quad"]]
+            t = cand.iloc[int(np.argmin(d))]
+            true_w.append(t["board_width_m"])
+            true_h.append(t["board_height_m"])
+        signs["true_w_m"], signs["true_h_m"] = true_w, true_h
+        signs["w_err_%"] = (signs["board_width_m"] / signs["true_w_m"] - 1) * 100
+        signs["h_err_%"] = (signs["board_height_m"] / signs["true_h_m"] - 1) * 100
+        cols += ["true_w_m", "true_h_m", "w_err_%", "h_err_%"]
+    with pd.option_context("display.width", 250, "display.max_columns", 30, "display.precision", 3):
         print(signs[[c for c in cols if c in signs.columns]].to_string(index=False) if len(signs) else "no signs")
-    rep = run.report
-    print(f"\nassets: {run.assets}/  tables: {run.signs}, {run.parts}, {run.failures}  report: {rep}")
+    print(f"\nassets: {run.assets}/  tables: {run.signs}, {run.parts}, {run.failures}  report: {run.report}")
