@@ -1,0 +1,79 @@
+"""`signscale serve` against a real Prefect server: a near-term schedule produces a completed build."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+@pytest.mark.timeout(420)
+def test_serve_runs_the_scheduled_build(sample_images, shipped_models, tmp_path):
+    import httpx
+
+    port = _free_port()
+    api = f"http://127.0.0.1:{port}/api"
+    env = dict(os.environ)
+    env.update({"PREFECT_HOME": str(tmp_path / "prefect"), "PREFECT_API_URL": api,
+                "PREFECT_SERVER_SERVICES_SCHEDULER_LOOP_SECONDS": "2",
+                "PREFECT_RUNNER_POLL_FREQUENCY": "2",
+                "PYTHONPATH": os.pathsep.join([str(REPO / "src"), str(REPO)])})
+    bindir = Path(sys.executable).parent
+    server = subprocess.Popen([str(bindir / "prefect"), "server", "start", "--host", "127.0.0.1", "--port", str(port)],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    serve = None
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            try:
+                if httpx.get(f"{api}/health", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.5)
+        else:
+            pytest.fail("Prefect server did not become healthy in 120 s")
+        out = tmp_path / "scheduled-out"
+        serve = subprocess.Popen([sys.executable, "-m", "signscale.cli", "serve", "--images", str(sample_images),
+                                  "--out", str(out), "--interval", "3"], env=env,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        completed = []
+        deadline = time.time() + 240
+        while time.time() < deadline and not completed:
+            assert serve.poll() is None, serve.stderr.read().decode()[-2000:]
+            r = httpx.post(f"{api}/flow_runs/filter", json={"flow_runs": {"state": {"type": {"any_": ["COMPLETED"]}}}},
+                           timeout=10)
+            completed = [fr for fr in r.json() if fr.get("deployment_id")]
+            time.sleep(1)
+        assert completed, "no scheduled run completed within 240 s"
+        report = json.loads((out / "report.json").read_text())
+        assert report["images"] == len(list(sample_images.glob("*.jpg")))
+    finally:
+        if serve is not None:
+            _stop(serve)
+        _stop(server)
