@@ -24,7 +24,6 @@ Steps (each a function, so the Prefect flow can wrap them as tasks):
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
@@ -33,7 +32,7 @@ from typing import Any, Callable
 from .. import schema, vocab
 from ..workspace import DatasetDir, PathEscapeError, safe_join
 from . import coco, cvat, labelme, labelstudio, native, yolo
-from .common import AnnotationFileError, Issue, ReadResult, read_text
+from .common import AnnotationFileError, Issue, ReadResult, parse_json, read_text
 from .labels import LabelMap, as_label_map
 from .model import AnnotationSet
 from .validate import ValidationResult, merge_results, validate_set
@@ -64,13 +63,18 @@ def _reader(fmt: str) -> Callable[[str, str, LabelMap], ReadResult]:
 
 
 def _native_root(path: Path) -> Path:
-    """The image root of a native file: its folder, or ``meta.images_root`` inside it."""
+    """The image root of a native file: its folder, or ``meta.images_root`` inside it.
+
+    An unreadable, oversized or malformed file gets its folder (reading it again in
+    :func:`load_and_validate` reports the problem as one ``malformed_file`` issue).
+    """
     try:
-        doc = json.loads(path.read_text(encoding="utf-8-sig"))
-        rel = doc.get("meta", {}).get("images_root") if isinstance(doc, dict) else None
+        doc = parse_json(read_text(path), str(path))  # size-capped, nesting-safe
+        meta = doc.get("meta") if isinstance(doc, dict) else None
+        rel = meta.get("images_root") if isinstance(meta, dict) else None
         if isinstance(rel, str) and rel:
             return safe_join(path.parent, rel)
-    except (OSError, ValueError, AttributeError, PathEscapeError):
+    except (AnnotationFileError, PathEscapeError):
         pass
     return path.parent
 
