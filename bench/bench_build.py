@@ -1,0 +1,181 @@
+"""Bulk-build benchmarks (issue 8 bars), measured in one run on the same images.
+
+1. throughput: end-to-end images/s of the build vs raw onnxruntime detector throughput
+   (both detector stages via ``detect_sign_parts``) on the same images, same thread count;
+2. memory: peak RSS of a build over N_small and N_large images (fresh processes);
+3. Dask: images/s with one and with two local Dask workers (one inference thread each).
+
+Images: the bundled samples, replicated with distinct bytes (a counter appended after the JPEG
+end marker, which decoders ignore) so every copy is a separate input.
+
+    python bench/bench_build.py --throughput-n 200 --memory 1000 10000 --dask-n 200
+
+Prints a markdown table and writes bench/results/build.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(REPO / "src"), str(REPO)]
+
+
+def make_images(src: Path, dst: Path, n: int) -> Path:
+    dst.mkdir(parents=True, exist_ok=True)
+    samples = sorted(src.glob("*.jpg"))
+    for i in range(n):
+        p = samples[i % len(samples)]
+        (dst / f"img{i:06d}.jpg").write_bytes(p.read_bytes() + f"signscale-bench-{i}".encode())
+    return dst
+
+
+def raw_detector_throughput(images: Path, models: Path, workers: int) -> float:
+    import cv2
+
+    from signscale.detect.onnx import detect_sign_parts, load_detectors
+
+    scene, board = load_detectors(models, intra_op_threads=1)
+    files = sorted(images.glob("*.jpg"))
+    imgs = [cv2.imread(str(p)) for p in files]  # decoding outside the timed loop: raw inference only
+
+    def one(img):
+        return detect_sign_parts(img, scene, board)
+
+    with ThreadPoolExecutor(workers) as ex:
+        list(ex.map(one, imgs[:4]))  # warm-up
+        t0 = time.perf_counter()
+        list(ex.map(one, imgs))
+        return len(imgs) / (time.perf_counter() - t0)
+
+
+def build_local(images: Path, out: Path, models: Path, workers: int, batch_size: int = 32) -> dict:
+    """The build driver with a plain thread pool (no Prefect): what the flow runs per batch."""
+    from flows.build_assets import run_build
+
+    with ThreadPoolExecutor(workers) as ex:
+        return run_build(str(images), str(out), camera=None, model=str(models), workers=workers,
+                         batch_size=batch_size, submit=lambda b, ctx: ex.submit(_process, b, ctx))
+
+
+def _process(batch, ctx):
+    from signscale.build.run import process_batch
+
+    return process_batch(batch, ctx)
+
+
+def peak_rss_mb(images: Path, out: Path, models: Path, workers: int) -> tuple[float, float]:
+    code = ("import sys; sys.path[:0]=[%r,%r]; from bench.bench_build import build_local; from pathlib import Path;"
+            "r=build_local(Path(%r), Path(%r), Path(%r), %d); print(r['images_per_s'])"
+            % (str(REPO / "src"), str(REPO), str(images), str(out), str(models), workers))
+    t0 = time.perf_counter()
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+    _, status, ru = os.wait4(p.pid, 0)
+    if status != 0:
+        raise RuntimeError(f"build over {images} failed (status {status})")
+    return ru.ru_maxrss / 1024.0, time.perf_counter() - t0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def dask_throughput(images: Path, models: Path, n_workers: int, tmp: Path) -> float:
+    """images/s of the Dask path (tasks on workers; no Prefect): ``process_batch`` per batch."""
+    from distributed import Client
+
+    from signscale.build import run as br
+    from signscale.build.cameras import CameraTable
+    from signscale.build.pipeline import BuildContext
+    from signscale.workspace import RunDir
+
+    port = _free_port()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO / "src"), str(REPO)]),
+               OMP_NUM_THREADS="1", DASK_TEMPORARY_DIRECTORY=str(tmp / "dask"))
+    bindir = Path(sys.executable).parent
+    procs = [subprocess.Popen([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--dashboard-address", "127.0.0.1:0"], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    addr = f"tcp://127.0.0.1:{port}"
+    try:
+        for _ in range(n_workers):
+            procs.append(subprocess.Popen([str(bindir / "dask"), "worker", addr, "--nthreads", "1", "--no-dashboard",
+                                           "--host", "127.0.0.1"], env=env,
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        with Client(addr, timeout=60) as c:
+            c.wait_for_workers(n_workers, timeout=120)
+            run = RunDir(tmp / f"dask-out-{n_workers}")
+            plan = br.plan_build(str(images), run)
+            ctx = BuildContext(run=run, models_dir=models, cameras=CameraTable())
+            batches = list(plan.batches(8))
+            c.gather(c.map(br.process_batch, batches[:n_workers], ctx=ctx, pure=False))  # warm-up: model load
+            t0 = time.perf_counter()
+            results = c.gather(c.map(br.process_batch, batches, ctx=ctx, pure=False))
+            dt = time.perf_counter() - t0
+            return sum(len(r.results) for r in results) / dt
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=30)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", type=Path, default=REPO / "data" / "models")
+    ap.add_argument("--samples", type=Path, default=REPO / "data" / "samples" / "images")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--throughput-n", type=int, default=200)
+    ap.add_argument("--memory", type=int, nargs=2, default=None, metavar=("N_SMALL", "N_LARGE"))
+    ap.add_argument("--dask-n", type=int, default=0)
+    ap.add_argument("--results", type=Path, default=REPO / "bench" / "results" / "build.json")
+    a = ap.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    tmp = Path(tempfile.mkdtemp(prefix="bench-build-"))
+    res: dict = {"workers": a.workers, "cpu_count": os.cpu_count()}
+    try:
+        imgs = make_images(a.samples, tmp / "tp", a.throughput_n)
+        raw = raw_detector_throughput(imgs, a.models, a.workers)
+        t0 = time.perf_counter()
+        rep = build_local(imgs, tmp / "tp-out", a.models, a.workers)
+        e2e = rep["images_per_s"]
+        res.update(throughput_n=a.throughput_n, raw_detector_img_s=round(raw, 2), end_to_end_img_s=e2e,
+                   ratio=round(e2e / raw, 3), build_wall_s=round(time.perf_counter() - t0, 1),
+                   stage_seconds=rep["stage_seconds"])
+        if a.memory:
+            for n in a.memory:
+                d = make_images(a.samples, tmp / f"mem{n}", n)
+                rss, wall = peak_rss_mb(d, tmp / f"mem{n}-out", a.models, a.workers)
+                res[f"peak_rss_mb_{n}"] = round(rss, 1)
+                res[f"wall_s_{n}"] = round(wall, 1)
+                shutil.rmtree(d)
+            res["rss_ratio"] = round(res[f"peak_rss_mb_{a.memory[1]}"] / res[f"peak_rss_mb_{a.memory[0]}"], 3)
+        if a.dask_n:
+            d = make_images(a.samples, tmp / "dask-imgs", a.dask_n)
+            one = dask_throughput(d, a.models, 1, tmp)
+            two = dask_throughput(d, a.models, 2, tmp)
+            res.update(dask_n=a.dask_n, dask_1_worker_img_s=round(one, 2), dask_2_workers_img_s=round(two, 2),
+                       dask_speedup=round(two / one, 3))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    a.results.parent.mkdir(parents=True, exist_ok=True)
+    a.results.write_text(json.dumps(res, indent=2) + "\n")
+    print("| metric | value |\n|---|---|")
+    for k, v in res.items():
+        print(f"| {k} | {v} |")
+
+
+if __name__ == "__main__":
+    main()
