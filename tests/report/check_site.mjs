@@ -1,10 +1,10 @@
 // Open every page of a static dashboard site in headless Chromium and report what broke.
 //
-// Usage: node tests/report/check_site.mjs SITE_DIR [--shots DIR] [--width N] [--height N]
+// Usage: node tests/report/check_site.mjs SITE_DIR [--shots DIR] [--only PAGE.html ...] [--width N] [--height N]
 //
 // Drives /usr/bin/chromium through playwright-core (a persistent context in a temporary
 // user-data dir, no network: every request that is not file:// is aborted and reported).
-// For each SITE_DIR/*.html page (loaded from file://) it records:
+// For each SITE_DIR/*.html page (or each --only page), loaded from file://, it records:
 //   errors      console messages of type "error", uncaught page errors, failed requests
 //   external    requests to anything but file:// (the site must work offline)
 //   images      number of <img> elements; broken: those not complete or with naturalWidth 0
@@ -24,17 +24,19 @@ let site = null;
 let shots = null;
 let width = 1280;
 let height = 900;
+const only = [];
 for (let i = 0; i < args.length; i++) {
   if (args[i] === '--shots') shots = resolve(args[++i]);
   else if (args[i] === '--width') width = Number(args[++i]);
   else if (args[i] === '--height') height = Number(args[++i]);
+  else if (args[i] === '--only') only.push(args[++i]);
   else site = resolve(args[i]);
 }
 if (!site || !existsSync(site)) {
-  console.error('usage: node tests/report/check_site.mjs SITE_DIR [--shots DIR] [--width N] [--height N]');
+  console.error('usage: node tests/report/check_site.mjs SITE_DIR [--shots DIR] [--only PAGE.html ...] [--width N] [--height N]');
   process.exit(2);
 }
-const pages = (await readdir(site)).filter((f) => f.endsWith('.html')).sort();
+const pages = only.length ? only : (await readdir(site)).filter((f) => f.endsWith('.html')).sort();
 if (shots) await mkdir(shots, { recursive: true });
 
 const profile = await mkdtemp(join(tmpdir(), 'signscale-chromium-'));

@@ -110,7 +110,7 @@ def counts(annotations: pa.Table | pd.DataFrame, splits: dict[str, str]) -> dict
     if df.empty:
         return {"images": 0, "parts": 0, "per_class": per_class, "per_split": per_split, "per_source": {},
                 "occluded": 0}
-    split = df["image"].map(splits).fillna("unknown")
+    split = df["image"].map(lambda im: splits.get(im, "unknown"))
     for c, n in df["part"].value_counts().items():
         per_class[c]["parts"] = int(n)
     for c, n in df.groupby("part")["image"].nunique().items():
@@ -217,8 +217,8 @@ def near_duplicates(hashes: dict[str, int], splits: dict[str, str], max_distance
     ia, ib, dist = np.concatenate(ia_all), np.concatenate(ib_all), np.concatenate(d_all)
     arr = np.array(names, dtype=object)
     out = pd.DataFrame({"image_a": arr[ia], "image_b": arr[ib], "distance": dist.astype(int)})
-    out["split_a"] = out["image_a"].map(splits).fillna("unknown")
-    out["split_b"] = out["image_b"].map(splits).fillna("unknown")
+    out["split_a"] = out["image_a"].map(lambda im: splits.get(im, "unknown"))
+    out["split_b"] = out["image_b"].map(lambda im: splits.get(im, "unknown"))
     out["cross_split"] = out["split_a"] != out["split_b"]
     out = out.sort_values(["cross_split", "distance", "image_a", "image_b"], ascending=[False, True, True, True])
     return out[cols].reset_index(drop=True)
