@@ -78,6 +78,7 @@ def test_no_reference_falls_back_to_design_match(parts_catalog, design_catalog):
     assert est.board_width.value == pytest.approx(truth["W"], rel=0.02)
     assert est.board_height.value == pytest.approx(truth["H"], rel=0.02)
     assert len(est.basis_detail["design"]["candidates"]) >= 2
+    json.dumps(est.basis_detail)
     # the two arms were not observed: they are filled in from the record
     arms = [p for p in est.parts if p.part == "arm"]
     assert len(arms) == 2 and all(p.source == "design" and p.quad is None for p in arms)
@@ -139,6 +140,7 @@ def test_degenerate_board_fails_with_reason(quad, reason, parts_catalog, design_
     obs.board = Observation("board", quad, "image")
     est = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=CFG)
     assert est.status == "failed" and est.basis == f"failed:{reason}"
+    json.dumps(est.basis_detail)
     assert est.board_width is None
 
 
