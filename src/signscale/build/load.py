@@ -94,7 +94,10 @@ def decode_image(data: bytes, name: str = "<image>") -> LoadedImage:
     Image.MAX_IMAGE_PIXELS = None  # we check ourselves, before decoding
     try:
         img = Image.open(io.BytesIO(data))
-    except UnidentifiedImageError:
+    except (UnidentifiedImageError, ImportError):
+        # ImportError: Ultralytics (once imported in this process, e.g. by a training in `serve`)
+        # patches Image.open to load a HEIF plugin on unidentified files; without pi-heif that
+        # raises ModuleNotFoundError instead of UnidentifiedImageError.
         raise ImageLoadError("not_an_image", f"{name}: not a recognised image format") from None
     except Exception as exc:
         raise ImageLoadError(_kind(exc), f"{name}: cannot open image: {exc}") from None
