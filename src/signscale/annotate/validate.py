@@ -115,6 +115,8 @@ def inspect_image(path: Path) -> tuple[int, int, str, bool]:
         raise
     except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
         raise ImageError(f"image too large: {exc}") from None
+    except ImportError:  # Ultralytics' Image.open patch (HEIF fallback) without pi-heif, on an unidentified file
+        raise ImageError("cannot decode: not a recognised image format") from None
     except Exception as exc:  # PIL raises many types for corrupt files
         raise ImageError(f"cannot decode: {exc}") from None
     if orientation in (5, 6, 7, 8):
