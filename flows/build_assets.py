@@ -54,6 +54,8 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
     run = remote.local if remote else RunDir(local_path(out))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
     mdir = Path(model) if model else models_dir()
+    ctx = BuildContext(run=run, models_dir=mdir, cameras=cameras, texture=texture)
+    ctx.resources()  # whole-run inputs too: missing/unloadable detectors or catalogs stop here (cached per process)
     with br.BuildLock(run):
         if remote:
             if force:
@@ -61,7 +63,6 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
                 remote.clear_batches()
             remote.pull()
         plan = br.plan_build(images, run, force=force and not remote)
-        ctx = BuildContext(run=run, models_dir=mdir, cameras=cameras, texture=texture)
         batches = list(plan.batches(max(1, batch_size)))
         window = max(2, 2 * max(1, workers))
         processed = 0
@@ -80,6 +81,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
         br.write_signals_xml(run)
         br.prune_assets(run)
         report = br.build_report(run, plan, counts, time.perf_counter() - t_start, processed, stage_seconds)
+        report["camera_rows_unmatched"] = cameras.unmatched({it.rel for it in plan.items})
         schema.atomic_write_json(run.report, report)
         if remote:
             remote.push_outputs([p.name for p in (run.signs, run.parts, run.failures, run.signals,

@@ -43,6 +43,15 @@ class CameraTable:
             return Camera(fx, fy, cx, cy, width, height, "file")
         return camera_from_exif(width, height, exif)
 
+    def unmatched(self, images: list[str] | set[str]) -> list[str]:
+        """Image names of the file's rows (good or bad) that name none of ``images``, sorted.
+
+        Such rows (a deleted image, a typo, ``../x.jpg``, an absolute path) are never opened:
+        names are only compared with the listed inputs' paths relative to IMAGES.
+        """
+        present = set(images)
+        return sorted((set(self.per_image) | set(self.problems)) - present - {"*"})
+
 
 def camera_from_exif(width: int, height: int, exif: dict | None) -> Camera:
     f35 = (exif or {}).get("FocalLengthIn35mmFilm")
