@@ -93,8 +93,25 @@ class Registry:
         return None
 
     def file(self, row: dict[str, Any]) -> Path:
-        """Absolute path of a row's ONNX file."""
-        return (self.root / row["path"]).resolve()
+        """Absolute path of a row's ONNX file.
+
+        A registry is a manifest that may come from elsewhere, so its ``path`` is checked: it
+        must be relative (to the registry's folder) and name a ``.onnx`` file. ``..`` is allowed,
+        because ``signscale train --out DIR --registry OTHER`` keeps the registry in another
+        folder than the models it lists.
+
+        Raises:
+            RegistryError: an absolute path, an empty one, or one that is no ``.onnx`` file name.
+        """
+        raw = str(row.get("path") or "")
+        rel = raw.replace("\\", "/")
+        where = f"{self.path}: model {row.get('model_id')!r}: file path {raw!r} refused"
+        if not rel or "\x00" in rel or rel.startswith("/") or (len(rel) > 1 and rel[1] == ":"):
+            raise RegistryError(f"{where}: it must be relative to {self.root}")
+        target = (self.root / rel).resolve()
+        if target.suffix.lower() != ".onnx":
+            raise RegistryError(f"{where}: it does not name a .onnx file ({target})")
+        return target
 
     def add(self, row: dict[str, Any]) -> dict[str, Any]:
         """Append one row (``created_at`` defaults to now, ``promoted`` to False).

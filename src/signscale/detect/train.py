@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from ..env import configure_offline
+from ..schema import atomic_write_bytes
 from ..workspace import ModelsDir
 from .data import dataset_hash, read_yolo_set
 from .registry import Registry, now_utc, sha256_file
@@ -78,7 +79,7 @@ def prepare_ultralytics() -> Path:
             if src is None:
                 raise TrainError("no local TTF font found to stand in for Arial.ttf (install fonts-dejavu-core); "
                                  "Ultralytics would otherwise try to download it")
-            shutil.copyfile(src, dst)
+            atomic_write_bytes(dst, src.read_bytes())  # a killed copy must not leave half a font behind
     from ultralytics.utils import SETTINGS
 
     if SETTINGS.get("sync", True):
