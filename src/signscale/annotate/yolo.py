@@ -65,9 +65,15 @@ def split_of(sha256_hex: str) -> str:
 
 @contextlib.contextmanager
 def _staged(target: Path) -> Iterator[Path]:
-    """Build into a temporary sibling folder, then replace ``target`` with it."""
+    """Build into a temporary sibling folder, then replace ``target`` with it.
+
+    Staging folders left by a killed run (``.<name>.tmp-*``, ``.<name>.old-*``) are removed
+    first, so reruns do not pile them up.
+    """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
+    for stale in list(target.parent.glob(f".{target.name}.tmp-*")) + list(target.parent.glob(f".{target.name}.old-*")):
+        shutil.rmtree(stale, ignore_errors=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
     try:
         yield tmp
