@@ -7,6 +7,7 @@ inside a batch are not failures of the batch: they are rows in the run's failure
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 from typing import Callable
@@ -218,10 +219,35 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class _EngineCrashReportFilter(logging.Filter):
+    """Drops Prefect's console report of a crashed flow/task run (a message plus traceback).
+
+    :func:`main` prints the one-line reason instead; the record still reaches Prefect's API
+    handler (the UI keeps the traceback), only the console copy is dropped.
+    """
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        crash = record.levelno >= logging.ERROR and record.exc_info is not None and \
+            record.name.startswith(("prefect.flow_runs", "prefect.task_runs"))
+        return not crash
+
+
+def _quiet_crash_reports() -> None:
+    try:
+        from prefect.logging.configuration import ensure_logging_setup
+    except ImportError:  # pragma: no cover - prefect is a dependency
+        return
+    ensure_logging_setup()
+    for h in logging.getLogger().handlers:
+        if isinstance(h, logging.StreamHandler) and not any(isinstance(f, _EngineCrashReportFilter) for f in h.filters):
+            h.addFilter(_EngineCrashReportFilter())
+
+
 def main(argv: list[str] | None = None) -> int:
     configure_offline()
     args = build_parser().parse_args(argv)
     fn: Callable[[argparse.Namespace], int] = args.fn
+    _quiet_crash_reports()  # stderr of a failed run: exactly the one line printed below
     try:
         return fn(args)
     except KeyboardInterrupt:
