@@ -41,6 +41,7 @@ from signscale.annotate import native  # noqa: E402
 from signscale.detect.corners import refine_board_quad  # noqa: E402
 
 GRID_PX = 1280 / 480
+CFG = None
 
 
 def perturb(quad: np.ndarray, mode: str, rng: np.random.Generator) -> np.ndarray:
@@ -84,7 +85,7 @@ def run_synth(dataset: Path, n: int, trials: int, seed: int, modes: tuple[str, .
                 for _ in range(trials):
                     q = perturb(p.quad, mode, rng)
                     t0 = time.perf_counter()
-                    res = refine_board_quad(img, q)
+                    res = refine_board_quad(img, q, config=CFG)
                     times.append(time.perf_counter() - t0)
                     eb = np.linalg.norm(q - p.quad, axis=1)
                     ea = np.linalg.norm(res.quad - p.quad, axis=1)
@@ -139,7 +140,7 @@ def run_street(folder: Path, seed: int, per_image: int = 8) -> dict:
             q += rng.uniform(-0.04, 0.04, (4, 2)) * np.array([bw, bh])
             try:
                 t0 = time.perf_counter()
-                res = refine_board_quad(img, q)
+                res = refine_board_quad(img, q, config=CFG)
                 t_all.append(time.perf_counter() - t0)
             except Exception as exc:  # the point of this run: report any crash
                 errors.append(f"{path.name}: {type(exc).__name__}: {exc}")

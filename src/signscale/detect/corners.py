@@ -60,7 +60,7 @@ class RefineConfig:
 
     Attributes:
         search_px: half-width of the search band around each predicted edge, px; ``None`` =
-            ``clip(0.12 × shorter quad side, 5, 14)``.
+            ``clip(0.1 × shorter quad side, 5, 9)``.
         profile_spacing_px: distance between profiles along an edge (at most ``max_profiles``).
         max_profiles: most profiles per edge.
         end_margin: profiles start this fraction of the edge length away from each corner
@@ -72,6 +72,15 @@ class RefineConfig:
             lie inside the image, and at least ``min_inliers`` of them.
         max_rms_px: largest RMS distance of the inliers to the fitted line.
         max_turn_deg: largest angle between a fitted edge and the predicted edge.
+        min_rise: an edge point is the outermost rise of the front-face fraction by at least
+            this much (within ±2.5 px) that reaches ``min_high`` or more.
+        adaptive_level: locate the edge at half the local rise (background level to the
+            highest board level reached within 2.5 px, both clipped to [0, 1]) instead of at
+            a fraction of 0.5.
+        unmix_ridge: ridge of the colour unmixing, relative to the ground–background
+            contrast (see :func:`_front_fraction`).
+        min_span_frac: the inliers must spread over at least this fraction of the stretch
+            covered by all edge points (a line through one end only is likely turned).
         min_fitted_edges: fewer fitted edges keep the input quad (3: one occluded or clipped
             edge keeps its predicted line).
         max_shift_factor: a corner may move at most this × ``search_px``.
@@ -91,7 +100,12 @@ class RefineConfig:
     min_inlier_frac: float = 0.3
     min_inliers: int = 4
     max_rms_px: float = 0.8
-    max_turn_deg: float = 8.0
+    max_turn_deg: float = 20.0
+    min_span_frac: float = 0.5
+    min_rise: float = 0.5
+    min_high: float = 0.55
+    adaptive_level: bool = True
+    unmix_ridge: float = 0.15
     min_fitted_edges: int = 3
     max_shift_factor: float = 1.5
     area_ratio: float = 1.6
@@ -324,14 +338,16 @@ def ground_colour(img: np.ndarray, quad: np.ndarray, inset: float
 
 
 def _front_fraction(prof: np.ndarray, c_out: np.ndarray, ground: np.ndarray, legend: np.ndarray,
-                    ridge: float = 1.0) -> np.ndarray:
+                    ridge: float = 0.15) -> np.ndarray:
     """Per sample, the fraction of the board's front face (ground + legend) in its colour.
 
-    Each colour ``c`` is unmixed as ``a·background + b·ground + (1 − a − b)·legend`` (least
-    squares with a small ridge, per profile: ``c_out`` is that profile's background); the
-    front-face fraction is ``1 − a``. Anti-aliasing and blur mix colours linearly, so the
-    fraction crosses 0.5 at the front-face edge whatever lies right inside it (the thin outer
-    rim, the white border line or the ground).
+    Each colour ``c`` is unmixed as ``background + b·(ground − background) + w·(legend −
+    background)`` by ridge-regularised least squares (per profile: ``c_out`` is that profile's
+    background); the front-face fraction is ``b + w``. Anti-aliasing and blur mix colours
+    linearly, so the fraction crosses 0.5 at the front-face edge whatever lies right inside it
+    (the outer rim, the white border line or the ground). The ridge (``ridge`` × |ground −
+    background|, squared) shrinks towards the background, so a legend colour close to the
+    background (white board text under an overcast sky) cannot turn noise into front face.
 
     Args:
         prof: ``(P, K, 3)`` profile colours; c_out: ``(P, 3)``; ground, legend: ``(3,)``.
@@ -339,13 +355,14 @@ def _front_fraction(prof: np.ndarray, c_out: np.ndarray, ground: np.ndarray, leg
     Returns:
         ``(P, K)`` fractions (not clipped).
     """
-    a_col = c_out - legend[None, :]  # (P, 3)
-    b_col = np.broadcast_to(ground - legend, a_col.shape)
-    m = np.stack([a_col, b_col], axis=2)  # (P, 3, 2)
-    mtm = np.einsum("pci,pcj->pij", m, m) + ridge * np.eye(2)[None]
-    rhs = np.einsum("pci,pkc->pki", m, prof - legend[None, None, :])  # (P, K, 2)
+    g_col = ground[None, :] - c_out  # (P, 3)
+    l_col = legend[None, :] - c_out
+    m = np.stack([g_col, l_col], axis=2)  # (P, 3, 2)
+    lam = (ridge ** 2) * np.einsum("pc,pc->p", g_col, g_col) + 1.0
+    mtm = np.einsum("pci,pcj->pij", m, m) + lam[:, None, None] * np.eye(2)[None]
+    rhs = np.einsum("pci,pkc->pki", m, prof - c_out[:, None, :])  # (P, K, 2)
     coef = np.linalg.solve(mtm[:, None], rhs[..., None])[..., 0]  # (P, K, 2)
-    return 1.0 - coef[..., 0]
+    return coef.sum(axis=2)
 
 
 def _mid_crossing(g: np.ndarray, f: np.ndarray, t: np.ndarray, k: int, mid: float) -> float:
@@ -416,8 +433,8 @@ def _edge_points(img: np.ndarray, p0: np.ndarray, p1: np.ndarray, colours: tuple
     ground, legend = colours
     u = ground[None, :] - c_out
     contrast = np.linalg.norm(u, axis=1)
-    if cfg.subpixel == "unmix":
-        frac = _front_fraction(prof, c_out, ground, legend)
+    if cfg.subpixel in ("unmix", "project"):
+        frac = _front_fraction(prof, c_out, ground, legend, cfg.unmix_ridge)
     else:
         frac = np.einsum("pkc,pc->pk", prof - c_out[:, None, :], u) / np.maximum(contrast ** 2, 1e-9)[:, None]
     dist = np.linalg.norm(prof - c_out[:, None, :], axis=2)  # (P, K) distance from the background
@@ -431,23 +448,34 @@ def _edge_points(img: np.ndarray, p0: np.ndarray, p1: np.ndarray, colours: tuple
             continue
         f, g = sm[pi], frac[pi]
         found = None
-        for k in np.nonzero(band[:-1] & (f[:-1] < 0.5) & (f[1:] >= 0.5))[0]:
+        df = np.diff(f)
+        peaks = np.nonzero(band[:-1] & (df > 0) & (df >= np.roll(df, 1)) & (df >= np.roll(df, -1)))[0]
+        for k in peaks:
             lo_k, hi_k = max(0, k - win), min(len(t), k + 2 + win)
             lo, hi = float(f[lo_k:k + 1].min()), float(f[k + 1:hi_k].max())
-            if lo <= 0.3 and hi >= 0.7:
+            if hi >= cfg.min_high and hi - lo >= cfg.min_rise:
                 found = (k, lo, hi)
-                break  # outermost rise from background to board
+                break  # outermost rise into the board (from background or a side face)
         if found is None:
             continue
         k, lo, hi = found
-        if cfg.subpixel == "unmix":
+        if cfg.subpixel in ("unmix", "project"):
             # background right outside this rise (the far end may be another object)
             sel = (t >= t[k] - 3.5) & (t <= t[k] - 1.5)
             if sel.sum() >= 2:
                 c_loc = np.median(prof[pi, sel], axis=0)
-                if np.linalg.norm(ground - c_loc) >= cfg.min_contrast:
-                    g = _front_fraction(prof[pi:pi + 1], c_loc[None], ground, legend)[0]
-            tt = _mid_crossing(g, g, t, k, 0.5)
+                u_loc = ground - c_loc
+                if np.linalg.norm(u_loc) >= cfg.min_contrast:
+                    if cfg.subpixel == "unmix":
+                        g = _front_fraction(prof[pi:pi + 1], c_loc[None], ground, legend, cfg.unmix_ridge)[0]
+                    else:
+                        g = (prof[pi] - c_loc) @ u_loc / float(u_loc @ u_loc)
+            # half-way between background (0) and the board level reached; a thin rim that
+            # blur keeps below 1 (white line right behind it) sets a lower level
+            lo_k, hi_k = max(0, k - win), min(len(t), k + 2 + win)
+            lo_l = float(np.clip(g[lo_k:k + 1].min(), 0.0, 1.0))
+            hi_l = float(np.clip(g[k + 1:hi_k].max(), 0.0, 1.0))
+            tt = _mid_crossing(g, g, t, k, 0.5 * (lo_l + hi_l) if cfg.adaptive_level else 0.5)
         elif cfg.subpixel == "distance":
             tt = _first_departure(dist[pi], t, k, win)
         else:
@@ -484,10 +512,15 @@ def fit_edge(img: np.ndarray, quad: np.ndarray, i: int, colours: tuple[np.ndarra
     turn = math.degrees(math.acos(float(np.clip(line[:2] @ pred[:2], -1, 1))))
     mid = 0.5 * (p0 + p1)
     move = abs(float(mid @ line[:2] - line[2]))
+    along = np.array([-line[1], line[0]])
+    span_in = np.ptp(pts[inl] @ along) if ef.n_inliers > 1 else 0.0
+    span_all = np.ptp(pts @ along) if len(pts) > 1 else 0.0
     if ef.rms_px > cfg.max_rms_px:
         ef.reason = f"residual {ef.rms_px:.2f} px > {cfg.max_rms_px}"
     elif turn > cfg.max_turn_deg:
         ef.reason = f"turned {turn:.1f}° > {cfg.max_turn_deg}°"
+    elif span_all > 0 and span_in < cfg.min_span_frac * span_all:
+        ef.reason = f"inliers cover only {span_in:.0f} of {span_all:.0f} px of the edge"
     elif move > S + 1.0:
         ef.reason = f"moved {move:.1f} px > search band {S:.1f}"
     else:
@@ -501,7 +534,7 @@ def fit_edge(img: np.ndarray, quad: np.ndarray, i: int, colours: tuple[np.ndarra
 def _auto_search(quad: np.ndarray) -> float:
     q = np.asarray(quad, float)
     sides = [float(np.hypot(*(q[(i + 1) % 4] - q[i]))) for i in range(4)]
-    return float(np.clip(0.12 * min(sides), 5.0, 14.0))
+    return float(np.clip(0.1 * min(sides), 5.0, 9.0))
 
 
 def _one_pass(img: np.ndarray, quad: np.ndarray, S: float, cfg: RefineConfig,
@@ -558,7 +591,7 @@ def refine_board_quad(image_bgr: np.ndarray, quad, *, search_px: float | None = 
         quad: 4 predicted corners (any array-like of shape ``(4, 2)``, image px, TL, TR, BR,
             BL; other cyclic orders are canonicalised with :func:`order_corners`).
         search_px: half-width of the band searched around each predicted edge (px); overrides
-            ``config.search_px``; default ``clip(0.12 × shorter side, 5, 14)``.
+            ``config.search_px``; default ``clip(0.1 × shorter side, 5, 9)``.
         config: thresholds (:class:`RefineConfig`).
 
     Returns:

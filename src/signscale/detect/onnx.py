@@ -389,6 +389,11 @@ class TwoStageConfig:
             is at most ``max_gap`` × the board box's longer side.
         crop_long_side: longer side of the rectified crop in px (default: the board model's
             input size).
+        refine_corners: move each board's predicted corners onto the board edges in the
+            photo (:func:`signscale.detect.corners.refine_board_quad`); when it is applied the
+            board's ``quad_source`` is ``refined`` and its attributes carry
+            ``corner_shift_px`` (per corner) and ``edge_rms_px`` (per edge); when it is
+            rejected the predicted quad stays and ``refine_reason`` says why.
     """
 
     scene_conf: float = 0.25
@@ -397,6 +402,7 @@ class TwoStageConfig:
     max_gap: float = 3.0
     crop_long_side: int | None = None
     sign_id_prefix: str = "sign"
+    refine_corners: bool = True
 
 
 def detect_sign_parts(image: np.ndarray, scene_det: Detector, board_det: Detector | None,
@@ -415,7 +421,9 @@ def detect_sign_parts(image: np.ndarray, scene_det: Detector, board_det: Detecto
         the board corners; ``parts`` holds the columns/arms assigned to it (image frame, box
         corners) and the board-stage parts (``frame='board'``, quad = box corners in
         normalised u, v of the board). Attributes carry ``box`` (image px xyxy),
-        ``quad_source`` (``keypoints`` | ``box``), ``kpt_conf`` and ``crop_size`` (W, H).
+        ``quad_source`` (``keypoints`` | ``box`` | ``refined``), ``kpt_conf`` and ``crop_size``
+        (W, H); with ``config.refine_corners`` also ``refine_status``, ``refine_reason``,
+        ``corner_shift_px``, ``edge_rms_px`` and, when refined, ``quad_predicted``.
     """
     cfg = config or TwoStageConfig()
     h, w = image.shape[:2]
@@ -426,6 +434,15 @@ def detect_sign_parts(image: np.ndarray, scene_det: Detector, board_det: Detecto
     for i, b in enumerate(boards):
         quad, source = board_quad(b)
         attrs: dict[str, Any] = {"box": [float(v) for v in b.box], "quad_source": source}
+        if cfg.refine_corners:
+            from .corners import refine_board_quad
+
+            ref = refine_board_quad(image, quad)
+            attrs.update(ref.attributes())
+            if ref.status == "refined":
+                quad = ref.quad
+                attrs["quad_source"] = "refined"
+                attrs["quad_predicted"] = [[float(x), float(y)] for x, y in ref.input_quad]
         if b.kpt_conf is not None:
             attrs["kpt_conf"] = [float(v) for v in b.kpt_conf]
         sid = f"{cfg.sign_id_prefix}-{i}"

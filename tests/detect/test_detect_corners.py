@@ -1,0 +1,278 @@
+"""Board-corner refinement: drawn boards with exact anti-aliasing, synthetic scenes, bad input."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from signscale.detect.corners import (RefineConfig, corners_from_lines, inset_quad, quad_lines, ransac_line,
+                                      refine_board_quad)
+
+W, H = 480, 320
+SS = 8  # supersampling factor: area-averaged down-sampling gives exact pixel coverage
+TRUE = np.array([[140.3, 92.6], [351.8, 104.1], [347.2, 221.7], [136.9, 212.4]])
+BLUE, GREEN, WHITE = (156, 79, 29), (79, 125, 10), (240, 240, 240)
+
+
+def _poly(img: np.ndarray, pts: np.ndarray, colour) -> None:
+    """Fill a polygon given in annotation coordinates (pixel centres at +0.5) on the SS canvas."""
+    p = np.round((np.asarray(pts, float) * SS - 0.5) * 16).astype(np.int32)
+    cv2.fillPoly(img, [p], colour, cv2.LINE_8, 4)
+
+
+def _board_to_image(quad: np.ndarray, bw: float, bh: float, pts: np.ndarray) -> np.ndarray:
+    src = np.array([[0, 0], [bw, 0], [bw, bh], [0, bh]], np.float32)
+    m = cv2.getPerspectiveTransform(src, np.asarray(quad, np.float32))
+    return cv2.perspectiveTransform(np.asarray(pts, np.float32).reshape(-1, 1, 2), m).reshape(-1, 2)
+
+
+def draw_scene(quad=TRUE, ground=BLUE, board=True, side=True, tree=False, building=True) -> np.ndarray:
+    """A sky/building background and a guide board (rim, white border line, legend blocks).
+
+    The board is drawn in its own frame (2000 × 1100 "mm") and mapped onto ``quad`` by the
+    homography, on an 8× canvas that is area-averaged down to ``W × H``.
+    """
+    img = np.zeros((H * SS, W * SS, 3), np.uint8)
+    sky = np.linspace(0, 1, H * SS)[:, None, None]
+    img[:] = (np.array([228, 214, 200]) * (1 - sky) + np.array([205, 200, 192]) * sky).astype(np.uint8)
+    if building:
+        _poly(img, np.array([[0, 150], [110, 150], [110, H], [0, H]]), (120, 128, 140))
+        _poly(img, np.array([[400, 60], [W, 60], [W, H], [400, H]]), (90, 95, 105))
+    q = np.asarray(quad, float)
+    if board:
+        if side:  # board thickness: a grey strip below and right of the front face
+            off = np.array([3.0, 2.0])
+            _poly(img, np.array([q[1], q[1] + off, q[2] + off, q[3] + off, q[3], q[2]]), (110, 110, 112))
+        bw, bh = 2000.0, 1100.0
+        rim, line = 40.0, 55.0
+
+        def rect(x1, y1, x2, y2, colour):
+            _poly(img, _board_to_image(q, bw, bh, np.array([[x1, y1], [x2, y1], [x2, y2], [x1, y2]])), colour)
+
+        rect(0, 0, bw, bh, ground)
+        rect(rim, rim, bw - rim, bh - rim, WHITE)
+        rect(rim + line, rim + line, bw - rim - line, bh - rim - line, ground)
+        for k in range(3):  # legend: text lines and an arrow shaft
+            rect(300, 200 + 280 * k, 1300, 330 + 280 * k, WHITE)
+        rect(1600, 250, 1720, 900, WHITE)
+    if tree:  # dark foliage over the middle of the bottom edge
+        cx, cy = (q[2] + q[3]) / 2
+        cv2.circle(img, (int(cx * SS), int((cy + 4) * SS)), 22 * SS, (40, 85, 55), -1)
+    return cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
+
+
+def _perturb(quad: np.ndarray, seed: int, lo: float = 2.0, hi: float = 6.0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    r, a = rng.uniform(lo, hi, 4), rng.uniform(0, 2 * np.pi, 4)
+    return quad + np.column_stack([r * np.cos(a), r * np.sin(a)])
+
+
+def _err(q: np.ndarray, truth: np.ndarray = TRUE) -> np.ndarray:
+    return np.linalg.norm(np.asarray(q) - truth, axis=1)
+
+
+def _night(img: np.ndarray) -> np.ndarray:
+    rng = np.random.default_rng(3)
+    out = img.astype(np.float32) * 0.22 + rng.normal(0, 2.0, img.shape)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+# (id, image builder, max median corner error, max worst corner error) — every case must refine
+REFINE_CASES = [
+    ("clean-blue", lambda: draw_scene(), 0.5, 1.2),
+    ("clean-green", lambda: draw_scene(ground=GREEN), 0.5, 1.2),
+    ("no-side-face", lambda: draw_scene(side=False), 0.5, 1.2),
+    ("occluded-bottom-edge", lambda: draw_scene(tree=True), 0.8, 2.0),
+    ("blurred", lambda: cv2.GaussianBlur(draw_scene(), (0, 0), 1.5), 1.0, 1.5),
+    ("night", lambda: _night(draw_scene()), 0.8, 1.6),
+    ("jpeg-q75", lambda: cv2.imdecode(cv2.imencode(".jpg", draw_scene(), [cv2.IMWRITE_JPEG_QUALITY, 75])[1], 1),
+     0.8, 1.2),
+]
+
+
+@pytest.mark.parametrize("build,max_median,max_worst", [c[1:] for c in REFINE_CASES], ids=[c[0] for c in REFINE_CASES])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_refines_perturbed_corners(build, max_median, max_worst, seed):
+    img = build()
+    pred = _perturb(TRUE, seed)
+    res = refine_board_quad(img, pred)
+    assert res.status == "refined", res.reason
+    e = _err(res.quad)
+    assert np.median(e) <= max_median and e.max() <= max_worst, (e, _err(pred))
+    assert np.allclose(res.shift_px, np.linalg.norm(res.quad - pred, axis=1))
+    assert np.all(np.isfinite(res.residuals_px[[0, 1, 3]]))
+
+
+def test_coarse_keypoint_model_offsets():
+    """Scaled + shifted + snapped to a 2.67 px grid, as a 480-px pose model on a 1280-px photo."""
+    img = draw_scene()
+    c = TRUE.mean(0)
+    pred = (np.floor((c + (TRUE - c) * 1.03 + [2.5, -2.0]) / 2.67) + 0.5) * 2.67
+    res = refine_board_quad(img, pred)
+    assert res.status == "refined", res.reason
+    assert np.median(_err(res.quad)) <= 0.5 < np.median(_err(pred))
+
+
+def test_clipped_at_image_border():
+    """The board runs off the left border: that edge keeps its predicted line, the others fit,
+    and nothing is pulled onto the border."""
+    true = TRUE - [150.0, 0.0]  # left corners at x ≈ −10
+    img = draw_scene(quad=true, building=False)
+    pred = _perturb(true, 5)
+    pred[:, 0] = pred[:, 0].clip(0, W)  # the detector clips its keypoints to the image
+    pred[[0, 3], 0] = 0.0
+    res = refine_board_quad(img, pred)
+    assert res.status == "refined", res.reason
+    left = res.edges[3]
+    assert left.status == "failed" and "left" in res.reason
+    assert all(e.status == "fitted" for e in res.edges[:3])
+    assert _err(res.quad[[1, 2]], true[[1, 2]]).max() <= 1.2
+    assert np.all(res.quad[:, 0] >= 0)
+    # the top/bottom lines are the true ones even where they leave the image
+    for i in (0, 2):
+        ln = res.edges[i].line
+        d = np.abs(true @ ln[:2] - ln[2])
+        assert d[[i, i + 1]].max() <= 1.0, d
+
+
+KEPT_CASES = [
+    ("no-board", lambda: draw_scene(board=False), TRUE),
+    ("quad-on-sky", lambda: draw_scene(), np.array([[20.0, 10], [120, 12], [118, 70], [22, 66]])),
+    ("black-image", lambda: np.zeros((H, W, 3), np.uint8), TRUE),
+    ("tiny-quad", lambda: draw_scene(), np.array([[200.0, 150], [203, 150], [203, 152], [200, 152]])),
+    ("quad-outside-image", lambda: draw_scene(), TRUE + [600.0, 0.0]),
+]
+
+
+@pytest.mark.parametrize("build,quad", [c[1:] for c in KEPT_CASES], ids=[c[0] for c in KEPT_CASES])
+def test_keeps_input_without_a_board(build, quad):
+    res = refine_board_quad(build(), quad)
+    assert res.status == "kept" and res.reason
+    assert np.allclose(res.quad, quad) and np.all(res.shift_px == 0)
+
+
+BAD_INPUT = [
+    ("image-not-array", [[1, 2]], TRUE, {}, "image array"),
+    ("image-float", np.zeros((10, 10, 3), np.float32), TRUE, {}, "uint8"),
+    ("image-4-channels", np.zeros((10, 10, 4), np.uint8), TRUE, {}, "shape"),
+    ("quad-3-points", np.zeros((10, 10, 3), np.uint8), TRUE[:3], {}, "(4, 2)"),
+    ("quad-nan", np.zeros((10, 10, 3), np.uint8), np.where(np.eye(4, 2) > 0, np.nan, TRUE), {}, "non-finite"),
+    ("search-zero", np.zeros((10, 10, 3), np.uint8), TRUE, {"search_px": 0}, "search_px"),
+]
+
+
+@pytest.mark.parametrize("img,quad,kw,match", [c[1:] for c in BAD_INPUT], ids=[c[0] for c in BAD_INPUT])
+def test_bad_input_raises(img, quad, kw, match):
+    with pytest.raises(ValueError, match=match):
+        refine_board_quad(img, quad, **kw)
+
+
+def test_grey_image_and_corner_order_accepted():
+    img = cv2.cvtColor(draw_scene(), cv2.COLOR_BGR2GRAY)
+    pred = _perturb(TRUE, 0)
+    res = refine_board_quad(img, pred[::-1])  # counter-clockwise order is canonicalised
+    assert np.allclose(res.input_quad, np.roll(pred[::-1], -int(np.argmin(pred[::-1].sum(1))), axis=0)) or \
+        np.allclose(res.input_quad[0], pred[0])
+    assert res.status in ("refined", "kept")
+
+
+def test_geometry_helpers():
+    lines = quad_lines(TRUE)
+    assert np.allclose(corners_from_lines(lines), TRUE)
+    inner = inset_quad(TRUE, 5.0)
+    assert np.allclose(np.abs(inner @ lines[:, :2].T - lines[:, 2]).min(axis=0), 5.0)
+    rng = np.random.default_rng(0)
+    x = np.linspace(0, 50, 40)
+    pts = np.column_stack([x, 0.2 * x + 3 + rng.normal(0, 0.1, 40)])
+    pts[::5, 1] += 8  # 20 % gross outliers
+    line, inl = ransac_line(pts, 1.0, rng)
+    assert inl.sum() == 32 and not inl[::5].any()
+    assert abs(abs(line[1]) / np.hypot(*line[:2]) - 1 / np.hypot(1, 0.2)) < 1e-2
+
+
+def test_disabled_second_pass_and_config_search():
+    img = draw_scene()
+    pred = _perturb(TRUE, 1)
+    one = refine_board_quad(img, pred, config=RefineConfig(second_pass=False))
+    assert one.status == "refined" and one.passes == 1
+    narrow = refine_board_quad(img, pred, search_px=1.0)  # corners 2–6 px off: band too narrow
+    assert narrow.search_px == 1.0
+    assert narrow.status == "kept" or np.median(_err(narrow.quad)) < np.median(_err(pred))
+
+
+# ---------------------------------------------------------------- synthetic scenes
+
+
+@pytest.fixture(scope="module")
+def synth_scenes():
+    from signscale.catalogs import load_design_catalog, load_parts_catalog
+    from signscale.synth.params import SceneConfig
+    from signscale.synth.scene import render_scene
+
+    recs, parts = load_design_catalog(), load_parts_catalog()
+    cfg = SceneConfig(width=1280, height=720, nuisances=True)
+    return [render_scene(7, i, recs, parts, cfg) for i in range(8)]
+
+
+def test_synthetic_scenes_improve(synth_scenes):
+    """On rendered 1280 × 720 scenes, 2–6 px perturbations of the exact front-face corners of
+    un-occluded boards get much smaller, and refinement rarely makes a corner worse."""
+    before, after = [], []
+    rng = np.random.default_rng(0)
+    for res in synth_scenes:
+        for p in res.annotation.parts:
+            if p.part != "board" or p.occluded:
+                continue
+            for _ in range(2):
+                pred = _perturb(p.quad, int(rng.integers(1 << 30)))
+                out = refine_board_quad(res.image, pred)
+                before += _err(pred, p.quad).tolist()
+                after += _err(out.quad, p.quad).tolist()
+    before, after = np.array(before), np.array(after)
+    assert len(before) >= 40
+    assert np.median(after) <= 0.45 * np.median(before), (np.median(before), np.median(after))
+    assert np.mean(after > before + 1.0) <= 0.15
+
+
+# ---------------------------------------------------------------- two-stage integration
+
+
+class _SceneStub:
+    """Detector.predict() stand-in returning one board with fixed corner keypoints."""
+
+    imgsz = (64, 64)
+
+    def __init__(self, keypoints):
+        from signscale.detect.onnx import Detection
+
+        kp = np.asarray(keypoints, float)
+        box = np.r_[kp.min(0), kp.max(0)]
+        self.dets = [Detection("board", 0, 0.9, box, kp, np.ones(4))]
+
+    def predict(self, image, conf=0.25, iou=0.7):
+        return list(self.dets)
+
+
+@pytest.mark.parametrize("refine,scene,expect", [
+    (True, "board", "refined"),
+    (False, "board", "keypoints"),
+    (True, "no-board", "keypoints"),
+], ids=["refined", "disabled", "rejected-keeps-keypoints"])
+def test_detect_sign_parts_applies_refinement(refine, scene, expect):
+    from signscale.detect.onnx import TwoStageConfig, detect_sign_parts
+
+    img = draw_scene(board=scene == "board")
+    pred = _perturb(TRUE, 4)
+    signs = detect_sign_parts(img, _SceneStub(pred), None, TwoStageConfig(refine_corners=refine))
+    attrs = signs[0].board.attributes
+    assert attrs["quad_source"] == expect
+    if expect == "refined":
+        assert np.median(_err(signs[0].board.quad)) < 0.6 * np.median(_err(pred))
+        assert np.allclose(attrs["corner_shift_px"], np.linalg.norm(signs[0].board.quad - pred, axis=1), atol=1e-3)
+        assert np.allclose(attrs["quad_predicted"], pred)
+    else:
+        assert np.allclose(signs[0].board.quad, pred)
+        assert ("refine_status" in attrs) == refine
+        if refine:
+            assert attrs["refine_status"] == "kept" and attrs["refine_reason"]
