@@ -13,6 +13,7 @@ hashes differ in at most ``max_distance`` bits (the dashboard uses 6 of 64) are 
 
 from __future__ import annotations
 
+import os
 from typing import Iterable
 
 import cv2
@@ -134,10 +135,13 @@ def cooccurrence(annotations: pa.Table | pd.DataFrame) -> tuple[list[str], np.nd
     df = _as_frame(annotations)
     if df.empty:
         return [], np.zeros((0, 0), dtype=int)
-    present = pd.crosstab(df["image"], df["part"]).clip(upper=1)
-    labels = [c for c in vocab.PART_CLASSES if c in present.columns] + \
-             sorted(c for c in present.columns if c not in vocab.PART_CLASSES)
-    m = present[labels].to_numpy()
+    img_codes, _ = pd.factorize(df["image"])
+    cls_codes, classes = pd.factorize(df["part"])
+    present = np.zeros((img_codes.max() + 1, len(classes)), dtype=np.int64)
+    present[img_codes, cls_codes] = 1
+    names = [str(c) for c in classes]
+    labels = [c for c in vocab.PART_CLASSES if c in names] + sorted(c for c in names if c not in vocab.PART_CLASSES)
+    m = present[:, [names.index(c) for c in labels]]
     return labels, (m.T @ m).astype(int)
 
 
@@ -167,22 +171,35 @@ def phash(image: np.ndarray) -> int:
     return int(np.packbits(bits.astype(np.uint8)).view(">u8")[0])
 
 
-def hash_images(names: Iterable[str], load) -> tuple[dict[str, int], list[str]]:
+def hash_images(names: Iterable[str], load, workers: int | None = None) -> tuple[dict[str, int], list[str]]:
     """Perceptual hashes of images; ``load(name)`` returns the image array or raises ``OSError``.
 
+    Images are read and hashed on ``workers`` threads (default: up to 4, the CPU count); decoding
+    and file reads release the GIL.
+
     Returns:
-        (``{name: hash}``, problems — one line per unreadable image).
+        (``{name: hash}``, problems — one line per unreadable image, in name order).
     """
-    out, problems = {}, []
-    for n in names:
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(n: str) -> tuple[str, int | None, str | None]:
         try:
             img = load(n)
             if img is None:
                 raise OSError("not a decodable image")
-            out[n] = phash(img)
+            return n, phash(img), None
         except (OSError, ValueError) as exc:
-            problems.append(f"image {n!r}: no perceptual hash: {exc}")
-    return out, problems
+            return n, None, f"image {n!r}: no perceptual hash: {exc}"
+
+    names = list(names)
+    n_workers = workers or min(4, os.cpu_count() or 1)
+    if n_workers > 1 and len(names) > 64:
+        with ThreadPoolExecutor(n_workers) as pool:
+            results = list(pool.map(one, names, chunksize=64))
+    else:
+        results = [one(n) for n in names]
+    out = {n: h for n, h, _ in results if h is not None}
+    return out, [p for _, _, p in results if p is not None]
 
 
 def _popcount64(x: np.ndarray) -> np.ndarray:

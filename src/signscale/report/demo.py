@@ -142,6 +142,7 @@ def make_demo(root: str | Path, n_images: int = 60, seed: int = 0, size: tuple[i
         if i > 4 and rng.random() < 0.03:
             dup_of[i] = int(rng.integers(0, i))
     geos: dict[int, tuple] = {}
+    dup_sources = set(dup_of.values())
     for i in range(n_images):
         name = f"cam{i % 3}/img_{i:05d}.jpg"
         if i in dup_of:
@@ -152,7 +153,7 @@ def make_demo(root: str | Path, n_images: int = 60, seed: int = 0, size: tuple[i
             structure = str(rng.choice(vocab.STRUCTURE_TYPES, p=[0.3, 0.35, 0.15, 0.2]))
             geo = _scene(rng, w, h, road, structure)
             img = _draw(rng, w, h, geo, road) if write_images else None
-        geos[i] = (road, structure, geo, img)
+        geos[i] = (road, structure, geo, img if i in dup_sources else None)  # keep pixels only for copies
         if write_images:
             p = ds.images / name
             p.parent.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
@@ -65,14 +66,28 @@ def image_splits(images: Iterable[str], root: Path | None) -> tuple[dict[str, st
     problems: list[str] = []
     if root is None:
         return out, problems
-    for name in images:
+
+    def one(name: str) -> tuple[str, str | None, str | None]:
         try:
-            path = safe_join(root, name)
-            out[name] = split_of(file_sha256(path))
+            return name, split_of(file_sha256(safe_join(root, name))), None
         except PathEscapeError as exc:
-            problems.append(f"image {name!r}: {exc}")
+            return name, None, f"image {name!r}: {exc}"
         except OSError as exc:
-            problems.append(f"image {name!r}: cannot read under {root}: {exc.strerror or exc}")
+            return name, None, f"image {name!r}: cannot read under {root}: {exc.strerror or exc}"
+
+    names = list(images)
+    if len(names) > 64:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(min(4, os.cpu_count() or 1)) as pool:
+            results = list(pool.map(one, names, chunksize=64))
+    else:
+        results = [one(n) for n in names]
+    for name, split, problem in results:
+        if split is not None:
+            out[name] = split
+        else:
+            problems.append(problem)
     return out, problems
 
 

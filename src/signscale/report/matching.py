@@ -61,13 +61,13 @@ def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.where(union > 0, inter / union, 0.0)
 
 
-def _groups(images: np.ndarray) -> dict[str, np.ndarray]:
-    order = np.argsort(images, kind="stable")
-    sorted_im = images[order]
-    if not len(sorted_im):
+def _slices(images: np.ndarray) -> dict[str, slice]:
+    """Image → slice of rows, for rows already sorted by image."""
+    if not len(images):
         return {}
-    cuts = np.flatnonzero(sorted_im[1:] != sorted_im[:-1]) + 1
-    return {str(sorted_im[s]): order[s:e] for s, e in zip(np.r_[0, cuts], np.r_[cuts, len(order)])}
+    cuts = np.flatnonzero(images[1:] != images[:-1]) + 1
+    starts, ends = np.r_[0, cuts], np.r_[cuts, len(images)]
+    return {str(images[s]): slice(int(s), int(e)) for s, e in zip(starts, ends)}
 
 
 def _image_findings(im: str, gb: np.ndarray, gc: np.ndarray, gid: np.ndarray, db: np.ndarray, dc: np.ndarray,
@@ -138,9 +138,9 @@ def find(gt: pd.DataFrame, detections: pa.Table | pd.DataFrame, config: MatchCon
         problems.append(f"{n} board-frame detection(s) skipped: the comparison needs image-frame boxes")
         det = det[det["frame"] == "image"]
     det = det[det["confidence"] >= cfg.conf]
-    g_im = gt["image"].astype(str).to_numpy()
-    d_im = det["image"].astype(str).to_numpy()
-    gg, dg = _groups(g_im), _groups(d_im)
+    gt = gt.assign(_im=gt["image"].astype(str)).sort_values("_im", kind="stable")
+    det = det.assign(_im=det["image"].astype(str)).sort_values("_im", kind="stable")
+    gg, dg = _slices(gt["_im"].to_numpy()), _slices(det["_im"].to_numpy())
     gb_all = gt[["x1", "y1", "x2", "y2"]].to_numpy(float)
     gc_all = gt["part"].astype(str).to_numpy()
     gid_all = gt["part_id"].astype(str).to_numpy()
@@ -148,7 +148,7 @@ def find(gt: pd.DataFrame, detections: pa.Table | pd.DataFrame, config: MatchCon
     dc_all = det["part"].astype(str).to_numpy()
     dconf_all = det["confidence"].to_numpy(float)
     did_all = det["det_id"].astype(str).to_numpy()
-    empty = np.array([], dtype=int)
+    empty = slice(0, 0)
     rows: list[tuple] = []
     names = images if images is not None else sorted(set(gg) | set(dg))
     for im in names:

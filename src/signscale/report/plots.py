@@ -46,6 +46,15 @@ def _setup() -> None:
     _CONFIGURED = True
 
 
+def _plain_log(axis) -> None:
+    """Log axis with plain tick labels (0.1, 1, 10): the default scientific labels go through
+    mathtext, which costs a third of a second per figure."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    axis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
 def _fig(w: float = 6.0, h: float = 3.4):
     _setup()
     from matplotlib.figure import Figure
@@ -101,12 +110,14 @@ def bars(categories: Sequence[str], series: Mapping[str, Sequence[float]], title
         ax.set_xlabel(ylabel)
         if log:
             ax.set_xscale("log")
+            _plain_log(ax.xaxis)
     else:
         ax.set_xticks(x, cats, rotation=30 if max((len(c) for c in cats), default=0) > 8 else 0, ha="right"
                       if max((len(c) for c in cats), default=0) > 8 else "center")
         ax.set_ylabel(ylabel)
         if log:
             ax.set_yscale("log")
+            _plain_log(ax.yaxis)
     ax.set_title(title)
     if len(series) > 1:
         ax.legend(fontsize=8, frameon=False)
@@ -131,14 +142,15 @@ def hists(data: Mapping[str, Sequence[float]], title: str, xlabel: str, bins: in
         lo, hi = (range_ if range_ else (float(allv.min()), float(allv.max())))
         edges = np.geomspace(max(lo, 1e-9), max(hi, lo * 1.01 + 1e-9), bins + 1)
         ax.set_xscale("log")
+        _plain_log(ax.xaxis)
     else:
         lo, hi = range_ if range_ else (float(np.nanpercentile(allv, 0.5)), float(np.nanpercentile(allv, 99.5)))
         if hi <= lo:
             lo, hi = lo - 0.5, hi + 0.5
         edges = np.linspace(lo, hi, bins + 1)
     for i, (k, v) in enumerate(arrays.items()):
-        ax.hist(np.clip(v, edges[0], edges[-1]), bins=edges, histtype="step", linewidth=1.6, label=f"{k} (n={len(v)})",
-                color=colour(i))
+        counts, _ = np.histogram(np.clip(v, edges[0], edges[-1]), bins=edges)
+        ax.stairs(counts, edges, linewidth=1.6, label=f"{k} (n={len(v)})", color=colour(i))
     if vline is not None:
         ax.axvline(vline, color="#333333", linewidth=0.8, linestyle="--")
     ax.set_title(title)
@@ -257,6 +269,7 @@ def scatter_binned(x: Sequence[float], y: Sequence[float], title: str, xlabel: s
         ax.axhline(hline, color="#888888", linewidth=0.8, linestyle="--")
     if log_x:
         ax.set_xscale("log")
+        _plain_log(ax.xaxis)
     lo, hi = np.percentile(y, [1, 99])
     pad = 0.1 * (hi - lo + 1e-9)
     ax.set_ylim(lo - pad, hi + pad)

@@ -145,7 +145,8 @@ def _annotations_one(dw: _DatasetWork, w: _Writer, opt: SiteOptions) -> tuple[st
     load = _loader(ds)
     if load is not None and c["images"]:
         names = sorted(set(ds.annotations.column("image").to_pylist()))
-        hashes, hp = ann_mod.hash_images(names, load)
+        root = ds.images_root
+        hashes, hp = ann_mod.hash_images(names, lambda n: thumbs.read_grey(safe_join(root, n), reduce=4))
         dw.problems += hp[:20]
         dups = ann_mod.near_duplicates(hashes, ds.splits, opt.phash_distance)
         n_dups = int(len(dups))
@@ -292,7 +293,8 @@ def _worst_images(dw: _DatasetWork, w: _Writer, opt: SiteOptions) -> tuple[str, 
     slug = _slug(ds.name)
     scores = matching.image_scores(f)
     out = []
-    labels = [c for c in vocab.PART_CLASSES if c in set(f["gt_part"].dropna()) | set(f["det_part"].dropna())]
+    seen = set(f["gt_part"].dropna()) | set(f["det_part"].dropna())
+    labels = [c for c in vocab.PART_CLASSES if c in seen]
     m = matching.confusion(f, labels)
     figs = [H.figure(w.png(f"det-{slug}-confusion", plots.heatmap(m, labels + ["background"], labels + ["background"],
                                                                   f"{ds.name}: detections vs annotations", "annotated",
@@ -578,7 +580,7 @@ def build_site(out: str | Path, datasets: list[DatasetInputs] | None = None, run
         ``{"generated_at", "out", "pages": {section: path}, "inputs": {...}, "annotations": {dataset:
         {...}}, "detectors": {"models": {stage: {...}}, "datasets": {dataset: {...}}}, "mistakes":
         {dataset: {...}}, "sizing": {run: {...}}, "runs": {run: {...}}, "problems": [...],
-        "files": n, "seconds": s}``.
+        "files": n, "seconds": s, "timings": {step: s}}``.
     """
     t0 = time.perf_counter()
     opt = options or SiteOptions()
@@ -587,7 +589,16 @@ def build_site(out: str | Path, datasets: list[DatasetInputs] | None = None, run
     site.root.mkdir(parents=True, exist_ok=True)
     w = _Writer(site)
     generated = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+    timings: dict[str, float] = {}
+    tick = [time.perf_counter()]
+
+    def lap(name: str) -> None:
+        now = time.perf_counter()
+        timings[name] = round(now - tick[0], 3)
+        tick[0] = now
+
     work = prepare(datasets, opt)
+    lap("prepare")
     summary: dict[str, Any] = {"generated_at": generated, "out": str(site.root), "inputs": {
         "datasets": [str(d.root or d.name) for d in datasets], "runs": [str(r.root or r.name) for r in runs],
         "models": str(models.root) if models is not None else None},
@@ -614,6 +625,7 @@ def build_site(out: str | Path, datasets: list[DatasetInputs] | None = None, run
         summary["annotations"][dw.ds.name] = s
         body.append(f"<h2>{H.esc(dw.ds.name)}</h2>{html_}")
     write("annotations", "Annotations", "".join(body) if body else hint_ds)
+    lap("annotations")
     # detectors
     body = ['<h2>Model versions</h2>']
     html_, s = _detector_models(models, w, opt)
@@ -630,6 +642,7 @@ def build_site(out: str | Path, datasets: list[DatasetInputs] | None = None, run
                            "models folder with <code>scene.onnx</code> is given (<code>--registry</code>), or put a "
                            "<code>detections.parquet</code> (schema <code>detections</code>) in the dataset folder."))
     write("detectors", "Detectors", "".join(body))
+    lap("detectors")
     # mistakes
     body = [H.note("Annotated parts the current detector strongly disagrees with, as FiftyOne's mistakenness: "
                    "<b>missing</b> (a confident detection without annotation), <b>spurious</b> (an annotation "
@@ -646,6 +659,7 @@ def build_site(out: str | Path, datasets: list[DatasetInputs] | None = None, run
     if not any_m:
         body.append(hint_ds if not work else H.note("No detections for any dataset (see the Detectors page)."))
     write("mistakes", "Likely annotation mistakes", "".join(body))
+    lap("mistakes")
     # sizing
     body = []
     for r in runs:
@@ -657,6 +671,7 @@ def build_site(out: str | Path, datasets: list[DatasetInputs] | None = None, run
     hint_run = H.note("No run given: pass <code>--runs RUN_DIR ...</code> (folders written by "
                       "<code>signscale build</code>).")
     write("sizing", "Sizing", "".join(body) if body else hint_run)
+    lap("sizing")
     # runs
     body = []
     for r in runs:
@@ -664,11 +679,13 @@ def build_site(out: str | Path, datasets: list[DatasetInputs] | None = None, run
         summary["runs"][r.name] = s
         body.append(f"<h2>{H.esc(r.name)}</h2>{html_}")
     write("runs", "Bulk runs", "".join(body) if body else hint_run)
+    lap("runs")
     summary["problems"] = all_problems
     write("index", "Summary", _index_body(summary, hint_ds, hint_run, models is None))
     summary["pages"] = pages
     summary["files"] = w.files + len(pages) + 1
     summary["seconds"] = round(time.perf_counter() - t0, 3)
+    summary["timings"] = timings
     schema.atomic_write_json(site.summary, summary)
     return summary
 

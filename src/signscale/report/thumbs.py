@@ -55,6 +55,26 @@ def read_image(path: str | Path) -> np.ndarray:
     return img
 
 
+_REDUCED = {2: cv2.IMREAD_REDUCED_GRAYSCALE_2, 4: cv2.IMREAD_REDUCED_GRAYSCALE_4, 8: cv2.IMREAD_REDUCED_GRAYSCALE_8}
+
+
+def read_grey(path: str | Path, reduce: int = 1) -> np.ndarray:
+    """Grey image at ``path``, decoded at 1/``reduce`` size (1, 2, 4 or 8; JPEG decodes that
+    much faster), for hashing.
+
+    Raises:
+        OSError: missing or undecodable file.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise OSError(f"no such image: {p}")
+    data = np.fromfile(str(p), dtype=np.uint8)
+    img = cv2.imdecode(data, _REDUCED.get(reduce, cv2.IMREAD_GRAYSCALE)) if data.size else None
+    if img is None:
+        raise OSError(f"cannot decode image: {p}")
+    return img
+
+
 def _dashed(img, a, b, colour, thick, dash=7):
     a, b = np.asarray(a, float), np.asarray(b, float)
     n = max(1, int(np.linalg.norm(b - a) / dash))
