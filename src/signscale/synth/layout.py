@@ -777,10 +777,33 @@ _SHIFT = 4
 _ONE = 1 << _SHIFT
 
 
-def _fill(img: np.ndarray, polys: list[np.ndarray], colour, s: float, aa: bool = True) -> None:
+def _fill(img: np.ndarray, polys: list[np.ndarray], colour, s: float, aa: bool = True, k: int = 4) -> None:
+    """Fill polygons (board mm × ``s`` = texture px). ``aa``: exact-area anti-aliasing.
+
+    OpenCV's ``LINE_AA`` fill grows a polygon by about one pixel (its edge fringe is drawn
+    outside the outline), which made strokes measurably wider than their truth. Instead the
+    polygon is filled without anti-aliasing at ``k``× resolution over its bounding box and
+    area-averaged back, so the ink covers exactly the polygon's area.
+    """
+    h, w = img.shape[:2]
     for p in polys:  # one call per polygon: a multi-contour fillPoly leaves overlaps unfilled
-        pts = np.round((p * s - 0.5) * _ONE).astype(np.int32).reshape(1, -1, 2)
-        cv2.fillPoly(img, pts, colour, cv2.LINE_AA if aa else cv2.LINE_8, _SHIFT)
+        q = np.asarray(p, dtype=np.float64) * s - 0.5  # pixel-centre coordinates
+        if not aa:
+            pts = np.round(q * _ONE).astype(np.int32).reshape(1, -1, 2)
+            cv2.fillPoly(img, pts, colour, cv2.LINE_8, _SHIFT)
+            continue
+        x0, y0 = max(int(np.floor(q[:, 0].min())) - 1, 0), max(int(np.floor(q[:, 1].min())) - 1, 0)
+        x1, y1 = min(int(np.ceil(q[:, 0].max())) + 2, w), min(int(np.ceil(q[:, 1].max())) + 2, h)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        sub = (q - [x0, y0]) * k + (k - 1) / 2.0
+        mask = np.zeros(((y1 - y0) * k, (x1 - x0) * k), np.uint8)
+        cv2.fillPoly(mask, np.round(sub * _ONE).astype(np.int32).reshape(1, -1, 2), 255, cv2.LINE_8, _SHIFT)
+        a = cv2.resize(mask, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+        region = img[y0:y1, x0:x1]
+        col = np.asarray(colour, dtype=np.float32).reshape((1, 1, -1)) if region.ndim == 3 else float(colour)
+        a3 = a[:, :, None] if region.ndim == 3 else a
+        img[y0:y1, x0:x1] = np.clip(region.astype(np.float32) * (1 - a3) + col * a3 + 0.5, 0, 255).astype(img.dtype)
 
 
 def _text_mask(text: str, font: str, em_px: float, bold: float) -> tuple[np.ndarray, float, float]:
