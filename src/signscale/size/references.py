@@ -152,6 +152,10 @@ def blurred_box_width(q: np.ndarray) -> float | None:
     return 0.5 * (lo + hi)
 
 
+#: Most profiles (rows, and columns) of the upsampled arrow crop measured for the stroke width.
+MAX_PROFILES = 48
+
+
 def _run_widths(profile: np.ndarray, ext: int) -> list[float]:
     """Sub-pixel widths of the white runs of one profile (runs touching the border dropped).
 
@@ -222,8 +226,12 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
         raise StrokeError(f"no white stroke (contrast {fg - bg:.0f} grey levels)")
     p = np.clip((g - bg) / (fg - bg), 0.0, 1.0)
     ext = int(math.ceil(2.0 * up))  # ≈ 2 photo px of blur on each side
-    runs_h = [w for row in p for w in _run_widths(row, ext)]
-    runs_v = [w for col in p.T for w in _run_widths(col, ext)]
+    # the crop is upsampled ~4x, so neighbouring profiles are nearly identical: at most
+    # MAX_PROFILES evenly spaced rows and columns carry the same information at a fraction of the cost
+    rows = p[np.unique(np.linspace(0, p.shape[0] - 1, min(MAX_PROFILES, p.shape[0])).astype(int))]
+    cols = p.T[np.unique(np.linspace(0, p.shape[1] - 1, min(MAX_PROFILES, p.shape[1])).astype(int))]
+    runs_h = [w for row in rows for w in _run_widths(row, ext)]
+    runs_v = [w for col in cols for w in _run_widths(col, ext)]
     widths = np.array(runs_h + runs_v, dtype=float)
     is_h = np.array([True] * len(runs_h) + [False] * len(runs_v))
     min_run = max(2.0, 0.8 * up)
