@@ -39,6 +39,7 @@ import numpy as np
 
 from . import fonts
 from .names import EXPRESSWAYS, PANEL_TEXTS, PLACES, PREFECTURES
+from .raster import polygon_coverage
 
 #: Fallback ratios to H when the parts catalog has no row (paper §3.1 values: general H300 →
 #: arrow 150 mm, shield 400 mm; expressway H500 → arrow 180 mm, shield 500 mm).
@@ -780,10 +781,8 @@ _ONE = 1 << _SHIFT
 def _fill(img: np.ndarray, polys: list[np.ndarray], colour, s: float, aa: bool = True, k: int = 4) -> None:
     """Fill polygons (board mm × ``s`` = texture px). ``aa``: exact-area anti-aliasing.
 
-    OpenCV's ``LINE_AA`` fill grows a polygon by about one pixel (its edge fringe is drawn
-    outside the outline), which made strokes measurably wider than their truth. Instead the
-    polygon is filled without anti-aliasing at ``k``× resolution over its bounding box and
-    area-averaged back, so the ink covers exactly the polygon's area.
+    Coverage by :func:`signscale.synth.raster.polygon_coverage` (``LINE_AA`` fills grew strokes
+    by ~1.4 px), so the ink covers exactly the polygon's area.
     """
     h, w = img.shape[:2]
     for p in polys:  # one call per polygon: a multi-contour fillPoly leaves overlaps unfilled
@@ -796,10 +795,7 @@ def _fill(img: np.ndarray, polys: list[np.ndarray], colour, s: float, aa: bool =
         x1, y1 = min(int(np.ceil(q[:, 0].max())) + 2, w), min(int(np.ceil(q[:, 1].max())) + 2, h)
         if x1 <= x0 or y1 <= y0:
             continue
-        sub = (q - [x0, y0]) * k + (k - 1) / 2.0
-        mask = np.zeros(((y1 - y0) * k, (x1 - x0) * k), np.uint8)
-        cv2.fillPoly(mask, np.round(sub * _ONE).astype(np.int32).reshape(1, -1, 2), 255, cv2.LINE_8, _SHIFT)
-        a = cv2.resize(mask, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+        a = polygon_coverage(y1 - y0, x1 - x0, q - [x0, y0], k)
         region = img[y0:y1, x0:x1]
         col = np.asarray(colour, dtype=np.float32).reshape((1, 1, -1)) if region.ndim == 3 else float(colour)
         a3 = a[:, :, None] if region.ndim == 3 else a

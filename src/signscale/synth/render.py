@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from ..geometry.camera import Camera
+from .raster import polygon_coverage
 
 _SHIFT = 4
 _ONE = 1 << _SHIFT
@@ -170,11 +171,10 @@ class Canvas:
         Hm = cv2.getPerspectiveTransform(src, dst - np.float32([x1, y1]))
         size = (x2 - x1, y2 - y1)
         tex = texture if shade == 1.0 else np.clip(texture.astype(np.float32) * shade, 0, 255).astype(np.uint8)
-        warped = cv2.warpPerspective(tex, Hm, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-        mask = np.zeros((size[1], size[0]), np.uint8)
-        q = np.round((dst - np.float32([x1, y1])) * _ONE).astype(np.int32).reshape(1, -1, 2)
-        cv2.fillPoly(mask, q, 255, cv2.LINE_AA, _SHIFT)
-        m = mask[:, :, None].astype(np.float32) / 255.0
+        # replicate (not black) beyond the texture and exact-area coverage (LINE_AA fills grow
+        # the quad): no dark fringe outside the annotated front-face corners
+        warped = cv2.warpPerspective(tex, Hm, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        m = polygon_coverage(size[1], size[0], dst - np.float32([x1, y1]))[:, :, None]
         roi = self.img[y1:y2, x1:x2]
         roi[:] = (roi * (1 - m) + warped * m + 0.5).astype(np.uint8)
         if oid is not None:
