@@ -109,3 +109,15 @@ def test_confusion_counts_every_object():
     assert m[bg, 1] == 1  # arrow missed
     assert m[0, bg] == 1  # extra board
     assert m.sum() == 4
+
+
+@pytest.mark.parametrize("n_found, expected", [(3, 0.75), (1, 0.25), (0, 0.0)], ids=["reliable", "weak", "blind"])
+def test_spurious_score_weighted_by_class_recall(n_found, expected):
+    boxes = [(100.0 * i, 0.0, 100.0 * i + 50, 50.0) for i in range(4)]
+    g = [("a", f"p{i}", "arrow", b) for i, b in enumerate(boxes)]
+    d = [("a", f"d{i}", "arrow", 0.9, boxes[i]) for i in range(n_found)]
+    cols = ["image", "det_id", "stage", "part", "confidence", "x1", "y1", "x2", "y2", "quad", "frame", "model_id"]
+    f, _ = M.find(gt(g), det(d) if d else pd.DataFrame(columns=cols))
+    sp = f[f["kind"] == "spurious"]
+    assert len(sp) == 4 - n_found
+    assert sp["score"].tolist() == pytest.approx([expected] * len(sp))  # recall × (1 − IoU 0)

@@ -325,3 +325,27 @@ def make_demo(root: str | Path, n_images: int = 60, seed: int = 0, size: tuple[i
                 schema.write_table(ev, md.model(mid) / "evaluation.parquet", "evaluation")
     schema.write_table(reg, md.registry, "registry")
     return {"dataset": ds.root, "run": run.root, "models": md.root}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m signscale.report.demo --out DIR [--n N] [--seed S]``: demo inputs in
+    ``DIR/inputs`` and their dashboard in ``DIR/site`` (what the screenshots in docs/ show)."""
+    import argparse
+
+    from . import inputs, site
+
+    ap = argparse.ArgumentParser(description="synthetic dashboard inputs and their dashboard")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--n", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--thumbs", type=int, default=24, help="thumbnails per gallery")
+    a = ap.parse_args(argv)
+    dirs = make_demo(a.out / "inputs", n_images=a.n, seed=a.seed)
+    s = site.build_site(a.out / "site", [inputs.load_dataset(dirs["dataset"])], [inputs.load_run(dirs["run"])],
+                        inputs.load_models(dirs["models"]), site.SiteOptions(max_thumbs=a.thumbs))
+    print(f"{a.out / 'site' / 'index.html'} ({s['files']} files, {s['seconds']} s)")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -17,7 +17,9 @@ exactly one *finding* (the approach of FiftyOne's mistakenness, made determinist
    annotators probably missed); score = confidence. Weaker unmatched detections are
    ``low_conf``: counted as false positives of the image, not reported as mistakes;
 5. ``spurious`` — an annotation left unmatched: the detector sees nothing there; score =
-   1 − the highest IoU of any considered detection with it.
+   (1 − the highest IoU of any considered detection with it) × the detector's recall on that
+   class over the compared images (``ok`` / all annotations of the class): an undetected part of
+   a class the detector nearly always finds is suspicious, one of a class it often misses is not.
 
 Mistakes are the findings ``misplaced, mislabelled, missing, spurious`` ranked by score.
 """
@@ -155,7 +157,14 @@ def find(gt: pd.DataFrame, detections: pa.Table | pd.DataFrame, config: MatchCon
         gi, di = gg.get(im, empty), dg.get(im, empty)
         rows += _image_findings(im, gb_all[gi], gc_all[gi], gid_all[gi], db_all[di], dc_all[di], dconf_all[di],
                                 did_all[di], cfg)
-    return pd.DataFrame(rows, columns=FINDING_COLUMNS), problems
+    out = pd.DataFrame(rows, columns=FINDING_COLUMNS)
+    sp = (out["kind"] == "spurious").to_numpy()
+    if sp.any():
+        gt_rows = out[out["gt_part"].notna()]
+        recall = (gt_rows["kind"] == "ok").groupby(gt_rows["gt_part"]).mean().to_dict()
+        weight = np.array([recall.get(c, 0.0) for c in out.loc[sp, "gt_part"]], dtype=float)
+        out.loc[sp, "score"] = out.loc[sp, "score"].to_numpy(float) * weight
+    return out, problems
 
 
 def mistakes(findings: pd.DataFrame) -> pd.DataFrame:

@@ -83,8 +83,9 @@ def message(text: str, w: float = 6.0, h: float = 1.2) -> bytes:
 
 def bars(categories: Sequence[str], series: Mapping[str, Sequence[float]], title: str, ylabel: str = "",
          stacked: bool = False, horizontal: bool = False, w: float = 6.0, h: float = 3.4, annotate: bool = True,
-         log: bool = False) -> bytes:
-    """Grouped (or stacked) bars: one group per category, one bar per series."""
+         log: bool = False, colours: Sequence[str] | None = None) -> bytes:
+    """Grouped (or stacked) bars: one group per category, one bar per series (``colours``: one
+    per series, default the palette)."""
     fig = _fig(w, h)
     ax = fig.add_subplot()
     cats = list(categories)
@@ -96,9 +97,11 @@ def bars(categories: Sequence[str], series: Mapping[str, Sequence[float]], title
         v = np.asarray(vals, dtype=float)
         pos = x if stacked else x - 0.4 + width * (i + 0.5)
         if horizontal:
-            bc = ax.barh(pos, v, height=width, left=bottom if stacked else None, label=name, color=colour(i))
+            bc = ax.barh(pos, v, height=width, left=bottom if stacked else None, label=name,
+                         color=colours[i] if colours else colour(i))
         else:
-            bc = ax.bar(pos, v, width=width, bottom=bottom if stacked else None, label=name, color=colour(i))
+            bc = ax.bar(pos, v, width=width, bottom=bottom if stacked else None, label=name,
+                        color=colours[i] if colours else colour(i))
         if annotate and not stacked and len(cats) * k <= 24:
             ax.bar_label(bc, labels=[f"{int(t)}" if float(t).is_integer() else f"{t:.2g}" for t in v],
                          fontsize=7, padding=1)
@@ -118,6 +121,10 @@ def bars(categories: Sequence[str], series: Mapping[str, Sequence[float]], title
         if log:
             ax.set_yscale("log")
             _plain_log(ax.yaxis)
+    if all(float(v).is_integer() for vals in series.values() for v in np.asarray(vals, dtype=float).ravel()):
+        from matplotlib.ticker import MaxNLocator
+
+        (ax.xaxis if horizontal else ax.yaxis).set_major_locator(MaxNLocator(integer=True))
     ax.set_title(title)
     if len(series) > 1:
         ax.legend(fontsize=8, frameon=False)
@@ -215,6 +222,9 @@ def timeseries(t: Sequence, series: Mapping[str, Sequence[float]], title: str, y
 
     tt = pd.to_datetime(pd.Series(list(t)))
     if kind == "stacked":
+        from matplotlib.ticker import MaxNLocator
+
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
         width = (tt.diff().median() if len(tt) > 1 else pd.Timedelta(seconds=1)) * 0.9
         bottom = np.zeros(len(tt))
         for i, (k, v) in enumerate(series.items()):

@@ -54,9 +54,13 @@ class SiteOptions:
 
     max_thumbs: int = 24
     max_rows: int = 100
-    thumb_size: int = 240
+    thumb_size: int = 320
     phash_distance: int = 6
     match: matching.MatchConfig = field(default_factory=matching.MatchConfig)
+
+
+#: colours of the mistake kinds (the same as the ``.tag`` classes of the stylesheet)
+KIND_COLOURS = {"missing": "#b9770e", "spurious": "#8e44ad", "misplaced": "#2471a3", "mislabelled": "#c0392b"}
 
 
 class _Writer:
@@ -260,14 +264,15 @@ def _detector_models(models: ModelsInputs | None, w: _Writer, opt: SiteOptions) 
         out.append(f"<h3>{H.esc(stage)} stage: {len(tab)} model version(s)</h3>")
         fig = H.figure(w.png(f"det-{stage}-history", plots.lines(xl, {c: tab[c].to_numpy(float) for c in classes},
                                                                  f"{stage}: AP50 per class over model versions",
-                                                                 "AP50", ylim=(0, 1.02))),
+                                                                 "AP50", ylim=(0, 1.02), w=6.0)),
                        "AP50 (mAP50 for 'all') per class of each model version, oldest first.")
         conf = det_mod.latest_confusion(models.evaluation, models.registry, stage)
         figs = [fig]
         if conf is not None:
             mid, labels, m = conf
             figs.append(H.figure(w.png(f"det-{stage}-confusion", plots.heatmap(
-                m, labels, labels, f"{stage}: confusion ({mid[:24]})", "true", "predicted", normalise_cols=True)),
+                m, labels, labels, f"{stage}: confusion ({mid[:24]})", "true", "predicted", w=4.6, h=3.9,
+                normalise_cols=True)),
                 f"Confusion matrix of {mid} on its evaluation split (counts; colour = share of the true class)."))
         out.append(f'<div class="figs">{"".join(figs)}</div>')
         meta = hist[(hist["stage"] == stage)].drop_duplicates("model_id").set_index("model_id")
@@ -314,12 +319,14 @@ def _worst_images(dw: _DatasetWork, w: _Writer, opt: SiteOptions) -> tuple[str, 
         g = by_img.get(r.image)
         shapes = []
         if g is not None:
-            for x in g.itertuples(index=False):
+            for x in g.itertuples(index=False):  # labels only on the disagreements, to keep it legible
+                bad = x.kind != "ok"
                 if not math.isnan(x.gx1):
-                    shapes.append(thumbs.box_shape((x.gx1, x.gy1, x.gx2, x.gy2), thumbs.ANNOTATED, x.gt_part))
+                    shapes.append(thumbs.box_shape((x.gx1, x.gy1, x.gx2, x.gy2), thumbs.ANNOTATED,
+                                                   x.gt_part if bad else ""))
                 if not math.isnan(x.dx1):
                     shapes.append(thumbs.box_shape((x.dx1, x.dy1, x.dx2, x.dy2), thumbs.DETECTED,
-                                                   f"{x.det_part} {x.confidence:.2f}", dashed=True))
+                                                   f"{x.det_part} {x.confidence:.2f}" if bad else "", dashed=True))
         src = _safe_thumb(w, f"worst-{slug}-{r.image}", load, r.image, shapes, None, opt.thumb_size)
         cells.append(H.thumb(src, r.image, f"F1 {r.f1:.2f} · {r.tp} matched, {r.fn} missed, {r.fp} false",
                              f"{r.image}: annotated vs detected boxes"))
@@ -346,7 +353,8 @@ def _mistakes_one(dw: _DatasetWork, w: _Writer, opt: SiteOptions) -> tuple[str, 
     classes = [c for c in vocab.PART_CLASSES if c in set(cls)] + sorted(set(cls) - set(vocab.PART_CLASSES))
     series = {k: [int(((mk["kind"] == k) & (cls == c)).sum()) for c in classes] for k in matching.MISTAKE_KINDS}
     out.append('<div class="figs">' + H.figure(w.png(f"mis-{slug}-kinds", plots.bars(
-        classes, series, "Likely mistakes per class", "items", stacked=True)),
+        classes, series, "Likely mistakes per class", "items", stacked=True,
+        colours=[KIND_COLOURS[k] for k in matching.MISTAKE_KINDS])),
         "Findings per class (annotated class, or detected class for missing annotations).") + "</div>")
     load = _loader(ds)
     cells = []
