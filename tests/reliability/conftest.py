@@ -26,6 +26,7 @@ def build_models(tmp_path_factory) -> Path:
     shipped = REPO / "data" / "models"
     if (shipped / "scene.onnx").is_file():
         return shipped
+    pytest.importorskip("ultralytics", reason="no shipped models and no train extra to make a tiny one")
     from signscale.detect.toy import make_toy_dataset
     from signscale.detect.workflow import train_and_evaluate
 

@@ -96,6 +96,7 @@ def test_convert_killed_midway_then_rerun_equals_clean_run(seed, native_set, pre
 
 # ------------------------------------------------------------------ training
 def test_training_killed_midway_leaves_the_registry_unchanged(tmp_path):
+    pytest.importorskip("ultralytics", reason="the train extra is not installed")
     from signscale.detect.registry import Registry
     from signscale.detect.toy import make_toy_dataset
 

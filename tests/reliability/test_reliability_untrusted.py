@@ -25,7 +25,7 @@ class _Payload:
 
 
 def _torch_zip(path: Path, marker: Path) -> None:
-    import torch
+    torch = pytest.importorskip("torch", reason="the train extra (torch) is not installed")
 
     torch.save({"format": "signscale-yolo-state-v1", "state_dict": _Payload(marker)}, path)
 
@@ -36,6 +36,7 @@ def _raw_pickle(path: Path, marker: Path) -> None:
 
 @pytest.mark.parametrize("writer", [_torch_zip, _raw_pickle], ids=["torch-zip", "raw-pickle"])
 def test_weights_file_with_code_is_refused_without_running_it(writer, tmp_path):
+    pytest.importorskip("torch", reason="the train extra (torch) is not installed")
     from signscale.detect.onnx import ModelError
     from signscale.detect.torch_backend import TorchDetector, load_state
 
