@@ -1,7 +1,8 @@
 """``signscale serve``: long-running deployments against a Prefect server.
 
 * ``scheduled-build`` — the bulk build over a configured image root on a cron (or interval)
-  schedule; it processes new images only (the build resumes: committed inputs are skipped).
+  schedule; it processes new images only (the build resumes: committed inputs are skipped),
+  then refreshes the run's dashboard (``<out>/dashboard``).
 * ``retrain-on-annotations`` — the retraining flow over an annotation set; it trains only when
   the annotation content hash differs from the promoted model's.
 
@@ -23,10 +24,14 @@ from prefect import flow, serve as prefect_serve
 @flow(name="scheduled-build")
 def scheduled_build_flow(images: str, out: str, camera: str | None = None, model: str | None = None,
                          workers: int = 2) -> dict:
-    """One scheduled bulk build (new images only)."""
+    """One scheduled bulk build (new images only), then the dashboard of that run folder
+    (``<out>/dashboard/index.html``)."""
     from flows.build_assets import build_flow
+    from flows.dashboard import dashboard_flow
 
-    return build_flow(images=images, out=out, camera=camera, model=model, workers=workers)
+    report = build_flow(images=images, out=out, camera=camera, model=model, workers=workers)
+    dashboard_flow(out=os.path.join(out, "dashboard"), runs=[out], datasets=[], registry=model)
+    return report
 
 
 def deployments(images: str, out: str, annotations: str | None = None, cron: str | None = "0 2 * * *",

@@ -73,6 +73,7 @@ def test_serve_runs_the_scheduled_build(sample_images, shipped_models, tmp_path)
         assert completed, "no scheduled run completed within 240 s"
         report = json.loads((out / "report.json").read_text())
         assert report["images"] == len(list(sample_images.glob("*.jpg")))
+        assert (out / "dashboard" / "index.html").is_file()
     finally:
         if serve is not None:
             _stop(serve)
