@@ -22,6 +22,23 @@ def train_stage_task(data_yaml: str, stage: str, out: str, **kw: Any) -> dict[st
     return train_and_evaluate(data_yaml, stage, out, **kw)
 
 
+def _init_weights(init: str, registry: str) -> tuple[str | None, Path]:
+    """(parent model id, checkpoint) for ``--init``: a registry model id, or a best.pt path."""
+    p = Path(init)
+    if p.suffix == ".pt":
+        if not p.is_file():
+            raise FileNotFoundError(f"--init {init}: no such checkpoint")
+        return (p.parent.name if p.name == "best.pt" else None), p
+    from signscale.workspace import ModelsDir
+
+    reg_root = Path(registry)
+    reg_root = reg_root.parent if reg_root.suffix == ".parquet" else reg_root
+    ckpt = ModelsDir(reg_root).model(init) / "best.pt"
+    if not ckpt.is_file():
+        raise FileNotFoundError(f"--init {init}: no checkpoint {ckpt} (expected a model id of {reg_root})")
+    return init, ckpt
+
+
 def _markdown(report: dict[str, Any]) -> str:
     lines = ["# Detector training", "", "| stage | model id | train s | mAP50 | mAP50-95 | corner px | promoted |",
              "|---|---|---|---|---|---|---|"]
@@ -36,12 +53,14 @@ def _markdown(report: dict[str, Any]) -> str:
 @flow(name="train-detector")
 def train_flow(dataset: str, out: str, stage: str = "both", epochs: int = 60, imgsz: int | None = None,
                batch: int = 16, model: str = "yolo11n", seed: int = 0, registry: str | None = None,
-               promote: str = "if-none", extra_args: dict[str, Any] | None = None) -> dict[str, Any]:
+               promote: str = "if-none", extra_args: dict[str, Any] | None = None,
+               init: str | None = None) -> dict[str, Any]:
     """Train the scene and/or board stage on ``dataset`` (a dataset folder or a data.yaml).
 
     ``imgsz`` default: scene 480, board 320 (:data:`signscale.detect.train.DEFAULT_IMGSZ`).
     Models, registry and promoted ``scene.onnx`` / ``board.onnx`` go to ``out`` (registry: ``registry`` if given). ``promote``: ``if-none`` |
-    ``always`` | ``never``.
+    ``always`` | ``never``. ``init``: a model id of the registry (or a ``best.pt`` written by
+    this tool) to start from instead of random weights; it becomes the new rows' parent model.
 
     Returns:
         ``{"out", "registry", "stages": [{"model_id", "stage", "onnx", "train_seconds",
@@ -49,10 +68,17 @@ def train_flow(dataset: str, out: str, stage: str = "both", epochs: int = 60, im
     """
     stages = stages_of(dataset, stage)
     yamls = {s: str(resolve_data_yaml(dataset, s)) for s in stages}  # fail before any training
+    parent, extra = None, dict(extra_args or {})
+    if init:
+        if len(stages) != 1:
+            raise ValueError("--init needs a single --stage (scene or board)")
+        parent, weights = _init_weights(init, registry or out)
+        extra["pretrained"] = str(weights)
     results = []
     for s in stages:
         results.append(train_stage_task(yamls[s], s, out, epochs=epochs, imgsz=imgsz, batch=batch, model=model,
-                                        seed=seed, registry=registry, promote=promote, extra_args=extra_args))
+                                        seed=seed, registry=registry, promote=promote, extra_args=extra or None,
+                                        parent_model=parent))
     report = {"out": str(out), "registry": str(registry or Path(out) / "registry.parquet"), "stages": results}
     create_markdown_artifact(key="train-detector", markdown=_markdown(report), description="detector training")
     return report

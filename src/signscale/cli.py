@@ -44,7 +44,8 @@ def _cmd_convert(a: argparse.Namespace) -> int:
 def _cmd_train(a: argparse.Namespace) -> int:
     from flows.train_detector import train_flow
     train_flow(dataset=str(a.dataset), out=str(a.out), stage=a.stage, epochs=a.epochs, imgsz=a.imgsz,
-               batch=a.batch, model=a.model, seed=a.seed, registry=str(a.registry) if a.registry else None)
+               batch=a.batch, model=a.model, seed=a.seed, registry=str(a.registry) if a.registry else None,
+               promote=a.promote, init=a.init)
     return 0
 
 
@@ -147,6 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--model", default="yolo11n")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--registry", type=Path)
+    s.add_argument("--promote", choices=["if-none", "always", "never"], default="if-none",
+                   help="promote the new model: when the stage has none yet (default), always, never")
+    s.add_argument("--init", help="start from this registered model id (or best.pt) instead of random weights")
     s.set_defaults(fn=_cmd_train)
 
     s = sub.add_parser("evaluate", help="detection metrics (and sizing metrics where truth exists)")

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ..geometry.homography import HomographyError, apply_homography, estimate_homography
 from .model import AnnotatedPart, AnnotationSet, ImageAnnotation
 
 #: Board corners TL, TR, BR, BL in the board frame.
@@ -33,31 +34,14 @@ def quad_homography(src, dst) -> np.ndarray:
     Raises:
         FrameError: degenerate configuration (collinear points, non-finite values).
     """
-    s = np.asarray(src, dtype=float).reshape(4, 2)
-    d = np.asarray(dst, dtype=float).reshape(4, 2)
-    if not (np.all(np.isfinite(s)) and np.all(np.isfinite(d))):
-        raise FrameError("non-finite quad coordinates")
-    a = np.zeros((8, 8))
-    b = np.zeros(8)
-    for i, ((x, y), (u, v)) in enumerate(zip(s, d)):
-        a[2 * i] = [x, y, 1, 0, 0, 0, -u * x, -u * y]
-        a[2 * i + 1] = [0, 0, 0, x, y, 1, -v * x, -v * y]
-        b[2 * i], b[2 * i + 1] = u, v
     try:
-        h = np.linalg.solve(a, b)
-    except np.linalg.LinAlgError:
-        raise FrameError("degenerate quad (three corners collinear?)") from None
-    if not np.all(np.isfinite(h)):
-        raise FrameError("degenerate quad")
-    return np.append(h, 1.0).reshape(3, 3)
+        return estimate_homography(np.asarray(src, dtype=float).reshape(4, 2), np.asarray(dst, dtype=float).reshape(4, 2))
+    except HomographyError as exc:
+        raise FrameError(f"degenerate quad: {exc}") from None
 
 
-def apply_h(h: np.ndarray, points) -> np.ndarray:
-    """Map (N, 2) points through the homography ``h``."""
-    p = np.asarray(points, dtype=float).reshape(-1, 2)
-    q = np.c_[p, np.ones(len(p))] @ np.asarray(h, dtype=float).T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return q[:, :2] / q[:, 2:3]
+#: Map (N, 2) points through a homography (the geometry package's implementation).
+apply_h = apply_homography
 
 
 def board_homography(board_quad) -> np.ndarray:
