@@ -267,6 +267,36 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
     return axis, float(value), float(sigma), detail
 
 
+#: A text line without a ``script`` attribute whose height is below this fraction of the
+#: sign's tallest such line is read as a romaji line (cap height H/2 under kanji of height H).
+LATIN_HEIGHT_RATIO = 0.72
+
+
+def _latin_lines_by_height(obs_parts: list[Observation], plane: BoardPlane) -> set[int]:
+    """Indices of text lines (without a ``script`` attribute) that are romaji by their height.
+
+    A detector has one ``text_line`` class; on a Japanese guide board the kanji place names
+    are H tall and the romaji below them H/2 (capital height), so within one sign the lines
+    fall into two height groups about 2× apart: the shorter group is Latin.
+    """
+    heights: dict[int, float] = {}
+    for i, o in enumerate(obs_parts):
+        if o.part != "text_line" or o.attributes.get("script"):
+            continue
+        try:
+            uv = part_uv(o, plane)
+        except ValueError:
+            continue
+        if np.all(np.isfinite(uv)):
+            dv = box_extent(uv)[1]
+            if dv > 0:
+                heights[i] = dv
+    if len(heights) < 2:
+        return set()
+    tallest = max(heights.values())
+    return {i for i, h in heights.items() if h < LATIN_HEIGHT_RATIO * tallest}
+
+
 def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: np.ndarray | None,
                        config: SizingConfig) -> tuple[list[Measurement], list[dict[str, Any]]]:
     """Measure every usable reference part of a sign.
@@ -283,6 +313,7 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
     """
     out: list[Measurement] = []
     skipped: list[dict[str, Any]] = []
+    latin_by_height = _latin_lines_by_height(obs_parts, plane)
     for i, o in enumerate(obs_parts):
         if o.part not in REFERENCE_KINDS:
             continue
@@ -311,7 +342,9 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
                 out.append(Measurement(pid, o.part, dim, axis, ext, math.sqrt(2) * box_sigma / px,
                                        conf, "box", {"px": round(px, 2), "box_sigma_px": box_sigma}, uv))
         elif o.part == "text_line":
-            latin = str(o.attributes.get("script", "")).lower() == "latin"
+            script = str(o.attributes.get("script", "")).lower()
+            latin = script == "latin" if script else i in latin_by_height
+            script_source = "attribute" if script else "relative_height"
             dim = "latin_cap_height" if latin else "char_height"
             if dv <= 0:
                 skipped.append({"part_id": pid, "part": o.part, "reason": "zero-height text box"})
@@ -319,6 +352,7 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
             px = dv * ppu_v
             out.append(Measurement(pid, o.part, dim, "h", dv, math.sqrt(2) * box_sigma / px,
                                    conf, "box_height", {"px": round(px, 2), "script": "latin" if latin else "ja",
+                                                         "script_source": script_source,
                                                          "box_sigma_px": box_sigma}, uv))
         elif o.part == "arrow":
             if image is None:

@@ -1,0 +1,30 @@
+"""Detected text lines carry no script: romaji lines are recognised by their relative height."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from signscale.size.model import Observation
+from signscale.size.references import _latin_lines_by_height
+
+
+def _line(v0: float, h: float, script: str | None = None) -> Observation:
+    q = np.array([[0.1, v0], [0.6, v0], [0.6, v0 + h], [0.1, v0 + h]])
+    return Observation("text_line", q, "board", attributes={"script": script} if script else {})
+
+
+@pytest.mark.parametrize("lines, latin", [
+    pytest.param([(0.1, 0.12), (0.25, 0.06), (0.4, 0.12), (0.55, 0.06)], {1, 3}, id="kanji-and-romaji"),
+    pytest.param([(0.1, 0.12), (0.3, 0.11)], set(), id="kanji-only"),
+    pytest.param([(0.1, 0.06)], set(), id="single-line-undecided"),
+    pytest.param([(0.1, 0.12), (0.3, 0.09)], set(), id="within-ratio"),
+])
+def test_latin_by_relative_height(lines, latin):
+    obs = [_line(v, h) for v, h in lines]
+    assert _latin_lines_by_height(obs, plane=None) == latin
+
+
+def test_script_attribute_wins_and_is_not_guessed():
+    obs = [_line(0.1, 0.12), _line(0.3, 0.06, script="ja"), _line(0.5, 0.05)]
+    assert _latin_lines_by_height(obs, plane=None) == {2}
