@@ -1,7 +1,8 @@
 """Bulk-build benchmarks (issue 8 bars), measured in one run on the same images.
 
 1. throughput: end-to-end images/s of the build vs raw onnxruntime detector throughput
-   (both detector stages via ``detect_sign_parts``) on the same images, same thread count;
+   (both ONNX stages and the board-crop warps, without the corner refinement) on the same
+   images, same thread count;
 2. memory: peak RSS of a build over N_small and N_large images (fresh processes);
 3. Dask: images/s with one and with two local Dask workers (one inference thread each).
 
@@ -43,14 +44,15 @@ def make_images(src: Path, dst: Path, n: int) -> Path:
 def raw_detector_throughput(images: Path, models: Path, workers: int) -> float:
     import cv2
 
-    from signscale.detect.onnx import detect_sign_parts, load_detectors
+    from signscale.detect.onnx import TwoStageConfig, detect_sign_parts, load_detectors
 
     scene, board = load_detectors(models, intra_op_threads=1)
     files = sorted(images.glob("*.jpg"))
     imgs = [cv2.imread(str(p)) for p in files]  # decoding outside the timed loop: raw inference only
+    raw = TwoStageConfig(refine_corners=False)  # both ONNX stages (+ crop warps), no corner refinement
 
     def one(img):
-        return detect_sign_parts(img, scene, board)
+        return detect_sign_parts(img, scene, board, raw)
 
     with ThreadPoolExecutor(workers) as ex:
         list(ex.map(one, imgs[:4]))  # warm-up
