@@ -138,14 +138,20 @@ def observations_from_detections(path: Path) -> dict[str, list[SignObservation]]
     return out
 
 
-def load_set(ds: DatasetDir, detections: Path | None = None):
+def load_set(ds: DatasetDir, detections: Path | None = None, detector: Path | None = None):
     import cv2
     aset = native.load(ds.annotations)
     truth = {r["sign_id"]: r for r in schema.read_table(ds.truth, "truth").to_pylist()}
     dets = observations_from_detections(detections) if detections else None
+    if detector is not None:  # the shipped two-stage pipeline, as the bulk build runs it
+        from signscale.detect.onnx import detect_sign_parts, load_detectors
+        stages = load_detectors(detector, intra_op_threads=2)
+        dets = {}
     items = []
     for im in aset.images:
         img = cv2.imread(str(ds.images / im.image), cv2.IMREAD_COLOR)
+        if detector is not None:
+            dets[im.image] = detect_sign_parts(img, *stages)
         signs = dets.get(im.image, []) if dets is not None else observations_from_annotations(im)
         for s in signs:
             s.image_width, s.image_height = im.width, im.height
@@ -289,6 +295,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=Path(os.environ.get("TMPDIR", "/tmp")) / "signscale-bench-sizing")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--detections", type=Path, default=None, help="detections table of the test images (hook)")
+    ap.add_argument("--detector", type=Path, default=None,
+                    help="models folder: size from the two-stage detector's output instead of the annotations")
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -311,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
         schema.atomic_write_json(calibration_path(), doc)
         print(f"[bench] calibration: {doc}", file=sys.stderr)
     cfg = SizingConfig.default()
-    items = load_set(test, a.detections)
+    items = load_set(test, a.detections, a.detector)
     ours, _ = run_ours(items, pc, dc, cfg)
     ours_nok, _ = run_ours(items, pc, dc, cfg, intrinsics=False)
     prior, nofs = run_baselines(items, pc, dc)
@@ -342,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     meta = {"n_images": a.n, "n_signs": len(items), "seed": a.seed, "calibration": cfg.calibration_source,
             "argv": " ".join(argv if argv is not None else sys.argv[1:]), "wall_s": time.perf_counter() - t0,
-            "bars": bars, "detections": str(a.detections) if a.detections else None}
+            "bars": bars, "detections": str(a.detections or a.detector) if (a.detections or a.detector) else None}
     md = markdown(res, meta)
     print(md)
     a.results.mkdir(parents=True, exist_ok=True)
