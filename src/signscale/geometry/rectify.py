@@ -246,8 +246,8 @@ def warp_board_region(image: np.ndarray, plane: BoardPlane, uv_box, px_per_unit:
     du, dv = (u1 - u0) * margin, (v1 - v0) * margin
     u0, u1, v0, v1 = u0 - du, u1 + du, v0 - dv, v1 + dv
     a = plane.aspect
-    out_w = max(2, int(math.ceil((u1 - u0) * a * px_per_unit)))
-    out_h = max(2, int(math.ceil((v1 - v0) * px_per_unit)))
+    out_w = max(2, int(math.ceil((u1 - u0) * a * px_per_unit - 1e-6)))
+    out_h = max(2, int(math.ceil((v1 - v0) * px_per_unit - 1e-6)))
     # crop pixel centre (i + 0.5) → (u, v)
     s = np.array([[1.0 / (a * px_per_unit), 0.0, u0 + 0.5 / (a * px_per_unit)],
                   [0.0, 1.0 / px_per_unit, v0 + 0.5 / px_per_unit],
