@@ -297,6 +297,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--detections", type=Path, default=None, help="detections table of the test images (hook)")
     ap.add_argument("--detector", type=Path, default=None,
                     help="models folder: size from the two-stage detector's output instead of the annotations")
+    ap.add_argument("--calibrate-detected", action="store_true",
+                    help="with --detector: fit the interval scale of detected signs (calibration_detected)")
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -318,6 +320,20 @@ def main(argv: list[str] | None = None) -> int:
                "n_ok": cal["n_ok"], "n_fallback": cal["n_fallback"], "seed": a.calib_seed, "target_coverage": 0.9}
         schema.atomic_write_json(calibration_path(), doc)
         print(f"[bench] calibration: {doc}", file=sys.stderr)
+    if a.calibrate_detected:
+        if a.detector is None:
+            ap.error("--calibrate-detected needs --detector MODELS")
+        val = ensure_dataset(a.cache / f"val-{a.calib_seed}-{a.calib_n}", a.calib_n, a.calib_seed, a.workers)
+        vitems = load_set(val, detector=a.detector)
+        _, zs = run_ours(vitems, pc, dc, SizingConfig())
+        k = fit_calibration(zs)["ok"]
+        doc = json.loads(calibration_path().read_text()) if calibration_path().is_file() else {}
+        doc.update({"calibration_detected": k, "n_detected": len(zs.get("ok", [])),
+                    "fitted_on_detected": (f"bench/bench_sizing.py --calibrate-detected: {len(vitems)} detected signs "
+                                           f"of validation set seed {a.calib_seed} (n={a.calib_n}), detector "
+                                           f"{a.detector}, truth intrinsics")})
+        schema.atomic_write_json(calibration_path(), doc)
+        print(f"[bench] detected calibration: {k:.3f} from {len(zs.get('ok', []))} signs", file=sys.stderr)
     cfg = SizingConfig.default()
     items = load_set(test, a.detections, a.detector)
     ours, _ = run_ours(items, pc, dc, cfg)

@@ -28,3 +28,19 @@ def test_latin_by_relative_height(lines, latin):
 def test_script_attribute_wins_and_is_not_guessed():
     obs = [_line(0.1, 0.12), _line(0.3, 0.06, script="ja"), _line(0.5, 0.05)]
     assert _latin_lines_by_height(obs, plane=None) == {2}
+
+
+def test_detected_calibration_is_read_and_validated(tmp_path):
+    import json
+
+    from signscale.size.config import SizingConfig, load_calibration
+
+    p = tmp_path / "cal.json"
+    p.write_text(json.dumps({"calibration_ok": 0.2, "calibration_fallback": 1.0, "calibration_detected": 1.4}))
+    cfg = load_calibration(SizingConfig(), p)
+    assert (cfg.calibration_ok, cfg.calibration_detected) == (0.2, 1.4)
+    p.write_text(json.dumps({"calibration_ok": 0.2, "calibration_fallback": 1.0}))
+    assert load_calibration(SizingConfig(), p).calibration_detected is None
+    p.write_text(json.dumps({"calibration_ok": 0.2, "calibration_fallback": 1.0, "calibration_detected": 99}))
+    with pytest.raises(ValueError, match="calibration_detected"):
+        load_calibration(SizingConfig(), p)

@@ -39,10 +39,11 @@ class BuildContext:
         if res is None:
             from ..catalogs import load_design_catalog, load_parts_catalog
             from ..detect.onnx import load_detectors
+            from ..size import SizingConfig
 
             scene, board = load_detectors(self.models_dir)
             res = {"scene": scene, "board": board, "parts_catalog": load_parts_catalog(),
-                   "design_catalog": load_design_catalog()}
+                   "design_catalog": load_design_catalog(), "sizing_config": SizingConfig.default()}
             _RESOURCES[key] = res
         return res
 
@@ -165,7 +166,7 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
         t0 = time.perf_counter()
         try:
             est = estimate_sign(obs, camera, r["parts_catalog"], r["design_catalog"], img.bgr,
-                                camera_height_m=ctx.camera_height_m)
+                                camera_height_m=ctx.camera_height_m, config=r["sizing_config"])
         except Exception as exc:
             _fail(res, "size", type(exc).__name__, f"sign {obs.sign_id}: {exc}")
             continue

@@ -57,6 +57,8 @@ class SizingConfig:
         min_board_side_px: boards with a shorter side are ``failed:board_too_small``.
         calibration_ok / calibration_fallback: multipliers of the 1-σ log-uncertainty so that
             90 % intervals cover ~90 % of truth (fitted, see module doc).
+        calibration_detected: ``calibration_ok`` for signs whose board was *detected* (fitted
+            on the shipped detector's output; ``None``: use ``calibration_ok``).
         calibration_source: where the calibration factors came from.
         seed: RNG seed of the Monte Carlo (the engine is deterministic).
     """
@@ -77,6 +79,7 @@ class SizingConfig:
     min_board_side_px: float = 4.0
     calibration_ok: float = 1.0
     calibration_fallback: float = 1.0
+    calibration_detected: float | None = None
     calibration_source: str = "uncalibrated"
     seed: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
@@ -92,7 +95,7 @@ def load_calibration(cfg: SizingConfig, path: str | Path | None = None) -> Sizin
 
     File format::
 
-        {"calibration_ok": 1.23, "calibration_fallback": 0.98,
+        {"calibration_ok": 1.23, "calibration_fallback": 0.98, "calibration_detected": 1.1,
          "fitted_on": "...", "n_scenes": 300, "seed": 1001, "target_coverage": 0.9}
     """
     p = Path(path) if path is not None else calibration_path()
@@ -106,5 +109,13 @@ def load_calibration(cfg: SizingConfig, path: str | Path | None = None) -> Sizin
     for name, k in (("calibration_ok", k_ok), ("calibration_fallback", k_fb)):
         if not (math.isfinite(k) and 0.05 <= k <= 20):
             raise ValueError(f"{p}: {name} must be within [0.05, 20], got {k}")
-    return replace(cfg, calibration_ok=k_ok, calibration_fallback=k_fb,
+    k_det = doc.get("calibration_detected")
+    if k_det is not None:
+        try:
+            k_det = float(k_det)
+        except (TypeError, ValueError):
+            raise ValueError(f"{p}: calibration_detected must be a number, got {k_det!r}") from None
+        if not (math.isfinite(k_det) and 0.05 <= k_det <= 20):
+            raise ValueError(f"{p}: calibration_detected must be within [0.05, 20], got {k_det}")
+    return replace(cfg, calibration_ok=k_ok, calibration_fallback=k_fb, calibration_detected=k_det,
                    calibration_source=f"{p.name}: {doc.get('fitted_on', 'fitted')}")

@@ -177,6 +177,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
     cfg = config or SizingConfig.default()
     if obs.board.source == "annotated":
         cfg = replace(cfg, corner_sigma_px=cfg.annotated_sigma_px)
+    elif cfg.calibration_detected is not None:  # detector output: its own fitted interval scale
+        cfg = replace(cfg, calibration_ok=cfg.calibration_detected)
     cat = CatalogIndex.from_table(parts_catalog)
     design = list(design_catalog or [])
     intrinsics = camera is not None and camera.source != "default"
