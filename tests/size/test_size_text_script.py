@@ -44,3 +44,15 @@ def test_detected_calibration_is_read_and_validated(tmp_path):
     p.write_text(json.dumps({"calibration_ok": 0.2, "calibration_fallback": 1.0, "calibration_detected": 99}))
     with pytest.raises(ValueError, match="calibration_detected"):
         load_calibration(SizingConfig(), p)
+
+
+@pytest.mark.parametrize("attrs, expected", [
+    pytest.param({"box_crop_px": [10, 20, 40, 32]}, (30.0, 12.0), id="crop-box"),
+    pytest.param({}, None, id="annotated-no-crop"),
+    pytest.param({"box_crop_px": [10, 20, 10, 32]}, None, id="degenerate"),
+])
+def test_board_stage_box_resolution(attrs, expected):
+    from signscale.size.references import _crop_box_px
+
+    o = Observation("text_line", np.zeros((4, 2)), "board", attributes=attrs)
+    assert _crop_box_px(o) == expected

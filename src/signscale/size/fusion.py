@@ -249,7 +249,10 @@ def fuse(meas: list[Measurement], cat: CatalogIndex, hyp: Hypothesis, aspect: fl
         spread = float(1.4826 * np.median(np.abs(acc - np.median(acc)))) if len(acc) >= 3 else float(np.ptp(acc) / 2)
     else:
         spread = 0.0
-    if spread > config.conflict_spread:
+    # references conflict when they disagree beyond both the fixed threshold and what their own
+    # measurement noise explains (detected boxes are far noisier than annotations)
+    noise = 2.0 * float(np.median(sd[ok])) if ok.any() else 0.0
+    if spread > max(config.conflict_spread, noise):
         conflict = True
     consistency = float(np.sum((resid[ok] / sd[ok]) ** 2)) if ok.any() else 0.0
     ref_rows = []

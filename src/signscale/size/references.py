@@ -272,6 +272,17 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
 LATIN_HEIGHT_RATIO = 0.72
 
 
+def _crop_box_px(o: Observation) -> tuple[float, float] | None:
+    """(width, height) in pixels of the board-crop image the detector saw, for board-stage
+    detections (``attributes['box_crop_px']``): the box edges are only as precise as that
+    resolution, which can be coarser than the photo's."""
+    box = o.attributes.get("box_crop_px")
+    if not box or len(box) != 4:
+        return None
+    w, h = float(box[2]) - float(box[0]), float(box[3]) - float(box[1])
+    return (w, h) if w > 0 and h > 0 else None
+
+
 def _latin_lines_by_height(obs_parts: list[Observation], plane: BoardPlane) -> set[int]:
     """Indices of text lines (without a ``script`` attribute) that are romaji by their height.
 
@@ -334,11 +345,12 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
         ppu_u, ppu_v = px_per_unit(plane, centre)
         conf = float(o.confidence)
         box_sigma = config.annotated_sigma_px if o.source == "annotated" else config.box_sigma_px
+        crop_px = _crop_box_px(o)
         if o.part == "route_shield":
             for dim, axis, ext, ppx in (("width", "w", du, ppu_u), ("height", "h", dv, ppu_v)):
                 if ext <= 0:
                     continue
-                px = ext * ppx
+                px = ext * ppx if crop_px is None else min(ext * ppx, crop_px[0 if axis == "w" else 1])
                 out.append(Measurement(pid, o.part, dim, axis, ext, math.sqrt(2) * box_sigma / px,
                                        conf, "box", {"px": round(px, 2), "box_sigma_px": box_sigma}, uv))
         elif o.part == "text_line":
@@ -349,7 +361,7 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
             if dv <= 0:
                 skipped.append({"part_id": pid, "part": o.part, "reason": "zero-height text box"})
                 continue
-            px = dv * ppu_v
+            px = dv * ppu_v if crop_px is None else min(dv * ppu_v, crop_px[1])
             out.append(Measurement(pid, o.part, dim, "h", dv, math.sqrt(2) * box_sigma / px,
                                    conf, "box_height", {"px": round(px, 2), "script": "latin" if latin else "ja",
                                                          "script_source": script_source,
