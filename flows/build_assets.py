@@ -164,11 +164,12 @@ def print_summary(out: str, samples: Path | None = None) -> None:
         true_w, true_h = [], []
         for _, s in signs.iterrows():
             cand = truth[truth["image"].map(lambda p: Path(p).name) == Path(s["image"]).name]
-            if s["board_quad"] is None or cand.empty:
+            quad = s["board_quad"]
+            if quad is None or np.size(quad) != 8 or cand.empty:
                 true_w.append(np.nan)
                 true_h.append(np.nan)
                 continue
-            c = np.asarray(s["board_quad"], float).reshape(4, 2).mean(0)
+            c = np.asarray(quad, float).reshape(4, 2).mean(0)
             d = [np.linalg.norm(np.asarray(q, float).reshape(4, 2).mean(0) - c) for q in cand["board_quad"]]
             t = cand.iloc[int(np.argmin(d))]
             true_w.append(t["board_width_m"])
