@@ -56,8 +56,8 @@ from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
 from ..geometry.quad import QuadError
 from ..geometry.rectify import BoardGeometryError, BoardPlane, rectify_board
 from .config import REFERENCE_PRIORITY, Z90, SizingConfig
-from .failsafe import StructureObs, measure_structure, rank_records
-from .fusion import CatalogIndex, Fusion, Hypothesis, fuse, group_items, solve_wls
+from .failsafe import measure_structure, rank_records
+from .fusion import CatalogIndex, Fusion, Hypothesis, fuse, solve_wls
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
 from .references import Measurement, board_colour, box_extent, measure_references
 

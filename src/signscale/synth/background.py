@@ -7,7 +7,6 @@ near. Each drawable is a ``(depth, fn)`` pair where ``fn(canvas, pose)`` draws i
 
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 import cv2

@@ -46,7 +46,7 @@ from ..geometry.quad import order_corners
 from . import background as bg
 from .camera import Pose, intrinsics, rotation_from_angles, sample_model, sample_orientation
 from .layout import BoardLayout, make_layout, make_palette, part_sizes, rasterize
-from .params import CAMERA_MODELS, SceneConfig, SceneRanges
+from .params import SceneConfig, SceneRanges
 from .render import Canvas, clip_polygon_to_rect, enclosing_quad, project
 from .structure import Structure, build_structure
 
