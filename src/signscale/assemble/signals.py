@@ -36,7 +36,7 @@ import re
 import xml.etree.ElementTree as ET
 from typing import Any, Iterable, Mapping
 
-from .spec import StructureSpec
+from .spec import StructureSpec, _num
 
 COUNTRY = "JP"
 COUNTRY_REVISION = "2017"
@@ -67,16 +67,6 @@ def sign_type(sign_code: str | None) -> tuple[str, str]:
     if letter:
         letter = chr(ord(letter) - 0xFEE0) if "Ａ" <= letter <= "Ｚ" else letter
     return typ, (letter.upper() if letter else DEFAULT_SUBTYPE)
-
-
-def _num(v: Any) -> float | None:
-    if v is None or isinstance(v, bool):
-        return None
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return None
-    return f if math.isfinite(f) else None
 
 
 def _fmt(v: float) -> str:
