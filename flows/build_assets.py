@@ -19,7 +19,8 @@ from signscale import schema
 from signscale.build import run as br
 from signscale.build.cameras import read_camera_file
 from signscale.build.pipeline import BuildContext
-from signscale.build.remote import RemoteRun, is_local, local_assets, local_path
+from signscale.build.inputs import is_url, local_path
+from signscale.build.remote import RemoteRun, local_assets
 from signscale.workspace import RunDir, models_dir, sample_images_dir
 
 
@@ -49,7 +50,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
               force: bool = False, texture: bool = False, batch_size: int = 64, submit=None) -> dict:
     """The build driver (called inside the flow). ``submit(batch, ctx)`` returns a future."""
     t_start = time.perf_counter()
-    remote = None if is_local(out) else RemoteRun(out)
+    remote = RemoteRun(out) if is_url(out) else None
     run = remote.local if remote else RunDir(local_path(out))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
     mdir = Path(model) if model else models_dir()

@@ -71,6 +71,19 @@ def prefect_api_url(prefect_harness) -> str:
 
 
 @pytest.fixture(scope="session")
+def free_port():
+    """A function returning a free TCP port on 127.0.0.1 (for test servers and schedulers)."""
+    import socket
+
+    def _pick() -> int:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    return _pick
+
+
+@pytest.fixture(scope="session")
 def shipped_models() -> Path:
     """The detectors shipped in data/models (what `signscale demo` and `build` use by default)."""
     d = REPO / "data" / "models"

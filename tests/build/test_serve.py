@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,11 +14,6 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _stop(p: subprocess.Popen) -> None:
@@ -33,10 +27,10 @@ def _stop(p: subprocess.Popen) -> None:
 
 
 @pytest.mark.timeout(420)
-def test_serve_runs_the_scheduled_build(sample_images, shipped_models, tmp_path):
+def test_serve_runs_the_scheduled_build(sample_images, shipped_models, tmp_path, free_port):
     import httpx
 
-    port = _free_port()
+    port = free_port()
     api = f"http://127.0.0.1:{port}/api"
     env = dict(os.environ)
     env.update({"PREFECT_HOME": str(tmp_path / "prefect"), "PREFECT_API_URL": api,

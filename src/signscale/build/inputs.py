@@ -31,6 +31,11 @@ def _strip_file_scheme(path: str) -> str:
     return path[len("file://"):] if str(path).startswith("file://") else str(path)
 
 
+def local_path(path: str) -> Path:
+    """A local path or ``file://`` URL as a Path (for paths where :func:`is_url` is false)."""
+    return Path(_strip_file_scheme(path))
+
+
 def _list_local(root: Path) -> Iterator[InputItem]:
     if not root.is_dir():
         raise FileNotFoundError(f"image folder not found or not a folder: {root}")

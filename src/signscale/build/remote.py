@@ -18,7 +18,6 @@ the temporary name still keeps partial uploads out of the final names).
 from __future__ import annotations
 
 import hashlib
-from pathlib import Path
 
 from ..env import state_dir
 from ..workspace import RunDir
@@ -92,11 +91,3 @@ class RemoteRun:
 
 def local_assets(run: RunDir) -> set[str]:
     return {f"assets/{p.name}" for p in run.assets.glob("*.glb")} if run.assets.is_dir() else set()
-
-
-def is_local(path: str) -> bool:
-    return "://" not in path or path.startswith("file://")
-
-
-def local_path(path: str) -> Path:
-    return Path(path[len("file://"):] if path.startswith("file://") else path)
