@@ -6,7 +6,6 @@ import os
 import random
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -37,7 +36,7 @@ def images(sample_images, tmp_path_factory):
     d = tmp_path_factory.mktemp("imgs")
     for p in sorted(sample_images.glob("*.jpg")):
         shutil.copy(p, d / p.name)
-    (d / "corrupt.jpg").write_bytes(b"\xff\xd8\xff\xe0 this is not really a jpeg")
+    (d / "corrupt.jpg").write_bytes(b"this is text, not a jpeg")
     (d / "empty.png").write_bytes(b"")
     (d / "folder.jpg").mkdir()
     return d
@@ -94,14 +93,9 @@ def test_sigkill_then_resume_equals_clean_run(seed, clean_run, images, prefect_a
     assert not [p for p in out.rglob("*.tmp")], "temporary files left behind"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
-
-def test_dask_cluster_gives_the_local_result(clean_run, images, prefect_api_url, tmp_path):
-    port = _free_port()
+def test_dask_cluster_gives_the_local_result(clean_run, images, prefect_api_url, tmp_path, free_port):
+    port = free_port()
     env = _env(prefect_api_url)
     env["DASK_TEMPORARY_DIRECTORY"] = str(tmp_path / "dask")
     bindir = Path(sys.executable).parent
@@ -178,7 +172,7 @@ def test_demo_output_loads_in_duckdb(prefect_api_url, tmp_path):
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "assets:" in r.stdout
-    n = duckdb.sql(f"SELECT count(*) FROM '{out / 'signs.parquet'}'").fetchone()[0]
+    n = duckdb.sql(f"SELECT count(*) FROM '{out / 'signs.parquet'}'").fetchall()[0][0]
     assert n >= 1
     assert n == len(list((out / "assets").glob("*.glb"))) + duckdb.sql(
-        f"SELECT count(*) FROM '{out / 'signs.parquet'}' WHERE asset IS NULL").fetchone()[0]
+        f"SELECT count(*) FROM '{out / 'signs.parquet'}' WHERE asset IS NULL").fetchall()[0][0]

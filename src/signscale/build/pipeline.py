@@ -183,6 +183,13 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
                 _fail(res, "assemble", type(exc).__name__, f"sign {obs.sign_id}: {exc}")
                 asset = None
         res.seconds["assemble"] = res.seconds.get("assemble", 0.0) + time.perf_counter() - t0
+        if not any(p.part == "board" for p in est.parts):
+            # a sign the engine could not size (e.g. edge-on) still records the board it was
+            # detected from, so every signs row has its parts rows
+            from ..size.model import PartEstimate
+
+            est.parts.insert(0, PartEstimate(obs.board.part_id, "board", obs.board.source, obs.board.confidence,
+                                             obs.board.quad, {}))
         res.signs.append(sign_row(est, item.rel, res.sha256, asset, camera.source, geo))
         res.parts.extend(part_rows(est))
     return res
