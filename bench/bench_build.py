@@ -44,15 +44,15 @@ def make_images(src: Path, dst: Path, n: int) -> Path:
 def raw_detector_throughput(images: Path, models: Path, workers: int) -> float:
     import cv2
 
-    from signscale.detect.onnx import TwoStageConfig, detect_sign_parts, load_detectors
+    from signscale.detect.onnx import TwoStageConfig, load_detectors
 
-    scene, board = load_detectors(models, intra_op_threads=1)
+    stages = load_detectors(models, intra_op_threads=1)
     files = sorted(images.glob("*.jpg"))
     imgs = [cv2.imread(str(p)) for p in files]  # decoding outside the timed loop: raw inference only
     raw = TwoStageConfig(refine_corners=False)  # both ONNX stages (+ crop warps), no corner refinement
 
     def one(img):
-        return detect_sign_parts(img, scene, board, raw)
+        return stages.detect(img, raw)
 
     with ThreadPoolExecutor(workers) as ex:
         list(ex.map(one, imgs[:4]))  # warm-up

@@ -10,8 +10,14 @@ Usage::
   per image incl. pre/post-processing, median of ``--repeat`` runs, for each stage;
 * accuracy: :func:`signscale.detect.workflow.evaluate_model` on the held-out ``test`` split
   (mAP50, mAP50-95, per-class AP50, corner error mean/median);
+* supports in the photo (when the models include a structure stage): the staged pipeline's
+  columns and arms (structure model on the windows of the scene model's boards) scored on the
+  whole test photos (:func:`signscale.detect.workflow.evaluate_supports_in_photo`), next to the
+  scene model's own column/arm AP50;
 * false detections per image on the real street photos (none holds an overhead guide board):
-  scene-stage detections with conf ≥ 0.25, per class; skipped when the folder is absent.
+  scene-stage detections with conf ≥ 0.25, per class, and what the pipeline reports as signs
+  (boards at its threshold, ``TwoStageConfig.scene_conf``) with their supports; skipped when the
+  folder is absent.
 """
 
 from __future__ import annotations
@@ -50,10 +56,10 @@ def main(argv: list[str] | None = None) -> int:
     import cv2
 
     from signscale.detect.data import read_yolo_set, resolve_data_yaml
-    from signscale.detect.onnx import Detector
+    from signscale.detect.onnx import Detector, TwoStageConfig, detect_sign_parts
     from signscale.detect.torch_backend import TorchDetector
     from signscale.detect.train import prepare_ultralytics
-    from signscale.detect.workflow import evaluate_model, resolve_models
+    from signscale.detect.workflow import evaluate_model, evaluate_supports_in_photo, resolve_models
     from signscale.workspace import models_dir
 
     prepare_ultralytics()
@@ -85,20 +91,35 @@ def main(argv: list[str] | None = None) -> int:
             "ap50": {k: v["ap50"] for k, v in m["per_class"].items()},
         }
     street = Path(a.street)
-    scene_ref = next((r for r in refs if r.stage == "scene"), None)
+    by_stage = {r.stage: r for r in refs}
+    scene_ref, structure_ref = by_stage.get("scene"), by_stage.get("structure")
+    structure = Detector.load(structure_ref.onnx, intra_op_threads=a.threads) if structure_ref else None
+    if scene_ref is not None and structure is not None:
+        det = Detector.load(scene_ref.onnx, intra_op_threads=a.threads)
+        m = evaluate_supports_in_photo(det, structure, resolve_data_yaml(a.dataset, "scene"), "test",
+                                       board_conf=TwoStageConfig().scene_conf)
+        report["supports_in_photo"] = {"ap50": {k: m.per_class[k]["ap50"] for k in ("column", "arm")},
+                                       "ap50_95": {k: m.per_class[k]["ap50_95"] for k in ("column", "arm")},
+                                       "recall": {k: m.per_class[k]["recall"] for k in ("column", "arm")},
+                                       "n_images": m.n_images}
     if street.is_dir() and scene_ref is not None:
         det = Detector.load(scene_ref.onnx, intra_op_threads=a.threads)
         files = sorted(street.glob("*.jpg"))
         counts: dict[str, int] = {}
+        signs = supports = 0
         for f in files:
             im = cv2.imread(str(f))
             if im is None:
                 continue
             for d in det.predict(im, conf=0.25):
                 counts[d.part] = counts.get(d.part, 0) + 1
+            found = detect_sign_parts(im, det, None, TwoStageConfig(refine_corners=False), structure)
+            signs += len(found)
+            supports += sum(p.part in ("column", "arm") for s in found for p in s.parts)
         n = max(len(files), 1)
         report["real_street"] = {"images": len(files), "false_per_image": sum(counts.values()) / n,
-                                 "per_class": {k: v / n for k, v in counts.items()}}
+                                 "per_class": {k: v / n for k, v in counts.items()},
+                                 "pipeline_signs_per_image": signs / n, "pipeline_supports_per_image": supports / n}
     else:
         report["real_street"] = {"skipped": f"{street} not found"}
     text = json.dumps(report, indent=2)

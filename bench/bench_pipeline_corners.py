@@ -36,12 +36,12 @@ def main() -> None:
 
     from signscale.annotate import native
     from signscale.annotate.yolo import split_of
-    from signscale.detect.onnx import TwoStageConfig, detect_sign_parts, load_detectors
+    from signscale.detect.onnx import TwoStageConfig, load_detectors
     from signscale.workspace import DatasetDir
 
     ds = DatasetDir(a.dataset)
     aset = native.load(ds.annotations)
-    scene, board = load_detectors(a.models, intra_op_threads=2)
+    stages = load_detectors(a.models, intra_op_threads=2)
     errs = {"keypoints": [], "refined": []}
     n_true = n_found = n_det = 0
     for im in aset.images:
@@ -52,7 +52,7 @@ def main() -> None:
         img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         truth = [p.quad for p in im.parts if p.part == "board" and p.frame == "image"]
         n_true += len(truth)
-        runs = {k: detect_sign_parts(img, scene, board, TwoStageConfig(refine_corners=(k == "refined")))
+        runs = {k: stages.detect(img, TwoStageConfig(refine_corners=(k == "refined")))
                 for k in errs}
         n_det += len(runs["refined"])
         for k, signs in runs.items():

@@ -144,14 +144,14 @@ def load_set(ds: DatasetDir, detections: Path | None = None, detector: Path | No
     truth = {r["sign_id"]: r for r in schema.read_table(ds.truth, "truth").to_pylist()}
     dets = observations_from_detections(detections) if detections else None
     if detector is not None:  # the shipped two-stage pipeline, as the bulk build runs it
-        from signscale.detect.onnx import detect_sign_parts, load_detectors
+        from signscale.detect.onnx import load_detectors
         stages = load_detectors(detector, intra_op_threads=2)
         dets = {}
     items = []
     for im in aset.images:
         img = cv2.imread(str(ds.images / im.image), cv2.IMREAD_COLOR)
         if detector is not None:
-            dets[im.image] = detect_sign_parts(img, *stages)
+            dets[im.image] = stages.detect(img)
         signs = dets.get(im.image, []) if dets is not None else observations_from_annotations(im)
         for s in signs:
             s.image_width, s.image_height = im.width, im.height

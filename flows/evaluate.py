@@ -14,12 +14,21 @@ from prefect.artifacts import create_table_artifact
 from prefect.cache_policies import NO_CACHE
 
 from signscale import schema
-from signscale.detect.workflow import ModelRef, evaluate_model, resolve_models
+from signscale.detect.data import DatasetError
+from signscale.detect.workflow import ModelRef, evaluate_model, evaluate_pipeline_supports, resolve_models
 
 
 @task(cache_policy=NO_CACHE, retries=0)
 def evaluate_model_task(ref: ModelRef, dataset: str, split: str | None) -> tuple[dict[str, Any], list[dict]]:
-    return evaluate_model(ref, dataset, split=split)
+    try:
+        return evaluate_model(ref, dataset, split=split)
+    except DatasetError as exc:  # e.g. a dataset converted before the structure stage existed
+        return {"model_id": ref.model_id, "stage": ref.stage, "skipped": str(exc)}, []
+
+
+@task(cache_policy=NO_CACHE, retries=0)
+def evaluate_pipeline_task(refs: list[ModelRef], dataset: str, split: str | None):
+    return evaluate_pipeline_supports(refs, dataset, split)
 
 
 @flow(name="evaluate-detector")
@@ -33,7 +42,10 @@ def evaluate_flow(model: str, dataset: str, out: str | None = None, registry: st
     Returns:
         ``{"models": [per-model report], "parquet": path, "json": path}``; each report has
         ``onnx`` and ``pytorch`` metric dicts (map50, map50_95, precision, recall,
-        corner_error_px, per_class, confusion, ...).
+        corner_error_px, per_class, confusion, ...), or ``skipped`` with the reason when the
+        dataset has no YOLO set of the model's stage. With a scene and a structure model, one
+        more report of stage ``pipeline``: columns and arms of the staged pipeline scored on the
+        whole photos (:func:`signscale.detect.workflow.evaluate_supports_in_photo`).
     """
     refs = resolve_models(model, registry)
     reports, rows = [], []
@@ -41,6 +53,10 @@ def evaluate_flow(model: str, dataset: str, out: str | None = None, registry: st
         rep, r = evaluate_model_task(ref, dataset, split)
         reports.append(rep)
         rows.extend(r)
+    pipe = evaluate_pipeline_task(refs, dataset, split)
+    if pipe is not None:
+        reports.append(pipe[0])
+        rows.extend(pipe[1])
     base = Path(out) if out else Path(refs[0].onnx or refs[0].weights).parent
     pq_path = schema.write_table(rows, base / "evaluation.parquet", "evaluation")
     report = {"models": reports, "parquet": str(pq_path), "json": str(base / "evaluation.json")}

@@ -19,7 +19,7 @@ from prefect import flow, task
 from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 
-from signscale.detect.data import resolve_data_yaml
+from signscale.detect.data import resolve_data_yaml, stages_of
 from signscale.detect.registry import Registry
 from signscale.detect.workflow import has_yolo_sets, retrain_stage
 
@@ -45,7 +45,7 @@ def _work_dir(annotations: str, registry: Registry) -> Path:
 @flow(name="retrain-detector")
 def retrain_flow(annotations: str, registry: str, epochs: int = 30, imgsz: int | None = None,
                  fmt: str = "native", images: str | None = None, batch: int = 16, seed: int = 0,
-                 stages: tuple[str, ...] = ("scene", "board"), extra_args: dict[str, Any] | None = None
+                 stages: tuple[str, ...] | None = None, extra_args: dict[str, Any] | None = None
                  ) -> dict[str, Any]:
     """Convert ``annotations`` (format ``fmt``; or pass a dataset folder that already holds the
     YOLO sets), then retrain / compare / promote each stage (rule in the module docstring).
@@ -63,7 +63,7 @@ def retrain_flow(annotations: str, registry: str, epochs: int = 30, imgsz: int |
     else:
         dataset = convert_task(annotations, fmt, str(_work_dir(annotations, reg)), images)
     results = []
-    for stage in stages:
+    for stage in stages or stages_of(dataset, "all"):
         y = str(resolve_data_yaml(dataset, stage))
         results.append(retrain_stage_task(y, stage, str(reg.path), epochs=epochs, imgsz=imgsz, batch=batch,
                                           seed=seed, extra_args=extra_args))

@@ -18,7 +18,7 @@ from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 
 from signscale.detect.data import IMAGE_SUFFIXES
-from signscale.detect.onnx import TwoStageConfig, detect_sign_parts, load_detectors
+from signscale.detect.onnx import TwoStageConfig, load_detectors
 from signscale.detect.suggest import suggestions
 from signscale.workspace import models_dir
 
@@ -36,7 +36,7 @@ def list_images(images: str | Path) -> list[Path]:
 
 @task(cache_policy=NO_CACHE, retries=0)
 def predict_task(paths: list[str], root: str, model: str, conf: float) -> tuple[list[tuple], list[dict]]:
-    scene, board = load_detectors(model)
+    stages = load_detectors(model)
     cfg = TwoStageConfig(scene_conf=conf, board_conf=conf)
     items, failed = [], []
     for p in paths:
@@ -46,7 +46,7 @@ def predict_task(paths: list[str], root: str, model: str, conf: float) -> tuple[
             failed.append({"image": rel, "error": "unreadable_image", "message": f"cannot decode {p}"})
             continue
         try:
-            signs = detect_sign_parts(img, scene, board, cfg)
+            signs = stages.detect(img, cfg)
         except Exception as exc:  # one bad image does not stop the batch
             failed.append({"image": rel, "error": type(exc).__name__, "message": str(exc)})
             continue

@@ -51,14 +51,16 @@ def _markdown(report: dict[str, Any]) -> str:
 
 
 @flow(name="train-detector")
-def train_flow(dataset: str, out: str, stage: str = "both", epochs: int = 60, imgsz: int | None = None,
+def train_flow(dataset: str, out: str, stage: str = "all", epochs: int = 60, imgsz: int | None = None,
                batch: int = 16, model: str = "yolo11n", seed: int = 0, registry: str | None = None,
                promote: str = "if-none", extra_args: dict[str, Any] | None = None,
                init: str | None = None) -> dict[str, Any]:
-    """Train the scene and/or board stage on ``dataset`` (a dataset folder or a data.yaml).
+    """Train the scene, board and/or structure stage on ``dataset`` (a dataset folder or a
+    data.yaml); ``stage`` as in :func:`signscale.detect.data.stages_of`.
 
-    ``imgsz`` default: scene 480, board 320 (:data:`signscale.detect.train.DEFAULT_IMGSZ`).
-    Models, registry and promoted ``scene.onnx`` / ``board.onnx`` go to ``out`` (registry: ``registry`` if given). ``promote``: ``if-none`` |
+    ``imgsz`` default: scene 480, board 320, structure 384
+    (:data:`signscale.detect.train.DEFAULT_IMGSZ`).
+    Models, registry and promoted ``scene.onnx`` / ``board.onnx`` / ``structure.onnx`` go to ``out`` (registry: ``registry`` if given). ``promote``: ``if-none`` |
     ``always`` | ``never``. ``init``: a model id of the registry (or a ``best.pt`` written by
     this tool) to start from instead of random weights; it becomes the new rows' parent model.
 
@@ -71,7 +73,7 @@ def train_flow(dataset: str, out: str, stage: str = "both", epochs: int = 60, im
     parent, extra = None, dict(extra_args or {})
     if init:
         if len(stages) != 1:
-            raise ValueError("--init needs a single --stage (scene or board)")
+            raise ValueError("--init needs a single --stage (scene, board or structure)")
         parent, weights = _init_weights(init, registry or out)
         extra["pretrained"] = str(weights)
     results = []

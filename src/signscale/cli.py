@@ -41,11 +41,24 @@ def _cmd_convert(a: argparse.Namespace) -> int:
     return 0 if report.get("valid_parts", 0) or not report.get("invalid") else 1
 
 
+def _train_arg(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` of ``train --arg``; VALUE is parsed as YAML (numbers, booleans, strings)."""
+    import yaml
+
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip().isidentifier():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE (an Ultralytics train argument), got {text!r}")
+    try:
+        return key.strip(), yaml.safe_load(value)
+    except yaml.YAMLError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: value is not valid YAML: {exc}") from None
+
+
 def _cmd_train(a: argparse.Namespace) -> int:
     from flows.train_detector import train_flow
     train_flow(dataset=str(a.dataset), out=str(a.out), stage=a.stage, epochs=a.epochs, imgsz=a.imgsz,
                batch=a.batch, model=a.model, seed=a.seed, registry=str(a.registry) if a.registry else None,
-               promote=a.promote, init=a.init)
+               promote=a.promote, init=a.init, extra_args=dict(a.arg) if a.arg else None)
     return 0
 
 
@@ -141,7 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("train", help="CPU training of a part detector, ONNX export, registry row")
     s.add_argument("dataset", type=Path, help="a dataset folder written by convert/synth, or a YOLO data.yaml")
     s.add_argument("--out", type=Path, required=True)
-    s.add_argument("--stage", choices=["scene", "board", "both"], default="both")
+    s.add_argument("--stage", choices=["scene", "board", "structure", "all", "both"], default="all",
+                   help="stage to train; all (default) = every stage the dataset has a YOLO set for; "
+                        "both = all (its name from before the structure stage)")
     s.add_argument("--epochs", type=int, default=60)
     s.add_argument("--imgsz", type=int, default=None)
     s.add_argument("--batch", type=int, default=16)
@@ -151,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--promote", choices=["if-none", "always", "never"], default="if-none",
                    help="promote the new model: when the stage has none yet (default), always, never")
     s.add_argument("--init", help="start from this registered model id (or best.pt) instead of random weights")
+    s.add_argument("--arg", type=_train_arg, action="append", metavar="KEY=VALUE",
+                   help="an extra Ultralytics train argument (augmentation etc.), repeatable; recorded in the "
+                        "registry row's params")
     s.set_defaults(fn=_cmd_train)
 
     s = sub.add_parser("evaluate", help="detection metrics (and sizing metrics where truth exists)")

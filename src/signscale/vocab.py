@@ -10,6 +10,10 @@ from __future__ import annotations
 SCENE_PARTS: tuple[str, ...] = ("board", "column", "arm")
 #: Parts found on the rectified board crop by the board-stage detector.
 BOARD_PARTS: tuple[str, ...] = ("arrow", "route_shield", "text_line", "sub_panel")
+#: Supports found in the structure window around each board by the structure-stage detector
+#: (see :mod:`signscale.geometry.window`); the scene stage's own column/arm classes are kept as
+#: a fallback for models folders without a structure stage.
+STRUCTURE_PARTS: tuple[str, ...] = ("column", "arm")
 #: Every part class, in detector class-index order (scene stage first, then board stage).
 PART_CLASSES: tuple[str, ...] = SCENE_PARTS + BOARD_PARTS
 #: Parts whose size is fixed by design rules (the parts catalog's ``part`` values).

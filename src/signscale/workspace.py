@@ -158,6 +158,8 @@ class DatasetDir:
     @property
     def yolo_board(self) -> Path: return self.root / "yolo" / "board"
     @property
+    def yolo_structure(self) -> Path: return self.root / "yolo" / "structure"
+    @property
     def report(self) -> Path: return self.root / "convert_report.json"
     @property
     def invalid(self) -> Path: return self.root / "invalid.parquet"

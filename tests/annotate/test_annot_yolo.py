@@ -76,7 +76,8 @@ def _pairs(dataset):
     ("yolo_scene", False, vocab.SCENE_PARTS),
     ("yolo_scene_pose", True, vocab.SCENE_PARTS),
     ("yolo_board", False, vocab.BOARD_PARTS),
-], ids=["scene", "scene-pose", "board"])
+    ("yolo_structure", False, vocab.STRUCTURE_PARTS),
+], ids=["scene", "scene-pose", "board", "structure"])
 def test_ultralytics_accepts_labels_without_warnings(converted, name, keypoint, classes):
     pytest.importorskip("ultralytics")  # the `train` extra
     yaml = pytest.importorskip("yaml")
@@ -94,12 +95,14 @@ def test_ultralytics_accepts_labels_without_warnings(converted, name, keypoint, 
         assert (nm, nc, msg) == (0, 0, ""), msg
         if name == "yolo_board":
             assert max(shape) == 640
+        elif name == "yolo_structure":
+            assert shape == (384, 384)
         else:
             assert shape == (H, W)
         n_inst += len(lb)
         if keypoint:
             assert kpts.shape == (len(lb), 4, 3)
-    assert n_inst == 12 * (3 if name != "yolo_board" else 1)
+    assert n_inst == 12 * {"yolo_board": 1, "yolo_structure": 2}.get(name, 3)
     data = yaml.safe_load((ds / "data.yaml").read_text())
     assert data["path"] == str(ds.resolve())
     assert data["names"] == dict(enumerate(classes))
@@ -109,7 +112,8 @@ def test_ultralytics_accepts_labels_without_warnings(converted, name, keypoint, 
 
 
 @pytest.mark.parametrize("name,task", [("yolo_scene", "detect"), ("yolo_scene_pose", "pose"),
-                                       ("yolo_board", "detect")], ids=["scene", "scene-pose", "board"])
+                                       ("yolo_board", "detect"), ("yolo_structure", "detect")],
+                         ids=["scene", "scene-pose", "board", "structure"])
 def test_ultralytics_dataset_builds_without_warnings(converted, name, task):
     pytest.importorskip("ultralytics")  # the `train` extra
     yaml = pytest.importorskip("yaml")
@@ -187,6 +191,32 @@ def test_board_crops_show_the_board_and_label_the_arrow(converted):
         left = img[int(0.3 * h):int(0.7 * h), int(0.08 * w):int(0.45 * w)]
         b, g, r = left.mean(axis=(0, 1))
         assert b > 170 and r < 40  # blue board elsewhere
+
+
+def test_structure_windows_label_the_supports_where_they_are(converted):
+    """Each structure label maps back (windows.json) to the column/arm box in the photo, clipped
+    to the window, and the column's pixels in the crop are the column's grey."""
+    base, report = converted
+    ds = DatasetDir(base / "out").yolo_structure
+    wins = json.loads((ds / "windows.json").read_text())
+    assert len(wins) == 12 == report["datasets"]["structure"]["crops"]
+    src = json.loads((base / "synth" / "annotations.json").read_text())
+    parts = {im["image"]: {p["class"]: np.array(p["quad"]) for p in im["parts"]} for im in src["images"]}
+    for w in wins:
+        img = cv2.imread(str(ds / w["crop"]))
+        lab = (ds / w["crop"].replace("images/", "labels/", 1)).with_suffix(".txt")
+        labels = {vocab.STRUCTURE_PARTS[int(v[0])]: [float(t) * 384 for t in v[1:]]
+                  for v in (line.split() for line in lab.read_text().splitlines())}
+        assert set(labels) == {"column", "arm"}
+        org, sc = np.array(w["origin"]), np.array(w["scale"])
+        for part, (cx, cy, bw, bh) in labels.items():
+            q = parts[w["image"]][part]
+            lo = np.clip((q.min(axis=0) - org) * sc, 0, 384)
+            hi = np.clip((q.max(axis=0) - org) * sc, 0, 384)
+            np.testing.assert_allclose([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2], [*lo, *hi], atol=1e-4)
+        cx, cy, bw, bh = labels["column"]
+        below = img[int(cy + bh / 2) - 8:int(cy + bh / 2) - 3, int(cx) - 1:int(cx) + 2]  # the column's foot
+        assert np.abs(below.astype(int) - 140).max() < 30
 
 
 def test_reconvert_replaces_stale_files(converted, tmp_path):

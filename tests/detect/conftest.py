@@ -16,12 +16,13 @@ def toy_ds(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def trained(toy_ds, tmp_path_factory):
-    """Both stages trained 1 epoch at imgsz 64 into a models folder (≈ 15 s on 2 cores)."""
+    """The three stages trained 1 epoch at imgsz 64 into a models folder (≈ 20 s on 2 cores)."""
     from signscale.detect.workflow import train_and_evaluate
 
     out = tmp_path_factory.mktemp("models")
     res = {}
-    for stage, y in (("scene", toy_ds.yolo_scene_pose / "data.yaml"), ("board", toy_ds.yolo_board / "data.yaml")):
+    for stage, y in (("scene", toy_ds.yolo_scene_pose / "data.yaml"), ("board", toy_ds.yolo_board / "data.yaml"),
+                     ("structure", toy_ds.yolo_structure / "data.yaml")):
         res[stage] = train_and_evaluate(y, stage, out, epochs=1, imgsz=64, batch=4, seed=0)
     return out, res
 

@@ -88,14 +88,38 @@ def test_evaluate_flow_both_backends(trained, toy_ds, tmp_path, prefect_harness)
     report = evaluate_flow(model=str(out), dataset=str(toy_ds.root), out=str(tmp_path))
     t = schema.read_table(tmp_path / "evaluation.parquet", "evaluation").to_pandas()
     assert set(t["backend"]) == {"onnx", "pytorch"}
-    assert set(t["model_id"]) == {res["scene"]["model_id"], res["board"]["model_id"]}
+    pipe_id = f'{res["scene"]["model_id"]}+{res["structure"]["model_id"]}'
+    assert set(t["model_id"]) == {res["scene"]["model_id"], res["board"]["model_id"], res["structure"]["model_id"],
+                                  pipe_id}
+    pipe = next(r for r in report["models"] if r["stage"] == "pipeline")
+    assert pipe["model_id"] == pipe_id and pipe["onnx"]["n_images"] == 4
+    assert set(pipe["onnx"]["per_class"]) == {"board", "column", "arm"}
+    assert set(t[t.stage == "pipeline"]["part"]) == {"all", "board", "column", "arm"}
     for rep in report["models"]:
+        if rep["stage"] == "pipeline":
+            continue
         a, b = rep["onnx"], rep["pytorch"]
         assert a["n_images"] == b["n_images"] == 4
         assert a["map50"] == pytest.approx(b["map50"], abs=0.02)
         assert len(a["confusion"]["matrix"]) == len(a["confusion"]["labels"])
     scene_all = t[(t.stage == "scene") & (t.part == "all")]
     assert len(scene_all) == 2
+
+
+def test_evaluate_flow_skips_a_stage_the_dataset_lacks(trained, toy_ds, tmp_path, prefect_harness):
+    import shutil
+
+    from flows.evaluate import evaluate_flow
+
+    out, res = trained
+    old = tmp_path / "old"
+    shutil.copytree(toy_ds.root, old)
+    shutil.rmtree(old / "yolo" / "structure")
+    for y in old.glob("yolo/*/data.yaml"):
+        y.write_text(y.read_text().replace(str(toy_ds.root.resolve()), str(old.resolve())))
+    report = evaluate_flow(model=str(out), dataset=str(old), out=str(tmp_path / "ev"))
+    skipped = [r for r in report["models"] if "skipped" in r]
+    assert [r["stage"] for r in skipped] == ["structure"] and "structure" in skipped[0]["skipped"]
 
 
 @pytest.mark.parametrize("model", ["missing-file", "unknown-id"])

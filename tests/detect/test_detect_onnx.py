@@ -114,8 +114,9 @@ def test_onnx_module_imports_neither_torch_nor_ultralytics(trained, toy_ds):
     code = (
         "import sys, cv2\n"
         "from signscale.detect.onnx import load_detectors, detect_sign_parts\n"
-        f"s, b = load_detectors({str(out)!r})\n"
-        f"detect_sign_parts(cv2.imread({str(img)!r}), s, b)\n"
+        f"st = load_detectors({str(out)!r})\n"
+        "assert st.structure is not None\n"
+        f"detect_sign_parts(cv2.imread({str(img)!r}), st.scene, st.board, None, st.structure)\n"
         "bad = [m for m in ('torch', 'ultralytics', 'torchvision') if m in sys.modules]\n"
         "print('LOADED', bad)\n"
         "sys.exit(1 if bad else 0)\n"
@@ -182,3 +183,40 @@ def test_detect_sign_parts(case):
                          ids=["wide", "tall", "perspective"])
 def test_board_aspect(quad, aspect):
     assert board_aspect(np.array(quad, float)) == pytest.approx(aspect, rel=1e-3)
+
+
+def test_structure_stage_supports_replace_the_scene_stage_ones():
+    """With a structure model, columns/arms come from the window around each board, mapped back
+    to photo pixels; the same column seen from two boards' windows is kept once."""
+    from signscale.geometry.window import structure_window
+
+    img = np.zeros((400, 800, 3), np.uint8)
+    boards = [_det("board", 0, 0.9, [100, 50, 200, 100], [[100, 50], [200, 50], [200, 100], [100, 100]]),
+              _det("board", 0, 0.9, [210, 50, 300, 100], [[210, 50], [300, 50], [300, 100], [210, 100]])]
+    scene = FakeDetector(boards + [_det("column", 1, 0.9, [600, 10, 610, 390])])  # ignored: structure given
+    col_photo = np.array([305.0, 40.0, 315.0, 380.0])
+
+    class WindowDetector(FakeDetector):
+        """Finds the photo-space column wherever it falls in the window it is shown."""
+
+        def __init__(self):
+            super().__init__([], imgsz=(96, 96))
+            self.wins = [structure_window(img, b.box, 96)[1] for b in boards]
+
+        def predict(self, image, conf=0.25, iou=0.7):
+            win = self.wins[len(self.calls)]
+            self.calls.append(image.shape)
+            return [_det("column", 0, 0.8 - 0.1 * len(self.calls), win.boxes_to_crop(col_photo)[0]),
+                    _det("arm", 1, 0.6, win.boxes_to_crop([150, 42, 305, 48])[0])]
+
+    structure = WindowDetector()
+    signs = detect_sign_parts(img, scene, None, TwoStageConfig(refine_corners=False), structure)
+    assert structure.calls == [(96, 96, 3), (96, 96, 3)]
+    supports = [p for s in signs for p in s.parts]
+    assert sorted(p.part for p in supports) == ["arm", "column"]  # duplicates from the 2 windows merged
+    col = next(p for p in supports if p.part == "column")
+    np.testing.assert_allclose(col.attributes["box"], col_photo, atol=1e-6)
+    assert col.confidence == pytest.approx(0.7)  # the higher-scoring of the two views
+    # without the structure model, the scene model's column is used (and joins no board: too far)
+    plain = detect_sign_parts(img, scene, None, TwoStageConfig(refine_corners=False))
+    assert [p.part for s in plain for p in s.parts] == []

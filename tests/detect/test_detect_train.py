@@ -13,13 +13,13 @@ from signscale.detect.registry import Registry, RegistryError, sha256_file
 from signscale.detect.train import TrainError, train_stage
 
 
-@pytest.mark.parametrize("stage", ["scene", "board"])
+@pytest.mark.parametrize("stage", ["scene", "board", "structure"])
 def test_training_wrote_model_and_registry_row(trained, toy_ds, stage):
     out, res = trained
     reg = Registry(out)
     row = reg.get(res[stage]["model_id"])
     assert row["stage"] == stage and row["promoted"] is True and row["imgsz"] == 64
-    data = toy_ds.yolo_scene_pose if stage == "scene" else toy_ds.yolo_board
+    data = {"scene": toy_ds.yolo_scene_pose, "board": toy_ds.yolo_board, "structure": toy_ds.yolo_structure}[stage]
     assert row["dataset_hash"] == dataset_hash(data / "data.yaml")
     files = json.loads(row["files"])
     assert {f.split("/")[-1] for f in files} >= {"model.onnx", "weights.pt", "best.pt"}
@@ -82,8 +82,9 @@ def test_dataset_hash(toy_ds, tmp_path, change):
 @pytest.mark.parametrize("arg,stage,expect", [
     ("folder", "scene", "scene_pose/data.yaml"), ("folder", "board", "board/data.yaml"),
     ("pose-yaml", "scene", "scene_pose/data.yaml"),
+    ("folder", "structure", "structure/data.yaml"),
     ("pose-yaml", "board", DatasetError), ("missing", "scene", DatasetError), ("empty-dir", "board", DatasetError),
-], ids=["folder-scene", "folder-board", "yaml", "yaml-wrong-stage", "missing", "no-yolo-sets"])
+], ids=["folder-scene", "folder-board", "yaml", "folder-structure", "yaml-wrong-stage", "missing", "no-yolo-sets"])
 def test_resolve_data_yaml(toy_ds, tmp_path, arg, stage, expect):
     p = {"folder": toy_ds.root, "pose-yaml": toy_ds.yolo_scene_pose / "data.yaml", "missing": tmp_path / "x",
          "empty-dir": tmp_path}[arg]
@@ -94,11 +95,17 @@ def test_resolve_data_yaml(toy_ds, tmp_path, arg, stage, expect):
         assert resolve_data_yaml(p, stage).as_posix().endswith(expect)
 
 
-def test_stages_of(toy_ds):
-    assert stages_of(toy_ds.root, "both") == ["scene", "board"]
-    assert stages_of(toy_ds.yolo_board / "data.yaml", "both") == ["board"]
+def test_stages_of(toy_ds, tmp_path):
+    assert stages_of(toy_ds.root, "all") == stages_of(toy_ds.root, "both") == ["scene", "board", "structure"]
+    assert stages_of(toy_ds.yolo_board / "data.yaml", "all") == ["board"]
+    assert stages_of(toy_ds.yolo_structure / "data.yaml", "all") == ["structure"]
+    assert stages_of(toy_ds.root, "structure") == ["structure"]
+    old = tmp_path / "old"  # converted before the structure stage existed: scene and board only
+    shutil.copytree(toy_ds.root, old)
+    shutil.rmtree(old / "yolo" / "structure")
+    assert stages_of(old, "all") == ["scene", "board"]
     with pytest.raises(DatasetError):
-        stages_of(toy_ds.root, "all")
+        stages_of(toy_ds.root, "everything")
 
 
 @pytest.mark.parametrize("op", ["duplicate", "promote-unknown", "update-unknown", "get-unknown"])

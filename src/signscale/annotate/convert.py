@@ -187,10 +187,12 @@ def write_native_set(merged: ValidationResult, out: str | Path) -> dict[str, str
 
 
 def write_datasets(merged: ValidationResult, out: str | Path, long_side: int = 640) -> dict[str, Any]:
-    """Write the three YOLO datasets into ``DatasetDir(out)``; returns their summaries."""
+    """Write the four YOLO datasets (scene, scene pose, board crops, structure windows) into
+    ``DatasetDir(out)``; returns their summaries."""
     ds = DatasetDir(Path(out))
     sums = yolo.write_scene_datasets(merged.valid, merged.images, ds.yolo_scene, ds.yolo_scene_pose)
     sums["board"] = yolo.write_board_dataset(merged.valid, merged.images, ds.yolo_board, long_side=long_side)
+    sums["structure"] = yolo.write_structure_dataset(merged.valid, merged.images, ds.yolo_structure)
     return sums
 
 

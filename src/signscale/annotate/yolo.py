@@ -22,6 +22,14 @@ Three datasets, each a folder with ``data.yaml``, ``images/{train,val,test}`` an
   ``width``, ``height``, ``aspect``, ``aspect_source`` (``attribute`` | ``estimated``) and
   ``board_quad`` (image px), so detections on a crop map back to the photo.
 
+* **structure windows** (:func:`write_structure_dataset`, ``DatasetDir.yolo_structure``): per
+  valid board, the square structure window around its bounding box
+  (:mod:`signscale.geometry.window`) resampled to ``size × size`` px (384 by default), labelled
+  with the boxes of every column and arm of the photo that falls in it (classes
+  :data:`signscale.vocab.STRUCTURE_PARTS`, clipped to the window; pieces under 1 px dropped).
+  ``windows.json`` lists per crop: ``crop``, ``image``, ``board_id``, ``sign_id``, ``origin``,
+  ``scale`` and ``roi`` (the exact photo ↔ crop mapping).
+
 Split: by the SHA-256 of the image bytes — bucket ``int(sha[:8], 16) % 10``: 0–7 train, 8 val,
 9 test — so a given image always lands in the same split whatever else is added; board crops
 take the split of their photo. If a split is empty, ``data.yaml`` points ``val`` at the train
@@ -231,6 +239,54 @@ def _safe_token(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", s)[:80] or "board"
 
 
+def _split_folders(root: Path) -> None:
+    for s in SPLITS:
+        (root / "images" / s).mkdir(parents=True)
+        (root / "labels" / s).mkdir(parents=True)
+
+
+def _board_photos(aset: AnnotationSet, images: dict[str, ImageInfo], summ: dict[str, Any]
+                  ) -> Iterator[tuple[ImageAnnotation, str, np.ndarray, list[AnnotatedPart], str]]:
+    """``(image annotation, split, decoded photo, its image-frame boards, path stem)`` of every
+    checked image with a board; a photo that cannot be decoded adds one ``failed`` entry per
+    board to ``summ`` and is skipped."""
+    for im in aset.images:
+        info = images.get(im.image)
+        boards = [p for p in im.parts if p.part == "board" and p.frame == "image"]
+        if info is None or not boards:
+            continue
+        try:
+            photo = _read_image(info.path)
+        except OSError as exc:
+            summ["failed"] += [{"image": im.image, "board_id": b.part_id, "message": str(exc)} for b in boards]
+            continue
+        yield im, split_of(info.sha256), photo, boards, str(PurePosixPath(im.image).with_suffix(""))
+
+
+def _write_crop(root: Path, split: str, rel: str, crop: np.ndarray, labels: list[tuple[str, tuple]],
+                cls: dict[str, int], summ: dict[str, Any], image: str, board_id: str, jpeg_quality: int) -> str | None:
+    """Write one crop (JPEG) and its label file, count it in ``summ``; returns ``rel``, or None
+    (with a ``failed`` entry) when the crop cannot be encoded."""
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", crop, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+    if not ok:
+        summ["failed"].append({"image": image, "board_id": board_id, "message": "JPEG encoding failed"})
+        return None
+    dst = root / "images" / split / rel
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    dst.write_bytes(buf.tobytes())
+    lab = root / "labels" / split / PurePosixPath(rel).with_suffix(".txt")
+    lab.parent.mkdir(parents=True, exist_ok=True)
+    lab.write_text("".join(" ".join([str(cls[part])] + [_FMT.format(v) for v in box]) + "\n" for part, box in labels),
+                   encoding="utf-8")
+    for part, _ in labels:
+        summ["instances"][split][part] += 1
+    summ["images"][split] += 1
+    summ["crops"] += 1
+    return rel
+
+
 def write_board_dataset(aset: AnnotationSet, images: dict[str, ImageInfo], board_dir: str | Path,
                         long_side: int = 640, jpeg_quality: int = 95) -> dict[str, Any]:
     """Write the rectified board-crop dataset (see module docstring).
@@ -239,8 +295,6 @@ def write_board_dataset(aset: AnnotationSet, images: dict[str, ImageInfo], board
         a summary like :func:`write_scene_datasets`' plus ``crops`` (count) and ``failed``
         (list of ``{image, board_id, message}`` for boards that could not be rectified).
     """
-    import cv2
-
     names = vocab.BOARD_PARTS
     cls = {n: i for i, n in enumerate(names)}
     board_dir = Path(board_dir)
@@ -248,21 +302,8 @@ def write_board_dataset(aset: AnnotationSet, images: dict[str, ImageInfo], board
     summ["crops"], summ["failed"] = 0, []
     crops: list[dict[str, Any]] = []
     with _staged(board_dir) as tmp:
-        for s in SPLITS:
-            (tmp / "images" / s).mkdir(parents=True)
-            (tmp / "labels" / s).mkdir(parents=True)
-        for im in aset.images:
-            info = images.get(im.image)
-            boards = [p for p in im.parts if p.part == "board" and p.frame == "image"]
-            if info is None or not boards:
-                continue
-            split = split_of(info.sha256)
-            try:
-                photo = _read_image(info.path)
-            except OSError as exc:
-                summ["failed"] += [{"image": im.image, "board_id": b.part_id, "message": str(exc)} for b in boards]
-                continue
-            stem = str(PurePosixPath(im.image).with_suffix(""))
+        _split_folders(tmp)
+        for im, split, photo, boards, stem in _board_photos(aset, images, summ):
             for b in boards:
                 try:
                     aspect = board_aspect(b)
@@ -271,15 +312,7 @@ def write_board_dataset(aset: AnnotationSet, images: dict[str, ImageInfo], board
                 except (FrameError, np.linalg.LinAlgError, ValueError) as exc:
                     summ["failed"].append({"image": im.image, "board_id": b.part_id, "message": str(exc)})
                     continue
-                rel = f"{stem}__{_safe_token(b.part_id)}.jpg"
-                ok, buf = cv2.imencode(".jpg", crop, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
-                if not ok:
-                    summ["failed"].append({"image": im.image, "board_id": b.part_id, "message": "JPEG encoding failed"})
-                    continue
-                dst = tmp / "images" / split / rel
-                dst.parent.mkdir(parents=True, exist_ok=True)
-                dst.write_bytes(buf.tobytes())
-                lines = []
+                labels = []
                 for p in im.parts:
                     if p.part not in cls or p.board_id != b.part_id:
                         continue
@@ -288,15 +321,12 @@ def write_board_dataset(aset: AnnotationSet, images: dict[str, ImageInfo], board
                     except (FrameError, np.linalg.LinAlgError):
                         continue
                     box = _box(uv, 1.0, 1.0) if np.all(np.isfinite(uv)) else None
-                    if box is None:
-                        continue
-                    lines.append(" ".join([str(cls[p.part])] + [_FMT.format(v) for v in box]))
-                    summ["instances"][split][p.part] += 1
-                lab = tmp / "labels" / split / PurePosixPath(rel).with_suffix(".txt")
-                lab.parent.mkdir(parents=True, exist_ok=True)
-                lab.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
-                summ["images"][split] += 1
-                summ["crops"] += 1
+                    if box is not None:
+                        labels.append((p.part, box))
+                rel = _write_crop(tmp, split, f"{stem}__{_safe_token(b.part_id)}.jpg", crop, labels, cls, summ,
+                                  im.image, b.part_id, jpeg_quality)
+                if rel is None:
+                    continue
                 crops.append({"crop": f"images/{split}/{rel}", "image": im.image, "board_id": b.part_id,
                               "sign_id": b.sign_id, "width": size[0], "height": size[1], "aspect": aspect,
                               "aspect_source": "attribute" if attribute_aspect(b.attributes) else "estimated",
@@ -305,6 +335,51 @@ def write_board_dataset(aset: AnnotationSet, images: dict[str, ImageInfo], board
                                    f"board parts on rectified board crops (long side {long_side} px)")
         schema.atomic_write_json(tmp / "crops.json", crops)
     summ["data_yaml"] = str(board_dir / "data.yaml")
+    return summ
+
+
+def write_structure_dataset(aset: AnnotationSet, images: dict[str, ImageInfo], structure_dir: str | Path,
+                            size: int = 384, jpeg_quality: int = 95) -> dict[str, Any]:
+    """Write the structure-window dataset (see module docstring).
+
+    Returns:
+        a summary like :func:`write_scene_datasets`' plus ``crops`` (count) and ``failed``
+        (``{image, board_id, message}`` for photos that could not be read or encoded).
+    """
+    from ..geometry.window import structure_window
+
+    names = vocab.STRUCTURE_PARTS
+    cls = {n: i for i, n in enumerate(names)}
+    structure_dir = Path(structure_dir)
+    summ = _empty_summary(structure_dir, names)
+    summ["crops"], summ["failed"] = 0, []
+    windows: list[dict[str, Any]] = []
+    with _staged(structure_dir) as tmp:
+        _split_folders(tmp)
+        for im, split, photo, boards, stem in _board_photos(aset, images, summ):
+            supports = [p for p in im.parts if p.part in cls and p.frame == "image"]
+            for b in boards:
+                q = np.asarray(b.quad, dtype=float)
+                crop, win = structure_window(photo, (*q.min(axis=0), *q.max(axis=0)), size)
+                labels = []
+                for p in supports:
+                    c = win.to_crop(np.asarray(p.quad, dtype=float))
+                    x1, y1 = np.clip(c.min(axis=0), 0, size)
+                    x2, y2 = np.clip(c.max(axis=0), 0, size)
+                    if x2 - x1 >= 1.0 and y2 - y1 >= 1.0:
+                        labels.append((p.part, ((x1 + x2) / 2 / size, (y1 + y2) / 2 / size, (x2 - x1) / size,
+                                                (y2 - y1) / size)))
+                rel = _write_crop(tmp, split, f"{stem}__{_safe_token(b.part_id)}.jpg", crop, labels, cls, summ,
+                                  im.image, b.part_id, jpeg_quality)
+                if rel is None:
+                    continue
+                windows.append({"crop": f"images/{split}/{rel}", "image": im.image, "board_id": b.part_id,
+                                "sign_id": b.sign_id, "origin": list(win.origin), "scale": list(win.scale),
+                                "roi": list(win.roi)})
+        summ["notes"] = _data_yaml(tmp, structure_dir, names, summ["images"], False,
+                                   f"supports (column, arm) in structure windows around each board ({size} px)")
+        schema.atomic_write_json(tmp / "windows.json", windows)
+    summ["data_yaml"] = str(structure_dir / "data.yaml")
     return summ
 
 

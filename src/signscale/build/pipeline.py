@@ -41,8 +41,7 @@ class BuildContext:
             from ..detect.onnx import load_detectors
             from ..size import SizingConfig
 
-            scene, board = load_detectors(self.models_dir)
-            res = {"scene": scene, "board": board, "parts_catalog": load_parts_catalog(),
+            res = {"stages": load_detectors(self.models_dir), "parts_catalog": load_parts_catalog(),
                    "design_catalog": load_design_catalog(), "sizing_config": SizingConfig.default()}
             _RESOURCES[key] = res
         return res
@@ -153,10 +152,10 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
     t0 = time.perf_counter()
     try:
         r = ctx.resources()
-        from ..detect.onnx import TwoStageConfig, detect_sign_parts
+        from ..detect.onnx import TwoStageConfig
 
         # sign ids: <first 16 hex of the input key>-<k>, boards left to right → stable across runs
-        observations = detect_sign_parts(img.bgr, r["scene"], r["board"], TwoStageConfig(sign_id_prefix=res.key[:16]))
+        observations = r["stages"].detect(img.bgr, TwoStageConfig(sign_id_prefix=res.key[:16]))
     except Exception as exc:  # a failing stage is recorded, the batch goes on
         return _fail(res, "detect", type(exc).__name__, f"{exc}\n{traceback.format_exc(limit=1)}")
     res.seconds["detect"] = time.perf_counter() - t0

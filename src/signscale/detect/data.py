@@ -7,9 +7,11 @@ set. Per stage:
 * ``scene``: ``<ds>/yolo/scene_pose/data.yaml`` (pose, ``kpt_shape: [4, 3]``, classes
   ``board, column, arm``);
 * ``board``: ``<ds>/yolo/board/data.yaml`` (detect, classes ``arrow, route_shield,
-  text_line, sub_panel``).
+  text_line, sub_panel``);
+* ``structure``: ``<ds>/yolo/structure/data.yaml`` (detect, classes ``column, arm``, on the
+  structure windows of :mod:`signscale.geometry.window`).
 
-Both hold ``images/{train,val,test}`` and ``labels/{train,val,test}`` (YOLO text labels:
+All hold ``images/{train,val,test}`` and ``labels/{train,val,test}`` (YOLO text labels:
 ``cls cx cy w h`` normalised, pose rows followed by ``x y v`` per keypoint).
 """
 
@@ -22,9 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..vocab import STRUCTURE_PARTS
 from ..workspace import DatasetDir
 
-STAGES = ("scene", "board")
+STAGES = ("scene", "board", "structure")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
 
@@ -63,7 +66,9 @@ class YoloSet:
 
     @property
     def stage(self) -> str:
-        return "scene" if self.kpt_shape else "board"
+        if self.kpt_shape:
+            return "scene"
+        return "structure" if self.names == STRUCTURE_PARTS else "board"
 
     def images_dir(self, split: str) -> Path:
         if split not in self.splits:
@@ -125,22 +130,32 @@ def resolve_data_yaml(dataset: str | Path, stage: str) -> Path:
         return p
     if not p.is_dir():
         raise DatasetError(f"dataset not found: {p}")
-    ds = DatasetDir(p)
-    y = (ds.yolo_scene_pose if stage == "scene" else ds.yolo_board) / "data.yaml"
+    y = stage_yaml(DatasetDir(p), stage)
     if not y.is_file():
         raise DatasetError(f"{p}: no {stage}-stage YOLO set at {y} (run `signscale convert` first)")
     return y
 
 
+def stage_yaml(ds: DatasetDir, stage: str) -> Path:
+    """Where a dataset folder keeps the data.yaml of ``stage``."""
+    folder = {"scene": ds.yolo_scene_pose, "board": ds.yolo_board, "structure": ds.yolo_structure}[stage]
+    return folder / "data.yaml"
+
+
 def stages_of(dataset: str | Path, stage: str) -> list[str]:
-    """Which stages to handle for ``stage`` in ``scene | board | both`` and a dataset argument."""
-    if stage == "both":
+    """Which stages to handle for ``stage`` in ``scene | board | structure | all`` and a dataset
+    argument (``both``, the name from before the structure stage, means ``all``). ``all`` on a
+    dataset folder is every stage it holds a YOLO set for (a folder converted before the
+    structure stage existed has only scene and board)."""
+    if stage in ("all", "both"):
         p = Path(dataset)
         if p.is_file():
             return [read_yolo_set(p).stage]
-        return list(STAGES)
+        ds = DatasetDir(p)
+        have = [s for s in STAGES if stage_yaml(ds, s).is_file()]
+        return have or list(STAGES)
     if stage not in STAGES:
-        raise DatasetError(f"unknown stage {stage!r}; expected scene, board or both")
+        raise DatasetError(f"unknown stage {stage!r}; expected scene, board, structure or all")
     return [stage]
 
 

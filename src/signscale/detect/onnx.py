@@ -18,10 +18,13 @@ Network outputs handled:
 * end-to-end heads (``end2end`` metadata true): ``[1, M, 6 (+ nk * 3)]`` rows
   ``x1, y1, x2, y2, score, class (, keypoints)`` with NMS done inside the network.
 
-Two-stage use (:func:`detect_sign_parts`): the scene model finds boards (with their four corner
-keypoints TL, TR, BR, BL), columns and arms on the photo; each board quad is rectified to a
-fronto-parallel crop and the board model finds arrows, route shields, text lines and sub-panels
-on it; their boxes are returned in the board frame (normalised u, v ∈ [0, 1]²).
+Staged use (:func:`detect_sign_parts`): the scene model finds boards (with their four corner
+keypoints TL, TR, BR, BL), columns and arms on the photo; when a structure model is given, the
+columns and arms come instead from it, run on the structure window around each board
+(:mod:`signscale.geometry.window`: a square in board units, so a support is ≈ 6 px wide there
+against ≈ 3 px in the scene model's input); each board quad is rectified to a fronto-parallel
+crop and the board model finds arrows, route shields, text lines and sub-panels on it; their
+boxes are returned in the board frame (normalised u, v ∈ [0, 1]²).
 """
 
 from __future__ import annotations
@@ -30,14 +33,15 @@ import ast
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import cv2
 import numpy as np
 
 from ..geometry.quad import QuadError, is_simple_quad, order_corners, quad_area
 from ..size.model import Observation, SignObservation
-from ..vocab import BOARD_PARTS, SCENE_PARTS
+from ..geometry.window import structure_window
+from ..vocab import BOARD_PARTS, SCENE_PARTS, STRUCTURE_PARTS
 
 #: Offset added per class before NMS so that boxes of different classes never suppress each
 #: other (Ultralytics uses the same constant).
@@ -417,7 +421,7 @@ class TwoStageConfig:
     """Thresholds of :func:`detect_sign_parts`.
 
     Attributes:
-        scene_conf / board_conf: minimum scores of the two stages; iou: NMS IoU. The scene
+        scene_conf / board_conf / structure_conf: minimum scores of the stages; iou: NMS IoU. The scene
             default 0.5 was chosen on the shipped model: on the held-out synthetic test split it
             keeps every board (recall 1.0 at 0.25 and at 0.5) while false boards on the 60 real
             street photos (none has a guide board) drop from 2.6 to 0.9 per image.
@@ -434,6 +438,7 @@ class TwoStageConfig:
 
     scene_conf: float = 0.5
     board_conf: float = 0.25
+    structure_conf: float = 0.25
     iou: float = 0.7
     max_gap: float = 3.0
     crop_long_side: int | None = None
@@ -441,15 +446,43 @@ class TwoStageConfig:
     refine_corners: bool = True
 
 
+def structure_supports(image: np.ndarray, board_boxes: Sequence[np.ndarray], structure_det: Detector,
+                       conf: float = 0.25, iou: float = 0.7, merge_iou: float = 0.5) -> list[Detection]:
+    """Columns and arms found by the structure model in the window around each board box.
+
+    Each window's detections (NMS at ``iou``) are mapped back to photo pixels; where windows
+    overlap (boards of one sign, neighbouring signs), the same support seen twice is merged by
+    class-aware NMS in the photo at ``merge_iou`` (two distinct supports of one class are side by
+    side or one above the other, and thin: they do not overlap).
+    """
+    size = int(max(structure_det.imgsz))
+    found: list[Detection] = []
+    for box in board_boxes:
+        crop, win = structure_window(image, box, size)
+        for d in structure_det.predict(crop, conf=conf, iou=iou):
+            if d.part in STRUCTURE_PARTS:
+                found.append(Detection(d.part, d.class_id, d.confidence, win.boxes_to_photo(d.box)[0]))
+    if len(found) < 2:
+        return found
+    boxes = np.stack([d.box for d in found])
+    offs = np.array([STRUCTURE_PARTS.index(d.part) for d in found], dtype=float)[:, None] * _MAX_WH
+    keep = nms(boxes + offs, np.array([d.confidence for d in found]), merge_iou)
+    return [found[i] for i in sorted(int(k) for k in keep)]
+
+
 def detect_sign_parts(image: np.ndarray, scene_det: Detector, board_det: Detector | None,
-                      config: TwoStageConfig | None = None) -> list[SignObservation]:
-    """Run both stages on one photo and group the parts by sign.
+                      config: TwoStageConfig | None = None, structure_det: Detector | None = None
+                      ) -> list[SignObservation]:
+    """Run the stages on one photo and group the parts by sign.
 
     Args:
         image: BGR uint8 photo.
         scene_det: pose detector with classes ``board, column, arm`` and 4 corner keypoints.
         board_det: detect model with classes ``arrow, route_shield, text_line, sub_panel`` run on
             each rectified board crop; ``None`` skips the board stage.
+        structure_det: detect model with classes ``column, arm`` run on each board's structure
+            window (:func:`structure_supports`); its supports replace the scene model's. ``None``
+            keeps the scene model's columns and arms.
 
     Returns:
         One :class:`SignObservation` per detected board, left to right, ids
@@ -465,7 +498,10 @@ def detect_sign_parts(image: np.ndarray, scene_det: Detector, board_det: Detecto
     h, w = image.shape[:2]
     dets = scene_det.predict(image, conf=cfg.scene_conf, iou=cfg.iou)
     boards = sorted([d for d in dets if d.part == SCENE_PARTS[0]], key=lambda d: (float(d.box[0]), float(d.box[1])))
-    others = [d for d in dets if d.part in SCENE_PARTS[1:]]
+    if structure_det is not None:
+        others = structure_supports(image, [b.box for b in boards], structure_det, cfg.structure_conf, cfg.iou)
+    else:
+        others = [d for d in dets if d.part in SCENE_PARTS[1:]]
     signs: list[SignObservation] = []
     for i, b in enumerate(boards):
         quad, source = board_quad(b)
@@ -513,15 +549,29 @@ def detect_sign_parts(image: np.ndarray, scene_det: Detector, board_det: Detecto
     return signs
 
 
-def load_detectors(models_dir: str | os.PathLike, intra_op_threads: int = 1) -> tuple[Detector, Detector | None]:
-    """The two stages of a models folder: ``<dir>/scene.onnx`` (required) and ``<dir>/board.onnx``
-    (``None`` when absent: the sizing then works from the board quad and design catalog only).
+class Stages(NamedTuple):
+    """The detectors of a models folder (see :func:`load_detectors`)."""
+
+    scene: Detector
+    board: Detector | None
+    structure: Detector | None
+
+    def detect(self, image: np.ndarray, config: TwoStageConfig | None = None) -> list[SignObservation]:
+        """:func:`detect_sign_parts` with these stages."""
+        return detect_sign_parts(image, self.scene, self.board, config, self.structure)
+
+
+def load_detectors(models_dir: str | os.PathLike, intra_op_threads: int = 1) -> Stages:
+    """The stages of a models folder: ``<dir>/scene.onnx`` (required), ``<dir>/board.onnx``
+    (``None`` when absent: the sizing then works from the board quad and design catalog only)
+    and ``<dir>/structure.onnx`` (``None`` when absent: columns and arms come from the scene
+    model).
 
     Raises:
-        ModelError: when ``scene.onnx`` is missing or either file is not a detector of its stage.
+        ModelError: when ``scene.onnx`` is missing or a file is not a detector of its stage.
     """
     d = Path(models_dir)
-    scene_path, board_path = d / "scene.onnx", d / "board.onnx"
+    scene_path, board_path, structure_path = d / "scene.onnx", d / "board.onnx", d / "structure.onnx"
     if not scene_path.is_file():
         raise ModelError(f"{d}: no scene.onnx (train with `signscale train`, or pass --model DIR)")
     scene = Detector.load(scene_path, intra_op_threads)
@@ -531,4 +581,8 @@ def load_detectors(models_dir: str | os.PathLike, intra_op_threads: int = 1) -> 
     board = Detector.load(board_path, intra_op_threads) if board_path.is_file() else None
     if board is not None and board.task != "detect":
         raise ModelError(f"{board_path}: not a board-stage detect model (task {board.task})")
-    return scene, board
+    structure = Detector.load(structure_path, intra_op_threads) if structure_path.is_file() else None
+    if structure is not None and (structure.task != "detect" or tuple(structure.names) != STRUCTURE_PARTS):
+        raise ModelError(f"{structure_path}: not a structure-stage model (task {structure.task}, classes "
+                         f"{list(structure.names)}; expected detect, {list(STRUCTURE_PARTS)})")
+    return Stages(scene, board, structure)

@@ -12,6 +12,8 @@ Layout written by :func:`make_toy_dataset` (the same as the annotation converter
     <root>/yolo/scene_pose/labels/{train,val,test}/*.txt
     <root>/yolo/board/data.yaml         detect
     <root>/yolo/board/images/...  labels/...
+    <root>/yolo/structure/data.yaml     detect (column, arm in the board's structure window)
+    <root>/yolo/structure/images/...  labels/...
 
 Scene labels: ``cls cx cy w h x1 y1 v1 ... x4 y4 v4`` normalised to the image, keypoints the
 board corners TL, TR, BR, BL (columns and arms: their box corners). Board labels:
@@ -26,7 +28,7 @@ import cv2
 import numpy as np
 
 from ..schema import atomic_write_text
-from ..vocab import BOARD_PARTS, SCENE_PARTS
+from ..vocab import BOARD_PARTS, SCENE_PARTS, STRUCTURE_PARTS
 from ..workspace import DatasetDir
 
 SPLITS = ("train", "val", "test")
@@ -100,6 +102,26 @@ def toy_board(rng: np.random.Generator, size: tuple[int, int] = (128, 64)) -> tu
     return img, lines
 
 
+def toy_structure(rng: np.random.Generator, scene_size: tuple[int, int] = (160, 120), size: int = 64
+                  ) -> tuple[np.ndarray, list[str]]:
+    """One structure window (BGR, ``size`` px) cut around a toy scene's board, and its labels."""
+    from ..geometry.window import structure_window
+
+    img, lines, quad = toy_scene(rng, scene_size)
+    w, h = scene_size
+    crop, win = structure_window(img, (*quad.min(axis=0), *quad.max(axis=0)), size)
+    out = []
+    for line in lines:
+        v = line.split()
+        cls = int(v[0])
+        if cls == 0:
+            continue
+        cx, cy, bw, bh = (float(t) for t in v[1:5])
+        box = np.array([[(cx - bw / 2) * w, (cy - bh / 2) * h], [(cx + bw / 2) * w, (cy + bh / 2) * h]])
+        out.append(f"{cls - 1} " + " ".join(f"{t:.6f}" for t in _norm_box(win.to_crop(box), size, size)))
+    return crop, out
+
+
 def make_toy_dataset(root: str | Path, n: dict[str, int] | None = None, seed: int = 0,
                      scene_size: tuple[int, int] = (160, 120), board_size: tuple[int, int] = (128, 64)) -> DatasetDir:
     """Write a toy dataset folder (see module docstring) and return its :class:`DatasetDir`.
@@ -110,13 +132,16 @@ def make_toy_dataset(root: str | Path, n: dict[str, int] | None = None, seed: in
     ds = DatasetDir(Path(root))
     n = n or {"train": 8, "val": 4, "test": 4}
     rng = np.random.default_rng(seed)
-    for stage_root, names, pose in ((ds.yolo_scene_pose, SCENE_PARTS, True), (ds.yolo_board, BOARD_PARTS, False)):
+    for stage_root, names, pose in ((ds.yolo_scene_pose, SCENE_PARTS, True), (ds.yolo_board, BOARD_PARTS, False),
+                                    (ds.yolo_structure, STRUCTURE_PARTS, False)):
         for split in SPLITS:
             (stage_root / "images" / split).mkdir(parents=True, exist_ok=True)
             (stage_root / "labels" / split).mkdir(parents=True, exist_ok=True)
             for i in range(n.get(split, 0)):
                 if pose:
                     img, lines, _ = toy_scene(rng, scene_size)
+                elif names == STRUCTURE_PARTS:
+                    img, lines = toy_structure(rng, scene_size)
                 else:
                     img, lines = toy_board(rng, board_size)
                 stem = f"{split}_{i:04d}"

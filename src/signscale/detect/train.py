@@ -14,7 +14,8 @@ has made the run offline and hermetic:
 
 Stages (:data:`STAGE_SPECS`): ``scene`` = pose model (classes board, column, arm; 4 corner
 keypoints TL, TR, BR, BL) on the whole photo; ``board`` = detect model (arrow, route_shield,
-text_line, sub_panel) on the rectified board crop.
+text_line, sub_panel) on the rectified board crop; ``structure`` = detect model (column, arm) on
+the structure window around each board (:mod:`signscale.geometry.window`).
 
 Output of :func:`train_stage` in a models folder (:class:`signscale.workspace.ModelsDir`)::
 
@@ -50,10 +51,11 @@ OPSET = 17
 #: Default input sizes. Measured on 2 shared cores (yolo11n-pose, batch 16): 640 px ≈ 0.8 s and
 #: 480 px ≈ 0.25 s per image per epoch, so 640 cannot train the shipped scene model within the
 #: 60-minute budget; board crops at 320 px ≈ 0.14 s per image per epoch.
-DEFAULT_IMGSZ = {"scene": 480, "board": 320}
+DEFAULT_IMGSZ = {"scene": 480, "board": 320, "structure": 384}
 STAGE_SPECS = {
     "scene": {"task": "pose", "suffix": "-pose"},
     "board": {"task": "detect", "suffix": ""},
+    "structure": {"task": "detect", "suffix": ""},
 }
 _FONT_CANDIDATES = (
     "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
@@ -144,7 +146,7 @@ def train_stage(data_yaml: str | Path, stage: str, out: str | Path, epochs: int 
 
     Args:
         data_yaml: YOLO data.yaml of the stage (pose set for ``scene``).
-        stage: ``scene`` | ``board``.
+        stage: ``scene`` | ``board`` | ``structure``.
         out: models folder to write into (see module docstring).
         epochs, imgsz, batch, seed: training parameters (``imgsz`` default
             :data:`DEFAULT_IMGSZ`).
@@ -160,7 +162,7 @@ def train_stage(data_yaml: str | Path, stage: str, out: str | Path, epochs: int 
         TrainError: for a stage/data mismatch or when Ultralytics fails.
     """
     if stage not in STAGE_SPECS:
-        raise TrainError(f"unknown stage {stage!r}; expected scene or board")
+        raise TrainError(f"unknown stage {stage!r}; expected one of {', '.join(STAGE_SPECS)}")
     data_yaml = Path(data_yaml).resolve()
     ys = read_yolo_set(data_yaml)
     if ys.stage != stage:

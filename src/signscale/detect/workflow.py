@@ -10,11 +10,12 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from .data import read_yolo_set, resolve_data_yaml
+from ..vocab import SCENE_PARTS, STRUCTURE_PARTS
+from .data import STAGES, read_yolo_set, resolve_data_yaml
 from .evaluate import CONF_MAP, Metrics, evaluate_predictor, evaluation_rows
 from .onnx import Detector, ModelError
 from .registry import Registry, RegistryError, now_utc
@@ -54,6 +55,47 @@ def evaluate_torch(weights: str | Path, data_yaml: str | Path, split: str | None
     det = TorchDetector.load(weights, intra_op_threads=threads, trusted=trusted)
     split = split or eval_split(data_yaml)
     return evaluate_predictor(lambda im: det.predict(im, conf=CONF_MAP), data_yaml, split, det.names)
+
+
+def evaluate_supports_in_photo(scene: Detector, structure: Detector, data_yaml: str | Path,
+                               split: str | None = None, board_conf: float = 0.5) -> Metrics:
+    """Columns and arms of the staged pipeline scored on the whole photos of a scene set.
+
+    The scene model's boards (conf ≥ ``board_conf``, the pipeline's threshold) open the
+    structure windows; the structure model's supports (conf ≥ 0.001) are mapped back to photo
+    pixels and scored against the photo's column/arm boxes with the same AP as every stage, so
+    the figures compare one to one with the scene model's own column/arm AP. The board class is
+    the scene model's boards (conf ≥ 0.001).
+    """
+    from .onnx import structure_supports
+
+    names = SCENE_PARTS
+    split = split or eval_split(data_yaml)
+
+    def predict(img):
+        dets = scene.predict(img, conf=CONF_MAP)
+        boards = [d for d in dets if d.part == names[0]]
+        sup = structure_supports(img, [d.box for d in boards if d.confidence >= board_conf], structure, conf=CONF_MAP)
+        return boards + [replace(d, class_id=names.index(d.part)) for d in sup]
+
+    m = evaluate_predictor(predict, data_yaml, split, names)
+    m.extra["supports_from"] = "structure windows of the scene model's boards"
+    return m
+
+
+def evaluate_pipeline_supports(refs: list[ModelRef], dataset: str | Path, split: str | None = None
+                               ) -> tuple[dict[str, Any], list[dict[str, Any]]] | None:
+    """:func:`evaluate_supports_in_photo` for a scene + structure pair among ``refs`` (ONNX), as
+    ``(report, evaluation rows)`` with stage ``pipeline`` and model id ``<scene>+<structure>``;
+    None when ``refs`` lack either stage."""
+    by = {r.stage: r for r in refs if r.onnx is not None}
+    if "scene" not in by or "structure" not in by:
+        return None
+    y = resolve_data_yaml(dataset, "scene")
+    m = evaluate_supports_in_photo(Detector.load(by["scene"].onnx), Detector.load(by["structure"].onnx), y, split)
+    mid = f"{by['scene'].model_id}+{by['structure'].model_id}"
+    rep = {"model_id": mid, "stage": "pipeline", "data": str(y), "split": m.extra.get("split"), "onnx": m.to_dict()}
+    return rep, evaluation_rows(m, mid, "onnx", "pipeline", now_utc())
 
 
 def train_and_evaluate(data_yaml: str | Path, stage: str, out: str | Path, *, epochs: int = 60,
@@ -98,13 +140,20 @@ class ModelRef:
     weights: Path | None
 
 
+def _stage_of_names(task: str, names) -> str:
+    if task == "pose":
+        return "scene"
+    return "structure" if tuple(names) == STRUCTURE_PARTS else "board"
+
+
 def _stage_of_onnx(path: Path) -> str:
-    return "scene" if Detector.load(path).task == "pose" else "board"
+    d = Detector.load(path)
+    return _stage_of_names(d.task, d.names)
 
 
 def resolve_models(model: str | Path, registry: str | Path | None = None) -> list[ModelRef]:
     """What ``--model M`` names: a ``.onnx`` / ``.pt`` file, a models folder (its promoted models,
-    else its ``scene.onnx`` / ``board.onnx``), or a model id in ``registry`` (default: the
+    else its ``scene.onnx`` / ``board.onnx`` / ``structure.onnx``), or a model id in ``registry`` (default: the
     shipped models' registry).
 
     Raises:
@@ -122,11 +171,11 @@ def resolve_models(model: str | Path, registry: str | Path | None = None) -> lis
 
         st = load_state(p)
         o = p.parent / "model.onnx"
-        return [ModelRef(p.parent.name, "scene" if st["task"] == "pose" else "board", o if o.is_file() else None, p)]
+        return [ModelRef(p.parent.name, _stage_of_names(st["task"], st["names"]), o if o.is_file() else None, p)]
     if p.is_dir():
         reg = Registry(p)
         refs = []
-        for stage in ("scene", "board"):
+        for stage in STAGES:
             row = reg.promoted(stage) if reg.path.exists() else None
             if row is not None:
                 o = reg.file(row)
@@ -135,7 +184,7 @@ def resolve_models(model: str | Path, registry: str | Path | None = None) -> lis
             elif (p / f"{stage}.onnx").is_file():
                 refs.append(ModelRef(f"{p.name}/{stage}", stage, p / f"{stage}.onnx", None))
         if not refs:
-            raise ModelError(f"{p}: no promoted models in a registry and no scene.onnx/board.onnx")
+            raise ModelError(f"{p}: no promoted models in a registry and no scene.onnx/board.onnx/structure.onnx")
         return refs
     reg = Registry(registry or models_dir())
     try:

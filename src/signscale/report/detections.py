@@ -17,6 +17,7 @@ import numpy as np
 import pyarrow as pa
 
 from .. import schema
+from ..detect.data import STAGES
 from ..workspace import PathEscapeError, safe_join
 
 
@@ -73,26 +74,26 @@ def detect_images(images: Iterable[str], root: str | Path, predict: Callable[[np
 
 
 def onnx_predictor(models_dir: str | Path, threads: int = 1) -> tuple[Callable[[np.ndarray], Sequence[Any]], str]:
-    """The two-stage predictor of a models folder and a model label (``scene.onnx[+board.onnx]``
+    """The staged predictor of a models folder and a model label (``scene.onnx[+board.onnx][+structure.onnx]``
     model ids from the registry when known, else the file names).
 
     Raises:
         signscale.detect.onnx.ModelError: no usable ``scene.onnx``.
     """
-    from ..detect.onnx import TwoStageConfig, detect_sign_parts, load_detectors
+    from ..detect.onnx import TwoStageConfig, load_detectors
     from ..workspace import ModelsDir
 
-    scene, board = load_detectors(models_dir, intra_op_threads=threads)
+    stages = load_detectors(models_dir, intra_op_threads=threads)
     md = ModelsDir(Path(models_dir))
-    label = "scene.onnx" + ("+board.onnx" if board is not None else "")
+    label = "+".join(f"{s}.onnx" for s, d in zip(stages._fields, stages) if d is not None)
     if md.registry.is_file():
         try:
             reg = schema.read_table(md.registry, "registry").to_pandas()
-            ids = [reg.loc[reg["promoted"] & (reg["stage"] == st), "model_id"] for st in ("scene", "board")]
+            ids = [reg.loc[reg["promoted"] & (reg["stage"] == st), "model_id"] for st in STAGES]
             found = [str(i.iloc[0]) for i in ids if len(i)]
             if found:
                 label = "+".join(found)
         except schema.SchemaError:
             pass
     cfg = TwoStageConfig(sign_id_prefix="det")
-    return (lambda img: detect_sign_parts(img, scene, board, cfg)), label
+    return (lambda img: stages.detect(img, cfg)), label
