@@ -149,3 +149,26 @@ def test_truth_parts_cover_annotated_parts(clean_scenes):
 def test_render_scene_rejects_bad_input(records, match, catalogs):
     with pytest.raises(SceneError, match=match):
         render_scene(0, 0, records, catalogs[1], SceneConfig(width=W, height=H))
+
+
+def test_traps_are_drawn_but_never_annotated_and_leave_the_scene_alone(catalogs):
+    """Near signposts and shop boards come from their own generator: with them or without,
+    a scene has the same signs, parts and quads; only the pixels differ."""
+    from dataclasses import replace
+
+    from signscale.synth.params import SceneRanges
+
+    recs, parts = catalogs
+    with_traps = SceneConfig(width=W, height=H, ranges=replace(SceneRanges(), near_signpost_p=1.0, shop_board_p=1.0))
+    without = SceneConfig(width=W, height=H, ranges=replace(SceneRanges(), near_signpost_p=0.0, shop_board_p=0.0))
+    differ = 0
+    for i in range(4):
+        a, b = render_scene(5, i, recs, parts, with_traps), render_scene(5, i, recs, parts, without)
+        pa = {p.part_id: p for p in a.annotation.parts}
+        pb = {p.part_id: p for p in b.annotation.parts}
+        assert pa.keys() == pb.keys()
+        for k in pa:
+            np.testing.assert_allclose(pa[k].quad, pb[k].quad, atol=1e-9)
+        assert a.truth == b.truth
+        differ += int(np.abs(a.image.astype(int) - b.image.astype(int)).mean() > 0.5)
+    assert differ >= 3  # the traps are there (one may fall off-screen)

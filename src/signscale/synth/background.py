@@ -7,6 +7,7 @@ near. Each drawable is a ``(depth, fn)`` pair where ``fn(canvas, pose)`` draws i
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import cv2
@@ -319,3 +320,192 @@ def _polyline(canvas: Canvas, pose: Pose, pts_w: np.ndarray, colour) -> None:
     q = np.round(np.column_stack([u, v]) * 16).astype(np.int32).reshape(-1, 1, 2)
     cv2.polylines(canvas.img, [q], False, colour, 1, cv2.LINE_AA, 4)
     cv2.polylines(canvas.ids, [q], False, 0, 1, cv2.LINE_8, 4)
+
+
+# ---------------------------------------------------------------- traps: near signs, shop boards
+#
+# The real street photos the detectors are judged on are full of blue instruction signs,
+# no-parking discs, small pedestrian guide plates and shop boards, photographed from a few metres:
+# large in the frame, blue or green, white symbols or text — what a guide board looks like to a
+# detector that has only seen guide boards. These draw such traps (never annotated) close to the
+# camera, each a flat panel in the world whose face is painted in its own unit square (u, v).
+
+_BLUE, _WHITE, _RED, _DARK = (165, 85, 25), (238, 238, 238), (40, 40, 205), (45, 45, 50)
+_SHOP_COLOURS = ((165, 85, 25), (60, 125, 35), (40, 40, 200), (235, 235, 235), (40, 190, 230),
+                 (30, 120, 235), (120, 40, 120), (30, 30, 30))
+
+
+def _unit_to_px(canvas: Canvas, pose: Pose, corners_w: np.ndarray):
+    """Pixel mapping of a world panel's unit square (TL, TR, BR, BL corners), or None when the
+    panel is behind the camera, edge-on or off-screen."""
+    from .render import project
+
+    c = pose.to_camera(corners_w)
+    if (c[:, 2] < 0.3).any():
+        return None
+    px = project(canvas.cam, c)
+    area = 0.5 * abs(np.dot(px[:, 0], np.roll(px[:, 1], -1)) - np.dot(px[:, 1], np.roll(px[:, 0], -1)))
+    w, h = canvas.cam.width, canvas.cam.height
+    if area < 30 or px[:, 0].max() < 0 or px[:, 0].min() > w or px[:, 1].max() < 0 or px[:, 1].min() > h:
+        return None
+    m = cv2.getPerspectiveTransform(np.float32([[0, 0], [1, 0], [1, 1], [0, 1]]), px.astype(np.float32))
+
+    def to_px(uv) -> np.ndarray:
+        uv = np.asarray(uv, float).reshape(-1, 1, 2)
+        return cv2.perspectiveTransform(uv, m).reshape(-1, 2)
+    return to_px
+
+
+def _disc(cx: float, cy: float, r: float, n: int = 32) -> np.ndarray:
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.column_stack([cx + r * np.cos(a), cy + r * np.sin(a)])
+
+
+def _arrow_uv(direction: str) -> np.ndarray:
+    """A block arrow in the unit square pointing right, left or up."""
+    pts = np.array([[0.18, 0.42], [0.55, 0.42], [0.55, 0.25], [0.84, 0.5], [0.55, 0.75], [0.55, 0.58], [0.18, 0.58]])
+    if direction == "left":
+        pts[:, 0] = 1 - pts[:, 0]
+    elif direction == "up":
+        pts = pts[:, ::-1].copy()
+        pts[:, 1] = 1 - pts[:, 1]
+    return pts
+
+
+def _text_bars(canvas: Canvas, to_px, rng: np.random.Generator, box: tuple[float, float, float, float], colour,
+               lines: int) -> None:
+    """Rows of glyph-like blocks inside ``box`` (u0, v0, u1, v1) of a panel."""
+    u0, v0, u1, v1 = box
+    lh = (v1 - v0) / lines
+    for k in range(lines):
+        u = u0 + rng.uniform(0, 0.15) * (u1 - u0)
+        end = u1 - rng.uniform(0, 0.3) * (u1 - u0)
+        while u < end:
+            gw = lh * rng.uniform(0.5, 0.9)
+            y0, y1 = v0 + k * lh + 0.18 * lh, v0 + (k + 1) * lh - 0.18 * lh
+            canvas.fill_px(to_px([[u, y0], [u + gw, y0], [u + gw, y1], [u, y1]]), colour, 0)
+            u += gw * rng.uniform(1.15, 1.5)
+
+
+def _paint_trap(canvas: Canvas, to_px, kind: str, rng: np.random.Generator) -> None:
+    sq = [[0, 0], [1, 0], [1, 1], [0, 1]]
+    if kind in ("arrow_right", "arrow_left", "arrow_up"):
+        canvas.fill_px(to_px(sq), _WHITE, 0)
+        canvas.fill_px(to_px([[0.05, 0.05], [0.95, 0.05], [0.95, 0.95], [0.05, 0.95]]), _BLUE, 0)
+        canvas.fill_px(to_px(_arrow_uv(kind.split("_")[1])), _WHITE, 0)
+    elif kind == "crossing":
+        canvas.fill_px(to_px(sq), _WHITE, 0)
+        canvas.fill_px(to_px([[0.05, 0.05], [0.95, 0.05], [0.95, 0.95], [0.05, 0.95]]), _BLUE, 0)
+        canvas.fill_px(to_px([[0.5, 0.12], [0.9, 0.85], [0.1, 0.85]]), _WHITE, 0)
+        canvas.fill_px(to_px(_disc(0.52, 0.4, 0.06, 12)), _DARK, 0)
+        canvas.fill_px(to_px([[0.47, 0.48], [0.57, 0.48], [0.62, 0.78], [0.42, 0.78]]), _DARK, 0)
+    elif kind == "no_parking":
+        canvas.fill_px(to_px(_disc(0.5, 0.5, 0.5)), _RED, 0)
+        canvas.fill_px(to_px(_disc(0.5, 0.5, 0.4)), _BLUE, 0)
+        canvas.fill_px(to_px([[0.2, 0.27], [0.27, 0.2], [0.8, 0.73], [0.73, 0.8]]), _RED, 0)
+    elif kind == "blue_disc":
+        canvas.fill_px(to_px(_disc(0.5, 0.5, 0.5)), _WHITE, 0)
+        canvas.fill_px(to_px(_disc(0.5, 0.5, 0.46)), _BLUE, 0)
+        canvas.fill_px(to_px(_arrow_uv("up") * 0.8 + 0.1), _WHITE, 0)
+    elif kind == "plate":  # white supplementary plate with dark text
+        canvas.fill_px(to_px(sq), _WHITE, 0)
+        _text_bars(canvas, to_px, rng, (0.08, 0.15, 0.92, 0.85), _DARK, int(rng.integers(1, 3)))
+    elif kind == "guide_plate":  # small pedestrian guide sign: blue, white text and an arrow
+        canvas.fill_px(to_px(sq), _WHITE, 0)
+        canvas.fill_px(to_px([[0.03, 0.05], [0.97, 0.05], [0.97, 0.95], [0.03, 0.95]]), _BLUE, 0)
+        _text_bars(canvas, to_px, rng, (0.08, 0.12, 0.7, 0.88), _WHITE, int(rng.integers(1, 4)))
+        canvas.fill_px(to_px(_arrow_uv("right") * [0.25, 0.6] + [0.72, 0.2]), _WHITE, 0)
+
+
+_TRAP_KINDS = ("arrow_right", "arrow_left", "arrow_up", "crossing", "no_parking", "blue_disc", "guide_plate")
+
+
+def near_signposts(rng: np.random.Generator, road: dict, pose: Pose) -> list[Drawable]:
+    """1–3 posts 3–25 m ahead on the sidewalks carrying instruction/regulatory signs (0.6–1.0 m)
+    and supplementary plates: big in the frame, like the close-ups of real street photos."""
+    out: list[Drawable] = []
+    for _ in range(int(rng.integers(1, 4))):
+        side = -1 if rng.random() < 0.5 else 1
+        x = (road["x_left"] - rng.uniform(0.3, 1.2)) if side < 0 else (road["x_right"] + rng.uniform(0.3, 1.2))
+        y = pose.C[1] + rng.uniform(3, 25)
+        top = rng.uniform(2.3, 3.6)
+        panels = []
+        z = top
+        for _k in range(int(rng.integers(1, 3))):
+            kind = str(rng.choice(_TRAP_KINDS))
+            w = rng.uniform(0.6, 1.0) * (rng.uniform(1.4, 2.2) if kind == "guide_plate" else 1.0)
+            h = w if kind != "guide_plate" else w / rng.uniform(1.4, 2.4)
+            panels.append((kind, w, h, z))
+            z -= h + 0.05
+            if rng.random() < 0.4:
+                ph = rng.uniform(0.2, 0.35)
+                panels.append(("plate", rng.uniform(0.6, 0.9), ph, z))
+                z -= ph + 0.05
+        yaw = rng.uniform(-0.35, 0.35)  # panel faces the camera (−y), turned a little
+        seed = int(rng.integers(2 ** 31))
+
+        def draw(canvas: Canvas, pz: Pose, x=x, y=y, top=top, z_end=z, panels=panels, yaw=yaw, seed=seed) -> None:
+            p = pz.to_camera(np.array([[x, y + 0.03, 0.0], [x, y + 0.03, top]]))
+            if p[0, 2] < 0.5:
+                return
+            light = np.array([0.3, -0.8, 0.5]); light /= np.linalg.norm(light)
+            canvas.cylinder(p[0], p[1], 0.035, (165, 165, 170), light, 0.6, 0, strips=2)
+            r = np.random.default_rng(seed)
+            ex = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+            for kind, w, h, zt in panels:
+                c = np.array([x, y, zt])
+                corners = np.array([c - ex * w / 2, c + ex * w / 2, c + ex * w / 2 - [0, 0, h], c - ex * w / 2 - [0, 0, h]])
+                to_px = _unit_to_px(canvas, pz, corners)
+                if to_px is not None:
+                    _paint_trap(canvas, to_px, kind, r)
+        out.append((float(np.hypot(x - pose.C[0], y - pose.C[1])), draw))
+    return out
+
+
+def shop_boards(rng: np.random.Generator, road: dict, pose: Pose) -> list[Drawable]:
+    """1–4 shop boards on the building fronts: flat fascia boards along the facade, or vertical
+    boards projecting from it towards the road (facing the camera); any colour, blue and green
+    included, with white or dark lettering."""
+    out: list[Drawable] = []
+    for _ in range(int(rng.integers(1, 5))):
+        side = -1 if rng.random() < 0.5 else 1
+        edge = (road["x_left"] - road["sidewalk"]) if side < 0 else (road["x_right"] + road["sidewalk"])
+        y = pose.C[1] + rng.uniform(4, 60)
+        colour = _SHOP_COLOURS[int(rng.integers(len(_SHOP_COLOURS)))]
+        ink = _DARK if sum(colour) > 450 else _WHITE
+        projecting = rng.random() < 0.5
+        if projecting:  # facing −y, sticking out of the facade
+            w, h = rng.uniform(0.5, 1.0), rng.uniform(1.5, 4.0)
+            x0 = edge - side * rng.uniform(0.1, 0.4)
+            xa, xb = (x0 - w, x0) if side > 0 else (x0, x0 + w)
+            zt = rng.uniform(3.5, 9.0)
+            corners = np.array([[xa, y, zt], [xb, y, zt], [xb, y, zt - h], [xa, y, zt - h]])
+        else:  # flat on the facade, facing the road (±x)
+            w, h = rng.uniform(2.0, 6.0), rng.uniform(0.6, 1.6)
+            x0 = edge + side * rng.uniform(0.0, 0.3)
+            zt = rng.uniform(3.0, 7.0)
+            ya, yb = (y + w, y) if side < 0 else (y, y + w)
+            corners = np.array([[x0, ya, zt], [x0, yb, zt], [x0, yb, zt - h], [x0, ya, zt - h]])
+        lines = int(rng.integers(1, 3))
+        seed = int(rng.integers(2 ** 31))
+
+        def draw(canvas: Canvas, pz: Pose, corners=corners, colour=colour, ink=ink, lines=lines,
+                 projecting=projecting, seed=seed) -> None:
+            to_px = _unit_to_px(canvas, pz, corners)
+            if to_px is None:
+                return
+            r = np.random.default_rng(seed)
+            canvas.fill_px(to_px([[0, 0], [1, 0], [1, 1], [0, 1]]), colour, 0)
+            if projecting:  # vertical lettering: rotate the text box by drawing columns
+                for k in range(lines):
+                    u0 = 0.15 + k * 0.7 / lines
+                    v = 0.06
+                    while v < 0.9:
+                        gh = r.uniform(0.07, 0.11)
+                        canvas.fill_px(to_px([[u0, v], [u0 + 0.6 / lines, v], [u0 + 0.6 / lines, v + gh], [u0, v + gh]]),
+                                       ink, 0)
+                        v += gh * r.uniform(1.2, 1.5)
+            else:
+                _text_bars(canvas, to_px, r, (0.05, 0.15, 0.95, 0.85), ink, lines)
+        out.append((float(np.linalg.norm(corners.mean(axis=0) - pose.C)), draw))
+    return out

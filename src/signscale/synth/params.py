@@ -111,6 +111,11 @@ class SceneRanges:
     occluder_p: float = 0.35
     second_sign_p: float = 0.30
     back_sign_p: float = 0.20
+    #: traps drawn from a separate generator (``default_rng([seed, index, 1])``), so the rest of a
+    #: scene is the same with or without them: posts with instruction signs a few metres ahead,
+    #: shop boards on the building fronts (see :func:`signscale.synth.background.near_signposts`)
+    near_signpost_p: float = 0.5
+    shop_board_p: float = 0.5
     min_main_visible: float = 0.5
     blur_p: float = 0.45
     blur_sigma_px: tuple[float, float] = (0.3, 1.6)

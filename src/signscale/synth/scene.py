@@ -422,6 +422,12 @@ def render_scene(seed: int, index: int, records: list[DesignRecord], parts: Any,
         x = (road["x_left"] - rng.uniform(0.3, 1.5)) if side < 0 else (road["x_right"] + rng.uniform(0.3, 1.5))
         yy = pose.C[1] + rng.uniform(6, 90)
         items.append((float(np.hypot(x - pose.C[0], yy - pose.C[1])), "clutter", bg.pole_with_sign(x, yy, rng)))
+    if cfg.nuisances:
+        traps = np.random.default_rng([int(seed), int(index), 1])
+        if traps.random() < r.near_signpost_p:
+            items += [(d, "clutter", fn) for d, fn in bg.near_signposts(traps, road, pose)]
+        if traps.random() < r.shop_board_p:
+            items += [(d, "clutter", fn) for d, fn in bg.shop_boards(traps, road, pose)]
     if cfg.nuisances and rng.random() < r.back_sign_p:
         back = _back_facing_sign(rng, r, records, road, pose)
         if back is not None:
