@@ -54,7 +54,7 @@ def _markdown(report: dict[str, Any]) -> str:
 def train_flow(dataset: str, out: str, stage: str = "all", epochs: int = 60, imgsz: int | None = None,
                batch: int = 16, model: str = "yolo11n", seed: int = 0, registry: str | None = None,
                promote: str = "if-none", extra_args: dict[str, Any] | None = None,
-               init: str | None = None) -> dict[str, Any]:
+               init: str | None = None, threads: int | None = None) -> dict[str, Any]:
     """Train the scene, board and/or structure stage on ``dataset`` (a dataset folder or a
     data.yaml); ``stage`` as in :func:`signscale.detect.data.stages_of`.
 
@@ -80,7 +80,7 @@ def train_flow(dataset: str, out: str, stage: str = "all", epochs: int = 60, img
     for s in stages:
         results.append(train_stage_task(yamls[s], s, out, epochs=epochs, imgsz=imgsz, batch=batch, model=model,
                                         seed=seed, registry=registry, promote=promote, extra_args=extra or None,
-                                        parent_model=parent))
+                                        parent_model=parent, threads=threads))
     report = {"out": str(out), "registry": str(registry or Path(out) / "registry.parquet"), "stages": results}
     create_markdown_artifact(key="train-detector", markdown=_markdown(report), description="detector training")
     return report

@@ -58,7 +58,7 @@ def _cmd_train(a: argparse.Namespace) -> int:
     from flows.train_detector import train_flow
     train_flow(dataset=str(a.dataset), out=str(a.out), stage=a.stage, epochs=a.epochs, imgsz=a.imgsz,
                batch=a.batch, model=a.model, seed=a.seed, registry=str(a.registry) if a.registry else None,
-               promote=a.promote, init=a.init, extra_args=dict(a.arg) if a.arg else None)
+               promote=a.promote, init=a.init, extra_args=dict(a.arg) if a.arg else None, threads=a.threads)
     return 0
 
 
@@ -166,6 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--promote", choices=["if-none", "always", "never"], default="if-none",
                    help="promote the new model: when the stage has none yet (default), always, never")
     s.add_argument("--init", help="start from this registered model id (or best.pt) instead of random weights")
+    s.add_argument("--threads", type=int, help="torch threads (default: every core; 1 is steadier on shared cores)")
     s.add_argument("--arg", type=_train_arg, action="append", metavar="KEY=VALUE",
                    help="an extra Ultralytics train argument (augmentation etc.), repeatable; recorded in the "
                         "registry row's params")

@@ -102,10 +102,12 @@ def train_and_evaluate(data_yaml: str | Path, stage: str, out: str | Path, *, ep
                        imgsz: int | None = None, batch: int = 16, model: str = "yolo11n", seed: int = 0,
                        registry: str | Path | None = None, promote: str = "if-none",
                        parent_model: str | None = None, notes: str | None = None,
-                       extra_args: dict[str, Any] | None = None) -> dict[str, Any]:
+                       extra_args: dict[str, Any] | None = None, threads: int | None = None) -> dict[str, Any]:
     """Train + export + register one stage, score the ONNX model on the held-out split.
 
     Args:
+        threads: torch threads while training (default: every core; on cores shared with other
+            work, 1 thread is steadier — torch's threads wait on each other when a core is taken).
         promote: ``if-none`` (promote when the stage has no promoted model yet), ``always`` or
             ``never``.
 
@@ -117,7 +119,7 @@ def train_and_evaluate(data_yaml: str | Path, stage: str, out: str | Path, *, ep
     if promote not in PROMOTE_POLICIES:
         raise ValueError(f"promote must be one of {PROMOTE_POLICIES}, got {promote!r}")
     res = train_stage(data_yaml, stage, out, epochs=epochs, imgsz=imgsz, batch=batch, model=model, seed=seed,
-                      registry=registry, parent_model=parent_model, notes=notes, extra_args=extra_args)
+                      registry=registry, parent_model=parent_model, notes=notes, extra_args=extra_args, threads=threads)
     reg = Registry(registry if registry else out)
     m = evaluate_onnx(res.onnx, data_yaml)
     metrics = {"trainer": res.metrics.get("trainer", {}), "onnx": summary(m)}
