@@ -52,6 +52,7 @@ from ..geometry.quad import QuadError, is_simple_quad, order_corners, quad_area
 EDGE_NAMES = ("top", "right", "bottom", "left")
 
 _STEP = 0.5  # profile sampling step (px)
+_TIE = 1e-9  # slopes closer than this count as equal (rounding of the colour unmixing)
 
 
 @dataclass(frozen=True)
@@ -78,7 +79,7 @@ class RefineConfig:
             highest board level reached within 2.5 px, both clipped to [0, 1]) instead of at
             a fraction of 0.5.
         unmix_ridge: ridge of the colour unmixing, relative to the ground–background
-            contrast (see :func:`_front_fraction`).
+            contrast (see :func:`_unmix_weights`).
         min_span_frac: the inliers must spread over at least this fraction of the stretch
             covered by all edge points (a line through one end only is likely turned).
         min_fitted_edges: fewer fitted edges keep the input quad (3: one occluded or clipped
@@ -251,12 +252,13 @@ def fit_line_tls(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return vt[-1], c
 
 
-def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: int = 80
+def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: int = 200
                 ) -> tuple[np.ndarray | None, np.ndarray]:
     """Robust line through ``(n, 2)`` points.
 
-    RANSAC over point pairs (best = most points within ``tol``, ties by smaller residual sum),
-    then two rounds of total least squares on the inliers.
+    RANSAC over point pairs — every pair when ``n ≤ 12``, else ``iters`` random pairs of
+    distinct points — all scored at once (best = most points within ``tol``, ties by smaller
+    residual sum, then by draw order), then two rounds of total least squares on the inliers.
 
     Returns:
         ``(line, inlier_mask)`` with ``line = (a, b, c)``, ``a x + b y = c``, ``(a, b)`` unit
@@ -265,23 +267,26 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
     n = len(pts)
     if n < 2:
         return None, np.zeros(n, bool)
-    best, best_key = None, None
     if n <= 12:
-        pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
-    else:
-        pairs = [tuple(rng.choice(n, 2, replace=False)) for _ in range(iters)]
-    for i, j in pairs:
-        d = pts[j] - pts[i]
-        nrm = float(np.hypot(*d))
-        if nrm < 1e-9:
-            continue
-        nv = np.array([-d[1], d[0]]) / nrm
-        r = np.abs((pts - pts[i]) @ nv)
-        inl = r <= tol
-        key = (int(inl.sum()), -float(np.minimum(r, tol).sum()))
-        if best_key is None or key > best_key:
-            best_key, best = key, inl
-    if best is None or best.sum() < 2:
+        i, j = np.triu_indices(n, 1)
+    else:  # j from the n - 1 points other than i
+        i = rng.integers(0, n, iters)
+        j = rng.integers(0, n - 1, iters)
+        j = j + (j >= i)
+    d = pts[j] - pts[i]
+    nrm = np.hypot(d[:, 0], d[:, 1])
+    ok = nrm >= 1e-9
+    if not ok.any():
+        return None, np.zeros(n, bool)
+    i, d, nrm = i[ok], d[ok], nrm[ok]
+    nv = np.column_stack([-d[:, 1], d[:, 0]]) / nrm[:, None]
+    r = np.abs(pts @ nv.T - np.einsum("mc,mc->m", pts[i], nv)[None, :]).T  # (pairs, n)
+    inl_all = r <= tol
+    count = inl_all.sum(axis=1)
+    resid = np.minimum(r, tol).sum(axis=1)
+    best_i = int(np.lexsort((np.arange(len(count)), resid, -count))[0])
+    best = inl_all[best_i]
+    if best.sum() < 2:
         return None, np.zeros(n, bool)
     inl = best
     line = None
@@ -305,7 +310,9 @@ def ground_colour(img: np.ndarray, quad: np.ndarray, inset: float
     ``inset`` px.
 
     The larger of two k-means clusters is the ground, the other the legend (white text,
-    arrows, border line); ``None`` when fewer than 8 pixels are available.
+    arrows, border line); ``None`` when fewer than 8 pixels are available. The pixels are
+    rasterised in the quad's bounding box only (the same pixels, in the same order, as a mask
+    of the whole image).
     """
     h, w = img.shape[:2]
     q = None
@@ -313,9 +320,16 @@ def ground_colour(img: np.ndarray, quad: np.ndarray, inset: float
         q = inset_quad(quad, d) if d > 0 else np.asarray(quad, float)
         if q is None:
             continue
-        mask = np.zeros((h, w), np.uint8)
-        cv2.fillPoly(mask, [np.round((q - 0.5) * 16).astype(np.int32)], 1, cv2.LINE_8, 4)
+        pts = np.round((q - 0.5) * 16).astype(np.int64)
+        x0, y0 = max(0, int(pts[:, 0].min()) // 16 - 1), max(0, int(pts[:, 1].min()) // 16 - 1)
+        x1, y1 = min(w, int(pts[:, 0].max()) // 16 + 2), min(h, int(pts[:, 1].max()) // 16 + 2)
+        if x1 <= x0 or y1 <= y0:  # entirely outside the image
+            continue
+        mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        shifted = (pts - 16 * np.array([x0, y0])).astype(np.int32)
+        cv2.fillPoly(mask, [shifted], 1, cv2.LINE_8, 4)
         ys, xs = np.nonzero(mask)
+        ys, xs = ys + y0, xs + x0
         if len(ys) >= 30:
             break
     else:
@@ -334,12 +348,11 @@ def ground_colour(img: np.ndarray, quad: np.ndarray, inset: float
     return centres[order[0]].astype(np.float64), centres[order[1]].astype(np.float64)
 
 
-# ---------------------------------------------------------------- one edge
+# ---------------------------------------------------------------- edge points (all profiles at once)
 
 
-def _front_fraction(prof: np.ndarray, c_out: np.ndarray, ground: np.ndarray, legend: np.ndarray,
-                    ridge: float = 0.15) -> np.ndarray:
-    """Per sample, the fraction of the board's front face (ground + legend) in its colour.
+def _unmix_weights(c_out: np.ndarray, ground: np.ndarray, legend: np.ndarray, ridge: float) -> np.ndarray:
+    """Per profile, the ``(3,)`` weights ``z`` with front-face fraction ``= z · (c − c_out)``.
 
     Each colour ``c`` is unmixed as ``background + b·(ground − background) + w·(legend −
     background)`` by ridge-regularised least squares (per profile: ``c_out`` is that profile's
@@ -349,147 +362,233 @@ def _front_fraction(prof: np.ndarray, c_out: np.ndarray, ground: np.ndarray, leg
     background|, squared) shrinks towards the background, so a legend colour close to the
     background (white board text under an overcast sky) cannot turn noise into front face.
 
+    With ``M = [g − c_out, l − c_out]`` (3 × 2) and ``A = MᵀM + λI``, ``(b, w) = A⁻¹ Mᵀ (c − c_out)``,
+    so ``b + w = (M A⁻¹ 1) · (c − c_out)``: one 2 × 2 solve per profile, not per sample.
+
     Args:
-        prof: ``(P, K, 3)`` profile colours; c_out: ``(P, 3)``; ground, legend: ``(3,)``.
+        c_out: ``(P, 3)`` background colour per profile; ground, legend: ``(3,)``.
 
     Returns:
-        ``(P, K)`` fractions (not clipped).
+        ``(P, 3)`` weights.
     """
     g_col = ground[None, :] - c_out  # (P, 3)
     l_col = legend[None, :] - c_out
-    m = np.stack([g_col, l_col], axis=2)  # (P, 3, 2)
     lam = (ridge ** 2) * np.einsum("pc,pc->p", g_col, g_col) + 1.0
-    mtm = np.einsum("pci,pcj->pij", m, m) + lam[:, None, None] * np.eye(2)[None]
-    rhs = np.einsum("pci,pkc->pki", m, prof - c_out[:, None, :])  # (P, K, 2)
-    coef = np.linalg.solve(mtm[:, None], rhs[..., None])[..., 0]  # (P, K, 2)
-    return coef.sum(axis=2)
+    a11 = np.einsum("pc,pc->p", g_col, g_col) + lam
+    a22 = np.einsum("pc,pc->p", l_col, l_col) + lam
+    a12 = np.einsum("pc,pc->p", g_col, l_col)
+    det = a11 * a22 - a12 * a12  # > 0: A is positive definite (λ ≥ 1)
+    x1, x2 = (a22 - a12) / det, (a11 - a12) / det  # A⁻¹ (1, 1)
+    return g_col * x1[:, None] + l_col * x2[:, None]
 
 
-def _mid_crossing(g: np.ndarray, f: np.ndarray, t: np.ndarray, k: int, mid: float) -> float:
-    """Sub-pixel crossing of level ``mid`` by the board fraction nearest to sample ``k``."""
-    kk = None
-    for j in sorted(range(max(0, k - 3), min(len(t) - 1, k + 4)), key=lambda j: abs(j - k)):
-        if (g[j] - mid) * (g[j + 1] - mid) <= 0 and g[j + 1] != g[j]:
-            kk = j
-            break
-    if kk is None:
-        kk, a, b = k, f[k], f[k + 1]
-    else:
-        a, b = g[kk], g[kk + 1]
-    return float(t[kk] + _STEP * float(np.clip((mid - a) / (b - a) if b != a else 0.5, 0.0, 1.0)))
+def _masked_median(vals: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Median over axis 1 of ``vals`` ``(P, m)`` or ``(P, m, C)`` counting only the ``valid``
+    ``(P, m)`` entries (as :func:`numpy.median` of each row's valid entries; NaN for none)."""
+    v = vals if vals.ndim == 3 else vals[..., None]
+    s = np.sort(np.where(valid[..., None], v, np.inf), axis=1)
+    n = valid.sum(axis=1)[:, None, None]
+    last = v.shape[1] - 1
+    a = np.take_along_axis(s, np.clip((n - 1) // 2, 0, last), axis=1)[:, 0]
+    b = np.take_along_axis(s, np.clip(n // 2, 0, last), axis=1)[:, 0]
+    n = n[:, 0]
+    out = np.where(n > 0, np.where(n % 2 == 1, a, (a + b) / 2), np.nan)
+    return out if vals.ndim == 3 else out[:, 0]
 
 
-def _first_departure(d: np.ndarray, t: np.ndarray, k: int, win: int) -> float:
-    """Where the colour first departs from the background going inward, near sample ``k``.
+def _at(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``a[p, idx[p, ...]]`` per row ``p`` (indices clipped to the row)."""
+    flat = idx.reshape(len(idx), -1)
+    return np.take_along_axis(a, np.clip(flat, 0, a.shape[1] - 1), axis=1).reshape(idx.shape)
 
-    ``d`` is the colour distance from the profile's background; the position is the first
-    crossing of half-way between the background level (median outside) and the largest
-    distance reached within ``win`` samples after ``k`` (anything on the board — rim, white
-    border line, ground — counts), linear between samples.
+
+def _first(cond: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row: whether any entry is true, and the index of the first true one (0 if none)."""
+    return cond.any(axis=1), cond.argmax(axis=1)
+
+
+#: :func:`_mid_crossing` looks for a crossing at these offsets from the rise, nearest first.
+_NEAR_OFFSETS = np.array([0, -1, 1, -2, 2, -3, 3])
+
+
+def _mid_crossing(g: np.ndarray, f: np.ndarray, t: np.ndarray, k: np.ndarray, mid: np.ndarray) -> np.ndarray:
+    """Per row, the sub-pixel crossing of level ``mid`` by ``g`` nearest to sample ``k``.
+
+    Samples ``j = k, k − 1, k + 1, …, k ± 3`` are tried in that order for a sign change of
+    ``g − mid`` between ``j`` and ``j + 1``; without one, ``f`` is interpolated on ``[k, k + 1]``.
+    ``g``, ``f``: ``(P, K)``; ``k``, ``mid``: ``(P,)``. Returns ``(P,)`` positions along ``t``.
     """
-    j0 = max(0, k - win)
-    lo = float(np.median(d[:max(j0, 3)]))
-    hi = float(d[k:min(len(d), k + 2 + win)].max())
+    K = g.shape[1]
+    j = k[:, None] + _NEAR_OFFSETS[None, :]
+    ok = (j >= 0) & (j <= K - 2)
+    a, b = _at(g, j), _at(g, j + 1)
+    hit = ok & ((a - mid[:, None]) * (b - mid[:, None]) <= 0) & (b != a)
+    found, o = _first(hit)
+    rows = np.arange(len(k))
+    kk = np.where(found, j[rows, o], k)
+    a = np.where(found, a[rows, o], _at(f, k[:, None])[:, 0])
+    b = np.where(found, b[rows, o], _at(f, k[:, None] + 1)[:, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(b != a, (mid - a) / (b - a), 0.5)
+    return t[kk] + _STEP * np.clip(frac, 0.0, 1.0)
+
+
+def _first_departure(d: np.ndarray, t: np.ndarray, k: np.ndarray, win: int) -> np.ndarray:
+    """Per row, where the colour first departs from the background going inward, near ``k``.
+
+    ``d`` ``(P, K)`` is the colour distance from the profile's background; the position is the
+    first crossing of half-way between the background level (median outside) and the largest
+    distance reached within ``win`` samples after ``k`` (anything on the board — rim, white
+    border line, ground — counts), linear between samples; ``t[k]`` without a crossing.
+    """
+    P, K = d.shape
+    cols = np.arange(K)[None, :]
+    j0 = np.maximum(0, k - win)
+    lo = _masked_median(d, cols < np.maximum(j0, 3)[:, None])
+    j_end = np.minimum(K, k + 2 + win)
+    hi = np.where((cols >= k[:, None]) & (cols < j_end[:, None]), d, -np.inf).max(axis=1)
     mid = 0.5 * (lo + hi)
-    for j in range(j0, min(len(d) - 1, k + 2 + win)):
-        if d[j] < mid <= d[j + 1]:
-            return float(t[j] + _STEP * (mid - d[j]) / (d[j + 1] - d[j]))
-    return float(t[k])
+    a, b = d[:, :-1], d[:, 1:]
+    cross = ((cols[:, :-1] >= j0[:, None]) & (cols[:, :-1] < np.minimum(K - 1, j_end)[:, None])
+             & (a < mid[:, None]) & (mid[:, None] <= b))
+    found, j = _first(cross)
+    rows = np.arange(P)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tt = t[j] + _STEP * (mid - a[rows, j]) / (b[rows, j] - a[rows, j])
+    return np.where(found, tt, t[k])
 
 
-def _edge_points(img: np.ndarray, p0: np.ndarray, p1: np.ndarray, colours: tuple[np.ndarray, np.ndarray], S: float,
-                 cfg: RefineConfig) -> tuple[np.ndarray, int, int]:
-    """Sub-pixel edge points along the predicted edge ``p0 → p1`` (board on its right-hand side
-    on screen, i.e. inside a clockwise quad).
+def _window(a: np.ndarray, win: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each sample ``k < K − 1`` of ``a`` ``(P, K)``: the minimum over ``[k − win, k]`` and the
+    maximum over ``[k + 1, k + 1 + win]`` (both clipped to the profile)."""
+    K = a.shape[1]
+    lo = a[:, :K - 1].copy()
+    hi = a[:, 1:].copy()
+    for o in range(1, win + 1):
+        np.minimum(lo[:, o:], a[:, :K - 1 - o], out=lo[:, o:])
+        np.maximum(hi[:, :K - 1 - o], a[:, 1 + o:], out=hi[:, :K - 1 - o])
+    return lo, hi
+
+
+def _profile_layout(quad: np.ndarray, S: float, cfg: RefineConfig):
+    """Where the profiles of the 4 edges of ``quad`` lie.
+
+    Edge ``i`` runs from corner ``i`` to ``i + 1``, board on its right-hand side on screen
+    (inside a clockwise quad). Returns ``(origin (P, 2), normal (P, 2), edge (P,), n_prof (4,))``:
+    each profile's foot point on the predicted edge, its unit normal into the board, and its
+    edge index; ``n_prof[i]`` is the number of profiles attempted on edge ``i``.
+    """
+    origin, normal, edge, n_prof = [], [], [], []
+    for i in range(4):
+        p0, p1 = quad[i], quad[(i + 1) % 4]
+        d = p1 - p0
+        L = float(np.hypot(*d))
+        if L < 2:
+            n_prof.append(0)
+            continue
+        e = d / L
+        nrm = np.array([-e[1], e[0]])  # into the board
+        margin = max(cfg.end_margin * L, min(S, 0.3 * L))
+        usable = L - 2 * margin
+        n = int(min(cfg.max_profiles, max(2, usable // cfg.profile_spacing_px + 1))) if usable > 0 else 1
+        s = np.linspace(margin, L - margin, n) if usable > 0 else np.array([L / 2])
+        origin.append(p0 + s[:, None] * e)
+        normal.append(np.broadcast_to(nrm, (n, 2)))
+        edge.append(np.full(n, i))
+        n_prof.append(n)
+    if not origin:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int), np.array(n_prof)
+    return np.concatenate(origin), np.concatenate(normal), np.concatenate(edge), np.array(n_prof)
+
+
+def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, np.ndarray], S: float,
+                 cfg: RefineConfig) -> list[tuple[np.ndarray, int, int]]:
+    """Sub-pixel edge points along the 4 predicted edges of ``quad``.
+
+    All profiles of all edges are sampled with one ``cv2.remap`` and processed as arrays:
+    colour unmixing, the outermost rise of the smoothed front-face fraction, the local
+    background right outside it, and the level crossing.
 
     Returns:
-        ``(points (n, 2), n_profiles inside the image, n_profiles attempted)``.
+        Per edge: ``(points (n, 2), n_profiles inside the image, n_profiles attempted)``.
     """
     h, w = img.shape[:2]
-    d = p1 - p0
-    L = float(np.hypot(*d))
-    if L < 2:
-        return np.zeros((0, 2)), 0, 0
-    e = d / L
-    nrm = np.array([-e[1], e[0]])  # into the board
-    margin = max(cfg.end_margin * L, min(S, 0.3 * L))
-    usable = L - 2 * margin
-    n_prof = int(min(cfg.max_profiles, max(2, usable // cfg.profile_spacing_px + 1))) if usable > 0 else 1
-    s = np.linspace(margin, L - margin, n_prof) if usable > 0 else np.array([L / 2])
+    origin, normal, edge, n_prof = _profile_layout(quad, S, cfg)
     T = S + 3.0
     t = np.arange(-T, T + 1e-9, _STEP)
-    xy = p0 + s[:, None, None] * e + t[None, :, None] * nrm  # (P, K, 2)
+    K = len(t)
+    xy = origin[:, None, :] + t[None, :, None] * normal[:, None, :]  # (P, K, 2)
     inside = ((xy[..., 0] >= 0.5) & (xy[..., 0] <= w - 0.5) & (xy[..., 1] >= 0.5) & (xy[..., 1] <= h - 0.5)).all(1)
-    n_in = int(inside.sum())
-    if n_in == 0:
-        return np.zeros((0, 2)), 0, n_prof
-    xy = xy[inside]
-    s = s[inside]
-    mx = (xy[..., 0] - 0.5).astype(np.float32)
-    my = (xy[..., 1] - 0.5).astype(np.float32)
+    n_in = np.bincount(edge[inside], minlength=4)
+    empty = np.zeros((0, 2))
+    if not inside.any():
+        return [(empty, int(n_in[i]), int(n_prof[i])) for i in range(4)]
+    xy, origin, normal, edge = xy[inside], origin[inside], normal[inside], edge[inside]
+    mx = np.ascontiguousarray(xy[..., 0] - 0.5, dtype=np.float32)
+    my = np.ascontiguousarray(xy[..., 1] - 0.5, dtype=np.float32)
     prof = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)  # (P,K,3)
-    k_out = t <= -S
-    c_out = np.median(prof[:, k_out], axis=1)  # (P, 3)
+    c_out = np.median(prof[:, t <= -S], axis=1)  # (P, 3)
     ground, legend = colours
     u = ground[None, :] - c_out
     contrast = np.linalg.norm(u, axis=1)
-    if cfg.subpixel in ("unmix", "project"):
-        frac = _front_fraction(prof, c_out, ground, legend, cfg.unmix_ridge)
+    unmix = cfg.subpixel in ("unmix", "project")
+    if unmix:
+        frac = np.einsum("pkc,pc->pk", prof - c_out[:, None, :], _unmix_weights(c_out, ground, legend, cfg.unmix_ridge))
     else:
         frac = np.einsum("pkc,pc->pk", prof - c_out[:, None, :], u) / np.maximum(contrast ** 2, 1e-9)[:, None]
-    dist = np.linalg.norm(prof - c_out[:, None, :], axis=2)  # (P, K) distance from the background
     sm = frac.copy()
     sm[:, 1:-1] = 0.25 * frac[:, :-2] + 0.5 * frac[:, 1:-1] + 0.25 * frac[:, 2:]
     win = int(round(2.5 / _STEP))
-    band = np.abs(t) <= S
-    pts = []
-    for pi in range(len(s)):
-        if contrast[pi] < cfg.min_contrast:
-            continue
-        f, g = sm[pi], frac[pi]
-        found = None
-        df = np.diff(f)
-        peaks = np.nonzero(band[:-1] & (df > 0) & (df >= np.roll(df, 1)) & (df >= np.roll(df, -1)))[0]
-        for k in peaks:
-            lo_k, hi_k = max(0, k - win), min(len(t), k + 2 + win)
-            lo, hi = float(f[lo_k:k + 1].min()), float(f[k + 1:hi_k].max())
-            if hi >= cfg.min_high and hi - lo >= cfg.min_rise:
-                found = (k, lo, hi)
-                break  # outermost rise into the board (from background or a side face)
-        if found is None:
-            continue
-        k, lo, hi = found
-        if cfg.subpixel in ("unmix", "project"):
-            # background right outside this rise (the far end may be another object)
-            sel = (t >= t[k] - 3.5) & (t <= t[k] - 1.5)
-            if sel.sum() >= 2:
-                c_loc = np.median(prof[pi, sel], axis=0)
-                u_loc = ground - c_loc
-                if np.linalg.norm(u_loc) >= cfg.min_contrast:
-                    if cfg.subpixel == "unmix":
-                        g = _front_fraction(prof[pi:pi + 1], c_loc[None], ground, legend, cfg.unmix_ridge)[0]
-                    else:
-                        g = (prof[pi] - c_loc) @ u_loc / float(u_loc @ u_loc)
-            # half-way between background (0) and the board level reached; a thin rim that
-            # blur keeps below 1 (white line right behind it) sets a lower level
-            lo_k, hi_k = max(0, k - win), min(len(t), k + 2 + win)
-            lo_l = float(np.clip(g[lo_k:k + 1].min(), 0.0, 1.0))
-            hi_l = float(np.clip(g[k + 1:hi_k].max(), 0.0, 1.0))
-            tt = _mid_crossing(g, g, t, k, 0.5 * (lo_l + hi_l) if cfg.adaptive_level else 0.5)
-        elif cfg.subpixel == "distance":
-            tt = _first_departure(dist[pi], t, k, win)
+    band = np.abs(t[:-1]) <= S
+    # the outermost rise into the board (from background or a side face): a local maximum of
+    # the slope inside the band whose low → high change within ±2.5 px is large enough; equal
+    # slopes (a plateau, common on 8-bit colours) are each a maximum, whatever the rounding
+    df = np.diff(sm, axis=1)
+    peak = (band[None, :] & (df > 0) & (df >= np.roll(df, 1, axis=1) - _TIE)
+            & (df >= np.roll(df, -1, axis=1) - _TIE))
+    lo, hi = _window(sm, win)
+    rise = peak & (hi >= cfg.min_high) & (hi - lo >= cfg.min_rise) & (contrast >= cfg.min_contrast)[:, None]
+    found, k = _first(rise)
+    keep = np.nonzero(found)[0]
+    if not len(keep):
+        return [(empty, int(n_in[i]), int(n_prof[i])) for i in range(4)]
+    prof, frac, sm, k, c_out = prof[keep], frac[keep], sm[keep], k[keep], c_out[keep]
+    origin, normal, edge = origin[keep], normal[keep], edge[keep]
+    rows = np.arange(len(keep))
+    if unmix:
+        # background right outside this rise (the far end of the profile may be another object)
+        sel = (t[None, :] >= t[k][:, None] - 3.5) & (t[None, :] <= t[k][:, None] - 1.5)
+        c_loc = _masked_median(prof, sel)
+        u_loc = ground[None, :] - c_loc
+        ok = (sel.sum(axis=1) >= 2) & (np.linalg.norm(np.nan_to_num(u_loc), axis=1) >= cfg.min_contrast)
+        c_loc = np.where(ok[:, None], c_loc, c_out)
+        if cfg.subpixel == "unmix":
+            z = _unmix_weights(c_loc, ground, legend, cfg.unmix_ridge)
         else:
-            tt = _mid_crossing(g, f, t, k, 0.5 * (lo + hi))
-        pts.append(p0 + s[pi] * e + tt * nrm)
-    return (np.array(pts) if pts else np.zeros((0, 2))), n_in, n_prof
+            u_loc = ground[None, :] - c_loc
+            z = u_loc / np.einsum("pc,pc->p", u_loc, u_loc)[:, None]
+        g = np.where(ok[:, None], np.einsum("pkc,pc->pk", prof - c_loc[:, None, :], z), frac)
+        # half-way between background (0) and the board level reached; a thin rim that blur
+        # keeps below 1 (white line right behind it) sets a lower level
+        g_lo, g_hi = _window(g, win)
+        lo_l = np.clip(g_lo[rows, k], 0.0, 1.0)
+        hi_l = np.clip(g_hi[rows, k], 0.0, 1.0)
+        level = 0.5 * (lo_l + hi_l) if cfg.adaptive_level else np.full(len(k), 0.5)
+        tt = _mid_crossing(g, g, t, k, level)
+    elif cfg.subpixel == "distance":
+        tt = _first_departure(np.linalg.norm(prof - c_out[:, None, :], axis=2), t, k, win)
+    else:
+        tt = _mid_crossing(frac, sm, t, k, 0.5 * (lo[keep][rows, k] + hi[keep][rows, k]))
+    pts = origin + tt[:, None] * normal
+    return [(pts[edge == i], int(n_in[i]), int(n_prof[i])) for i in range(4)]
 
 
-def fit_edge(img: np.ndarray, quad: np.ndarray, i: int, colours: tuple[np.ndarray, np.ndarray], S: float, cfg: RefineConfig,
+def fit_edge(quad: np.ndarray, i: int, pts: np.ndarray, n_in: int, S: float, cfg: RefineConfig,
              rng: np.random.Generator) -> EdgeFit:
-    """Fit edge ``i`` (0 top, 1 right, 2 bottom, 3 left) of ``quad`` to the image."""
+    """Fit a line to the edge points ``pts`` of edge ``i`` (0 top, 1 right, 2 bottom, 3 left) of
+    ``quad`` (``n_in`` profiles of that edge lay inside the image) and check it."""
     p0, p1 = quad[i], quad[(i + 1) % 4]
     name = EDGE_NAMES[i]
-    pts, n_in, n_prof = _edge_points(img, p0, p1, colours, S, cfg)
     ef = EdgeFit(name, "failed", n_profiles=n_in, n_points=len(pts), points=pts)
     if n_in == 0:
         ef.reason = "edge outside the image"
@@ -546,7 +645,8 @@ def _one_pass(img: np.ndarray, quad: np.ndarray, S: float, cfg: RefineConfig,
     if ground is None:
         return None, "board interior too small to estimate its colour", [], None
     rng = np.random.default_rng(0)
-    edges = [fit_edge(img, quad, i, ground, S, cfg, rng) for i in range(4)]
+    edges = [fit_edge(quad, i, pts, n_in, S, cfg, rng)
+             for i, (pts, n_in, _) in enumerate(_edge_points(img, quad, ground, S, cfg))]
     ok = [e.status == "fitted" for e in edges]
     if sum(ok) < cfg.min_fitted_edges:
         why = "; ".join(f"{e.name}: {e.reason}" for e in edges if e.status != "fitted")

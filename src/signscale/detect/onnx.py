@@ -350,37 +350,32 @@ def board_quad(det: Detection) -> tuple[np.ndarray, str]:
     return det.box_quad(), "box"
 
 
-def _mean_residual(ref) -> float:
-    r = np.asarray(ref.residuals_px, dtype=float)
-    r = r[np.isfinite(r)]
-    return float(r.mean()) if r.size else float("inf")
-
-
 def _refined_board_quad(image: np.ndarray, quad: np.ndarray, source: str, det: Detection):
-    """Refine the board corners from both starting quads — the keypoints and the box corners —
-    and keep the refined quad whose edges fit the photo best.
+    """Refine the board corners, from the box corners first and from the keypoints only when
+    the refinement from the box is rejected.
 
-    A weakly trained pose head can place keypoints several pixels off while its box is tight
-    (measured on the shipped model: median corner error 9.6 px from keypoints, 2.4 px from the
-    box after refinement), and a well trained one is better than the box under strong
-    perspective; the edge-fit residual decides per board instead of a fixed choice. When
-    neither start refines, the predicted quad stays.
+    The shipped pose head places keypoints several pixels off while its box is tight; a start
+    far from the board (such as the box of a board under strong perspective) is rejected by the
+    refinement's own checks (no corner may move more than 1.5 × the search band), and then the
+    keypoints are tried. Measured on held-out synthetic scenes (2,324 board corners of 686
+    boards: 60 scenes seed 7000, 400 scenes seed 7100, the training set's 60 test scenes):
+    median / p90 corner error 1.56 / 17.0 px with 1.2 refinements per board, against
+    1.70 / 18.1 px with 2 when both starts were refined and the smaller mean edge residual
+    won (the two residuals are alike, and the smaller did not pick the better start). When no
+    start refines, the predicted quad stays.
 
     Returns:
         ``(quad, source, refine_result)`` with source ``refined`` (from either start) or the
-        unrefined ``source``.
+        unrefined ``source``; when nothing refines, the result of the predicted quad's start.
     """
     from .corners import refine_board_quad
 
-    starts = [(quad, source)]
-    if source == "keypoints":
-        starts.append((det.box_quad(), "box"))
-    results = [refine_board_quad(image, q) for q, _ in starts]
-    refined = [r for r in results if r.status == "refined"]
-    if refined:
-        best = min(refined, key=_mean_residual)
-        return best.quad, "refined", best
-    return quad, source, results[0]
+    starts = [det.box_quad(), quad] if source == "keypoints" else [quad]
+    for q in starts:
+        res = refine_board_quad(image, q)
+        if res.status == "refined":
+            return res.quad, "refined", res
+    return quad, source, res
 
 
 def board_aspect(quad: np.ndarray) -> float:
