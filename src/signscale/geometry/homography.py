@@ -24,14 +24,49 @@ class HomographyError(ValueError):
     """The point correspondences do not define a usable homography (degenerate input)."""
 
 
-def _normaliser(p: np.ndarray) -> np.ndarray:
-    """Hartley normalisation: translate to the centroid, scale mean distance to √2."""
-    c = p.mean(axis=0)
-    d = np.sqrt(((p - c) ** 2).sum(axis=1)).mean()
-    if not np.isfinite(d) or d <= 0:
-        raise HomographyError("points are all identical")
-    s = np.sqrt(2.0) / d
-    return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+def _normalisers(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hartley normalisation of point sets ``(..., N, 2)``: translate to the centroid, scale the
+    mean distance to √2. Returns the ``(..., 3, 3)`` transforms and whether each set is usable
+    (its points not all identical)."""
+    c = p.mean(axis=-2)
+    d = np.sqrt(((p - c[..., None, :]) ** 2).sum(axis=-1)).mean(axis=-1)
+    ok = np.isfinite(d) & (d > 0)
+    s = np.sqrt(2.0) / np.where(ok, d, 1.0)
+    t = np.zeros(p.shape[:-2] + (3, 3))
+    t[..., 0, 0] = t[..., 1, 1] = s
+    t[..., 0, 2] = -s * c[..., 0]
+    t[..., 1, 2] = -s * c[..., 1]
+    t[..., 2, 2] = 1.0
+    return t, ok
+
+
+def _dlt(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised DLT for stacks of correspondences ``(M, N, 2)`` (finite, N ≥ 4).
+
+    Returns ``(h (M, 3, 3), problem (M,))``: ``problem`` is "" for a usable homography (then
+    normalised to ``h[2, 2] = 1`` when that is not 0), else why not.
+    """
+    ts, ok_s = _normalisers(src)
+    td, ok_d = _normalisers(dst)
+    ones = np.ones(src.shape[:-1] + (1,))
+    sn = (np.concatenate([src, ones], axis=-1) @ np.swapaxes(ts, -1, -2))[..., :2]
+    dn = (np.concatenate([dst, ones], axis=-1) @ np.swapaxes(td, -1, -2))[..., :2]
+    x, y, u, v = sn[..., 0], sn[..., 1], dn[..., 0], dn[..., 1]
+    zero, one = np.zeros_like(x), np.ones_like(x)
+    rows_u = np.stack([-x, -y, -one, zero, zero, zero, u * x, u * y, u], axis=-1)
+    rows_v = np.stack([zero, zero, zero, -x, -y, -one, v * x, v * y, v], axis=-1)
+    a = np.stack([rows_u, rows_v], axis=-2).reshape(src.shape[0], -1, 9)  # rows u0, v0, u1, v1, ...
+    _, sv, vt = np.linalg.svd(a)
+    hn = vt[:, -1].reshape(-1, 3, 3)
+    h = np.linalg.inv(np.where(ok_d[:, None, None], td, np.eye(3))) @ hn @ ts
+    problem = np.full(len(h), "", dtype=object)
+    problem[np.abs(np.linalg.det(h)) < 1e-15 * np.abs(h).max(axis=(1, 2)) ** 3] = "singular homography"
+    if src.shape[1] == 4:
+        problem[sv[:, -2] < 1e-10 * sv[:, 0]] = "degenerate correspondences (three points collinear?)"
+    problem[~(ok_s & ok_d)] = "points are all identical"
+    h22 = h[:, 2, 2]
+    scale = np.where(np.abs(h22) > 1e-12, h22, 1.0)
+    return h / scale[:, None, None], problem
 
 
 def estimate_homography(src, dst) -> np.ndarray:
@@ -55,24 +90,10 @@ def estimate_homography(src, dst) -> np.ndarray:
         raise HomographyError(f"need >= 4 point pairs of equal count, got {len(src)} and {len(dst)}")
     if not (np.all(np.isfinite(src)) and np.all(np.isfinite(dst))):
         raise HomographyError("non-finite coordinates")
-    ts, td = _normaliser(src), _normaliser(dst)
-    s = (np.c_[src, np.ones(len(src))] @ ts.T)[:, :2]
-    d = (np.c_[dst, np.ones(len(dst))] @ td.T)[:, :2]
-    rows = []
-    for (x, y), (u, v) in zip(s, d):
-        rows.append([-x, -y, -1, 0, 0, 0, u * x, u * y, u])
-        rows.append([0, 0, 0, -x, -y, -1, v * x, v * y, v])
-    a = np.asarray(rows)
-    _, sv, vt = np.linalg.svd(a)
-    if len(src) == 4 and sv[-2] < 1e-10 * sv[0]:
-        raise HomographyError("degenerate correspondences (three points collinear?)")
-    hn = vt[-1].reshape(3, 3)
-    h = np.linalg.inv(td) @ hn @ ts
-    if abs(np.linalg.det(h)) < 1e-15 * np.abs(h).max() ** 3:
-        raise HomographyError("singular homography")
-    if abs(h[2, 2]) > 1e-12:
-        h = h / h[2, 2]
-    return h
+    h, problem = _dlt(src[None], dst[None])
+    if problem[0]:
+        raise HomographyError(problem[0])
+    return h[0]
 
 
 def apply_homography(h: np.ndarray, points) -> np.ndarray:
@@ -98,13 +119,54 @@ def board_homography(board_quad_px) -> np.ndarray:
     if abs(quad_area(q)) < 1e-6:
         raise QuadError("board quad has zero area")
     # a convex quad is required for a valid projective image of a rectangle
-    cross = []
-    for i in range(4):
-        a, b, c = q[i], q[(i + 1) % 4], q[(i + 2) % 4]
-        cross.append((b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]))
-    if not (all(c > 0 for c in cross) or all(c < 0 for c in cross)):
+    if not _convex(q[None])[0]:
         raise QuadError("board quad is not convex (cannot be the image of a rectangle)")
     return estimate_homography(UNIT_SQUARE, q)
+
+
+def _convex(q: np.ndarray) -> np.ndarray:
+    """Whether each quad of ``(M, 4, 2)`` turns the same way at every corner."""
+    a, b, c = q, np.roll(q, -1, axis=1), np.roll(q, -2, axis=1)
+    cross = (b[..., 0] - a[..., 0]) * (c[..., 1] - b[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - b[..., 0])
+    return np.all(cross > 0, axis=1) | np.all(cross < 0, axis=1)
+
+
+def board_homographies(quads_px) -> tuple[np.ndarray, np.ndarray]:
+    """Board homographies of many quads at once (e.g. Monte-Carlo perturbations of one board).
+
+    Quad by quad the same as :func:`board_homography` — canonical corner order, the simple /
+    non-zero area / convex checks, normalised DLT — for an ``(M, 4, 2)`` array.
+
+    Returns:
+        ``(h (M, 3, 3), ok (M,))``: ``ok`` is False where :func:`board_homography` would raise
+        (that ``h`` is undefined).
+    """
+    q = np.asarray(quads_px, dtype=float).reshape(-1, 4, 2)
+    finite = np.all(np.isfinite(q), axis=(1, 2))
+    q = np.where(finite[:, None, None], q, 0.0)
+    x, y = q[..., 0], q[..., 1]
+    area = 0.5 * (np.sum(x * np.roll(y, -1, axis=1), axis=1) - np.sum(y * np.roll(x, -1, axis=1), axis=1))
+    q = np.where((area < 0)[:, None, None], q[:, ::-1], q)  # clockwise on screen
+    start = np.argmin(q[..., 0] + q[..., 1], axis=1)
+    q = np.take_along_axis(q, ((np.arange(4)[None, :] + start[:, None]) % 4)[..., None], axis=1)
+
+    def orient(p, r, t):
+        return np.sign((r[:, 0] - p[:, 0]) * (t[:, 1] - p[:, 1]) - (r[:, 1] - p[:, 1]) * (t[:, 0] - p[:, 0]))
+
+    def cross(a, b, c, d):
+        return (orient(a, b, c) * orient(a, b, d) < 0) & (orient(c, d, a) * orient(c, d, b) < 0)
+
+    p0, p1, p2, p3 = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    simple = ~(cross(p0, p1, p2, p3) | cross(p1, p2, p3, p0))
+    ok = finite & simple & (np.abs(area) >= 1e-6) & _convex(q)
+    h = np.full((len(q), 3, 3), np.nan)
+    if ok.any():
+        hk, problem = _dlt(np.broadcast_to(UNIT_SQUARE, (int(ok.sum()), 4, 2)), q[ok])
+        idx = np.nonzero(ok)[0]
+        good = problem == ""
+        h[idx[good]] = hk[good]
+        ok[idx[~good]] = False
+    return h, ok
 
 
 def local_jacobian(h: np.ndarray, point) -> np.ndarray:

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from .camera import Camera, DEFAULT_HFOV_DEG
-from .homography import HomographyError, apply_homography, board_homography
+from .homography import HomographyError, apply_homography, board_homographies, board_homography
 from .quad import QuadError, order_corners
 
 #: Plausible focal range (relative to the default camera) for the default_fov systematic error.
@@ -104,21 +104,30 @@ def aspect_from_homography(h: np.ndarray, K: np.ndarray) -> tuple[float, float, 
     return float(na / nb), float(abs(a @ b) / (na * nb)), a / na, b / nb
 
 
+def _aspects(hs: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """:func:`aspect_from_homography`'s aspect for a stack of homographies ``(n, 3, 3)``."""
+    m = np.linalg.solve(K, hs)
+    return np.linalg.norm(m[:, :, 0], axis=1) / np.linalg.norm(m[:, :, 1], axis=1)
+
+
+def _focals(hs: np.ndarray, cx: float, cy: float) -> np.ndarray:
+    """:func:`focal_from_rectangle` for a stack of homographies ``(n, 3, 3)`` (NaN: none)."""
+    m = _centred(hs, cx, cy)
+    h1, h2 = m[:, :, 0], m[:, :, 1]
+    den = h1[:, 2] * h2[:, 2]
+    num = -(h1[:, 0] * h2[:, 0] + h1[:, 1] * h2[:, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f2 = num / np.where(np.abs(den) < 1e-300, np.nan, den)
+    return np.sqrt(np.where(np.isfinite(f2) & (f2 > 0), f2, np.nan))
+
+
 def focal_from_rectangle(h: np.ndarray, cx: float, cy: float) -> float | None:
     """Focal length (px) making the homography's columns orthogonal; None when not solvable.
 
     Assumes square pixels and the principal point (cx, cy).
     """
-    m = _centred(h, cx, cy)
-    h1, h2 = m[:, 0], m[:, 1]
-    den = h1[2] * h2[2]
-    num = -(h1[0] * h2[0] + h1[1] * h2[1])
-    if abs(den) < 1e-300:
-        return None
-    f2 = num / den
-    if not np.isfinite(f2) or f2 <= 0:
-        return None
-    return float(math.sqrt(f2))
+    f = float(_focals(np.asarray(h, dtype=float)[None], cx, cy)[0])
+    return f if math.isfinite(f) else None
 
 
 def _view_angle(h: np.ndarray, K: np.ndarray) -> float:
@@ -129,15 +138,18 @@ def _view_angle(h: np.ndarray, K: np.ndarray) -> float:
     return float(math.degrees(math.acos(min(1.0, cosang))))
 
 
-def _perturbed_homographies(quad: np.ndarray, sigma_px: float, n: int, seed: int) -> list[np.ndarray]:
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n):
-        try:
-            out.append(board_homography(quad + rng.normal(0.0, sigma_px, quad.shape)))
-        except (QuadError, HomographyError):
-            continue
-    return out
+def perturbed_homographies(quad: np.ndarray, sigma_px: float, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Corner noise for Monte Carlo: ``n`` draws of N(0, σ²) per corner coordinate
+    (``default_rng(seed)``, deterministic) and the board homographies of the perturbed quads.
+
+    Returns:
+        ``(noise (m, 4, 2), h (m, 3, 3))`` for the m ≤ n draws whose quad is still a valid
+        board quad, in draw order.
+    """
+    q = np.asarray(quad, dtype=float)
+    d = np.random.default_rng(seed).normal(0.0, sigma_px, (n,) + q.shape)
+    h, ok = board_homographies(q[None] + d)
+    return d[ok], h[ok]
 
 
 def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, int] | None = None, *,
@@ -178,7 +190,7 @@ def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, 
     else:
         w, hh = camera.width, camera.height
     detail: dict[str, Any] = {}
-    pert = _perturbed_homographies(q, corner_sigma_px, n_perturb, seed)
+    _, pert = perturbed_homographies(q, corner_sigma_px, n_perturb, seed)
 
     cam = camera
     method = "intrinsics"
@@ -186,9 +198,9 @@ def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, 
     if cam is None:
         cx, cy = w / 2.0, hh / 2.0
         f0 = focal_from_rectangle(h, cx, cy)
-        fs = [focal_from_rectangle(p, cx, cy) for p in pert]
-        ok = f0 is not None and all(f is not None for f in fs) and len(fs) >= n_perturb // 2
-        rel = float(np.std(np.log([f for f in fs if f]))) if ok else float("inf")
+        fs = _focals(pert, cx, cy)
+        ok = f0 is not None and bool(np.all(np.isfinite(fs))) and len(fs) >= n_perturb // 2
+        rel = float(np.std(np.log(fs))) if ok else float("inf")
         detail["focal_estimate_px"] = f0
         detail["focal_estimate_log_sigma"] = rel if math.isfinite(rel) else None
         plausible = f0 is not None and 0.3 * max(w, hh) <= f0 <= 5.0 * max(w, hh)
@@ -205,7 +217,7 @@ def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, 
     if view > max_view_angle_deg:
         raise BoardGeometryError("board_edge_on",
                                  f"board seen {view:.1f} deg off its normal (> {max_view_angle_deg} deg)")
-    logs = [math.log(aspect_from_homography(p, cam.K)[0]) for p in pert]
+    logs = np.log(_aspects(pert, cam.K))
     noise_sigma = float(np.std(logs)) if len(logs) > 2 else 0.05
     if method == "default_fov":
         alt = []

@@ -51,10 +51,9 @@ import numpy as np
 
 from ..catalogs.records import DesignRecord
 from ..geometry.camera import Camera
-from ..geometry.homography import HomographyError, apply_homography, board_homography
+from ..geometry.homography import apply_homography
 from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
-from ..geometry.quad import QuadError
-from ..geometry.rectify import BoardGeometryError, BoardPlane, rectify_board
+from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
 from .config import REFERENCE_PRIORITY, Z90, SizingConfig
 from .failsafe import measure_structure, rank_records
 from .fusion import CatalogIndex, Fusion, Hypothesis, fuse, solve_wls
@@ -86,53 +85,89 @@ def _failed(obs: SignObservation, reason: str, message: str, detail: dict | None
     return SignEstimate(sign_id=obs.sign_id, status="failed", basis=f"failed:{reason}", basis_detail=d)
 
 
-def _perturbed(plane: BoardPlane, config: SizingConfig) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(corner noise, perturbed board homography) pairs, deterministic per sign."""
-    rng = np.random.default_rng(config.seed)
-    out = []
-    for _ in range(config.n_monte_carlo):
-        d = rng.normal(0.0, config.corner_sigma_px, (4, 2))
-        try:
-            out.append((d, board_homography(plane.quad_px + d)))
-        except (QuadError, HomographyError):
-            continue
-    return out
+def _perturbed(plane: BoardPlane, config: SizingConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Corner noise ``(n, 4, 2)`` and the perturbed board homographies ``(n, 3, 3)``,
+    deterministic per sign."""
+    return perturbed_homographies(plane.quad_px, config.corner_sigma_px, config.n_monte_carlo, config.seed)
+
+
+def _wls_map(groups: list[dict[str, Any]], sigma_a: float) -> np.ndarray:
+    """The joint WLS of :func:`solve_wls` as a ``(2, G + 1)`` linear map:
+    ``(log W, log H) = M @ (y_1, …, y_G, log A)``.
+
+    The Monte-Carlo re-fits keep every group's axis and variance and the aspect's σ, and only
+    the observed values change; the WLS solution is linear in them, so column k of M is the
+    solution for the k-th unit observation vector.
+
+    Raises:
+        ValueError, numpy.linalg.LinAlgError: as :func:`solve_wls` (the references do not
+            determine the board size).
+    """
+    n = len(groups) + 1
+    cols = []
+    for k in range(n):
+        lw, lh, _, _, _ = solve_wls([dict(g, y=float(i == k)) for i, g in enumerate(groups)], float(k == n - 1), sigma_a)
+        cols.append((lw, lh))
+    return np.array(cols).T
 
 
 def _mc_sizes(fusion: Fusion, meas: list[Measurement], plane: BoardPlane, pert, config: SizingConfig,
               rng: np.random.Generator) -> np.ndarray:
-    """Monte-Carlo (log W, log H) draws for a fusion with a fixed inlier set."""
+    """Monte-Carlo (log W, log H) draws for a fusion with a fixed inlier set.
+
+    Draw j re-measures every box reference (its box edges moved by pixel noise) through the
+    j-th perturbed board homography, adds measurement noise to the other references, a uniform
+    draw within its catalog tolerance to each group and noise to the aspect, and re-fits. The
+    random numbers come from ``rng`` in that order, draw by draw; the geometry and the re-fits
+    of all draws are computed at once.
+    """
+    _, hs = pert
     inl = set(fusion.inliers)
-    by_id = {(m.part_id, m.dimension): m for m in meas if m.part_id in inl}
-    log_a = math.log(plane.aspect)
-    draws = []
-    for d, hj in pert:
-        noise: dict[str, float] = {}
-        for (pid, dim), m in by_id.items():
+    ms = list({(m.part_id, m.dimension): m for m in meas if m.part_id in inl}.values())
+    groups = fusion.groups
+    n = len(hs)
+    if n == 0:
+        return np.zeros((0, 2))
+    box = np.zeros((n, len(ms), 4, 2))
+    noise = np.zeros((n, len(ms)))
+    uni = np.zeros((n, len(groups)))
+    asp = np.zeros(n)
+    box_sigma = [m.detail.get("box_sigma_px", config.box_sigma_px) for m in ms]
+    tol = [g["s_tol"] * math.sqrt(3.0) for g in groups]
+    for j in range(n):
+        for k, m in enumerate(ms):
             if m.uv is not None:
-                px = apply_homography(plane.H, m.uv) + rng.normal(0.0, m.detail.get("box_sigma_px", config.box_sigma_px), (4, 2))
-                uvj = apply_homography(np.linalg.inv(hj), px)
-                du, dv = box_extent(uvj)
-                ext = du if m.axis == "w" else dv
-                noise[f"{pid}/{dim}"] = -(math.log(max(ext, 1e-9)) - math.log(m.value))
+                box[j, k] = rng.normal(0.0, box_sigma[k], (4, 2))
             else:
-                noise[f"{pid}/{dim}"] = float(rng.normal(0.0, m.sigma))
-        groups = [dict(g) for g in fusion.groups]
-        # re-average with noise: rebuild from items
-        gi = []
-        for g in groups:
-            ys = [noise.get(f"{pid}/{dim}", 0.0) for (pid, dim) in by_id if pid in g["parts"]
-                  and (by_id[(pid, dim)].axis == g["axis"])]
-            tol = g["s_tol"] * math.sqrt(3.0)
-            g["y"] = g["y"] + (float(np.mean(ys)) if ys else 0.0) + float(rng.uniform(-tol, tol))
-            gi.append(g)
-        la = log_a + float(rng.normal(0.0, plane.aspect_sigma))
-        try:
-            lw, lh, _, _, _ = solve_wls(gi, la, plane.aspect_sigma)
-        except (ValueError, np.linalg.LinAlgError):
+                noise[j, k] = rng.normal(0.0, m.sigma)
+        for i, t in enumerate(tol):
+            uni[j, i] = rng.uniform(-t, t)
+        asp[j] = rng.normal(0.0, plane.aspect_sigma)
+    try:
+        wls = _wls_map(groups, plane.aspect_sigma)
+    except (ValueError, np.linalg.LinAlgError):
+        return np.zeros((0, 2))
+    inv = np.swapaxes(np.linalg.inv(hs), 1, 2)
+    for k, m in enumerate(ms):
+        if m.uv is None:
             continue
-        draws.append((lw, lh))
-    return np.array(draws) if draws else np.zeros((0, 2))
+        px = apply_homography(plane.H, m.uv)[None] + box[:, k]  # (n, 4, 2)
+        q = np.concatenate([px, np.ones((n, 4, 1))], axis=2) @ inv
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = q[..., :2] / q[..., 2:3]
+        if m.axis == "w":
+            ext = 0.5 * (np.abs(uv[:, 1, 0] - uv[:, 0, 0]) + np.abs(uv[:, 2, 0] - uv[:, 3, 0]))
+        else:
+            ext = 0.5 * (np.abs(uv[:, 3, 1] - uv[:, 0, 1]) + np.abs(uv[:, 2, 1] - uv[:, 1, 1]))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            noise[:, k] = -(np.log(np.maximum(ext, 1e-9)) - math.log(m.value))
+    member = np.array([[m.part_id in g["parts"] and m.axis == g["axis"] for m in ms] for g in groups],
+                      dtype=bool).reshape(len(groups), len(ms))
+    count = member.sum(axis=1)
+    mean = np.where(member[None], noise[:, None, :], 0.0).sum(axis=2) / np.maximum(count, 1)  # (n, G)
+    y = np.array([g["y"] for g in groups])[None, :] + mean + uni
+    obs = np.column_stack([y, math.log(plane.aspect) + asp])
+    return obs @ wls.T
 
 
 def _snap_pipe(d_mm: float, sigma: float, prior_mm: float | None) -> tuple[float, dict[str, Any]]:
@@ -203,7 +238,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
     meas, skipped = measure_references(obs.parts, plane, image, cfg)
     colour = board_colour(image, plane) if image is not None else None
     struct = measure_structure(obs.parts, plane, (obs.image_width, obs.image_height), intrinsics, cfg,
-                               [h for _, h in pert])
+                               pert[1])
     detail["skipped_references"] = skipped
     detail["colour"] = colour
     detail["structure_ratios"] = {k: {"value": _r(math.exp(v)), "sigma_log": _r(s)} for k, (v, s) in struct.ratios.items()}
@@ -331,11 +366,9 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             detail["pose_error"] = str(e)
     if pose is not None:
         est.rvec, est.tvec = pose.rvec, pose.tvec
-        ds = []
-        for _, hj in pert:
-            m = np.linalg.solve(camera.K, hj)
-            lam = np.linalg.norm(m[:, 1])
-            ds.append(np.linalg.norm((m[:, 2] + 0.5 * m[:, 0] + 0.5 * m[:, 1]) / lam))
+        m = np.linalg.solve(camera.K, pert[1])  # (n, 3, 3)
+        lam = np.linalg.norm(m[:, :, 1], axis=1)
+        ds = np.linalg.norm((m[:, :, 2] + 0.5 * m[:, :, 0] + 0.5 * m[:, :, 1]) / lam[:, None], axis=1)
         s_d = float(np.std(np.log(ds))) if len(ds) > 3 else 0.0
         sd_tot = math.hypot(sig_h, cfg.calibration_ok * s_d)
         est.distance = _interval(pose.distance_m, sd_tot)

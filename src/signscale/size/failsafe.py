@@ -86,16 +86,20 @@ def elevation_ratio(h: np.ndarray, K: np.ndarray, aspect: float) -> float | None
     (K⁻¹h3 + ½ K⁻¹h1 + K⁻¹h2)/λ (sign chosen so the board is in front of the camera); gravity
     (down) is the board's y axis r2.
     """
-    m = np.linalg.solve(K, h)
-    lam = np.linalg.norm(m[:, 1])
-    if lam <= 0:
-        return None
-    if (m[:, 2] / lam)[2] < 0:
-        lam = -lam
-    p = (m[:, 2] + 0.5 * m[:, 0] + m[:, 1]) / lam
-    g = m[:, 1] / lam
-    g = g / np.linalg.norm(g)
-    return float(-(p @ g))
+    e = float(elevation_ratios(np.asarray(h, dtype=float)[None], K)[0])
+    return e if math.isfinite(e) else None
+
+
+def elevation_ratios(hs: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """:func:`elevation_ratio` of a stack of homographies ``(n, 3, 3)`` (NaN where undefined)."""
+    m = np.linalg.solve(K, hs)
+    lam = np.linalg.norm(m[:, :, 1], axis=1)
+    lam = np.where(lam > 0, lam, np.nan)
+    lam = np.where(m[:, 2, 2] / lam < 0, -lam, lam)
+    p = (m[:, :, 2] + 0.5 * m[:, :, 0] + m[:, :, 1]) / lam[:, None]
+    g = m[:, :, 1] / lam[:, None]
+    g = g / np.linalg.norm(g, axis=1)[:, None]
+    return -np.einsum("nc,nc->n", p, g)
 
 
 def plane_pose_units(plane: BoardPlane) -> tuple[np.ndarray, np.ndarray]:
@@ -123,7 +127,7 @@ def plane_pose_units(plane: BoardPlane) -> tuple[np.ndarray, np.ndarray]:
 
 
 def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: tuple[int, int],
-                      intrinsics: bool, config: SizingConfig, perturbed_h: list[np.ndarray] | None = None
+                      intrinsics: bool, config: SizingConfig, perturbed_h: np.ndarray | None = None
                       ) -> StructureObs:
     """Measure the structure ratios of a sign from its column/arm parts (image frame).
 
@@ -133,7 +137,7 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
         image_size: (width, height) px, to tell truncated columns.
         intrinsics: whether ``plane.camera`` holds real intrinsics (enables ``elevation``).
         config: pixel noise settings.
-        perturbed_h: board homographies under corner noise (for the elevation σ).
+        perturbed_h: ``(n, 3, 3)`` board homographies under corner noise (for the elevation σ).
     """
     s = StructureObs()
     s.ratios["aspect"] = (math.log(plane.aspect), plane.aspect_sigma)
@@ -205,8 +209,9 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
     if intrinsics and plane.camera is not None:
         e0 = elevation_ratio(plane.H, plane.camera.K, plane.aspect)
         if e0 is not None:
-            es = [elevation_ratio(hh, plane.camera.K, plane.aspect) for hh in (perturbed_h or [])]
-            es = [x for x in es if x is not None]
+            hs = np.zeros((0, 3, 3)) if perturbed_h is None else np.asarray(perturbed_h, dtype=float).reshape(-1, 3, 3)
+            es = elevation_ratios(hs, plane.camera.K)
+            es = es[np.isfinite(es)]
             sig = float(np.std(es)) if len(es) > 3 else 0.3
             s.elevation, s.elevation_sigma = e0, sig
     return s
