@@ -7,6 +7,7 @@ finished batch from the flow process (the only writer), compact, report.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -46,6 +47,17 @@ def _progress(total: int):
                 smoothing=0.1, dynamic_ncols=True)
 
 
+def balanced_batch_size(n_pending: int, batch_size: int, workers: int) -> int:
+    """``batch_size``, or smaller so that each worker gets at least 4 batches of a small run.
+
+    Workers take batches as they free up, so the run's end leaves the other workers idle for
+    at most one batch: with 2 workers, 100 images in batches of 32 (32, 32, 32, 4) leave one
+    worker idle for 28 of the run's 64 image-times (the workers 78 % used); in batches of 13,
+    for at most 13.
+    """
+    return max(1, min(int(batch_size), math.ceil(n_pending / (4 * max(1, int(workers))))))
+
+
 def run_build(images: str, out: str, camera: str | None = None, model: str | None = None, workers: int = 2,
               force: bool = False, texture: bool = False, batch_size: int = 64, submit=None) -> dict:
     """The build driver (called inside the flow). ``submit(batch, ctx)`` returns a future."""
@@ -63,7 +75,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
                 remote.clear_batches()
             remote.pull()
         plan = br.plan_build(images, run, force=force and not remote)
-        batches = list(plan.batches(max(1, batch_size)))
+        batches = list(plan.batches(balanced_batch_size(len(plan.pending), batch_size, workers)))
         window = max(2, 2 * max(1, workers))
         processed = 0
         stage_seconds: dict[str, float] = {}
