@@ -24,6 +24,28 @@ Z90 = 1.6448536269514722
 REFERENCE_PRIORITY: tuple[str, ...] = ("route_shield", "text_line", "arrow")
 
 
+@dataclass(frozen=True)
+class InkModel:
+    """How tall a text line's ink, measured in the photo, is relative to its nominal height.
+
+    ``fraction`` is a property of the typeface (how far its glyphs reach into the character
+    frame) and of how the ink edge is cut (:func:`signscale.size.references.measure_text_line`);
+    ``sigma_at(px) = hypot(spread, (scatter_px / px)³)`` is the 1-σ (log) scatter from line to
+    line: which glyphs a line holds, plus blur and sampling, which dominate below ~10 px of ink
+    (``px``: the measured ink height in photo pixels). ``shared`` is the part of ``spread``
+    common to all lines of one photo (its blur): it does not average out over a sign's lines.
+    Fitted on rendered scenes by ``bench/bench_ink_fraction.py`` (``bench/results/ink_fraction.md``).
+    """
+
+    fraction: float
+    spread: float
+    scatter_px: float
+    shared: float = 0.0
+
+    def sigma_at(self, px: float) -> float:
+        return math.hypot(self.spread, (self.scatter_px / px) ** 3)
+
+
 def calibration_path() -> Path:
     from .. import workspace
     return workspace.data_dir() / "sizing_calibration.json"
@@ -41,6 +63,27 @@ class SizingConfig:
             annotation, or synthetic truth), used instead of ``corner_sigma_px`` /
             ``box_sigma_px`` for observations with ``source == 'annotated'``.
         stroke_sigma_px: 1-σ error of a stroke width measured in the photo, px of the photo.
+        text_roi_margin: a detected text line's box is widened by this fraction of its height
+            above and below before its ink is measured (the box is only a region of interest).
+        text_min_ink_px: text lines whose ink is shorter than this in the photo are not
+            measured from pixels (their box is used).
+        text_max_box_ratio: a text line whose ink (as nominal height) is more than this many
+            times its detected box's height has merged with a neighbour: its box is used.
+        kanji_ink / latin_ink: :class:`InkModel` of a Japanese line (ink height : H) and of a
+            romaji line (capital/ascender top to baseline : the capital height H/2).
+        shield_roi_margin: a detected route shield's box is widened by this fraction of its
+            size on each side before its rim is measured.
+        shield_min_px: shields smaller than this in the photo are not measured from pixels.
+        shield_max_box_ratio: a measured outline more than this many times larger (or smaller)
+            than the detected box is not the shield: its box is used.
+        shield_ink / shield_ink_h: :class:`InkModel` of a shield's measured outline width /
+            height : its catalog width / height (``scatter_px`` / ``px``: the outline in photo px).
+        quad_check: check a *detected* board quad against the photo's colour edges
+            (:func:`signscale.size.references.board_quad_check`); a quad off the board's edges
+            gets ``failed:board_quad_off_edges`` instead of a size.
+        quad_min_inside / quad_max_outside: an edge is off when less than ``quad_min_inside``
+            of the strip just inside it is board-coloured, or more than ``quad_max_outside`` of
+            the strip just outside it is board ground.
         n_monte_carlo: draws of the corner/box/catalog Monte Carlo.
         reject_floor: smallest log-residual at which a reference is rejected (≈ 5 %).
         reject_nsigma: a reference is rejected when its residual from the consensus exceeds
@@ -67,6 +110,20 @@ class SizingConfig:
     box_sigma_px: float = 1.0
     annotated_sigma_px: float = 0.3
     stroke_sigma_px: float = 0.35
+    text_roi_margin: float = 0.35
+    text_min_ink_px: float = 10.0
+    text_max_box_ratio: float = 1.2
+    # fitted by bench/bench_ink_fraction.py on the validation scenes (seed 6001, 200 scenes)
+    kanji_ink: InkModel = InkModel(0.9989, 0.0386, 3.9, 0.0288)
+    latin_ink: InkModel = InkModel(1.1414, 0.0181, 3.75, 0.0125)
+    shield_roi_margin: float = 0.25
+    shield_min_px: float = 10.0
+    shield_max_box_ratio: float = 1.35
+    shield_ink: InkModel = InkModel(1.009, 0.0195, 3.85, 0.0)
+    shield_ink_h: InkModel = InkModel(1.0369, 0.0245, 0.0, 0.0156)
+    quad_check: bool = True
+    quad_min_inside: float = 0.3
+    quad_max_outside: float = 0.5
     n_monte_carlo: int = 48
     reject_floor: float = 0.05
     reject_nsigma: float = 3.0

@@ -58,7 +58,7 @@ from .config import REFERENCE_PRIORITY, Z90, SizingConfig
 from .failsafe import measure_structure, rank_records
 from .fusion import CatalogIndex, Fusion, Hypothesis, fuse, solve_wls
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
-from .references import Measurement, board_colour, box_extent, measure_references
+from .references import Measurement, board_colour, board_quad_check, box_extent, measure_references
 
 try:  # the standard pipe sizes live with the design rules
     from ..catalogs.design_rules import STK_DIAMETERS_MM
@@ -181,6 +181,28 @@ def _snap_pipe(d_mm: float, sigma: float, prior_mm: float | None) -> tuple[float
     return float(best), {"measured_mm": round(d_mm, 1), "sigma": round(sigma, 3), "snapped_mm": best}
 
 
+def _class_ambiguity(hyp_rows: list, margin: float) -> dict[str, Any] | None:
+    """The spread of board sizes over the hypotheses scoring within ``margin`` of the best.
+
+    Every size class scales all reference parts alike, so the references cannot tell a board
+    from its 1.5× or 2× copy of the next class; only the design records and the structure can.
+    When another hypothesis scores nearly as well, its board size is as plausible: the
+    score-weighted (exp(−Δscore/2)) RMS log distance to the chosen board is added to the
+    interval. None when no other hypothesis is within the margin.
+    """
+    best = hyp_rows[0]
+    near = [(t, f) for t, h, f, _ in hyp_rows[1:] if t - best[0] <= margin
+            and abs(h.char_height_mm - best[1].char_height_mm) > 0.5]
+    if not near:
+        return None
+    w = np.array([1.0] + [math.exp(-0.5 * (t - best[0])) for t, _ in near])
+    dw = np.array([0.0] + [f.log_w - best[2].log_w for _, f in near])
+    dh = np.array([0.0] + [f.log_h - best[2].log_h for _, f in near])
+    return {"hypotheses": [f.hypothesis.key for _, f in near], "weights": [round(float(x), 3) for x in w[1:]],
+            "sigma_log_w": float(math.sqrt(np.sum(w * dw ** 2) / w.sum())),
+            "sigma_log_h": float(math.sqrt(np.sum(w * dh ** 2) / w.sum()))}
+
+
 def _hypothesis_order(h: Hypothesis) -> tuple:
     return (h.road_class, h.char_height_mm)
 
@@ -235,8 +257,12 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         "calibration": {"ok": cfg.calibration_ok, "fallback": cfg.calibration_fallback,
                         "source": cfg.calibration_source},
     }
-    meas, skipped = measure_references(obs.parts, plane, image, cfg)
     colour = board_colour(image, plane) if image is not None else None
+    if cfg.quad_check and image is not None and obs.board.source != "annotated":
+        detail["board_quad_check"] = qc = board_quad_check(image, plane, colour, cfg)
+        if qc["verdict"] == "off_edges":
+            return _failed(obs, "board_quad_off_edges", qc["reason"], detail)
+    meas, skipped = measure_references(obs.parts, plane, image, cfg)
     struct = measure_structure(obs.parts, plane, (obs.image_width, obs.image_height), intrinsics, cfg,
                                pert[1])
     detail["skipped_references"] = skipped
@@ -304,6 +330,10 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         draws = _mc_sizes(fusion, meas, plane, pert, cfg, rng)
         sw = max(float(np.std(draws[:, 0])) if len(draws) > 3 else 0.0, fusion.sigma_w)
         sh = max(float(np.std(draws[:, 1])) if len(draws) > 3 else 0.0, fusion.sigma_h)
+        amb = _class_ambiguity(hyp_rows, cfg.ambiguity_margin)
+        if amb is not None:
+            sw, sh = math.hypot(sw, amb["sigma_log_w"]), math.hypot(sh, amb["sigma_log_h"])
+            detail["size_class"]["ambiguity"] = amb
         k = cfg.calibration_ok
         W, H = fusion.width_mm / 1000.0, fusion.height_mm / 1000.0
         est.board_width, est.board_height = _interval(W, k * sw), _interval(H, k * sh)
@@ -322,15 +352,28 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
     else:
         if not design:
             return _failed(obs, "no_reference_no_design", "no usable reference and an empty design catalog", detail)
-        size_prior = None
-        if fusion is not None:
-            acc = [math.log(r["implied_board_height_mm"]) for r in fusion.references]
+        # the references' weak size prior, per size class: a record of class Hk predicts the
+        # references through its own catalog rows, so it is compared with their robust centre
+        # under the hypothesis Hk (one prior for all classes would favour the chosen class)
+        priors: dict[tuple[str, int], tuple[float, float, float, float]] = {}
+        for _, h, f, _ in hyp_rows:
+            acc = [math.log(r["implied_board_height_mm"]) for r in f.references]
             lh = float(np.median(acc))
-            sp = max(FALLBACK_PRIOR_SIGMA, fusion.spread, float(np.ptp(acc)) / 2 if len(acc) > 1 else 0.0)
-            size_prior = (lh + math.log(plane.aspect), lh, sp, sp)
+            sp = max(FALLBACK_PRIOR_SIGMA, f.spread, float(np.ptp(acc)) / 2 if len(acc) > 1 else 0.0)
+            priors[(h.road_class, int(round(h.char_height_mm)))] = (lh + math.log(plane.aspect), lh, sp, sp)
+        if fusion is not None:
+            lh, sp = priors[(fusion.hypothesis.road_class, int(round(fusion.hypothesis.char_height_mm)))][1:3]
             detail["fallback_size_prior"] = {"board_height_mm": _r(math.exp(lh), 1), "sigma_log": _r(sp),
-                                             "from": "median implied height of all references (weak prior)"}
-        ranked = rank_records(design, struct, size=size_prior, **score_kw)
+                                             "from": "median implied height of all references under each record's "
+                                                     "size class (weak prior; this one: the chosen class)"}
+        ranked = []
+        for key in sorted({(r.road_class, int(round(r.char_height_mm))) for r in design}):
+            recs = [r for r in design if (r.road_class, int(round(r.char_height_mm))) == key]
+            prior = priors.get(key)
+            if prior is None and priors:  # references, but none usable under this class: no size evidence for it
+                prior = next(iter(priors.values()))
+            ranked += rank_records(recs, struct, size=prior, **score_kw)
+        ranked.sort(key=lambda x: (x[0], x[1].design_id))
         best_s, rec, terms = ranked[0]
         cands = [(s, r) for s, r, _ in ranked if s <= best_s + cfg.ambiguity_margin]
         wts = np.array([math.exp(-0.5 * (s - best_s)) for s, _ in cands])

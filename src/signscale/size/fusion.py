@@ -17,7 +17,8 @@ Fusion under one hypothesis, in log space:
 3. the accepted items are fitted jointly for (log W, log H) by weighted least squares, with
    the aspect as one more observation (log W − log H = log A ± σ_A). Items of the same catalog
    (part, dimension) share that row's tolerance, so they are averaged first and the tolerance
-   is added once (it is a systematic, not independent, error). The covariance is inflated by
+   is added once (it is a systematic, not independent, error); so is the measurement error
+   they have in common (``Measurement.sigma_shared``, e.g. the photo's blur for text ink). The covariance is inflated by
    χ²/dof when the residuals are larger than their σ.
 """
 
@@ -146,7 +147,7 @@ def _items(meas: list[Measurement], cat: CatalogIndex, hyp: Hypothesis):
             continue
         val, tol, rid = row
         items.append({"m": m, "y": math.log(val) - math.log(m.value), "s_meas": m.sigma,
-                      "s_tol": tol / val / math.sqrt(3.0), "row": rid, "value_mm": val})
+                      "s_tol": tol / val / math.sqrt(3.0), "s_shared": m.sigma_shared, "row": rid, "value_mm": val})
     return items, sorted(set(unusable))
 
 
@@ -190,7 +191,7 @@ def group_items(items: list[dict[str, Any]], noise: dict[str, float] | None = No
         wts = np.array([1.0 / max(i["s_meas"], 1e-4) ** 2 for i in its])
         ys = np.array([i["y"] + (noise or {}).get(f"{i['m'].part_id}/{i['m'].dimension}", 0.0) for i in its])
         y = float(np.sum(wts * ys) / np.sum(wts))
-        var = 1.0 / float(np.sum(wts)) + its[0]["s_tol"] ** 2
+        var = 1.0 / float(np.sum(wts)) + its[0]["s_tol"] ** 2 + max(i.get("s_shared", 0.0) for i in its) ** 2
         groups.append({"row": row, "axis": axis, "y": y, "var": var, "n": len(its),
                        "parts": [i["m"].part_id for i in its], "s_tol": its[0]["s_tol"]})
     return groups
@@ -207,7 +208,7 @@ def fuse(meas: list[Measurement], cat: CatalogIndex, hyp: Hypothesis, aspect: fl
     for it in items:
         m = it["m"]
         lh = it["y"] if m.axis == "h" else it["y"] - log_a
-        var = it["s_meas"] ** 2 + it["s_tol"] ** 2 + (aspect_sigma ** 2 if m.axis == "w" else 0.0)
+        var = it["s_meas"] ** 2 + it["s_shared"] ** 2 + it["s_tol"] ** 2 + (aspect_sigma ** 2 if m.axis == "w" else 0.0)
         r = refs.setdefault(m.part_id, {"part_id": m.part_id, "part": m.part, "conf": m.confidence,
                                         "lh": [], "var": [], "dims": {}})
         r["lh"].append(lh)

@@ -5,20 +5,36 @@ board: ``axis='w'`` → a horizontal length as a fraction of the board width (Δ
 → a vertical length as a fraction of the board height (Δv). With the catalog value L (mm) of
 the dimension, a 'w' measurement implies W = L / Δu and an 'h' one H = L / Δv.
 
-Reference parts and what is measured:
+Reference parts and what is measured. A *detected* part's box (from a board-stage detector)
+is only a region of interest: the dimension is measured from the pixels of the metric board
+frame (:func:`ink_crop`: the region resampled ~4× finer than the photo, white legend on the
+blue/green ground from the min RGB channel, sub-pixel level crossings), and the box itself is
+the fallback, with the reason, when the pixels cannot be measured. An *annotated* box is the
+part's outline by definition (synthetic truth, careful annotation) and is used as it is.
 
-* ``route_shield`` — box width (w) and height (h); catalog ``width`` / ``height`` (the box is
-  the shield's outline).
-* ``text_line`` — box height (h) = the nominal character height: catalog ``char_height``, or
-  ``latin_cap_height`` when ``attributes['script'] == 'latin'``.
+* ``route_shield`` — outer width (w) and height (h); catalog ``width`` / ``height``.
+  Detected: the white rim's extent along the rows and the columns (:func:`measure_shield`),
+  the box widened by ``shield_roi_margin``. Annotated (or pixels failed): the box.
+* ``text_line`` — the nominal character height: catalog ``char_height``, or
+  ``latin_cap_height`` for a romaji line (``attributes['script'] == 'latin'``, or by its height
+  relative to the sign's other lines). Detected: the line's ink height (:func:`measure_text_line`:
+  Japanese lines from the top of the highest glyph to the bottom of the lowest, romaji from the
+  capital/ascender top to the baseline) divided by the typeface's ink fraction
+  (:class:`~signscale.size.config.InkModel`, fitted on rendered lines by
+  ``bench/bench_ink_fraction.py``). Annotated (or pixels failed): the box height.
 * ``arrow`` — the **shaft (stroke) width**, measured in the photo: the arrow box is resampled
   into the metric board frame, the white stroke is segmented (min RGB channel, white on
   blue/green), and the width is the mode of the horizontal and vertical run lengths with
   sub-pixel edges (0.5-level crossings). Runs touching the crop border are ignored. Without an
   image the arrow is not a usable reference (its box is not its stroke).
 
-Each measurement carries ``sigma``: the 1-σ log-error from pixel noise (box edges, or the
-stroke's edge noise and run scatter).
+Each measurement carries ``sigma``: the 1-σ log-error from pixel noise (box edges, the
+stroke's edge noise and run scatter, or the fitted scatter of ink measurements at their size in
+the photo), and ``sigma_shared``: the part of it common to all of a sign's measurements of that
+kind (the photo's blur for text ink), which the fusion adds once per catalog row.
+
+:func:`board_quad_check` tells whether a detected board quad's edges lie on the board's colour
+edges (the engine refuses to size a board whose quad is off them).
 """
 
 from __future__ import annotations
@@ -52,9 +68,14 @@ class Measurement:
     method: str
     detail: dict[str, Any] = field(default_factory=dict)
     uv: np.ndarray | None = None  # the part's quad in board (u, v), for box-based measurements
+    sigma_shared: float = 0.0  # 1-σ of log(value) common to all of the sign's measurements of this kind
 
 
-class StrokeError(ValueError):
+class PixelMeasurementError(ValueError):
+    """A reference could not be measured from the pixels (the box-based value is used instead)."""
+
+
+class StrokeError(PixelMeasurementError):
     """The arrow's stroke could not be measured (low contrast, nothing white, too small)."""
 
 
@@ -184,6 +205,78 @@ def _run_widths(profile: np.ndarray, ext: int) -> list[float]:
     return out
 
 
+@dataclass
+class InkCrop:
+    """A board region resampled into the metric board frame, as normalised white ink.
+
+    ``p`` is 0 on the board ground and 1 on its white legend (min RGB channel, white on
+    blue/green, scaled between the 15th and 99.5th percentile of the crop); crop pixel (i, j)
+    covers board (u, v) = (u0 + (j + ½) / (A·ppu), v0 + (i + ½) / ppu) of ``region``.
+    """
+
+    p: np.ndarray
+    ppu: float  # crop px per board-height unit
+    up: float  # crop px per photo px
+    ppu_u: float  # photo px per unit u at the region centre
+    ppu_v: float  # photo px per unit v at the region centre
+    region: tuple[float, float, float, float]
+    contrast: float  # white − ground, grey levels
+
+
+def _bounds(uv: np.ndarray, error: type[PixelMeasurementError]) -> tuple[float, float, float, float]:
+    """(u0, v0, u1, v1) of a board-frame quad; ``error`` when it is empty."""
+    u0, v0 = float(uv[:, 0].min()), float(uv[:, 1].min())
+    u1, v1 = float(uv[:, 0].max()), float(uv[:, 1].max())
+    if u1 - u0 <= 0 or v1 - v0 <= 0:
+        raise error("empty box")
+    return u0, v0, u1, v1
+
+
+def ink_crop(image: np.ndarray, plane: BoardPlane, box: tuple[float, float, float, float], margin: float = 0.0,
+             max_px: float = 700.0, error: type[PixelMeasurementError] | None = None,
+             core: tuple[float, float, float, float] | None = None) -> InkCrop:
+    """Resample ``box`` (u0, v0, u1, v1; clipped to the board) ~4× finer than the photo.
+
+    ``core`` (a sub-box, board coordinates) sets the ground and white levels instead of the
+    whole crop, so that a brighter neighbour at the crop's edge does not set the white.
+
+    Raises:
+        PixelMeasurementError (or ``error``): empty box, box off the board, under 4 photo px,
+            or no white legend (contrast < 30 grey levels).
+    """
+    err = error or PixelMeasurementError
+    u0, v0, u1, v1 = (float(t) for t in box)
+    if u1 - u0 <= 0 or v1 - v0 <= 0:
+        raise err("empty box")
+    u0, v0, u1, v1 = max(u0, 0.0), max(v0, 0.0), min(u1, 1.0), min(v1, 1.0)
+    if u1 - u0 <= 0 or v1 - v0 <= 0:
+        raise err("box lies outside the board")
+    ppu_u, ppu_v = px_per_unit(plane, ((u0 + u1) / 2, (v0 + v1) / 2))
+    # photo px per board-height unit (isotropic metric frame), then upsample ~4x, cap the size
+    photo_ppu = max(ppu_v, ppu_u / plane.aspect)
+    box_photo_px = max((u1 - u0) * ppu_u, (v1 - v0) * ppu_v)
+    if box_photo_px < 4:
+        raise err(f"box only {box_photo_px:.1f} px in the photo")
+    up = float(np.clip(4.0, 1.0, max_px / max(1.0, box_photo_px)))
+    crop, region = warp_board_region(image, plane, (u0, v0, u1, v1), photo_ppu * up, margin=margin)
+    g = crop.astype(float)
+    if g.ndim == 3:
+        g = g.min(axis=2)
+    ref = g
+    if core is not None:
+        a, ppu = plane.aspect, photo_ppu * up
+        j0 = int(np.clip(math.floor((core[0] - region[0]) * a * ppu), 0, g.shape[1] - 1))
+        j1 = int(np.clip(math.ceil((core[2] - region[0]) * a * ppu), j0 + 1, g.shape[1]))
+        i0 = int(np.clip(math.floor((core[1] - region[1]) * ppu), 0, g.shape[0] - 1))
+        i1 = int(np.clip(math.ceil((core[3] - region[1]) * ppu), i0 + 1, g.shape[0]))
+        ref = g[i0:i1, j0:j1]
+    bg, fg = np.percentile(ref, 15), np.percentile(ref, 99.5)
+    if fg - bg < 30:
+        raise err(f"no white legend (contrast {fg - bg:.0f} grey levels)")
+    p = np.clip((g - bg) / (fg - bg), 0.0, 1.0)
+    return InkCrop(p, photo_ppu * up, up, ppu_u, ppu_v, region, float(fg - bg))
+
+
 def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
                    stroke_sigma_px: float = 0.35) -> tuple[str, float, float, dict[str, Any]]:
     """Stroke (shaft) width of a white arrow inside a board-frame box.
@@ -201,30 +294,8 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
     Raises:
         StrokeError: see class doc.
     """
-    u0, v0 = float(uv[:, 0].min()), float(uv[:, 1].min())
-    u1, v1 = float(uv[:, 0].max()), float(uv[:, 1].max())
-    if u1 - u0 <= 0 or v1 - v0 <= 0:
-        raise StrokeError("empty arrow box")
-    u0, v0, u1, v1 = max(u0, 0.0), max(v0, 0.0), min(u1, 1.0), min(v1, 1.0)
-    if u1 - u0 <= 0 or v1 - v0 <= 0:
-        raise StrokeError("arrow box lies outside the board")
-    cu, cv = (u0 + u1) / 2, (v0 + v1) / 2
-    ppu_u, ppu_v = px_per_unit(plane, (cu, cv))
-    # photo px per board-height unit (isotropic metric frame), then upsample ~4x, cap the size
-    photo_ppu = max(ppu_v, ppu_u / plane.aspect)
-    box_photo_px = max((u1 - u0) * ppu_u, (v1 - v0) * ppu_v)
-    if box_photo_px < 4:
-        raise StrokeError(f"arrow box only {box_photo_px:.1f} px in the photo")
-    up = float(np.clip(4.0, 1.0, 700.0 / max(1.0, box_photo_px)))
-    ppu = photo_ppu * up
-    crop, _ = warp_board_region(image, plane, (u0, v0, u1, v1), ppu, margin=0.04)
-    g = crop.astype(float)
-    if g.ndim == 3:
-        g = g.min(axis=2)
-    bg, fg = np.percentile(g, 15), np.percentile(g, 99.5)
-    if fg - bg < 30:
-        raise StrokeError(f"no white stroke (contrast {fg - bg:.0f} grey levels)")
-    p = np.clip((g - bg) / (fg - bg), 0.0, 1.0)
+    ic = ink_crop(image, plane, _bounds(uv, StrokeError), margin=0.04, error=StrokeError)
+    p, up, ppu, ppu_u, ppu_v = ic.p, ic.up, ic.ppu, ic.ppu_u, ic.ppu_v
     ext = int(math.ceil(2.0 * up))  # ≈ 2 photo px of blur on each side
     # the crop is upsampled ~4x, so neighbouring profiles are nearly identical: at most
     # MAX_PROFILES evenly spaced rows and columns carry the same information at a fraction of the cost
@@ -265,6 +336,233 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
     detail = {"stroke_photo_px": round(photo_px, 3), "runs": int(use.sum()),
               "direction": "horizontal" if horizontal else "vertical", "upsample": round(up, 2)}
     return axis, float(value), float(sigma), detail
+
+
+#: Ink level (of the white) at which a text line's union profile is cut: below ½ so that thin
+#: strokes blurred below half contrast at the line's top or bottom still count.
+TEXT_INK_LEVEL = 0.3
+
+
+class TextLineError(PixelMeasurementError):
+    """A text line's ink could not be measured (no ink band, band cut by the region, too small)."""
+
+
+def _bands(profile: np.ndarray, gap: float) -> list[tuple[float, float, bool]]:
+    """0.5-level runs of ``profile`` (see :func:`_crossings`) with gaps under ``gap`` px merged."""
+    out: list[tuple[float, float, bool]] = []
+    for xs, xe, touches in _crossings(profile):
+        if out and xs - out[-1][1] < gap:
+            out[-1] = (out[-1][0], xe, out[-1][2] or touches)
+        else:
+            out.append((xs, xe, touches))
+    return out
+
+
+def _last_fall(profile: np.ndarray, level: float, lo: int, hi: int) -> float | None:
+    """Sub-pixel position (px, pixel centres at i + ½) of the last fall of ``profile`` through
+    ``level`` within rows [lo, hi)."""
+    idx = np.nonzero((profile[lo:hi - 1] >= level) & (profile[lo + 1:hi] < level))[0]
+    if len(idx) == 0:
+        return None
+    i = lo + int(idx[-1])
+    a, b = float(profile[i]), float(profile[i + 1])
+    return i + 0.5 + (a - level) / (a - b)
+
+
+def _edge(profile: np.ndarray, x: float, direction: int, level: float, limit: int) -> float:
+    """Move a run edge at ``x`` (px) outward (``direction`` −1: up/left, +1: down/right) to
+    where ``profile`` falls below ``level`` (sub-pixel), stopping at pixel ``limit``."""
+    i = int(math.floor(x - 0.5)) if direction > 0 else int(math.ceil(x - 0.5))  # last pixel inside
+    i = min(max(i, 0), len(profile) - 1)
+    while 0 <= i + direction < len(profile) and (i + direction - limit) * direction <= 0 \
+            and profile[i + direction] >= level:
+        i += direction
+    nxt = i + direction
+    if not (0 <= nxt < len(profile)) or (nxt - limit) * direction > 0:
+        return float(i + 0.5 + 0.5 * direction)
+    a, b = float(profile[i]), float(profile[nxt])
+    if a <= level or a == b:
+        return float(i + 0.5 + 0.5 * direction)
+    return float(i + 0.5 + direction * (a - level) / (a - b))
+
+
+def ink_band(p: np.ndarray, b0: float, b1: float, up: float, error: type[PixelMeasurementError],
+             what: str, edge_level: float = TEXT_INK_LEVEL) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """The ink band of a part along the rows of the ink map ``p`` (see :func:`measure_text_line`).
+
+    ``b0``–``b1`` is the part's detected box in rows. Two row profiles are taken: the union
+    r(y) = max over the columns (after a 1-photo-px box filter against noise), scaled by its
+    peak inside the box (a brighter neighbour must not set the level of thin, blurred strokes),
+    and the coverage c(y) = mean over the columns. The band is the run of r > ½ (sub-pixel
+    0.5-level crossings; gaps under 1 photo px or 8 % of the box merged) that overlaps the box
+    most; when it runs into the region's first or last row, the columns whose ink reaches that
+    row (a neighbouring part: an arrow head, a divider, descenders, the next line) are left out
+    and the band is found again. Its edges are then moved out to where r falls to
+    ``edge_level`` (default :data:`TEXT_INK_LEVEL`: thin strokes, blurred, may peak below ½),
+    but not beyond the deepest point of the gap to a neighbouring band.
+
+    Returns:
+        (first, last, r, c): the band's edges in rows (sub-pixel) and the two profiles.
+
+    Raises:
+        ``error``: no ink, the band cut by the region, or covering under half of the box.
+    """
+    import cv2
+
+    e = max(1, int(round(up)))
+    cols = np.ones(p.shape[1], bool)
+    for attempt in range(2):
+        q = p[:, cols]
+        qs = cv2.blur(q, (e, 1), borderType=cv2.BORDER_REPLICATE) if e > 1 else q
+        r, c = qs.max(axis=1), q.mean(axis=1)
+        peak = float(r[int(max(b0, 0)):int(math.ceil(min(b1, len(r))))].max(initial=0.0))
+        if peak < 0.3:
+            raise error(f"no ink in the {what} box (peak {peak:.2f} of the region's white)")
+        r = np.minimum(r / peak, 1.0)
+        bands = _bands(r, gap=max(1.0 * up, 0.08 * (b1 - b0)))
+        if not bands:
+            raise error(f"no ink in the {what} region")
+        overlap = [max(0.0, min(xe, b1) - max(xs, b0)) for xs, xe, _ in bands]
+        j = int(np.argmax(overlap))
+        first, last, touches = bands[j]
+        if not touches:
+            break
+        if attempt == 1:
+            raise error("the ink band reaches the edge of the region (parts merged or the box far off)")
+        hit = np.zeros(p.shape[1], bool)
+        if first <= 0.0:
+            hit |= p[:e].max(axis=0) >= 0.5
+        if last >= len(r):
+            hit |= p[-e:].max(axis=0) >= 0.5
+        cols = ~hit
+        if cols.mean() < 0.5:
+            raise error(f"ink runs out of the region in {hit.mean():.0%} of the columns "
+                        "(parts merged, a neighbouring part, or the box far off)")
+    if overlap[j] < 0.5 * (b1 - b0):
+        raise error(f"the ink band covers only {overlap[j] / (b1 - b0):.0%} of the box")
+    n = len(r)
+    lim_first = int(np.argmin(r[int(bands[j - 1][1]):int(first) + 1])) + int(bands[j - 1][1]) if j > 0 else 0
+    lim_last = (int(np.argmin(r[int(last):int(bands[j + 1][0]) + 1])) + int(last) if j + 1 < len(bands)
+                else n - 1)
+    return _edge(r, first, -1, edge_level, lim_first), _edge(r, last, +1, edge_level, lim_last), r, c
+
+
+def measure_text_line(image: np.ndarray, plane: BoardPlane, uv: np.ndarray, latin: bool,
+                      config: SizingConfig) -> tuple[float, float, dict[str, Any]]:
+    """Character height of one text line measured from its ink, the box only giving the region.
+
+    The box is widened by ``config.text_roi_margin`` of its height above and below (its width
+    shrunk by 3 % a side, so neighbouring parts stay out) and resampled into the metric board
+    frame (:func:`ink_crop`); the line is the ink band of :func:`ink_band` along its rows.
+
+    * Japanese line: its ink height (top of the highest glyph to bottom of the lowest) =
+      ``config.kanji_ink.fraction`` × H.
+    * Latin (romaji) line: from the top of the band (capitals and ascenders) to the baseline,
+      the last fall of the coverage profile c(y) through half its 90th percentile in the band
+      (the x-height band sits on the baseline; descenders below it carry little ink) =
+      ``config.latin_ink.fraction`` × the capital height H/2.
+
+    The fractions are properties of the typeface and of this way of cutting the ink edge,
+    measured on rendered lines (``bench/bench_ink_fraction.py``, :class:`~signscale.size.config.InkModel`);
+    so is σ, split into the part independent from line to line and the part shared by the
+    lines of one photo (``detail['sigma_shared']``, its blur). Lines whose ink is under
+    ``config.text_min_ink_px`` tall, or more than ``config.text_max_box_ratio`` × their box
+    (merged with a neighbour), are not measured.
+
+    Returns:
+        (Δv, sigma, detail): the nominal height (H, or H/2 for latin) as a fraction of the board
+        height, its 1-σ log error, and diagnostics.
+
+    Raises:
+        TextLineError: see class doc.
+    """
+    u0, v0, u1, v1 = _bounds(uv, TextLineError)
+    bw, bh = u1 - u0, v1 - v0
+    m = config.text_roi_margin
+    ic = ink_crop(image, plane, (u0 + 0.03 * bw, v0 - m * bh, u1 - 0.03 * bw, v1 + m * bh), error=TextLineError)
+    p, up, ppu = ic.p, ic.up, ic.ppu
+    b0, b1 = (v0 - ic.region[1]) * ppu, (v1 - ic.region[1]) * ppu  # the box in crop rows
+    top, bottom, r, c = ink_band(p, b0, b1, up, TextLineError, "text")
+    n = len(r)
+    if latin:
+        lo, hi = int(math.floor(top)), min(n, int(math.ceil(bottom)) + 1)
+        level = 0.5 * float(np.quantile(c[lo:hi], 0.9))
+        base = _last_fall(c, level, lo, hi) if level > 0 else None
+        if base is None or base <= top + 0.4 * (bottom - top):
+            raise TextLineError("no baseline in the romaji line")
+        ink = base - top
+    else:
+        ink = bottom - top
+    model = config.latin_ink if latin else config.kanji_ink
+    ink_photo = ink / ppu * ic.ppu_v  # crop px → board units → photo px
+    if ink_photo < config.text_min_ink_px:
+        raise TextLineError(f"ink only {ink_photo:.1f} px tall in the photo (< {config.text_min_ink_px:g} px: unresolved)")
+    frac = model.fraction
+    value = ink / ppu / frac
+    total = model.sigma_at(ink_photo)
+    shared = min(model.shared, total)
+    if value > config.text_max_box_ratio * bh:
+        raise TextLineError(f"ink {value / bh:.2f}× the box height (> {config.text_max_box_ratio:g}): "
+                            "merged with a neighbouring line or part")
+    detail = {"ink_photo_px": round(ink_photo, 2), "ink_fraction": round(frac, 4), "box_ratio": round(value / bh, 3),
+              "upsample": round(up, 2), "sigma_shared": round(shared, 4)}
+    sigma = math.sqrt(total ** 2 - shared ** 2)
+    return float(value), float(sigma), detail
+
+
+#: Ink level of a shield's outline edges (flat rim edges, blurred: crossed at half contrast).
+SHIELD_INK_LEVEL = 0.5
+
+
+class ShieldError(PixelMeasurementError):
+    """A route shield's outline could not be measured from its white rim."""
+
+
+def measure_shield(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
+                   config: SizingConfig) -> tuple[tuple[float, float], tuple[float, float], dict[str, Any]]:
+    """Outer width and height of a route shield measured from its white rim, the box giving the region.
+
+    A shield (national: inverted rounded triangle; prefectural: hexagon) is a white-rimmed
+    outline whose outer bounding box is the catalog's width × height. The box is widened by
+    ``config.shield_roi_margin`` of its size on each side and resampled into the metric board
+    frame (:func:`ink_crop`); the outline's vertical extent is the ink band of
+    :func:`ink_band` along the rows, its horizontal extent the band along the columns (the
+    numbers and names inside the rim do not reach beyond it). Pointed and rounded ends (the
+    hexagon's side corners, the triangle's bottom) lose a little to blur: the extents are
+    divided by ``config.shield_ink.fraction`` (width) and ``config.shield_ink_h.fraction``
+    (height), fitted on rendered shields by ``bench/bench_ink_fraction.py``, which also gives σ.
+
+    Returns:
+        ((Δu, Δv), (σ_u, σ_v), detail): the outline as fractions of the board width and height
+        and their 1-σ log errors.
+
+    Raises:
+        ShieldError: see class doc.
+    """
+    u0, v0, u1, v1 = _bounds(uv, ShieldError)
+    bw, bh = u1 - u0, v1 - v0
+    m = config.shield_roi_margin
+    ic = ink_crop(image, plane, (u0 - m * bw, v0 - m * bh, u1 + m * bw, v1 + m * bh), error=ShieldError)
+    p, up, ppu = ic.p, ic.up, ic.ppu
+    a = plane.aspect
+    r0, r1 = (v0 - ic.region[1]) * ppu, (v1 - ic.region[1]) * ppu
+    c0, c1 = (u0 - ic.region[0]) * a * ppu, (u1 - ic.region[0]) * a * ppu
+    top, bottom, _, _ = ink_band(p, r0, r1, up, ShieldError, "shield", SHIELD_INK_LEVEL)
+    left, right, _, _ = ink_band(p.T, c0, c1, up, ShieldError, "shield", SHIELD_INK_LEVEL)
+    h_photo = (bottom - top) / ppu * ic.ppu_v
+    w_photo = (right - left) / (a * ppu) * ic.ppu_u
+    if min(h_photo, w_photo) < config.shield_min_px:
+        raise ShieldError(f"shield only {min(h_photo, w_photo):.1f} px in the photo (< {config.shield_min_px:g} px)")
+    du = (right - left) / (a * ppu) / config.shield_ink.fraction
+    dv = (bottom - top) / ppu / config.shield_ink_h.fraction
+    for name, val, box in (("width", du, bw), ("height", dv, bh)):
+        ratio = val / box
+        if not (1.0 / config.shield_max_box_ratio <= ratio <= config.shield_max_box_ratio):
+            raise ShieldError(f"outline {name} {ratio:.2f}× the box's: merged with a neighbouring part or not a shield")
+    su, sv = config.shield_ink.sigma_at(w_photo), config.shield_ink_h.sigma_at(h_photo)
+    detail = {"outline_photo_px": [round(w_photo, 2), round(h_photo, 2)],
+              "box_ratio": [round(du / bw, 3), round(dv / bh, 3)], "upsample": round(up, 2)}
+    return (float(du), float(dv)), (float(su), float(sv)), detail
 
 
 #: A text line without a ``script`` attribute whose height is below this fraction of the
@@ -347,12 +645,25 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
         box_sigma = config.annotated_sigma_px if o.source == "annotated" else config.box_sigma_px
         crop_px = _crop_box_px(o)
         if o.part == "route_shield":
+            pixel_error = None
+            if image is not None and o.source != "annotated":  # a detected box is only a region of interest
+                try:
+                    (mu, mv), (su, sv), det = measure_shield(image, plane, uv, config)
+                except PixelMeasurementError as e:
+                    pixel_error = str(e)
+                else:
+                    out.append(Measurement(pid, o.part, "width", "w", mu, su, conf, "outline", det))
+                    out.append(Measurement(pid, o.part, "height", "h", mv, sv, conf, "outline", det))
+                    continue
             for dim, axis, ext, ppx in (("width", "w", du, ppu_u), ("height", "h", dv, ppu_v)):
                 if ext <= 0:
                     continue
                 px = ext * ppx if crop_px is None else min(ext * ppx, crop_px[0 if axis == "w" else 1])
+                info = {"px": round(px, 2), "box_sigma_px": box_sigma}
+                if pixel_error is not None:
+                    info["outline_failed"] = pixel_error
                 out.append(Measurement(pid, o.part, dim, axis, ext, math.sqrt(2) * box_sigma / px,
-                                       conf, "box", {"px": round(px, 2), "box_sigma_px": box_sigma}, uv))
+                                       conf, "box", info, uv))
         elif o.part == "text_line":
             script = str(o.attributes.get("script", "")).lower()
             latin = script == "latin" if script else i in latin_by_height
@@ -361,11 +672,23 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
             if dv <= 0:
                 skipped.append({"part_id": pid, "part": o.part, "reason": "zero-height text box"})
                 continue
+            info = {"script": "latin" if latin else "ja", "script_source": script_source}
+            pixel_error = None
+            if image is not None and o.source != "annotated":  # a detected box is only a region of interest
+                try:
+                    val, sig, det = measure_text_line(image, plane, uv, latin, config)
+                except PixelMeasurementError as e:
+                    pixel_error = str(e)
+                else:
+                    out.append(Measurement(pid, o.part, dim, "h", val, sig, conf, "ink", {**det, **info},
+                                           sigma_shared=det["sigma_shared"]))
+                    continue
             px = dv * ppu_v if crop_px is None else min(dv * ppu_v, crop_px[1])
+            info.update({"px": round(px, 2), "box_sigma_px": box_sigma})
+            if pixel_error is not None:
+                info["ink_failed"] = pixel_error
             out.append(Measurement(pid, o.part, dim, "h", dv, math.sqrt(2) * box_sigma / px,
-                                   conf, "box_height", {"px": round(px, 2), "script": "latin" if latin else "ja",
-                                                         "script_source": script_source,
-                                                         "box_sigma_px": box_sigma}, uv))
+                                   conf, "box_height", info, uv))
         elif o.part == "arrow":
             if image is None:
                 skipped.append({"part_id": pid, "part": o.part,
@@ -378,6 +701,16 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
                 continue
             out.append(Measurement(pid, o.part, "shaft_width", axis, val, sig, conf, "stroke", det))
     return out, skipped
+
+
+def hue_saturation(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hue (degrees) and saturation ((max − min) / max) of N×3 RGB rows."""
+    rgb = np.asarray(rgb, dtype=float).reshape(-1, 3)
+    r, g, b = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    mx, mn = rgb.max(axis=1), rgb.min(axis=1)
+    d = np.maximum(mx - mn, 1e-9)
+    hue = np.where(mx == r, (60 * (g - b) / d) % 360, np.where(mx == g, 60 * (b - r) / d + 120, 60 * (r - g) / d + 240))
+    return hue, (mx - mn) / np.maximum(mx, 1e-9)
 
 
 def board_colour(image: np.ndarray | None, plane: BoardPlane, bgr: bool = True) -> dict[str, Any] | None:
@@ -402,15 +735,9 @@ def board_colour(image: np.ndarray | None, plane: BoardPlane, bgr: bool = True) 
     if len(ground) < 20:
         return None
     r, g, b = np.median(ground, axis=0)
-    mxc, mnc = max(r, g, b), min(r, g, b)
-    if mxc - mnc < 15:
+    if max(r, g, b) - min(r, g, b) < 15:
         return None
-    if mxc == r:
-        hue = (60 * ((g - b) / (mxc - mnc))) % 360
-    elif mxc == g:
-        hue = 60 * ((b - r) / (mxc - mnc)) + 120
-    else:
-        hue = 60 * ((r - g) / (mxc - mnc)) + 240
+    hue = float(hue_saturation(np.array([r, g, b]))[0][0])
     if not (100 <= hue <= 270):
         return {"road_class": None, "hue_deg": round(float(hue), 1), "confidence": 0.0,
                 "rgb": [round(float(c)) for c in (r, g, b)]}
@@ -420,5 +747,71 @@ def board_colour(image: np.ndarray | None, plane: BoardPlane, bgr: bool = True) 
             "rgb": [round(float(c)) for c in (r, g, b)]}
 
 
-__all__ = ["Measurement", "StrokeError", "measure_references", "measure_stroke", "board_colour", "part_uv",
+#: Board-quad check strips, photo px from the edge: inside (from, to) and outside (from, to).
+QUAD_STRIP_INSIDE_PX = (2.0, 6.0)
+QUAD_STRIP_OUTSIDE_PX = (1.5, 5.0)
+
+
+def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any] | None,
+                     config: SizingConfig, bgr: bool = True) -> dict[str, Any]:
+    """Whether a detected board quad's edges lie on the board's colour edges.
+
+    For each edge, a strip just inside the quad (:data:`QUAD_STRIP_INSIDE_PX`) and one just
+    outside (:data:`QUAD_STRIP_OUTSIDE_PX`), without the edge's end tenths, are resampled. A
+    pixel is *ground* when its hue is within 30° of the board's ground hue
+    (:func:`board_colour`) and its saturation at least half the ground's, *white* when it is
+    unsaturated (< 0.3) and brighter than halfway from the ground to the board's white (98th
+    percentile of the min channel inside the board). Hue and saturation rather than RGB
+    distance: shading and dark scenes change brightness, not hue. An edge is **off** when
+    under ``config.quad_min_inside`` of its inside strip is ground or white (the quad reaches
+    beyond the board: background inside it) or over ``config.quad_max_outside`` of its outside
+    strip is ground (the board goes on beyond the quad).
+
+    Returns:
+        ``{"verdict": "consistent" | "off_edges" | "unchecked", "edges": {top|right|bottom|left:
+        {"inside": fraction board-coloured, "outside": fraction ground, "off": bool}}, "reason"}``
+        (``unchecked`` without a saturated ground colour).
+    """
+    if colour is None or image.ndim != 3:
+        return {"verdict": "unchecked", "reason": "no saturated board ground colour", "edges": {}}
+    ground_rgb = np.array(colour["rgb"], dtype=float)
+    g_hue, g_sat = (float(x[0]) for x in hue_saturation(ground_rgb))
+    inner, _ = warp_board_region(image, plane, (0.05, 0.05, 0.95, 0.95), 48.0)
+    white = float(np.percentile(inner.min(axis=2), 98))
+    g_min = float(ground_rgb.min())
+    edges: dict[str, Any] = {}
+    # edge: (fixed coordinate, along-edge axis, inward direction)
+    for name, axis, fixed, inward in (("top", "v", 0.0, 1), ("right", "u", 1.0, -1), ("bottom", "v", 1.0, -1),
+                                      ("left", "u", 0.0, 1)):
+        mid = (0.5, fixed) if axis == "v" else (fixed, 0.5)
+        ppu_u, ppu_v = px_per_unit(plane, mid)
+        per_px = 1.0 / (ppu_v if axis == "v" else ppu_u)  # board units per photo px across the edge
+        ppu = 4.0 * max(ppu_v, ppu_u / plane.aspect)
+        fr = {}
+        for side, (a, b) in (("inside", QUAD_STRIP_INSIDE_PX), ("outside", QUAD_STRIP_OUTSIDE_PX)):
+            sgn = inward if side == "inside" else -inward
+            o0, o1 = sorted((fixed + sgn * a * per_px, fixed + sgn * b * per_px))
+            box = (0.1, o0, 0.9, o1) if axis == "v" else (o0, 0.1, o1, 0.9)
+            crop, _ = warp_board_region(image, plane, box, ppu)
+            px = crop.reshape(-1, 3).astype(float)
+            rgb = px[:, ::-1] if bgr else px
+            hue, sat = hue_saturation(rgb)
+            is_ground = (np.abs((hue - g_hue + 180) % 360 - 180) < 30) & (sat > 0.5 * g_sat)
+            if side == "inside":
+                is_white = (sat < 0.3) & (rgb.min(axis=1) > g_min + 0.5 * (white - g_min))
+                fr[side] = float(np.mean(is_ground | is_white))
+            else:
+                fr[side] = float(np.mean(is_ground))
+        off = fr["inside"] < config.quad_min_inside or fr["outside"] > config.quad_max_outside
+        edges[name] = {"inside": round(fr["inside"], 3), "outside": round(fr["outside"], 3), "off": bool(off)}
+    bad = [k for k, e in edges.items() if e["off"]]
+    if not bad:
+        return {"verdict": "consistent", "reason": "every edge on a board colour edge", "edges": edges}
+    why = "; ".join(f"{k}: {100 * edges[k]['inside']:.0f} % board colour inside, {100 * edges[k]['outside']:.0f} % "
+                    f"ground outside" for k in bad)
+    return {"verdict": "off_edges", "reason": f"board quad not on the board's edges ({why})", "edges": edges}
+
+
+__all__ = ["Measurement", "PixelMeasurementError", "StrokeError", "TextLineError", "ShieldError", "measure_references",
+           "measure_stroke", "measure_text_line", "measure_shield", "board_colour", "board_quad_check", "part_uv",
            "box_extent", "px_per_unit", "REFERENCE_KINDS", "BOARD_PARTS"]
