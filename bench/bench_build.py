@@ -2,7 +2,10 @@
 
 1. throughput: end-to-end images/s of the build vs raw onnxruntime detector throughput
    (both ONNX stages and the board-crop warps, without the corner refinement) on the same
-   images, same thread count;
+   images, same thread count; also the CPU seconds per image of both (all threads of this
+   process), whose ratio does not depend on other jobs sharing the cores; and both again for a
+   second, warm build in the same process (loading the detectors and modules excluded, as
+   the raw run excludes them);
 2. memory: peak RSS of a build over N_small and N_large images (fresh processes);
 3. Dask: images/s with one and with two local Dask workers (one inference thread each).
 
@@ -19,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import socket
 import subprocess
@@ -41,7 +45,14 @@ def make_images(src: Path, dst: Path, n: int) -> Path:
     return dst
 
 
-def raw_detector_throughput(images: Path, models: Path, workers: int) -> float:
+def _cpu_s() -> float:
+    """CPU seconds of this process so far (all threads, user + system)."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
+
+
+def raw_detector_throughput(images: Path, models: Path, workers: int) -> tuple[float, float]:
+    """(images/s, CPU seconds per image) of both ONNX stages on pre-decoded images."""
     import cv2
 
     from signscale.detect.onnx import TwoStageConfig, load_detectors
@@ -56,9 +67,9 @@ def raw_detector_throughput(images: Path, models: Path, workers: int) -> float:
 
     with ThreadPoolExecutor(workers) as ex:
         list(ex.map(one, imgs[:4]))  # warm-up
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_s()
         list(ex.map(one, imgs))
-        return len(imgs) / (time.perf_counter() - t0)
+        return len(imgs) / (time.perf_counter() - t0), (_cpu_s() - c0) / len(imgs)
 
 
 def build_local(images: Path, out: Path, models: Path, workers: int, batch_size: int = 32) -> dict:
@@ -149,13 +160,23 @@ def main() -> None:
     res: dict = {"workers": a.workers, "cpu_count": os.cpu_count()}
     try:
         imgs = make_images(a.samples, tmp / "tp", a.throughput_n)
-        raw = raw_detector_throughput(imgs, a.models, a.workers)
-        t0 = time.perf_counter()
+        raw, raw_cpu = raw_detector_throughput(imgs, a.models, a.workers)
+        t0, c0 = time.perf_counter(), _cpu_s()
         rep = build_local(imgs, tmp / "tp-out", a.models, a.workers)
+        e2e_cpu = (_cpu_s() - c0) / a.throughput_n
         e2e = rep["images_per_s"]
+        # the CPU time per image does not depend on what else shares the cores (the images/s do)
         res.update(throughput_n=a.throughput_n, raw_detector_img_s=round(raw, 2), end_to_end_img_s=e2e,
                    ratio=round(e2e / raw, 3), build_wall_s=round(time.perf_counter() - t0, 1),
+                   raw_cpu_ms_per_img=round(1000 * raw_cpu, 1), end_to_end_cpu_ms_per_img=round(1000 * e2e_cpu, 1),
+                   cpu_ratio=round(raw_cpu / e2e_cpu, 3), load_avg_1min=round(os.getloadavg()[0], 1),
                    stage_seconds=rep["stage_seconds"])
+        # again, warm like the raw run (detectors, catalogs and modules already loaded in this process)
+        c0 = _cpu_s()
+        warm = build_local(imgs, tmp / "tp-out-warm", a.models, a.workers)["images_per_s"]
+        warm_cpu = (_cpu_s() - c0) / a.throughput_n
+        res.update(warm_end_to_end_img_s=warm, warm_ratio=round(warm / raw, 3),
+                   warm_end_to_end_cpu_ms_per_img=round(1000 * warm_cpu, 1), warm_cpu_ratio=round(raw_cpu / warm_cpu, 3))
         if a.memory:
             for n in a.memory:
                 d = make_images(a.samples, tmp / f"mem{n}", n)
