@@ -417,9 +417,11 @@ class TwoStageConfig:
 
     Attributes:
         scene_conf / board_conf / structure_conf: minimum scores of the stages; iou: NMS IoU. The scene
-            default 0.5 was chosen on the shipped model: on the held-out synthetic test split it
-            keeps every board (recall 1.0 at 0.25 and at 0.5) while false boards on the 60 real
-            street photos (none has a guide board) drop from 2.6 to 0.9 per image.
+            default 0.25 was chosen on the shipped model (trained with trap scenes) on a held-out
+            synthetic set (600 scenes, seed 3000, traps on; 65 test boards): recall 0.862 at
+            0.25 (0.800 at 0.5) — the recall of the previous model at its threshold 0.5 — with
+            0.55 false boards per real street photo (60 photos, none with a guide board)
+            against the previous model's 0.92.
         max_gap: a column or arm joins the nearest board only when the gap between their boxes
             is at most ``max_gap`` × the board box's longer side.
         crop_long_side: longer side of the rectified crop in px (default: the board model's
@@ -431,7 +433,7 @@ class TwoStageConfig:
             rejected the predicted quad stays and ``refine_reason`` says why.
     """
 
-    scene_conf: float = 0.5
+    scene_conf: float = 0.25
     board_conf: float = 0.25
     structure_conf: float = 0.25
     iou: float = 0.7

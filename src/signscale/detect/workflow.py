@@ -58,17 +58,19 @@ def evaluate_torch(weights: str | Path, data_yaml: str | Path, split: str | None
 
 
 def evaluate_supports_in_photo(scene: Detector, structure: Detector, data_yaml: str | Path,
-                               split: str | None = None, board_conf: float = 0.5) -> Metrics:
+                               split: str | None = None, board_conf: float | None = None) -> Metrics:
     """Columns and arms of the staged pipeline scored on the whole photos of a scene set.
 
-    The scene model's boards (conf ≥ ``board_conf``, the pipeline's threshold) open the
+    The scene model's boards (conf ≥ ``board_conf``, default the pipeline's threshold
+    ``TwoStageConfig.scene_conf``) open the
     structure windows; the structure model's supports (conf ≥ 0.001) are mapped back to photo
     pixels and scored against the photo's column/arm boxes with the same AP as every stage, so
     the figures compare one to one with the scene model's own column/arm AP. The board class is
     the scene model's boards (conf ≥ 0.001).
     """
-    from .onnx import structure_supports
+    from .onnx import TwoStageConfig, structure_supports
 
+    board_conf = TwoStageConfig().scene_conf if board_conf is None else board_conf
     names = SCENE_PARTS
     split = split or eval_split(data_yaml)
 
