@@ -209,3 +209,26 @@ def test_estimate_refuses_a_detected_quad_off_the_board(parts_catalog, design_ca
     assert estimate_sign(ann, CAM, parts_catalog, design_catalog, img).status != "failed"  # annotations are trusted
     off = replace(SizingConfig.default(), quad_check=False)
     assert estimate_sign(det, CAM, parts_catalog, design_catalog, img, config=off).status != "failed"
+
+
+def test_quad_edges_cut_by_the_image_border_are_not_checked():
+    img, quad, _ = photograph(background=(90, 110, 100))
+    shift = -quad[:, 0].min() - 0.4 * (quad[:, 0].max() - quad[:, 0].min())  # left 40 % of the board out of the photo
+    m = np.float32([[1, 0, shift], [0, 1, 0]])
+    cut = cv2.warpAffine(img, m, (img.shape[1], img.shape[0]), borderValue=(90, 110, 100))
+    q = quad + [shift, 0.0]
+    q[[0, 3], 0] = 0.0  # the detected quad ends at the image border
+    plane = rectify_board(q, CAM)
+    qc = board_quad_check(cut, plane, board_colour(cut, plane), SizingConfig())
+    assert qc["edges"]["left"]["unchecked"] and qc["verdict"] == "consistent", qc
+
+
+def test_design_evidence_sums_the_records_of_a_class():
+    from signscale.size.estimate import _design_evidence
+
+    one = [(2.0, None, {})]
+    three = [(2.0, None, {}), (2.0, None, {}), (2.0, None, {})]
+    assert _design_evidence(one) == pytest.approx(2.0)
+    assert _design_evidence(three) == pytest.approx(2.0 - 2.0 * math.log(3.0))  # three equally good records
+    assert _design_evidence([(2.0, None, {}), (40.0, None, {})]) == pytest.approx(2.0, abs=1e-6)  # a bad one adds ~nothing
+    assert _design_evidence([]) == 0.0

@@ -5,10 +5,12 @@ Steps (see the package README section "Sizing" and the modules named):
 1. **Board plane** (:mod:`signscale.geometry.rectify`): homography, true aspect ratio.
 2. **References** (:mod:`.references`), **size-class hypotheses and robust fusion**
    (:mod:`.fusion`): each (road class, size class) hypothesis of the parts catalog is fused;
-   its score = consistency of the references (Σ (r/σ)²) + 4 per rejected reference + the best
-   design-record score of that class (board size near a record, structure ratios, colour;
-   :mod:`.failsafe`) + 9 when the design catalog has no record of that class. The lowest
-   score wins; the runner-up is recorded.
+   its score = consistency of the references (Σ (r/σ)²) + 4 per rejected reference + the
+   design-catalog evidence of that class (−2 log Σ exp(−s/2) over its records' scores s: board
+   size near a record, structure ratios, colour; :mod:`.failsafe`; every record equally likely
+   a priori) + 9 when the design catalog has no record of that class. The lowest score wins;
+   the runner-up is recorded, and hypotheses of another character height within
+   ``ambiguity_margin`` widen the interval (the references scale alike in every class).
 3. **Fail-safe** (:mod:`.failsafe`): when there is no usable reference, the references
    conflict (spread > ``conflict_spread``, or two that disagree, or most rejected), or the
    reference-based board is not within ``design_tolerance`` of any design record of its class,
@@ -181,6 +183,19 @@ def _snap_pipe(d_mm: float, sigma: float, prior_mm: float | None) -> tuple[float
     return float(best), {"measured_mm": round(d_mm, 1), "sigma": round(sigma, 3), "snapped_mm": best}
 
 
+def _design_evidence(ranked: list) -> float:
+    """A hypothesis's design-catalog score: −2 log Σ exp(−s/2) over its records' scores s.
+
+    Every design record is taken as equally likely a priori, so a size class is as likely as
+    the sum of its records' likelihoods: the best record's score, less 2 log(number of records
+    that fit about as well). 0 without records.
+    """
+    if not ranked:
+        return 0.0
+    s0 = ranked[0][0]
+    return s0 - 2.0 * math.log(sum(math.exp(-0.5 * (x[0] - s0)) for x in ranked))
+
+
 def _class_ambiguity(hyp_rows: list, margin: float) -> dict[str, Any] | None:
     """The spread of board sizes over the hypotheses scoring within ``margin`` of the best.
 
@@ -287,7 +302,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             pen = NO_CLASS_RECORD_PENALTY
             recs = [r for r in design if r.road_class == hyp.road_class] or design
         ranked = rank_records(recs, struct, size=(f.log_w, f.log_h, f.sigma_w, f.sigma_h), **score_kw) if recs else []
-        dscore = ranked[0][0] if ranked else 0.0
+        dscore = _design_evidence(ranked)
         total = f.consistency + REJECT_PENALTY * len(f.rejected) + dscore + pen
         hyp_rows.append((total, hyp, f, ranked))
     hyp_rows.sort(key=lambda x: (x[0], _hypothesis_order(x[1])))

@@ -765,7 +765,8 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
     distance: shading and dark scenes change brightness, not hue. An edge is **off** when
     under ``config.quad_min_inside`` of its inside strip is ground or white (the quad reaches
     beyond the board: background inside it) or over ``config.quad_max_outside`` of its outside
-    strip is ground (the board goes on beyond the quad).
+    strip is ground (the board goes on beyond the quad). An edge whose strips leave the photo
+    (a board cut by the image border) is not checked.
 
     Returns:
         ``{"verdict": "consistent" | "off_edges" | "unchecked", "edges": {top|right|bottom|left:
@@ -779,6 +780,7 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
     inner, _ = warp_board_region(image, plane, (0.05, 0.05, 0.95, 0.95), 48.0)
     white = float(np.percentile(inner.min(axis=2), 98))
     g_min = float(ground_rgb.min())
+    h_img, w_img = image.shape[:2]
     edges: dict[str, Any] = {}
     # edge: (fixed coordinate, along-edge axis, inward direction)
     for name, axis, fixed, inward in (("top", "v", 0.0, 1), ("right", "u", 1.0, -1), ("bottom", "v", 1.0, -1),
@@ -786,12 +788,17 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
         mid = (0.5, fixed) if axis == "v" else (fixed, 0.5)
         ppu_u, ppu_v = px_per_unit(plane, mid)
         per_px = 1.0 / (ppu_v if axis == "v" else ppu_u)  # board units per photo px across the edge
-        ppu = 4.0 * max(ppu_v, ppu_u / plane.aspect)
+        ppu = 2.0 * max(ppu_v, ppu_u / plane.aspect)  # 2 samples per photo px
         fr = {}
+        cut = False
         for side, (a, b) in (("inside", QUAD_STRIP_INSIDE_PX), ("outside", QUAD_STRIP_OUTSIDE_PX)):
             sgn = inward if side == "inside" else -inward
             o0, o1 = sorted((fixed + sgn * a * per_px, fixed + sgn * b * per_px))
             box = (0.1, o0, 0.9, o1) if axis == "v" else (o0, 0.1, o1, 0.9)
+            corners = plane.uv_to_px(np.array([[box[0], box[1]], [box[2], box[1]], [box[2], box[3]], [box[0], box[3]]]))
+            if not (np.all(corners >= 0) and np.all(corners[:, 0] <= w_img) and np.all(corners[:, 1] <= h_img)):
+                cut = True  # the strip leaves the photo: this edge cannot be checked
+                break
             crop, _ = warp_board_region(image, plane, box, ppu)
             px = crop.reshape(-1, 3).astype(float)
             rgb = px[:, ::-1] if bgr else px
@@ -802,6 +809,9 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
                 fr[side] = float(np.mean(is_ground | is_white))
             else:
                 fr[side] = float(np.mean(is_ground))
+        if cut:
+            edges[name] = {"inside": None, "outside": None, "off": False, "unchecked": "strip outside the photo"}
+            continue
         off = fr["inside"] < config.quad_min_inside or fr["outside"] > config.quad_max_outside
         edges[name] = {"inside": round(fr["inside"], 3), "outside": round(fr["outside"], 3), "off": bool(off)}
     bad = [k for k, e in edges.items() if e["off"]]
