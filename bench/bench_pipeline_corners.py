@@ -28,7 +28,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", type=Path, required=True)
     ap.add_argument("--models", type=Path, default=REPO / "data" / "models")
-    ap.add_argument("--split", default="test")
+    ap.add_argument("--split", default="test", help="test | val | train | all (every image: for a set none of "
+                    "the models was trained on)")
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results" / "pipeline_corners.json")
     a = ap.parse_args()
 
@@ -47,7 +48,7 @@ def main() -> None:
     for im in aset.images:
         path = ds.images / Path(im.image).name
         data = path.read_bytes()
-        if split_of(hashlib.sha256(data).hexdigest()) != a.split:
+        if a.split != "all" and split_of(hashlib.sha256(data).hexdigest()) != a.split:
             continue
         img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         truth = [p.quad for p in im.parts if p.part == "board" and p.frame == "image"]
