@@ -41,7 +41,7 @@ def native_set(tmp_path_factory):
     d = tmp_path_factory.mktemp("native-set")
     (d / "images").mkdir()
     ims = []
-    for i in range(80):
+    for i in range(160):  # enough work after the output folder appears to be killed midway on an idle machine
         name = f"scene_{i:03d}.jpg"
         (d / "images" / name).write_bytes(_encode(_pil(_scene(1000 + i, (W, H))), "JPEG", quality=85))
         dx = float(i % 20)
@@ -76,7 +76,7 @@ def test_convert_killed_midway_then_rerun_equals_clean_run(seed, native_set, pre
     proc = subprocess.Popen(SIGNSCALE + ["convert", str(native_set), "--from", "native", "--out", str(out)],
                             env=cli_env(prefect_api_url), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     _wait_for(lambda: out.exists(), proc, 300, "the conversion to start writing")
-    time.sleep(random.Random(seed).uniform(0.0, 0.8))
+    time.sleep(random.Random(seed).uniform(0.0, 0.3))
     assert proc.poll() is None, "the conversion finished before it could be killed"
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=60)
