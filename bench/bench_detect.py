@@ -94,16 +94,15 @@ def main(argv: list[str] | None = None) -> int:
     by_stage = {r.stage: r for r in refs}
     scene_ref, structure_ref = by_stage.get("scene"), by_stage.get("structure")
     structure = Detector.load(structure_ref.onnx, intra_op_threads=a.threads) if structure_ref else None
-    if scene_ref is not None and structure is not None:
-        det = Detector.load(scene_ref.onnx, intra_op_threads=a.threads)
+    det = Detector.load(scene_ref.onnx, intra_op_threads=a.threads) if scene_ref else None
+    if det is not None and structure is not None:
         m = evaluate_supports_in_photo(det, structure, resolve_data_yaml(a.dataset, "scene"), "test",
                                        board_conf=TwoStageConfig().scene_conf)
         report["supports_in_photo"] = {"ap50": {k: m.per_class[k]["ap50"] for k in ("column", "arm")},
                                        "ap50_95": {k: m.per_class[k]["ap50_95"] for k in ("column", "arm")},
                                        "recall": {k: m.per_class[k]["recall"] for k in ("column", "arm")},
                                        "n_images": m.n_images}
-    if street.is_dir() and scene_ref is not None:
-        det = Detector.load(scene_ref.onnx, intra_op_threads=a.threads)
+    if street.is_dir() and det is not None:
         files = sorted(street.glob("*.jpg"))
         counts: dict[str, int] = {}
         signs = supports = 0

@@ -363,12 +363,9 @@ def write_structure_dataset(aset: AnnotationSet, images: dict[str, ImageInfo], s
                 crop, win = structure_window(photo, (*q.min(axis=0), *q.max(axis=0)), size)
                 labels = []
                 for p in supports:
-                    c = win.to_crop(np.asarray(p.quad, dtype=float))
-                    x1, y1 = np.clip(c.min(axis=0), 0, size)
-                    x2, y2 = np.clip(c.max(axis=0), 0, size)
-                    if x2 - x1 >= 1.0 and y2 - y1 >= 1.0:
-                        labels.append((p.part, ((x1 + x2) / 2 / size, (y1 + y2) / 2 / size, (x2 - x1) / size,
-                                                (y2 - y1) / size)))
+                    box = _box(win.to_crop(np.asarray(p.quad, dtype=float)), size, size)
+                    if box is not None and min(box[2], box[3]) * size >= 1.0:  # pieces under 1 px dropped
+                        labels.append((p.part, box))
                 rel = _write_crop(tmp, split, f"{stem}__{_safe_token(b.part_id)}.jpg", crop, labels, cls, summ,
                                   im.image, b.part_id, jpeg_quality)
                 if rel is None:

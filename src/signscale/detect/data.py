@@ -31,6 +31,14 @@ STAGES = ("scene", "board", "structure")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
 
+def stage_of(pose: bool, names) -> str:
+    """The stage of a model or YOLO set: pose → ``scene``; classes ``column, arm`` →
+    ``structure``; any other detect set → ``board``."""
+    if pose:
+        return "scene"
+    return "structure" if tuple(names) == STRUCTURE_PARTS else "board"
+
+
 class DatasetError(ValueError):
     """A dataset folder or data.yaml is missing, malformed or not of the requested stage."""
 
@@ -66,9 +74,7 @@ class YoloSet:
 
     @property
     def stage(self) -> str:
-        if self.kpt_shape:
-            return "scene"
-        return "structure" if self.names == STRUCTURE_PARTS else "board"
+        return stage_of(bool(self.kpt_shape), self.names)
 
     def images_dir(self, split: str) -> Path:
         if split not in self.splits:

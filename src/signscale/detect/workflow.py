@@ -14,8 +14,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from ..vocab import SCENE_PARTS, STRUCTURE_PARTS
-from .data import STAGES, read_yolo_set, resolve_data_yaml
+from ..vocab import SCENE_PARTS
+from .data import STAGES, read_yolo_set, resolve_data_yaml, stage_of, stage_yaml
 from .evaluate import CONF_MAP, Metrics, evaluate_predictor, evaluation_rows
 from .onnx import Detector, ModelError
 from .registry import Registry, RegistryError, now_utc
@@ -144,15 +144,9 @@ class ModelRef:
     weights: Path | None
 
 
-def _stage_of_names(task: str, names) -> str:
-    if task == "pose":
-        return "scene"
-    return "structure" if tuple(names) == STRUCTURE_PARTS else "board"
-
-
 def _stage_of_onnx(path: Path) -> str:
     d = Detector.load(path)
-    return _stage_of_names(d.task, d.names)
+    return stage_of(d.task == "pose", d.names)
 
 
 def resolve_models(model: str | Path, registry: str | Path | None = None) -> list[ModelRef]:
@@ -175,7 +169,7 @@ def resolve_models(model: str | Path, registry: str | Path | None = None) -> lis
 
         st = load_state(p)
         o = p.parent / "model.onnx"
-        return [ModelRef(p.parent.name, _stage_of_names(st["task"], st["names"]), o if o.is_file() else None, p)]
+        return [ModelRef(p.parent.name, stage_of(st["task"] == "pose", st["names"]), o if o.is_file() else None, p)]
     if p.is_dir():
         reg = Registry(p)
         refs = []
@@ -259,14 +253,15 @@ def metrics_of(row: dict[str, Any]) -> dict[str, Any]:
 
 
 def has_yolo_sets(path: str | Path) -> bool:
-    """True when ``path`` is a dataset folder that already holds both stages' YOLO sets."""
+    """True when ``path`` is a dataset folder that already holds the scene and board stages' YOLO
+    sets (the structure set is optional: folders converted before it existed lack it)."""
     p = Path(path)
     if not p.is_dir():
         return False
     from ..workspace import DatasetDir
 
     ds = DatasetDir(p)
-    return (ds.yolo_scene_pose / "data.yaml").is_file() and (ds.yolo_board / "data.yaml").is_file()
+    return all(stage_yaml(ds, s).is_file() for s in ("scene", "board"))
 
 
 def retrain_stage(data_yaml: str | Path, stage: str, registry: str | Path, *, epochs: int = 30,
