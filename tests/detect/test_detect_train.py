@@ -139,3 +139,19 @@ def test_registry_promotion_switches_flag(models_copy):
     assert not rows[old["model_id"]]["promoted"] and "superseded by board-second" in rows[old["model_id"]]["notes"]
     assert rows[res["scene"]["model_id"]]["promoted"]  # other stage untouched
     assert reg.promoted("board")["model_id"] == "board-second"
+
+
+def test_train_cli_arguments():
+    """`train --arg KEY=VALUE` parses VALUE as YAML and is repeatable; malformed ones are refused
+    with a clear message; `--threads` and the stage choices reach the flow's arguments."""
+    from signscale.cli import build_parser
+
+    p = build_parser()
+    a = p.parse_args(["train", "ds", "--out", "m", "--stage", "structure", "--threads", "1",
+                      "--arg", "scale=0.25", "--arg", "mosaic=false", "--arg", "optimizer=SGD"])
+    assert a.stage == "structure" and a.threads == 1
+    assert dict(a.arg) == {"scale": 0.25, "mosaic": False, "optimizer": "SGD"}
+    assert p.parse_args(["train", "ds", "--out", "m"]).stage == "all"
+    for bad in ("scale", "=1", "not a key=1", "x=[1"):
+        with pytest.raises(SystemExit):
+            p.parse_args(["train", "ds", "--out", "m", "--arg", bad])
