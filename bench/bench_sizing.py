@@ -138,32 +138,95 @@ def observations_from_detections(path: Path) -> dict[str, list[SignObservation]]
     return out
 
 
-def load_set(ds: DatasetDir, detections: Path | None = None, detector: Path | None = None):
+def detection_cache_path(ds: DatasetDir, detector: Path) -> Path:
+    """Where the detector's output on a rendered set is kept: next to the set, named by a hash
+    of the model files (other models, other file)."""
+    import hashlib
+    h = hashlib.sha256()
+    for f in sorted(Path(detector).glob("*.onnx")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return Path(ds.root) / f"detections-{h.hexdigest()[:12]}.pkl"
+
+
+def quad_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two convex quads (image px)."""
+    import cv2
+    a, b = np.asarray(a, np.float32).reshape(4, 2), np.asarray(b, np.float32).reshape(4, 2)
+    try:
+        inter, _ = cv2.intersectConvexConvex(a, b)
+    except cv2.error:
+        return 0.0
+    union = abs(cv2.contourArea(a)) + abs(cv2.contourArea(b)) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+#: A detected board is the truth board it overlaps by at least this IoU (one to one, best first).
+MATCH_IOU = 0.5
+
+
+def match_boards(signs: list[SignObservation], truths: list[dict], stats: dict | None = None) -> list[tuple]:
+    """Detected signs paired with the truth boards of their image by quad IoU (greedy, best first,
+    one to one, IoU >= :data:`MATCH_IOU`). A detection without a truth board (a false board, a
+    duplicate, or a quad covering part of a board or two boards) gets None: its size is not a
+    sizing error but a detection error, counted in ``stats`` (``unmatched``; ``missed``: truth
+    boards without a detection)."""
+    iou = np.array([[quad_iou(s.board.quad, np.asarray(t["board_quad"]).reshape(4, 2)) for t in truths]
+                    for s in signs]).reshape(len(signs), len(truths))
+    out: dict[int, dict] = {}
+    used: set[int] = set()
+    for k in np.argsort(-iou, axis=None):
+        i, j = divmod(int(k), len(truths))
+        if iou[i, j] < MATCH_IOU:
+            break
+        if i in out or j in used:
+            continue
+        out[i] = truths[j]
+        used.add(j)
+    if stats is not None:
+        stats["detected"] = stats.get("detected", 0) + len(signs)
+        stats["matched"] = stats.get("matched", 0) + len(out)
+        stats["unmatched"] = stats.get("unmatched", 0) + len(signs) - len(out)
+        stats["missed"] = stats.get("missed", 0) + len(truths) - len(used)
+    return [(s, out.get(i)) for i, s in enumerate(signs)]
+
+
+def load_set(ds: DatasetDir, detections: Path | None = None, detector: Path | None = None,
+             stats: dict | None = None):
+    """(sign observation, truth row, photo) of every sign of a rendered set: its annotations, or
+    the detections matched to the truth boards (:func:`match_boards`; ``stats`` gets the counts)."""
+    import pickle
+
     import cv2
     aset = native.load(ds.annotations)
     truth = {r["sign_id"]: r for r in schema.read_table(ds.truth, "truth").to_pylist()}
     dets = observations_from_detections(detections) if detections else None
+    stages, cache = None, None
     if detector is not None:  # the shipped two-stage pipeline, as the bulk build runs it
-        from signscale.detect.onnx import load_detectors
-        stages = load_detectors(detector, intra_op_threads=2)
-        dets = {}
+        cache = detection_cache_path(ds, detector)
+        dets = pickle.loads(cache.read_bytes()) if cache.is_file() else {}
+        if dets:
+            print(f"[bench] detections from {cache}", file=sys.stderr)
+        else:
+            from signscale.detect.onnx import load_detectors
+            stages = load_detectors(detector, intra_op_threads=2)
     items = []
     for im in aset.images:
         img = cv2.imread(str(ds.images / im.image), cv2.IMREAD_COLOR)
-        if detector is not None:
+        if stages is not None:
             dets[im.image] = stages.detect(img)
         signs = dets.get(im.image, []) if dets is not None else observations_from_annotations(im)
         for s in signs:
             s.image_width, s.image_height = im.width, im.height
-            tr = truth.get(s.sign_id)
-            if tr is None and dets is not None:  # match a detected board to the nearest truth board
-                cands = [t for t in truth.values() if t["image"] == im.image]
-                if cands:
-                    c = s.board.quad.mean(axis=0)
-                    tr = min(cands, key=lambda t: float(np.linalg.norm(np.asarray(t["board_quad"]).reshape(4, 2).mean(0) - c)))
-            if tr is None:
-                continue
-            items.append((s, tr, img))
+        if dets is None:
+            pairs = [(s, truth.get(s.sign_id)) for s in signs]
+        else:
+            pairs = match_boards(signs, [t for t in truth.values() if t["image"] == im.image], stats)
+        items += [(s, tr, img) for s, tr in pairs if tr is not None]
+    if stages is not None:
+        tmp = cache.with_suffix(".tmp")
+        tmp.write_bytes(pickle.dumps(dets))
+        tmp.replace(cache)
     return items
 
 
@@ -262,6 +325,62 @@ def fit_calibration(zs: dict[str, list[float]], target: float = 0.9) -> dict[str
     return out
 
 
+def fit_detected(items, cfg: SizingConfig) -> dict:
+    """The detector's noise models the engine uses for detected parts, fitted on (validation)
+    items (``--fit-detected``; the values go into :class:`SizingConfig` by hand, with this
+    provenance):
+
+    * ``corner_sigma_px``: the corner σ at which 90 % of the matched quads (quad check passed)
+      have their aspect within ±1.645 σ_aspect of the truth (the corner errors are heavy-tailed,
+      so a Gaussian σ is fitted to the aspect, which is what it is used for);
+    * ``column_box_width`` / ``column_box_length``: median of log(box / truth) of the detected
+      column boxes (width through each column's own depth, length in board heights), and their
+      robust σ (1.4826 MAD).
+    """
+    from dataclasses import replace as _replace
+
+    from signscale.geometry.rectify import BoardGeometryError, rectify_board
+    from signscale.size.failsafe import measure_structure
+    from signscale.size.references import board_colour, board_quad_check
+    grid = (1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 3.0)
+    zs = {g: [] for g in grid}
+    dia, length, corner = [], [], []
+    for s, tr, img in items:
+        cam = camera_of(tr)
+        size = (s.image_width, s.image_height)
+        true_aspect = math.log(tr["board_width_m"] / tr["board_height_m"])
+        try:
+            plane = rectify_board(s.board.quad, cam, size, corner_sigma_px=cfg.corner_sigma_px, seed=cfg.seed)
+        except BoardGeometryError:
+            continue
+        if board_quad_check(img, plane, board_colour(img, plane), cfg)["verdict"] == "off_edges":
+            continue
+        corner.append(np.abs(s.board.quad - np.asarray(tr["board_quad"]).reshape(4, 2)).ravel())
+        for g in grid:
+            pg = rectify_board(s.board.quad, cam, size, corner_sigma_px=g, seed=cfg.seed)
+            zs[g].append(abs(math.log(pg.aspect) - true_aspect) / max(pg.aspect_sigma, 1e-9))
+        st = measure_structure(s.parts, plane, size, True, _replace(cfg, column_box_width=1.0, column_box_length=1.0))
+        for c in st.columns:
+            d = c.get("diameter_units", c["du"] * plane.aspect)
+            if d > 0 and math.isfinite(d):
+                dia.append(math.log(d * tr["board_height_m"] / tr["column_diameter_m"]))
+            if c["full_length"] and c["dv"] > 0:
+                length.append(math.log(c["dv"] * tr["board_height_m"] / tr["column_height_m"]))
+    cov = {g: float(np.mean(np.array(z) <= Z90)) for g, z in zs.items()}
+    best = min(grid, key=lambda g: (abs(cov[g] - 0.9), g))
+
+    def model(x):
+        x = np.array(x)
+        m = float(np.median(x))
+        return {"fraction": round(math.exp(m), 3), "sigma_log": round(float(1.4826 * np.median(np.abs(x - m))), 3),
+                "n": int(len(x))}
+    corner = np.concatenate(corner) if corner else np.zeros(1)
+    return {"corner_sigma_px": best, "aspect_coverage_by_sigma": {str(g): round(c, 3) for g, c in cov.items()},
+            "corner_error_px_per_axis": {"median": round(float(np.median(corner)), 2),
+                                         "q90": round(float(np.quantile(corner, 0.9)), 2)},
+            "n_boards": len(zs[grid[0]]), "column_box_width": model(dia), "column_box_length": model(length)}
+
+
 def pct(x) -> str:
     return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f} %"
 
@@ -272,7 +391,14 @@ def markdown(results: list[dict], meta: dict) -> str:
              f"{meta['n_signs']} signs on {meta['n_images']} held-out synthetic images (seed {meta['seed']}), "
              f"{parts}; "
              f"calibration: {meta['calibration']}. Generated by `python bench/bench_sizing.py "
-             f"{meta['argv']}` in {meta['wall_s']:.0f} s.", "",
+             f"{meta['argv']}` in {meta['wall_s']:.0f} s.", ""]
+    m = meta.get("board_match")
+    if m:
+        lines += [f"Detected boards are matched to the truth boards by quad IoU >= {MATCH_IOU:g} (one to one): "
+                  f"{m['matched']} of {m['detected']} detected boards matched and sized below; {m['unmatched']} "
+                  f"without a truth board (false boards, duplicates, quads over part of a board) are detection "
+                  f"errors, not sizing errors, and are left out; {m['missed']} truth boards were not detected.", ""]
+    lines += [
              "| method | sized | W median | W p90 | H median | H p90 | 90 % interval coverage (fallback only) | column ±1 pipe | distance median | size class correct | status |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
@@ -300,6 +426,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="models folder: size from the two-stage detector's output instead of the annotations")
     ap.add_argument("--calibrate-detected", action="store_true",
                     help="with --detector: fit the interval scale of detected signs (calibration_detected)")
+    ap.add_argument("--fit-detected", action="store_true",
+                    help="with --detector: fit the detected corner and column noise models on the validation set "
+                         "(printed and written to <results>/fit_detected.json; SizingConfig holds the values)")
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -335,8 +464,18 @@ def main(argv: list[str] | None = None) -> int:
                                            f"{a.detector}, truth intrinsics")})
         schema.atomic_write_json(calibration_path(), doc)
         print(f"[bench] detected calibration: {k:.3f} from {len(zs.get('ok', []))} signs", file=sys.stderr)
+    if a.fit_detected:
+        if a.detector is None:
+            ap.error("--fit-detected needs --detector MODELS")
+        val = ensure_dataset(a.cache / f"val-{a.calib_seed}-{a.calib_n}", a.calib_n, a.calib_seed, a.workers)
+        fit = fit_detected(load_set(val, detector=a.detector), SizingConfig.default())
+        fit["fitted_on"] = f"validation set seed {a.calib_seed} (n={a.calib_n}), detector {a.detector}"
+        print(json.dumps(fit, indent=1), file=sys.stderr)
+        a.results.mkdir(parents=True, exist_ok=True)
+        schema.atomic_write_json(a.results / "fit_detected.json", fit)
     cfg = SizingConfig.default()
-    items = load_set(test, a.detections, a.detector)
+    match: dict = {}
+    items = load_set(test, a.detections, a.detector, match)
     ours, _ = run_ours(items, pc, dc, cfg)
     ours_nok, _ = run_ours(items, pc, dc, cfg, intrinsics=False)
     prior, nofs = run_baselines(items, pc, dc)
@@ -369,7 +508,8 @@ def main(argv: list[str] | None = None) -> int:
     ]
     meta = {"n_images": a.n, "n_signs": len(items), "seed": a.seed, "calibration": cfg.calibration_source,
             "argv": " ".join(argv if argv is not None else sys.argv[1:]), "wall_s": time.perf_counter() - t0,
-            "bars": bars, "detections": str(a.detections or a.detector) if (a.detections or a.detector) else None}
+            "bars": bars, "detections": str(a.detections or a.detector) if (a.detections or a.detector) else None,
+            "board_match": match or None}
     md = markdown(res, meta)
     print(md)
     a.results.mkdir(parents=True, exist_ok=True)
