@@ -56,8 +56,11 @@ class SizingConfig:
     """Settings of :func:`signscale.size.estimate_sign`.
 
     Attributes:
-        corner_sigma_px: 1-σ pixel noise of the board corners (detector keypoints or a careful
-            annotation), used for the Monte-Carlo intervals and the aspect uncertainty.
+        corner_sigma_px: 1-σ pixel noise of *detected* board corners, used for the Monte-Carlo
+            intervals, the aspect and the elevation uncertainty. Fitted on the shipped detector's
+            quads of the validation scenes (``bench/bench_sizing.py --fit-detected``): the σ at
+            which 90 % of their aspect ratios lie within ±1.645 σ of the truth (their corner
+            errors are heavy-tailed: median 0.65 px per axis, 90th percentile 4 px).
         box_sigma_px: 1-σ pixel noise of each edge of a *detected* reference box.
         annotated_sigma_px: 1-σ pixel noise of annotated corners and box edges (a careful
             annotation, or synthetic truth), used instead of ``corner_sigma_px`` /
@@ -78,12 +81,20 @@ class SizingConfig:
             than the detected box is not the shield: its box is used.
         shield_ink / shield_ink_h: :class:`InkModel` of a shield's measured outline width /
             height : its catalog width / height (``scatter_px`` / ``px``: the outline in photo px).
+        column_box_width / column_box_length: a *detected* column's box is this many times its
+            silhouette's width / its length (the box has a margin around a column a few px wide;
+            its foot on the road is often missed), with the 1-σ log scatter
+            ``column_box_width_sigma`` / ``column_box_length_sigma`` (median and robust σ of
+            log(box / truth) of the shipped structure detector on the validation scenes,
+            ``bench/bench_sizing.py --fit-detected``). Annotated columns are their silhouettes.
         quad_check: check a *detected* board quad against the photo's colour edges
             (:func:`signscale.size.references.board_quad_check`); a quad off the board's edges
             gets ``failed:board_quad_off_edges`` instead of a size.
         quad_min_inside / quad_max_outside: an edge is off when less than ``quad_min_inside``
             of the strip just inside it is board-coloured, or more than ``quad_max_outside`` of
-            the strip just outside it is board ground.
+            the strip just outside it is board ground. Chosen on the shipped detector's quads of
+            the validation scenes (seed 6001): 0.4 / 0.3 refuse 47 of the 76 quads off by more
+            than 10 % of the board's side and 4 of the 105 within 5 % (0.3 / 0.5: 37 and 2).
         n_monte_carlo: draws of the corner/box/catalog Monte Carlo.
         reject_floor: smallest log-residual at which a reference is rejected (≈ 5 %).
         reject_nsigma: a reference is rejected when its residual from the consensus exceeds
@@ -106,7 +117,7 @@ class SizingConfig:
         seed: RNG seed of the Monte Carlo (the engine is deterministic).
     """
 
-    corner_sigma_px: float = 1.0
+    corner_sigma_px: float = 2.0
     box_sigma_px: float = 1.0
     annotated_sigma_px: float = 0.3
     stroke_sigma_px: float = 0.35
@@ -121,9 +132,14 @@ class SizingConfig:
     shield_max_box_ratio: float = 1.35
     shield_ink: InkModel = InkModel(1.009, 0.0195, 3.85, 0.0)
     shield_ink_h: InkModel = InkModel(1.0369, 0.0245, 0.0, 0.0156)
+    # fitted by bench/bench_sizing.py --fit-detected on the validation scenes (seed 6001, 200 scenes)
+    column_box_width: float = 1.498
+    column_box_width_sigma: float = 0.378
+    column_box_length: float = 0.864
+    column_box_length_sigma: float = 0.282
     quad_check: bool = True
-    quad_min_inside: float = 0.3
-    quad_max_outside: float = 0.5
+    quad_min_inside: float = 0.4
+    quad_max_outside: float = 0.3
     n_monte_carlo: int = 48
     reject_floor: float = 0.05
     reject_nsigma: float = 3.0

@@ -467,7 +467,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             mid_l, mid_r = (q[0] + q[3]) / 2, (q[1] + q[2]) / 2
             pc, _ = backproject_to_plane(np.array([mid_l, mid_r]), camera, pose.rvec, pose.tvec)
             depth = float(np.mean(pc[:, 2]))
-            d_m = float(np.linalg.norm(mid_r - mid_l)) * depth / camera.fx
+            d_m = float(np.linalg.norm(mid_r - mid_l)) * depth / camera.fx / c["width_fraction"]
         else:
             d_m = c["du"] * W_m
         s_d = math.hypot(c["sigma_d"], rel_w, 0.05)

@@ -154,16 +154,21 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
         sig_px = config.annotated_sigma_px if c.source == "annotated" else config.box_sigma_px
         width_px = 0.5 * (np.linalg.norm(q[1] - q[0]) + np.linalg.norm(q[2] - q[3]))
         length_px = 0.5 * (np.linalg.norm(q[3] - q[0]) + np.linalg.norm(q[2] - q[1]))
+        # a detected box is not the silhouette: its fitted width and length fractions and scatter
+        wf, ws, lf, ls = ((1.0, 0.0, 1.0, 0.0) if c.source == "annotated" else
+                          (config.column_box_width, config.column_box_width_sigma, config.column_box_length,
+                           config.column_box_length_sigma))
         # occlusion (e.g. by the board in front of a roadside post) does not shorten an annotated
         # silhouette; a column cut by the image border or flagged truncated does not reach the road
         occluded = bool(c.attributes.get("truncated", False)) or (
             bool(c.attributes.get("occluded", False)) and c.source != "annotated")
         inside = (q[:, 0].min() > 1 and q[:, 1].min() > 1 and q[:, 0].max() < w_img - 1
                   and q[:, 1].max() < h_img - 1)
-        s.columns.append({"part_id": c.part_id, "du": e["du"], "dv": e["dv"], "cu": e["cu"],
-                          "width_px": float(width_px), "length_px": float(length_px),
+        s.columns.append({"part_id": c.part_id, "du": e["du"] / wf, "dv": e["dv"] / lf, "cu": e["cu"],
+                          "width_px": float(width_px), "length_px": float(length_px), "width_fraction": wf,
                           "full_length": inside and not occluded, "quad": q,
-                          "sigma_d": _px_sigma(width_px, sig_px), "sigma_l": _px_sigma(length_px, sig_px)})
+                          "sigma_d": math.hypot(_px_sigma(width_px, sig_px), ws),
+                          "sigma_l": math.hypot(_px_sigma(length_px, sig_px), ls)})
     if s.columns and plane.camera is not None:
         # a column is a cylinder: its silhouette is not foreshortened, so its diameter is
         # silhouette px × its own depth / f (depth from the board plane, board-height units)
@@ -174,7 +179,7 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
             pc, _ = backproject_to_plane(mids, plane.camera, rvec, tvec)
             depth = float(np.mean(pc[:, 2]))
             c["diameter_units"] = (float(np.linalg.norm(mids[1] - mids[0])) * depth / plane.camera.fx
-                                   if depth > 0 else float("nan"))
+                                   / c["width_fraction"] if depth > 0 else float("nan"))
     if s.columns:
         c0 = min(s.columns, key=lambda c: c["sigma_d"])
         dr = c0.get("diameter_units", c0["du"] * plane.aspect) / plane.aspect

@@ -197,13 +197,9 @@ def group_items(items: list[dict[str, Any]], noise: dict[str, float] | None = No
     return groups
 
 
-def fuse(meas: list[Measurement], cat: CatalogIndex, hyp: Hypothesis, aspect: float, aspect_sigma: float,
-         config: SizingConfig) -> Fusion | None:
-    """Fuse the measurements under ``hyp`` (see module doc); None when none is usable."""
-    items, unusable = _items(meas, cat, hyp)
-    if not items:
-        return None
-    log_a = math.log(aspect)
+def _references(items: list[dict[str, Any]], log_a: float, aspect_sigma: float):
+    """Per reference part: its implied log board height (w-axis items through the aspect), σ and
+    confidence. Returns (refs, ids, lh, sd, conf)."""
     refs: dict[str, dict[str, Any]] = {}
     for it in items:
         m = it["m"]
@@ -213,14 +209,71 @@ def fuse(meas: list[Measurement], cat: CatalogIndex, hyp: Hypothesis, aspect: fl
                                         "lh": [], "var": [], "dims": {}})
         r["lh"].append(lh)
         r["var"].append(var)
-        r["dims"][m.dimension] = round(math.exp(it["y"]), 1)
+        r["dims"][it.get("dimension", m.dimension)] = round(math.exp(it["y"]), 1)
+        if it.get("reread"):
+            r["script_reread"] = it["reread"]
     ids = list(refs)
     lh = np.array([float(np.average(refs[i]["lh"], weights=1.0 / np.array(refs[i]["var"]))) for i in ids])
     sd = np.array([math.sqrt(1.0 / float(np.sum(1.0 / np.array(refs[i]["var"])))) for i in ids])
     conf = np.array([max(1e-3, refs[i]["conf"]) for i in ids])
+    return refs, ids, lh, sd, conf
+
+
+#: The catalog rows of a text line read as Japanese (character height H) and as romaji (capital
+#: height H/2).
+SCRIPT_ROWS = ("char_height", "latin_cap_height")
+
+
+def _reread_scripts(items: list[dict[str, Any]], cat: CatalogIndex, hyp: Hypothesis, ids: list[str],
+                    lh: np.ndarray, thr: np.ndarray, centre: float) -> int:
+    """Re-read text lines whose script was guessed from their height when the other script fits.
+
+    A detector has one text-line class; the script of a line without a ``script`` attribute is
+    guessed from its height relative to the sign's other lines
+    (:func:`signscale.size.references._latin_lines_by_height`), which fails when a box is
+    merged, cut or the lines are all of one script. A line read in the wrong script implies a
+    board exactly 2× (or ½×) the others'. Such a line (``detail['script_source'] ==
+    'relative_height'``) is read in the other script when that puts it nearer the consensus and
+    within its rejection threshold. ``items`` is changed in place; returns how many were re-read.
+    """
+    n = 0
+    for k, pid in enumerate(ids):
+        its = [i for i, it in enumerate(items) if it["m"].part_id == pid]
+        if len(its) != 1:
+            continue
+        it = items[its[0]]
+        m = it["m"]
+        if m.part != "text_line" or m.detail.get("script_source") != "relative_height" or m.dimension not in SCRIPT_ROWS:
+            continue
+        other = SCRIPT_ROWS[1 - SCRIPT_ROWS.index(m.dimension)]
+        row = cat.lookup(hyp, m.part, other)
+        if row is None:
+            continue
+        val, tol, rid = row
+        y = math.log(val) - math.log(m.value)
+        if abs(y - centre) < abs(lh[k] - centre) and abs(y - centre) <= thr[k]:
+            items[its[0]] = {**it, "y": y, "s_tol": tol / val / math.sqrt(3.0), "row": rid, "value_mm": val,
+                             "dimension": other, "reread": f"{m.dimension} -> {other}"}
+            n += 1
+    return n
+
+
+def fuse(meas: list[Measurement], cat: CatalogIndex, hyp: Hypothesis, aspect: float, aspect_sigma: float,
+         config: SizingConfig) -> Fusion | None:
+    """Fuse the measurements under ``hyp`` (see module doc); None when none is usable."""
+    items, unusable = _items(meas, cat, hyp)
+    if not items:
+        return None
+    log_a = math.log(aspect)
+    refs, ids, lh, sd, conf = _references(items, log_a, aspect_sigma)
     centre = weighted_median(lh, conf)
-    resid = lh - centre
     thr = np.maximum(config.reject_floor, config.reject_nsigma * sd)
+    reread = _reread_scripts(items, cat, hyp, ids, lh, thr, centre)
+    if reread:
+        refs, ids, lh, sd, conf = _references(items, log_a, aspect_sigma)
+        centre = weighted_median(lh, conf)
+        thr = np.maximum(config.reject_floor, config.reject_nsigma * sd)
+    resid = lh - centre
     conflict = False
     if len(ids) == 2:
         ok = np.ones(2, bool)
@@ -263,6 +316,8 @@ def fuse(meas: list[Measurement], cat: CatalogIndex, hyp: Hypothesis, aspect: fl
                          "implied_board_width_mm": round(math.exp(lh[i] + log_a), 1),
                          "sigma": round(float(sd[i]), 4), "residual": round(float(resid[i]), 4),
                          "status": "used" if ok[i] else "rejected"})
+        if "script_reread" in refs[pid]:
+            ref_rows[-1]["script_reread"] = refs[pid]["script_reread"]
     return Fusion(hyp, log_w, log_h, cov, ref_rows, inl, rejected, unusable, spread, conflict, consistency, groups)
 
 

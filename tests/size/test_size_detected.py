@@ -1,0 +1,103 @@
+"""Noise models of *detected* parts: column boxes wider and shorter than the silhouette, and
+text lines whose script was guessed from their height (re-read in the other script by the fusion)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from conftest import CAM, make_scene
+from signscale.geometry.rectify import rectify_board
+from signscale.size import SizingConfig
+from signscale.size.failsafe import measure_structure
+from signscale.size.fusion import CatalogIndex, Hypothesis, fuse
+from signscale.size.model import Observation
+from signscale.size.references import Measurement
+
+CFG = SizingConfig()
+
+
+def _rec(design, did):
+    return next(r for r in design if r.design_id == did)
+
+
+def _as_detected_box(o: Observation, width_factor: float, length_factor: float) -> Observation:
+    """The column's silhouette as a detector's box: widened about its axis, its foot cut."""
+    q = o.quad.copy()
+    cx = q[:, 0].mean()
+    q[:, 0] = cx + (q[:, 0] - cx) * width_factor
+    top = q[:2, 1].mean()
+    q[2:, 1] = top + (q[2:, 1] - top) * length_factor
+    return Observation("column", q, "image", 0.9, "detected", o.part_id)
+
+
+@pytest.mark.parametrize("did", ["roadside-gen-01", "cantilever_l-gen-04"])
+def test_detected_column_box_is_debiased(did, design_catalog):
+    rec = _rec(design_catalog, did)
+    obs, truth = make_scene(rec, refs=())
+    col = next(p for p in obs.parts if p.part == "column")
+    plane = rectify_board(obs.board.quad, CAM, (CAM.width, CAM.height), corner_sigma_px=0.3)
+    exact = measure_structure([col], plane, (CAM.width, CAM.height), True, CFG)
+    det = _as_detected_box(col, CFG.column_box_width, CFG.column_box_length)
+    s = measure_structure([det], plane, (CAM.width, CAM.height), True, CFG)
+    # the fitted box fractions bring the box back to the silhouette's diameter and length
+    assert s.ratios["column_diameter"][0] == pytest.approx(exact.ratios["column_diameter"][0], abs=0.02)
+    assert s.ratios["column_length"][0] == pytest.approx(exact.ratios["column_length"][0], abs=0.02)
+    assert math.exp(s.ratios["column_diameter"][0]) * truth["W"] == pytest.approx(rec.column_diameter_m, rel=0.05)
+    # and the σ holds the boxes' scatter, not only their pixel noise
+    assert s.ratios["column_diameter"][1] >= CFG.column_box_width_sigma
+    assert s.ratios["column_length"][1] >= CFG.column_box_length_sigma
+    assert exact.ratios["column_diameter"][1] < CFG.column_box_width_sigma
+    # the raw box, read as a silhouette, is 1.5x too wide
+    raw = measure_structure([det], plane, (CAM.width, CAM.height), True,
+                            replace(CFG, column_box_width=1.0, column_box_length=1.0))
+    assert math.exp(raw.ratios["column_diameter"][0] - exact.ratios["column_diameter"][0]) == pytest.approx(
+        CFG.column_box_width, rel=0.03)
+
+
+def _line(pid: str, dv: float, dim: str, source: str = "relative_height") -> Measurement:
+    return Measurement(pid, "text_line", dim, "h", dv, 0.02, 0.9, "box_height",
+                       {"script": "latin" if dim == "latin_cap_height" else "ja", "script_source": source})
+
+
+def _fuse(meas, parts_catalog):
+    cat = CatalogIndex.from_table(parts_catalog)
+    hyp = next(h for h in cat.hypotheses if h.road_class == "general" and h.size_class == "H300")
+    return fuse(meas, cat, hyp, 1.27, 0.01, CFG)
+
+
+def test_text_line_guessed_in_the_wrong_script_is_reread(parts_catalog):
+    # a 2200 mm board, H = 300 mm: kanji lines 0.1364 of the board, romaji capitals half that
+    h = 300.0 / 2200.0
+    meas = [_line("k1", h, "char_height"), _line("k2", h, "char_height"), _line("l1", h / 2, "latin_cap_height"),
+            _line("k3", h, "latin_cap_height")]  # a kanji line taken for romaji (its height guessed wrongly)
+    f = _fuse(meas, parts_catalog)
+    assert not f.rejected and set(f.inliers) == {"k1", "k2", "l1", "k3"}
+    assert f.height_mm == pytest.approx(2200.0, rel=1e-6)
+    row = next(r for r in f.references if r["part_id"] == "k3")
+    assert row["script_reread"] == "latin_cap_height -> char_height"
+    assert row["implied_board_height_mm"] == pytest.approx(2200.0, rel=1e-3)
+    assert "script_reread" not in next(r for r in f.references if r["part_id"] == "l1")
+
+
+def test_text_line_with_a_script_attribute_is_not_reread(parts_catalog):
+    h = 300.0 / 2200.0
+    meas = [_line("k1", h, "char_height"), _line("k2", h, "char_height"), _line("l1", h / 2, "latin_cap_height"),
+            _line("k3", h, "latin_cap_height", source="attribute")]  # the annotation says romaji: trusted
+    f = _fuse(meas, parts_catalog)
+    assert [r["part_id"] for r in f.rejected] == ["k3"]
+    assert f.height_mm == pytest.approx(2200.0, rel=1e-6)
+    assert all("script_reread" not in r for r in f.references)
+
+
+def test_reread_only_when_the_other_script_fits(parts_catalog):
+    # a line 1.4x the others fits neither script (a merged box): rejected, not re-read
+    h = 300.0 / 2200.0
+    meas = [_line("k1", h, "char_height"), _line("k2", h, "char_height"), _line("k3", h, "char_height"),
+            _line("m", 1.4 * h, "char_height")]
+    f = _fuse(meas, parts_catalog)
+    assert [r["part_id"] for r in f.rejected] == ["m"]
+    assert all("script_reread" not in r for r in f.references)
