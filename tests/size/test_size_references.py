@@ -11,7 +11,8 @@ from signscale.annotate.model import AnnotatedPart, ImageAnnotation
 from signscale.geometry.rectify import rectify_board
 from signscale.size import SizingConfig, observations_from_annotations
 from signscale.size.model import Observation
-from signscale.size.references import StrokeError, board_colour, measure_references, measure_stroke
+from signscale.size.references import (StrokeError, blurred_box_widths, board_colour, measure_references,
+                                       measure_stroke, min_channel, run_moments)
 
 BLUE, GREEN, WHITE = (156, 79, 29), (79, 125, 10), (245, 245, 245)
 
@@ -61,6 +62,80 @@ def test_stroke_width_is_measured_not_the_box(kind, distance, yaw, blur):
     true = 0.150 / (2.8 if axis == "w" else 2.2)
     assert abs(value / true - 1) < max(0.04, 2.5 * sigma), (axis, value, true, det)
     assert det["stroke_photo_px"] > 2
+
+
+def _blurred_bar(width: float, sigma: float, n: int = 80, centre: float = 37.3, contrast: float = 0.8):
+    """A box profile of ``width`` px blurred by a Gaussian of ``sigma`` px, sampled at pixel centres."""
+    from scipy.special import erf
+
+    x = np.arange(n) + 0.5
+    a, b = centre - width / 2, centre + width / 2
+    s = np.sqrt(2.0) * sigma
+    return contrast * 0.5 * (erf((x - a) / s) - erf((x - b) / s))
+
+
+# widths and blurs as in the ~4x upsampled arrow crops (a stroke of 2 photo px is ~8 crop px)
+@pytest.mark.parametrize("width,sigma", [(8.0, 2.0), (12.5, 1.5), (16.0, 4.0), (25.0, 4.0)])
+def test_blurred_box_width_needs_neither_blur_nor_contrast(width, sigma):
+    rows = np.stack([_blurred_bar(width, sigma, contrast=c) for c in (0.7, 1.0)])
+    w = blurred_box_widths(*run_moments(rows, ext=int(3 * sigma) + 2))
+    assert w.shape == (2,) and np.allclose(w, width, rtol=0.01), w
+
+
+def _scalar_run_widths(profile: np.ndarray, ext: int) -> list[float]:
+    """Reference: one run at a time, the moments summed directly over each run's window."""
+    above = profile > 0.5
+    n = len(profile)
+    edges = np.diff(np.concatenate([[0], above.astype(int), [0]]))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    runs = []
+    for s, e in zip(starts, ends):
+        xs = s - 0.5 + (0.5 - profile[s - 1]) / (profile[s] - profile[s - 1]) if s > 0 else 0.0
+        xe = e - 0.5 + (profile[e - 1] - 0.5) / (profile[e - 1] - profile[e]) if e < n else float(n)
+        runs.append((xs, xe, s == 0 or e == n))
+    out = []
+    for k, (xs, xe, touches) in enumerate(runs):
+        lo, hi = int(np.floor(xs)) - ext, int(np.ceil(xe)) + ext
+        if k > 0:
+            lo = max(lo, int(np.ceil((runs[k - 1][1] + xs) / 2)))
+        if k + 1 < len(runs):
+            hi = min(hi, int(np.floor((xe + runs[k + 1][0]) / 2)))
+        if touches or lo <= 0 or hi >= n or hi <= lo:
+            continue
+        q = profile[lo:hi]
+        x = np.arange(len(q)) + 0.5
+        i = q.sum()
+        m = (x * q).sum() / i
+        v = ((x - m) ** 2 * q).sum() / i
+        if v > 0:
+            out.append(blurred_box_widths(np.array([i]), np.array([v]), np.array([q.max()]))[0])
+    return out
+
+
+def test_run_moments_of_all_rows_at_once_equal_one_run_at_a_time():
+    rng = np.random.default_rng(3)
+    n_runs = 0
+    for _ in range(60):
+        n, rows = int(rng.integers(20, 200)), int(rng.integers(1, 12))
+        p = np.zeros((rows, n))
+        for r in range(rows):
+            for _ in range(int(rng.integers(0, 6))):
+                c, w = rng.uniform(0, n), rng.uniform(1, 25)
+                p[r, max(0, int(c - w / 2)):int(c + w / 2)] = rng.uniform(0.6, 1.0)
+        p = np.clip(cv2.GaussianBlur(p, (0, 0), rng.uniform(0.5, 3)) + rng.normal(0, 0.03, p.shape), 0, 1)
+        ext = int(rng.integers(1, 8))
+        ref = [w for row in p for w in _scalar_run_widths(row, ext)]
+        got = blurred_box_widths(*run_moments(p, ext))
+        got = got[~np.isnan(got)]
+        assert len(got) == len(ref)
+        np.testing.assert_allclose(got, ref, rtol=1e-7)
+        n_runs += len(ref)
+    assert n_runs > 300
+
+
+def test_min_channel_is_the_minimum_over_colours():
+    img = np.random.default_rng(0).integers(0, 256, (7, 5, 3), dtype=np.uint8)
+    assert np.array_equal(min_channel(img), img.min(axis=2))
 
 
 def test_stroke_low_contrast_raises():

@@ -76,6 +76,26 @@ def _kind(exc: Exception) -> str:
     return "truncated" if any(w in text for w in ("truncated", "broken", "premature")) else "decode_error"
 
 
+def _decode_plain_jpeg(img, data: bytes) -> np.ndarray | None:
+    """OpenCV's decode of an upright 8-bit RGB or grey JPEG (straight to BGR: no RGB copy and
+    no conversion, ~40 % cheaper than PIL's; the same libjpeg-turbo, the same pixels), or None
+    for anything else, or when OpenCV cannot decode it (truncated data: PIL's path then says why).
+    """
+    import cv2
+
+    if img.format != "JPEG" or img.mode not in ("RGB", "L"):
+        return None
+    try:
+        if img.getexif().get(0x0112, 1) != 1:  # EXIF orientation: PIL's path turns the image
+            return None
+    except Exception:
+        return None
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    if bgr is None or bgr.shape[:2] != (img.height, img.width) or bgr.ndim != 3:
+        return None
+    return bgr
+
+
 def decode_image(data: bytes, name: str = "<image>") -> LoadedImage:
     """Decode image bytes to BGR uint8 with EXIF orientation applied.
 
@@ -108,6 +128,9 @@ def decode_image(data: bytes, name: str = "<image>") -> LoadedImage:
     if min(w, h) < MIN_SIDE:
         raise ImageLoadError("too_small", f"{name}: {w}x{h} px is below the {MIN_SIDE} px minimum side")
     exif = _exif(img)
+    fast = _decode_plain_jpeg(img, data)
+    if fast is not None:
+        return LoadedImage(bgr=fast, exif=exif)
     try:
         img.load()
         ImageOps.exif_transpose(img, in_place=True)  # no copy when there is nothing to turn

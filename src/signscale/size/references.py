@@ -132,77 +132,100 @@ def _crossings(profile: np.ndarray, level: float = 0.5) -> list[tuple[float, flo
     return out
 
 
-def blurred_box_width(q: np.ndarray) -> float | None:
-    """Width (px) of a box profile blurred by an unknown Gaussian, from one sampled profile.
+def blurred_box_widths(integral: np.ndarray, var: np.ndarray, peak: np.ndarray) -> np.ndarray:
+    """Widths (px) of box profiles blurred by unknown Gaussians, from their moments (vectorised).
 
-    ``q`` is the background-subtracted intensity across one stroke. With the integral I,
-    variance V and peak P of the profile, a box of width w and contrast A blurred by σ has
-    I = A·w, V = w²/12 + σ², P = A·erf(w / (2√2 σ)); w is solved by bisection. This needs
-    neither the white level nor the blur, so thin strokes (a few photo px) are unbiased where
-    a 0.5-threshold width is not. Returns None for a profile with no mass.
+    For one background-subtracted profile across a stroke with integral I, variance V and
+    peak P, a box of width w and contrast A blurred by σ has I = A·w, V = w²/12 + σ²,
+    P = A·erf(w / (2√2 σ)); w is solved by bisection (40 halvings, all profiles at once). This
+    needs neither the white level nor the blur, so thin strokes (a few photo px) are unbiased
+    where a 0.5-threshold width is not. A profile sharper than the model (flat top) or more
+    peaked than a Gaussian (noise) gets the contrast-free I / P. NaN where a profile has no
+    mass or no spread.
     """
-    q = np.clip(np.asarray(q, dtype=float), 0.0, None)
-    i = float(q.sum())
-    if i <= 0:
-        return None
-    x = np.arange(len(q)) + 0.5
-    m = float((x * q).sum() / i)
-    v = float(((x - m) ** 2 * q).sum() / i)
-    peak = float(q.max())
-    wmax = math.sqrt(12.0 * v)
-    if wmax <= 0:
-        return None
+    from scipy.special import erf
 
-    def f(w: float) -> float:
+    i, v, pk = (np.asarray(t, dtype=float) for t in (integral, var, peak))
+    out = np.full(i.shape, np.nan)
+    # a spread under 1e-9 px² is a one-pixel window (exactly 0, up to the prefix sums' rounding)
+    wmax = np.sqrt(12.0 * np.where(v > 1e-9, v, 0.0))
+    ok = (i > 0) & (wmax > 0) & (pk > 0)
+    if not ok.any():
+        return out
+    i, v, pk, wmax = i[ok], v[ok], pk[ok], wmax[ok]
+
+    def f(w: np.ndarray) -> np.ndarray:
         sig2 = v - w * w / 12.0
-        if sig2 <= 1e-12:
-            return i / w - peak
-        return (i / w) * math.erf(w / (2.0 * math.sqrt(2.0 * sig2))) - peak
+        sharp = sig2 <= 1e-12
+        z = w / (2.0 * np.sqrt(2.0 * np.where(sharp, 1.0, sig2)))
+        return np.where(sharp, i / w, (i / w) * erf(z)) - pk
 
     lo, hi = 1e-3 * wmax, wmax * (1 - 1e-9)
-    if f(hi) >= 0:  # sharper than the model: flat top
-        return i / peak
-    if f(lo) <= 0:  # more peaked than a Gaussian (noise): contrast-free fallback
-        return i / peak
+    flat = (f(hi) >= 0) | (f(lo) <= 0)
     for _ in range(40):
         mid = 0.5 * (lo + hi)
-        if f(mid) > 0:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
+        up = f(mid) > 0
+        lo, hi = np.where(up, mid, lo), np.where(up, hi, mid)
+    out[ok] = np.where(flat, i / pk, 0.5 * (lo + hi))
+    return out
 
 
 #: Most profiles (rows, and columns) of the upsampled arrow crop measured for the stroke width.
 MAX_PROFILES = 48
 
 
-def _run_widths(profile: np.ndarray, ext: int) -> list[float]:
-    """Sub-pixel widths of the white runs of one profile (runs touching the border dropped).
+def run_moments(profiles: np.ndarray, ext: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(integral, variance, peak) of the white runs of every row of ``profiles`` (all rows at
+    once), for :func:`blurred_box_widths`.
 
-    A run is found by its 0.5-level crossings; its width is :func:`blurred_box_width` of the
-    profile over the run widened by ``ext`` px on each side (clipped halfway to the
-    neighbouring runs).
+    A run is where a row is above 0.5 (sub-pixel ends as in :func:`_crossings`); runs touching
+    the row's ends are dropped. Its moments are those of the row over the run widened by ``ext``
+    px on each side, clipped halfway to the neighbouring runs; a widened run that reaches the
+    row's ends is dropped. Runs in row order, then in order along the row.
     """
-    runs = _crossings(profile)
-    out = []
-    n = len(profile)
-    for k, (xs, xe, touches) in enumerate(runs):
-        if touches:
-            continue
-        lo = int(math.floor(xs)) - ext
-        hi = int(math.ceil(xe)) + ext
-        if k > 0:
-            lo = max(lo, int(math.ceil((runs[k - 1][1] + xs) / 2)))
-        if k + 1 < len(runs):
-            hi = min(hi, int(math.floor((xe + runs[k + 1][0]) / 2)))
-        lo, hi = max(lo, 0), min(hi, n)
-        if lo == 0 or hi == n:
-            continue
-        w = blurred_box_width(profile[lo:hi])
-        if w is not None:
-            out.append(w)
-    return out
+    p = np.clip(np.asarray(profiles, dtype=float), 0.0, None)
+    n_rows, n = p.shape
+    above = np.zeros((n_rows, n + 2), dtype=np.int8)
+    above[:, 1:-1] = p > 0.5
+    d = np.diff(above, axis=1)  # +1 at a run's first pixel, −1 one past its last
+    r, s = np.nonzero(d == 1)
+    _, e = np.nonzero(d == -1)  # row-major: the k-th end closes the k-th start
+    none = (np.zeros(0),) * 3
+    if len(r) == 0:
+        return none
+    sm1, ec = np.maximum(s - 1, 0), np.minimum(e, n - 1)
+    a, b = p[r, sm1], p[r, s]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xs = np.where(s > 0, s - 0.5 + (0.5 - a) / (b - a), 0.0)
+        a, b = p[r, e - 1], p[r, ec]
+        xe = np.where(e < n, e - 0.5 + (a - 0.5) / (a - b), float(n))
+    lo = np.floor(xs).astype(int) - ext
+    hi = np.ceil(xe).astype(int) + ext
+    same_prev = np.zeros(len(r), bool)
+    same_prev[1:] = r[1:] == r[:-1]
+    same_next = np.zeros(len(r), bool)
+    same_next[:-1] = same_prev[1:]
+    mid_prev = np.ceil((np.roll(xe, 1) + xs) / 2).astype(int)
+    mid_next = np.floor((xe + np.roll(xs, -1)) / 2).astype(int)
+    lo = np.where(same_prev, np.maximum(lo, mid_prev), lo)
+    hi = np.where(same_next, np.minimum(hi, mid_next), hi)
+    keep = (s > 0) & (e < n) & (lo > 0) & (hi < n) & (hi > lo)
+    r, lo, hi = r[keep], lo[keep], hi[keep]
+    if len(r) == 0:
+        return none
+    # moments of every run's window from row prefix sums (pixel centres at i + ½)
+    x = np.arange(n) + 0.5
+    zero = np.zeros((n_rows, 1))
+    c0 = np.concatenate([zero, np.cumsum(p, axis=1)], axis=1)
+    c1 = np.concatenate([zero, np.cumsum(p * x, axis=1)], axis=1)
+    c2 = np.concatenate([zero, np.cumsum(p * x * x, axis=1)], axis=1)
+    integral = c0[r, hi] - c0[r, lo]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean = (c1[r, hi] - c1[r, lo]) / integral
+        var = (c2[r, hi] - c2[r, lo]) / integral - mean * mean
+    flat_idx = np.empty(2 * len(r), dtype=np.intp)
+    flat_idx[0::2], flat_idx[1::2] = r * n + lo, r * n + hi
+    return integral, var, np.maximum.reduceat(p.ravel(), flat_idx)[0::2]
 
 
 @dataclass
@@ -259,9 +282,7 @@ def ink_crop(image: np.ndarray, plane: BoardPlane, box: tuple[float, float, floa
         raise err(f"box only {box_photo_px:.1f} px in the photo")
     up = float(np.clip(4.0, 1.0, max_px / max(1.0, box_photo_px)))
     crop, region = warp_board_region(image, plane, (u0, v0, u1, v1), photo_ppu * up, margin=margin)
-    g = crop.astype(float)
-    if g.ndim == 3:
-        g = g.min(axis=2)
+    g = (min_channel(crop) if crop.ndim == 3 else crop).astype(float)
     ref = g
     if core is not None:
         a, ppu = plane.aspect, photo_ppu * up
@@ -270,7 +291,7 @@ def ink_crop(image: np.ndarray, plane: BoardPlane, box: tuple[float, float, floa
         i0 = int(np.clip(math.floor((core[1] - region[1]) * ppu), 0, g.shape[0] - 1))
         i1 = int(np.clip(math.ceil((core[3] - region[1]) * ppu), i0 + 1, g.shape[0]))
         ref = g[i0:i1, j0:j1]
-    bg, fg = np.percentile(ref, 15), np.percentile(ref, 99.5)
+    bg, fg = np.percentile(ref, (15, 99.5))
     if fg - bg < 30:
         raise err(f"no white legend (contrast {fg - bg:.0f} grey levels)")
     p = np.clip((g - bg) / (fg - bg), 0.0, 1.0)
@@ -301,10 +322,10 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
     # MAX_PROFILES evenly spaced rows and columns carry the same information at a fraction of the cost
     rows = p[np.unique(np.linspace(0, p.shape[0] - 1, min(MAX_PROFILES, p.shape[0])).astype(int))]
     cols = p.T[np.unique(np.linspace(0, p.shape[1] - 1, min(MAX_PROFILES, p.shape[1])).astype(int))]
-    runs_h = [w for row in rows for w in _run_widths(row, ext)]
-    runs_v = [w for col in cols for w in _run_widths(col, ext)]
-    widths = np.array(runs_h + runs_v, dtype=float)
-    is_h = np.array([True] * len(runs_h) + [False] * len(runs_v))
+    mom_h, mom_v = run_moments(rows, ext), run_moments(cols, ext)
+    widths = blurred_box_widths(*(np.concatenate([a, b]) for a, b in zip(mom_h, mom_v)))
+    is_h = np.arange(len(widths)) < len(mom_h[0])
+    widths, is_h = widths[~np.isnan(widths)], is_h[~np.isnan(widths)]
     min_run = max(2.0, 0.8 * up)
     keep = widths >= min_run
     widths, is_h = widths[keep], is_h[keep]
@@ -703,11 +724,22 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
     return out, skipped
 
 
+def min_channel(img: np.ndarray) -> np.ndarray:
+    """Per-pixel minimum over the last (colour) axis: the same as ``img.min(axis=-1)``, several
+    times faster for 3 channels (numpy reduces a length-3 innermost axis element by element)."""
+    return np.minimum(np.minimum(img[..., 0], img[..., 1]), img[..., 2])
+
+
+def max_channel(img: np.ndarray) -> np.ndarray:
+    """Per-pixel maximum over the last (colour) axis (see :func:`min_channel`)."""
+    return np.maximum(np.maximum(img[..., 0], img[..., 1]), img[..., 2])
+
+
 def hue_saturation(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Hue (degrees) and saturation ((max − min) / max) of N×3 RGB rows."""
     rgb = np.asarray(rgb, dtype=float).reshape(-1, 3)
     r, g, b = rgb[:, 0], rgb[:, 1], rgb[:, 2]
-    mx, mn = rgb.max(axis=1), rgb.min(axis=1)
+    mx, mn = max_channel(rgb), min_channel(rgb)
     d = np.maximum(mx - mn, 1e-9)
     hue = np.where(mx == r, (60 * (g - b) / d) % 360, np.where(mx == g, 60 * (b - r) / d + 120, 60 * (r - g) / d + 240))
     return hue, (mx - mn) / np.maximum(mx, 1e-9)
@@ -730,7 +762,7 @@ def board_colour(image: np.ndarray | None, plane: BoardPlane, bgr: bool = True) 
     px = crop.reshape(-1, 3).astype(float)
     if bgr:
         px = px[:, ::-1]
-    mx, mn = px.max(axis=1), px.min(axis=1)
+    mx, mn = max_channel(px), min_channel(px)
     ground = px[(mx - mn) > 0.35 * np.maximum(mx, 1)]
     if len(ground) < 20:
         return None
@@ -778,7 +810,7 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
     ground_rgb = np.array(colour["rgb"], dtype=float)
     g_hue, g_sat = (float(x[0]) for x in hue_saturation(ground_rgb))
     inner, _ = warp_board_region(image, plane, (0.05, 0.05, 0.95, 0.95), 48.0)
-    white = float(np.percentile(inner.min(axis=2), 98))
+    white = float(np.percentile(min_channel(inner), 98))
     g_min = float(ground_rgb.min())
     h_img, w_img = image.shape[:2]
     edges: dict[str, Any] = {}
@@ -805,7 +837,7 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
             hue, sat = hue_saturation(rgb)
             is_ground = (np.abs((hue - g_hue + 180) % 360 - 180) < 30) & (sat > 0.5 * g_sat)
             if side == "inside":
-                is_white = (sat < 0.3) & (rgb.min(axis=1) > g_min + 0.5 * (white - g_min))
+                is_white = (sat < 0.3) & (min_channel(rgb) > g_min + 0.5 * (white - g_min))
                 fr[side] = float(np.mean(is_ground | is_white))
             else:
                 fr[side] = float(np.mean(is_ground))
