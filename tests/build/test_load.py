@@ -86,3 +86,20 @@ def test_exif_focal_length_is_read():
     data = _jpeg(im, exif=exif.tobytes())
     out = decode_image(data, "f.jpg")
     assert out.exif.get("FocalLengthIn35mmFilm") == 28.0
+
+
+@pytest.mark.parametrize("mode", ["RGB", "L"])
+def test_plain_jpeg_decodes_to_the_same_pixels_as_pil(mode):
+    rng = np.random.default_rng(1)
+    src = Image.fromarray(rng.integers(0, 256, (64, 80, 3), dtype=np.uint8)).convert(mode)
+    data = _jpeg(src, quality=90, subsampling=2 if mode == "RGB" else 0)
+    pil = np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))[:, :, ::-1]
+    assert np.array_equal(decode_image(data, "a.jpg").bgr, pil)
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.9, 0.99])
+def test_jpeg_cut_short_is_truncated_not_decoded(keep):
+    data = _jpeg(Image.fromarray(np.random.default_rng(2).integers(0, 256, (64, 80, 3), dtype=np.uint8)))
+    with pytest.raises(ImageLoadError) as e:
+        decode_image(data[:int(len(data) * keep)], "cut.jpg")
+    assert e.value.kind == "truncated", str(e.value)
