@@ -101,3 +101,43 @@ def test_reread_only_when_the_other_script_fits(parts_catalog):
     f = _fuse(meas, parts_catalog)
     assert [r["part_id"] for r in f.rejected] == ["m"]
     assert all("script_reread" not in r for r in f.references)
+
+
+def _records(design, road, h):
+    return [r for r in design if r.road_class == road and abs(r.char_height_mm - h) < 0.5]
+
+
+def test_standard_size_takes_the_record_a_noisy_board_matches(design_catalog):
+    from signscale.size.estimate import _standard_size
+    recs = _records(design_catalog, "general", 300.0)
+    # measured 4 % off a 2800 x 2200 board, with detected-part noise (6 % W, 4 % H)
+    out = _standard_size((math.log(2800 * 1.04), math.log(2200 * 0.96)), (0.06, 0.04), recs)
+    assert out["record_mm"] == [2800.0, 2200.0]
+    assert out["board_mm"][0] == pytest.approx(2800.0, rel=0.015)
+    assert out["board_mm"][1] == pytest.approx(2200.0, rel=0.015)
+    assert out["sigma_log"][1] < 0.04  # more certain than the measurement alone
+
+
+def test_standard_size_keeps_a_precise_measurement(design_catalog):
+    from signscale.size.estimate import _standard_size
+    recs = _records(design_catalog, "general", 300.0)
+    # an annotated board measured to 0.2 %: a non-standard 2900 x 2300 board stays what it is
+    out = _standard_size((math.log(2900.0), math.log(2300.0)), (0.002, 0.002), recs)
+    assert out["board_mm"][0] == pytest.approx(2900.0, rel=0.001)
+    assert out["board_mm"][1] == pytest.approx(2300.0, rel=0.001)
+
+
+def test_standard_size_of_a_poorly_known_width_keeps_its_spread(design_catalog):
+    from signscale.size.estimate import _standard_size
+    recs = _records(design_catalog, "general", 300.0)
+    # the height picks the 2200 mm boards; a width known to 40 % leaves 2800 / 3500 mm open:
+    # the most probable one is taken, and the interval holds the other
+    out = _standard_size((math.log(3150.0), math.log(2200.0)), (0.4, 0.01), recs)
+    assert out["record_mm"][1] == 2200.0 and out["record_mm"][0] in (2800.0, 3500.0)
+    assert out["board_mm"][1] == pytest.approx(2200.0, rel=0.01)
+    assert out["sigma_log"][0] > 0.05 and out["posterior"] < 0.9
+
+
+def test_standard_size_without_records_is_none():
+    from signscale.size.estimate import _standard_size
+    assert _standard_size((8.0, 7.7), (0.05, 0.05), []) is None

@@ -57,7 +57,7 @@ from ..geometry.homography import apply_homography
 from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
 from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
 from .config import REFERENCE_PRIORITY, Z90, SizingConfig
-from .failsafe import measure_structure, rank_records
+from .failsafe import TERM_SLACK, measure_structure, rank_records
 from .fusion import CatalogIndex, Fusion, Hypothesis, fuse, solve_wls
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
 from .references import Measurement, board_colour, board_quad_check, box_extent, measure_references
@@ -218,6 +218,50 @@ def _class_ambiguity(hyp_rows: list, margin: float) -> dict[str, Any] | None:
             "sigma_log_h": float(math.sqrt(np.sum(w * dh ** 2) / w.sum()))}
 
 
+def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
+                   records: list[DesignRecord]) -> dict[str, Any] | None:
+    """The board size given the measurement and the chosen class's standard sizes (posterior).
+
+    Boards are made in the design catalog's sizes, each within the records' slack s
+    (:data:`~.failsafe.TERM_SLACK` ``size_w`` / ``size_h``, 2 %): the prior on (log W, log H)
+    is a mixture with one component per distinct record size, weighted by its number of
+    records (every record equally likely). The measurement is Gaussian with its σ per axis
+    (the Monte Carlo's, before calibration). The posterior is again a mixture: one component
+    per size, weight n · N(measured; size, σ² + s²), mean the precision-weighted mean of the
+    size and the measurement, σ² = (1/s² + 1/σ²)⁻¹. The board is the mean of the most probable
+    component, its σ² that component's plus the components' weighted spread about it. A board
+    measured much more precisely than 2 % keeps its measured size (an exact non-standard board
+    stays non-standard); one measured to several % (detected parts) takes the size of the
+    record it matches. None without records.
+
+    Returns:
+        ``{"board_mm", "sigma_log", "record_mm", "posterior", "measured_mm", "n_sizes"}``
+        (``record_mm`` / ``posterior``: the most probable size and its weight).
+    """
+    if not records:
+        return None
+    mu = np.array(measured, dtype=float)
+    var = np.maximum(np.array(sigma, dtype=float) ** 2, 1e-12)
+    slack2 = np.array([TERM_SLACK["size_w"], TERM_SLACK["size_h"]]) ** 2
+    sizes: dict[tuple[float, float], int] = {}
+    for r in records:
+        key = (float(r.board_width_mm), float(r.board_height_mm))
+        sizes[key] = sizes.get(key, 0) + 1
+    keys = sorted(sizes)
+    x = np.log(np.array(keys))  # (n, 2)
+    lw = np.log([sizes[kk] for kk in keys]) - 0.5 * np.sum((x - mu) ** 2 / (var + slack2) + np.log(var + slack2), axis=1)
+    w = np.exp(lw - lw.max())
+    w = w / w.sum()
+    post_var = 1.0 / (1.0 / slack2 + 1.0 / var)
+    means = post_var * (x / slack2 + mu / var)  # (n, 2) posterior mean of each component
+    b = int(np.argmax(w))
+    spread = np.sum(w[:, None] * (means - means[b]) ** 2, axis=0)
+    sig = np.sqrt(post_var + spread)
+    return {"board_mm": [float(v) for v in np.exp(means[b])], "sigma_log": [float(v) for v in sig],
+            "record_mm": list(keys[b]), "posterior": _r(float(w[b]), 3),
+            "measured_mm": [_r(math.exp(mu[0]), 1), _r(math.exp(mu[1]), 1)], "n_sizes": len(keys)}
+
+
 def _hypothesis_order(h: Hypothesis) -> tuple:
     return (h.road_class, h.char_height_mm)
 
@@ -345,20 +389,30 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         draws = _mc_sizes(fusion, meas, plane, pert, cfg, rng)
         sw = max(float(np.std(draws[:, 0])) if len(draws) > 3 else 0.0, fusion.sigma_w)
         sh = max(float(np.std(draws[:, 1])) if len(draws) > 3 else 0.0, fusion.sigma_h)
+        k = cfg.calibration_ok
+        cls_recs = [r for r in design if r.road_class == hyp.road_class
+                    and abs(r.char_height_mm - hyp.char_height_mm) < 0.5]
+        std = _standard_size((fusion.log_w, fusion.log_h), (sw, sh), cls_recs)
+        log_w, log_h = fusion.log_w, fusion.log_h
+        if std is not None:
+            detail["standard_size"] = std
+            log_w, log_h = math.log(std["board_mm"][0]), math.log(std["board_mm"][1])
+            sw, sh = std["sigma_log"]
         amb = _class_ambiguity(hyp_rows, cfg.ambiguity_margin)
         if amb is not None:
             sw, sh = math.hypot(sw, amb["sigma_log_w"]), math.hypot(sh, amb["sigma_log_h"])
             detail["size_class"]["ambiguity"] = amb
-        k = cfg.calibration_ok
-        W, H = fusion.width_mm / 1000.0, fusion.height_mm / 1000.0
+        W, H = math.exp(log_w) / 1000.0, math.exp(log_h) / 1000.0
         est.board_width, est.board_height = _interval(W, k * sw), _interval(H, k * sh)
         sig_w, sig_h = k * sw, k * sh
         est.road_class, est.size_class, est.char_height_mm = hyp.road_class, hyp.size_class, hyp.char_height_mm
         kinds = [p for p in REFERENCE_PRIORITY if any(r["part"] == p and r["status"] == "used" for r in fusion.references)]
         est.basis = "parts:" + "+".join(kinds)
         ranked = hyp_rows[0][3]
+        if std is not None:  # the best record of the standard size the board was found to be
+            ranked = sorted(ranked, key=lambda x: [x[1].board_width_mm, x[1].board_height_mm] != std["record_mm"])
         rec = ranked[0][1] if ranked else None
-        detail["uncertainty"] = {"method": "monte_carlo", "draws": int(len(draws)), "sigma_log_w": _r(sw),
+        detail["uncertainty"] = {"method": "monte_carlo" + ("+standard_size" if std is not None else ""), "draws": int(len(draws)), "sigma_log_w": _r(sw),
                                  "sigma_log_h": _r(sh), "calibration": k}
         if ranked:
             detail["design"] = {"design_id": rec.design_id, "score": _r(ranked[0][0], 3), "terms": ranked[0][2],
