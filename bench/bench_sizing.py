@@ -333,6 +333,7 @@ def fit_detected(items, cfg: SizingConfig) -> dict:
     * ``corner_sigma_px``: the corner σ at which 90 % of the matched quads (quad check passed)
       have their aspect within ±1.645 σ_aspect of the truth (the corner errors are heavy-tailed,
       so a Gaussian σ is fitted to the aspect, which is what it is used for);
+    * ``side_ratio_sigma``: q90 of |log(mean side ratio / true aspect)| over those quads / 1.645;
     * ``column_box_width`` / ``column_box_length``: median of log(box / truth) of the detected
       column boxes (width through each column's own depth, length in board heights), and their
       robust σ (1.4826 MAD).
@@ -344,7 +345,7 @@ def fit_detected(items, cfg: SizingConfig) -> dict:
     from signscale.size.references import board_colour, board_quad_check
     grid = (1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 3.0)
     zs = {g: [] for g in grid}
-    dia, length, corner = [], [], []
+    dia, length, corner, side = [], [], [], []
     for s, tr, img in items:
         cam = camera_of(tr)
         size = (s.image_width, s.image_height)
@@ -356,6 +357,8 @@ def fit_detected(items, cfg: SizingConfig) -> dict:
         if board_quad_check(img, plane, board_colour(img, plane), cfg)["verdict"] == "off_edges":
             continue
         corner.append(np.abs(s.board.quad - np.asarray(tr["board_quad"]).reshape(4, 2)).ravel())
+        sides = np.linalg.norm(s.board.quad - np.roll(s.board.quad, -1, axis=0), axis=1)
+        side.append(abs(math.log((sides[0] + sides[2]) / (sides[1] + sides[3])) - true_aspect))
         for g in grid:
             pg = rectify_board(s.board.quad, cam, size, corner_sigma_px=g, seed=cfg.seed)
             zs[g].append(abs(math.log(pg.aspect) - true_aspect) / max(pg.aspect_sigma, 1e-9))
@@ -378,7 +381,8 @@ def fit_detected(items, cfg: SizingConfig) -> dict:
     return {"corner_sigma_px": best, "aspect_coverage_by_sigma": {str(g): round(c, 3) for g, c in cov.items()},
             "corner_error_px_per_axis": {"median": round(float(np.median(corner)), 2),
                                          "q90": round(float(np.quantile(corner, 0.9)), 2)},
-            "n_boards": len(zs[grid[0]]), "column_box_width": model(dia), "column_box_length": model(length)}
+            "n_boards": len(zs[grid[0]]), "column_box_width": model(dia), "column_box_length": model(length),
+            "side_ratio_sigma": round(float(np.quantile(side, 0.9)) / Z90, 3) if side else None}
 
 
 def pct(x) -> str:

@@ -141,3 +141,30 @@ def test_standard_size_of_a_poorly_known_width_keeps_its_spread(design_catalog):
 def test_standard_size_without_records_is_none():
     from signscale.size.estimate import _standard_size
     assert _standard_size((8.0, 7.7), (0.05, 0.05), []) is None
+
+
+def test_side_ratio_steadies_the_aspect_of_a_noisy_small_quad(design_catalog):
+    from signscale.size.estimate import _with_side_ratio
+    rec = _rec(design_catalog, "cantilever_l-gen-04")
+    obs, truth = make_scene(rec, distance=90.0, yaw=8.0, refs=())
+    true_log_a = math.log(truth["W"] / truth["H"])
+    q = obs.board.quad.copy()
+    q[1, 1] -= 2.0  # a keypoint 2 px off on each corner of the right edge: false perspective
+    q[2, 1] += 2.0
+    plane = rectify_board(q, CAM, (CAM.width, CAM.height), corner_sigma_px=CFG.corner_sigma_px)
+    combined, info = _with_side_ratio(plane, CFG)
+    assert info["weight"] > 0.5
+    assert abs(math.log(combined.aspect) - true_log_a) < 0.5 * abs(math.log(plane.aspect) - true_log_a)
+    assert combined.aspect_sigma < plane.aspect_sigma
+
+
+def test_side_ratio_barely_moves_an_exact_aspect(design_catalog):
+    from signscale.size.estimate import _with_side_ratio
+    rec = _rec(design_catalog, "cantilever_f-exp-02")
+    obs, truth = make_scene(rec, yaw=30.0, refs=())  # foreshortened: the side ratio alone is 13 % off
+    plane = rectify_board(obs.board.quad, CAM, (CAM.width, CAM.height), corner_sigma_px=CFG.annotated_sigma_px)
+    combined, info = _with_side_ratio(plane, CFG)
+    assert abs(math.log(info["value"]) - math.log(truth["W"] / truth["H"])) > 0.1
+    # within the 0.5 % for exact geometry: the exact aspect outweighs the side ratio
+    assert combined.aspect == pytest.approx(truth["W"] / truth["H"], rel=5e-3)
+    assert info["weight"] < 0.05

@@ -60,7 +60,8 @@ class SizingConfig:
             intervals, the aspect and the elevation uncertainty. Fitted on the shipped detector's
             quads of the validation scenes (``bench/bench_sizing.py --fit-detected``): the σ at
             which 90 % of their aspect ratios lie within ±1.645 σ of the truth (their corner
-            errors are heavy-tailed: median 0.65 px per axis, 90th percentile 4 px).
+            errors are heavy-tailed: median 0.62 px per axis, 90th percentile 2.5 px, over the quads
+            that pass the quad check).
         box_sigma_px: 1-σ pixel noise of each edge of a *detected* reference box.
         annotated_sigma_px: 1-σ pixel noise of annotated corners and box edges (a careful
             annotation, or synthetic truth), used instead of ``corner_sigma_px`` /
@@ -87,6 +88,11 @@ class SizingConfig:
             ``column_box_width_sigma`` / ``column_box_length_sigma`` (median and robust σ of
             log(box / truth) of the shipped structure detector on the validation scenes,
             ``bench/bench_sizing.py --fit-detected``). Annotated columns are their silhouettes.
+        side_ratio_sigma: 1-σ log error of a board quad's mean side ratio as its aspect
+            (foreshortening and corner noise); it is combined with the homography's aspect
+            (:func:`signscale.size.estimate._with_side_ratio`). Fitted as q90(|log error|) / 1.645
+            over the shipped detector's quads of the validation scenes that pass the quad check
+            (``bench/bench_sizing.py --fit-detected``).
         quad_check: check a *detected* board quad against the photo's colour edges
             (:func:`signscale.size.references.board_quad_check`); a quad off the board's edges
             gets ``failed:board_quad_off_edges`` instead of a size.
@@ -117,7 +123,7 @@ class SizingConfig:
         seed: RNG seed of the Monte Carlo (the engine is deterministic).
     """
 
-    corner_sigma_px: float = 2.0
+    corner_sigma_px: float = 1.75
     box_sigma_px: float = 1.0
     annotated_sigma_px: float = 0.3
     stroke_sigma_px: float = 0.35
@@ -133,10 +139,11 @@ class SizingConfig:
     shield_ink: InkModel = InkModel(1.009, 0.0195, 3.85, 0.0)
     shield_ink_h: InkModel = InkModel(1.0369, 0.0245, 0.0, 0.0156)
     # fitted by bench/bench_sizing.py --fit-detected on the validation scenes (seed 6001, 200 scenes)
-    column_box_width: float = 1.498
-    column_box_width_sigma: float = 0.378
+    column_box_width: float = 1.497
+    column_box_width_sigma: float = 0.322
     column_box_length: float = 0.864
-    column_box_length_sigma: float = 0.282
+    column_box_length_sigma: float = 0.165
+    side_ratio_sigma: float = 0.13
     quad_check: bool = True
     quad_min_inside: float = 0.4
     quad_max_outside: float = 0.3

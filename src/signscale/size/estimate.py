@@ -262,6 +262,31 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
             "measured_mm": [_r(math.exp(mu[0]), 1), _r(math.exp(mu[1]), 1)], "n_sizes": len(keys)}
 
 
+def _with_side_ratio(plane: BoardPlane, config: SizingConfig) -> tuple[BoardPlane, dict[str, Any] | None]:
+    """The plane with its aspect combined with the quad's mean side ratio.
+
+    The aspect from the homography (:mod:`signscale.geometry.rectify`) is exact for exact
+    corners but amplifies corner noise through the perspective terms: for detected quads a few
+    tens of px wide it is off by 10 % (median) and more. The mean side ratio (top + bottom) /
+    (left + right) of the image quad ignores foreshortening but barely feels corner noise; its
+    σ ``config.side_ratio_sigma`` (foreshortening and noise of detected quads) is fitted on the
+    validation scenes. The two are combined by inverse variance in log space; an aspect known
+    much better than that (annotated corners) is left as it is. Returns the plane and the detail
+    (None when the aspect already is the side ratio).
+    """
+    if plane.aspect_method == "mean_side_ratio" or config.side_ratio_sigma <= 0:
+        return plane, None
+    q = plane.quad_px
+    sides = np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)
+    lm = math.log(float((sides[0] + sides[2]) / (sides[1] + sides[3])))
+    la, sa, sm = math.log(plane.aspect), max(plane.aspect_sigma, 1e-6), config.side_ratio_sigma
+    wa, wm = 1.0 / sa ** 2, 1.0 / sm ** 2
+    comb, sig = (wa * la + wm * lm) / (wa + wm), 1.0 / math.sqrt(wa + wm)
+    info = {"value": _r(math.exp(lm)), "sigma_log": _r(sm), "homography_aspect": _r(plane.aspect),
+            "homography_sigma_log": _r(plane.aspect_sigma), "weight": _r(wm / (wa + wm), 3)}
+    return replace(plane, aspect=math.exp(comb), aspect_sigma=sig), info
+
+
 def _hypothesis_order(h: Hypothesis) -> tuple:
     return (h.road_class, h.char_height_mm)
 
@@ -306,11 +331,13 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
                               min_side_px=cfg.min_board_side_px, seed=cfg.seed)
     except BoardGeometryError as e:
         return _failed(obs, e.reason, str(e))
+    plane, side_ratio = _with_side_ratio(plane, cfg)
     pert = _perturbed(plane, cfg)
     detail: dict[str, Any] = {
         "aspect": {"value": _r(plane.aspect), "sigma_log": _r(plane.aspect_sigma), "method": plane.aspect_method,
                    "focal_px": _r(plane.focal_px, 1), "view_angle_deg": _r(plane.view_angle_deg, 2),
-                   **{k: (_r(v) if isinstance(v, float) else v) for k, v in plane.detail.items()}},
+                   **{k: (_r(v) if isinstance(v, float) else v) for k, v in plane.detail.items()},
+                   "side_ratio": side_ratio},
         "camera": {"intrinsics": intrinsics, "source": camera.source if camera else None,
                    "camera_height_prior_m": camera_height_m},
         "calibration": {"ok": cfg.calibration_ok, "fallback": cfg.calibration_fallback,
