@@ -236,9 +236,12 @@ def compact(run: RunDir, plan: Plan) -> dict[str, int]:
         for k in doc["keys"]:
             if k in order and k not in owner:
                 owner[k] = doc["batch_id"]
-    # batches in input order of their first key → row order follows the input order
-    batch_order = sorted({b for b in owner.values()},
-                         key=lambda b: min(order[k] for k, o in owner.items() if o == b))
+    # batches in input order of their first key → row order follows the input order (one pass
+    # over the keys: a million inputs in 15,000 batches must not cost batches × keys)
+    first: dict[str, int] = {}
+    for k, b in owner.items():
+        first[b] = min(first.get(b, order[k]), order[k])
+    batch_order = sorted(first, key=first.__getitem__)
     counts = {}
     for name in TABLES:
         target = getattr(run, name)
