@@ -168,3 +168,22 @@ def test_side_ratio_barely_moves_an_exact_aspect(design_catalog):
     # within the 0.5 % for exact geometry: the exact aspect outweighs the side ratio
     assert combined.aspect == pytest.approx(truth["W"] / truth["H"], rel=5e-3)
     assert info["weight"] < 0.05
+
+
+def test_class_ambiguity_weighs_every_other_character_height():
+    from types import SimpleNamespace as NS
+
+    from signscale.size.estimate import _class_ambiguity
+
+    def row(score, road, sc, h, lh):
+        hyp = Hypothesis(road, sc, h)
+        return (score, hyp, NS(log_w=lh + 0.25, log_h=lh, hypothesis=hyp), [])
+    h300 = row(0.0, "general", "H300", 300.0, math.log(2200.0))
+    h200 = row(3.0, "general", "H200", 200.0, math.log(2200.0 / 1.5))  # 3 score units behind
+    far = row(40.0, "expressway", "H500", 500.0, math.log(2200.0 * 5 / 3))
+    same = row(0.5, "expressway", "H300", 300.0, math.log(2200.0))  # same character height: not a size doubt
+    amb = _class_ambiguity([h300, same, h200, far])
+    assert amb["hypotheses"] == ["general/H200", "expressway/H500"]
+    w = math.exp(-1.5)
+    assert amb["sigma_log_h"] == pytest.approx(math.sqrt(w * math.log(1.5) ** 2 / (1 + w + math.exp(-20))), rel=1e-3)
+    assert _class_ambiguity([h300, same]) is None

@@ -9,8 +9,8 @@ Steps (see the package README section "Sizing" and the modules named):
    design-catalog evidence of that class (−2 log Σ exp(−s/2) over its records' scores s: board
    size near a record, structure ratios, colour; :mod:`.failsafe`; every record equally likely
    a priori) + 9 when the design catalog has no record of that class. The lowest score wins;
-   the runner-up is recorded, and hypotheses of another character height within
-   ``ambiguity_margin`` widen the interval (the references scale alike in every class).
+   the runner-up is recorded, and the hypotheses of other character heights widen the
+   interval by their score-weighted size spread (the references scale alike in every class).
 3. **Fail-safe** (:mod:`.failsafe`): when there is no usable reference, the references
    conflict (spread > ``conflict_spread``, or two that disagree, or most rejected), or the
    reference-based board is not within ``design_tolerance`` of any design record of its class,
@@ -196,18 +196,18 @@ def _design_evidence(ranked: list) -> float:
     return s0 - 2.0 * math.log(sum(math.exp(-0.5 * (x[0] - s0)) for x in ranked))
 
 
-def _class_ambiguity(hyp_rows: list, margin: float) -> dict[str, Any] | None:
-    """The spread of board sizes over the hypotheses scoring within ``margin`` of the best.
+def _class_ambiguity(hyp_rows: list) -> dict[str, Any] | None:
+    """The spread of board sizes over the hypotheses of other character heights.
 
     Every size class scales all reference parts alike, so the references cannot tell a board
     from its 1.5× or 2× copy of the next class; only the design records and the structure can.
-    When another hypothesis scores nearly as well, its board size is as plausible: the
-    score-weighted (exp(−Δscore/2)) RMS log distance to the chosen board is added to the
-    interval. None when no other hypothesis is within the margin.
+    Another hypothesis's board is as plausible as its score says: the score-weighted
+    (exp(−Δscore/2)) RMS log distance of all of them to the chosen board is added to the
+    interval (hypotheses far behind weigh nothing; a near tie adds the other board's distance).
+    None when there is no other hypothesis.
     """
     best = hyp_rows[0]
-    near = [(t, f) for t, h, f, _ in hyp_rows[1:] if t - best[0] <= margin
-            and abs(h.char_height_mm - best[1].char_height_mm) > 0.5]
+    near = [(t, f) for t, h, f, _ in hyp_rows[1:] if abs(h.char_height_mm - best[1].char_height_mm) > 0.5]
     if not near:
         return None
     w = np.array([1.0] + [math.exp(-0.5 * (t - best[0])) for t, _ in near])
@@ -425,7 +425,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             detail["standard_size"] = std
             log_w, log_h = math.log(std["board_mm"][0]), math.log(std["board_mm"][1])
             sw, sh = std["sigma_log"]
-        amb = _class_ambiguity(hyp_rows, cfg.ambiguity_margin)
+        amb = _class_ambiguity(hyp_rows)
         if amb is not None:
             sw, sh = math.hypot(sw, amb["sigma_log_w"]), math.hypot(sh, amb["sigma_log_h"])
             detail["size_class"]["ambiguity"] = amb
