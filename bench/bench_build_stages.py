@@ -1,7 +1,7 @@
 """CPU time per image of each stage of the bulk build, against the raw detector (one thread).
 
 Runs the build's per-image steps one after the other on the bundled samples — hash + decode,
-both ONNX stages without and with the corner refinement, sizing, assembly, table rows — and
+every ONNX stage without and with the corner refinement, sizing, assembly, table rows — and
 times each with the process CPU clock; the sizing engine's calls into
 ``signscale.size.references`` and ``signscale.size.fusion`` are timed apart (wrapped where
 :mod:`signscale.size.estimate` calls them). Every pass covers all samples; the figure of a
@@ -44,6 +44,7 @@ def main() -> None:
     from signscale.build.load import decode_image
     from signscale.build.pipeline import part_rows, sign_row
     from signscale.catalogs import load_design_catalog, load_parts_catalog
+    from signscale.detect import onnx
     from signscale.detect.onnx import TwoStageConfig, load_detectors
     from signscale.size import SizingConfig, estimate_sign
     from signscale.size import estimate as engine
@@ -66,6 +67,9 @@ def main() -> None:
     for name in ENGINE_CALLS:
         if hasattr(engine, name):
             setattr(engine, name, timed(f"size: {name}", getattr(engine, name)))
+    # the refinement itself, where detect_sign_parts calls it (a difference of two detector runs
+    # would carry their inference-time scatter)
+    onnx._refined_board_quad = timed("corner refinement", onnx._refined_board_quad)
 
     def stage(name, f, *args, **kw):
         return timed(name, f)(*args, **kw)
@@ -78,7 +82,7 @@ def main() -> None:
             img = stage("load: hash + decode", lambda d: (hashlib.sha256(d).hexdigest(), decode_image(d, p.name))[1], data)
             cam = cams.camera_for(p.name, img.width, img.height, img.exif)
             stage("raw detector", stages.detect, img.bgr, TwoStageConfig(refine_corners=False))
-            obs = stage("detect with refinement", stages.detect, img.bgr, TwoStageConfig())
+            obs = stages.detect(img.bgr, TwoStageConfig())
             for o in obs:
                 n_signs += 1
                 est = stage("size: all", estimate_sign, o, cam, pc, dc, img.bgr, config=cfg)
@@ -90,8 +94,7 @@ def main() -> None:
             passes.append(dict(acc))
     best = {name: min(ps[name] for ps in passes) / len(files) for name in passes[0]}
     raw = best.pop("raw detector")
-    rows = {"load: hash + decode": best.pop("load: hash + decode"),
-            "corner refinement": best.pop("detect with refinement") - raw}
+    rows = {"load: hash + decode": best.pop("load: hash + decode"), "corner refinement": best.pop("corner refinement")}
     engine_calls = {name: best.pop(name) for name in list(best) if name.startswith("size: ") and name != "size: all"}
     rows["size: engine (rectification, Monte Carlo, hypotheses, fail-safe, pose, parts)"] = \
         best.pop("size: all") - sum(engine_calls.values())
@@ -106,7 +109,7 @@ def main() -> None:
     a.results.write_text(json.dumps(res, indent=2) + "\n")
     print(f"{len(files)} images, {n_signs} signs, least disturbed of {a.passes} passes, load {res['load_avg_1min']}\n")
     print("| stage | CPU ms per image | × raw detector |\n|---|---:|---:|")
-    print(f"| raw detector (both ONNX stages + crop warps) | {1000 * raw:.1f} | 1.00 |")
+    print(f"| raw detector (every ONNX stage + crop warps) | {1000 * raw:.1f} | 1.00 |")
     for k, v in rows.items():
         print(f"| {k} | {1000 * v:.1f} | {v / raw:.2f} |")
     print(f"| **everything but inference** | {1000 * extra:.1f} | {extra / raw:.2f} |")
