@@ -246,10 +246,17 @@ def inset_quad(quad: np.ndarray, d: float) -> np.ndarray | None:
 
 
 def fit_line_tls(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Total-least-squares line through ``(n, 2)`` points: (unit normal, point on the line)."""
+    """Total-least-squares line through ``(n, 2)`` points: (unit normal, point on the line).
+
+    The normal is the minor axis of the points' 2 × 2 scatter matrix, in closed form (the
+    direction of the major axis is ½ atan2(2 s_xy, s_xx − s_yy)); the same line as the last
+    right-singular vector of the centred points, without an SVD.
+    """
     c = pts.mean(axis=0)
-    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
-    return vt[-1], c
+    d = pts - c
+    sxx, syy, sxy = float(d[:, 0] @ d[:, 0]), float(d[:, 1] @ d[:, 1]), float(d[:, 0] @ d[:, 1])
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    return np.array([-math.sin(theta), math.cos(theta)]), c
 
 
 def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: int = 200
@@ -584,9 +591,10 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
 
 
 def fit_edge(quad: np.ndarray, i: int, pts: np.ndarray, n_in: int, S: float, cfg: RefineConfig,
-             rng: np.random.Generator) -> EdgeFit:
+             rng: np.random.Generator, pred_lines: np.ndarray | None = None) -> EdgeFit:
     """Fit a line to the edge points ``pts`` of edge ``i`` (0 top, 1 right, 2 bottom, 3 left) of
-    ``quad`` (``n_in`` profiles of that edge lay inside the image) and check it."""
+    ``quad`` (``n_in`` profiles of that edge lay inside the image) and check it.
+    ``pred_lines``: :func:`quad_lines` of ``quad`` when the caller has them."""
     p0, p1 = quad[i], quad[(i + 1) % 4]
     name = EDGE_NAMES[i]
     ef = EdgeFit(name, "failed", n_profiles=n_in, n_points=len(pts), points=pts)
@@ -602,7 +610,7 @@ def fit_edge(quad: np.ndarray, i: int, pts: np.ndarray, n_in: int, S: float, cfg
     if line is None or ef.n_inliers < need:
         ef.reason = f"too few inliers ({ef.n_inliers} of {n_in} profiles, need {need})"
         return ef
-    pred = quad_lines(quad)[i]
+    pred = (quad_lines(quad) if pred_lines is None else pred_lines)[i]
     if line[:2] @ pred[:2] < 0:
         line = -line
     r = pts[inl] @ line[:2] - line[2]
@@ -645,13 +653,13 @@ def _one_pass(img: np.ndarray, quad: np.ndarray, S: float, cfg: RefineConfig,
     if ground is None:
         return None, "board interior too small to estimate its colour", [], None
     rng = np.random.default_rng(0)
-    edges = [fit_edge(quad, i, pts, n_in, S, cfg, rng)
+    pred = quad_lines(quad)
+    edges = [fit_edge(quad, i, pts, n_in, S, cfg, rng, pred)
              for i, (pts, n_in, _) in enumerate(_edge_points(img, quad, ground, S, cfg))]
     ok = [e.status == "fitted" for e in edges]
     if sum(ok) < cfg.min_fitted_edges:
         why = "; ".join(f"{e.name}: {e.reason}" for e in edges if e.status != "fitted")
         return None, f"only {sum(ok)} of 4 edges fitted ({why})", edges, ground
-    pred = quad_lines(quad)
     lines = np.array([e.line if e.status == "fitted" else pred[i] for i, e in enumerate(edges)])
     new = corners_from_lines(lines)
     if new is None or not np.all(np.isfinite(new)):
