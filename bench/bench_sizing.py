@@ -140,7 +140,8 @@ def observations_from_detections(path: Path) -> dict[str, list[SignObservation]]
 
 def detection_cache_path(ds: DatasetDir, detector: Path) -> Path:
     """Where the detector's output on a rendered set is kept: next to the set, named by a hash
-    of the model files (other models, other file)."""
+    of the model files (other models, other file). The detection *code* is not in the name:
+    delete the file after changing it."""
     import hashlib
     h = hashlib.sha256()
     for f in sorted(Path(detector).glob("*.onnx")):
