@@ -58,7 +58,7 @@ from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
 from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
 from .config import REFERENCE_PRIORITY, Z90, SizingConfig
 from .failsafe import TERM_SLACK, measure_structure, rank_records
-from .fusion import CatalogIndex, Fusion, Hypothesis, fuse, solve_wls
+from .fusion import CatalogIndex, Fusion, Hypothesis, fuse, wls_system
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
 from .references import Measurement, board_colour, board_quad_check, box_extent, measure_references
 
@@ -105,11 +105,11 @@ def _wls_map(groups: list[dict[str, Any]], sigma_a: float) -> np.ndarray:
         ValueError, numpy.linalg.LinAlgError: as :func:`solve_wls` (the references do not
             determine the board size).
     """
-    n = len(groups) + 1
+    a, w, cov = wls_system(groups, sigma_a)  # the same system for every unit vector
     cols = []
-    for k in range(n):
-        lw, lh, _, _, _ = solve_wls([dict(g, y=float(i == k)) for i, g in enumerate(groups)], float(k == n - 1), sigma_a)
-        cols.append((lw, lh))
+    for y in np.eye(len(groups) + 1):
+        x = cov @ (a.T @ (w * y))
+        cols.append((float(x[0]), float(x[1])))
     return np.array(cols).T
 
 

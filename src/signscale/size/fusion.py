@@ -127,7 +127,61 @@ class Fusion:
         return math.sqrt(max(self.cov[1, 1], 0.0))
 
 
-def weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+def npsum(xs) -> float:
+    """``float(np.sum(xs))`` of a short sequence of floats, in plain float arithmetic.
+
+    numpy adds fewer than 8 float64 terms one after the other from 0 (its pairwise summation
+    starts at 8 terms), so this is bit for bit the same; 8 terms or more go to numpy.
+    """
+    if len(xs) >= 8:
+        return float(np.sum(np.asarray(xs, dtype=float)))
+    s = 0.0
+    for x in xs:
+        s += x
+    return s
+
+
+def npdiv(a: float, b: float) -> float:
+    """``a / b`` as numpy divides float64: ±inf or NaN for b = 0 instead of raising."""
+    if b:
+        return a / b
+    return math.nan if a == 0 or a != a else math.copysign(math.inf, a) * math.copysign(1.0, b)
+
+
+def npmax(*xs: float) -> float:
+    """``np.max(xs)``: NaN when any is NaN."""
+    return math.nan if any(x != x for x in xs) else max(xs)
+
+
+def npmin(xs) -> float:
+    """``np.min(xs)``: NaN when any is NaN."""
+    return math.nan if any(x != x for x in xs) else min(xs)
+
+
+def npmedian(xs) -> float:
+    """``float(np.median(xs))`` of a non-empty sequence of floats, in plain floats (numpy: the
+    middle value, or the mean (a + b) / 2 of the two middle values; NaN when any is NaN)."""
+    if any(x != x for x in xs):
+        return math.nan
+    s = sorted(xs)
+    k = len(s) // 2
+    return float(s[k]) if len(s) % 2 else (s[k - 1] + s[k]) / 2.0
+
+
+def weighted_median(x, w) -> float:
+    n = len(x)
+    if n < 8 and len(set(x)) == n and all(map(math.isfinite, x)):  # distinct: any sort is numpy's
+        o = sorted(range(n), key=x.__getitem__)
+        c, acc = [], 0.0
+        for k in o:  # np.cumsum: running sum from the first weight
+            acc = w[k] if not c else acc + w[k]
+            c.append(acc)
+        half = c[-1] / 2.0
+        i = next((j for j, cj in enumerate(c) if cj >= half), n)  # np.searchsorted, side "left"
+        if abs(c[i] - half) < 1e-12 * c[-1] and i + 1 < n:
+            return float(0.5 * (x[o[i]] + x[o[i + 1]]))
+        return float(x[o[i]])
+    x, w = np.asarray(x, dtype=float), np.asarray(w, dtype=float)
     o = np.argsort(x)
     x, w = x[o], w[o]
     c = np.cumsum(w)
@@ -151,6 +205,36 @@ def _items(meas: list[Measurement], cat: CatalogIndex, hyp: Hypothesis):
     return items, sorted(set(unusable))
 
 
+def _full_rank(n: np.ndarray) -> bool:
+    """``np.linalg.matrix_rank(n) == 2`` for a symmetric 2×2 ``n``: the singular values are
+    |m ± r| (m the mean of the diagonal, r = hypot(half its difference, off-diagonal)), the
+    smaller one |det| / (|m| + r); only a matrix within a factor 1e-8 of singular (far above
+    numpy's tolerance 2·eps·s_max, so the answer cannot differ) goes to numpy's SVD."""
+    a, b, d = float(n[0, 0]), float(n[0, 1]), float(n[1, 1])
+    s_max = abs(0.5 * (a + d)) + math.hypot(0.5 * (a - d), b)
+    if s_max > 0 and abs(a * d - b * b) / s_max > 1e-8 * s_max:
+        return True
+    return bool(np.linalg.matrix_rank(n) >= 2)
+
+
+def wls_system(groups: list[dict[str, Any]], sigma_a: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Design matrix, weights and covariance (inverse normal matrix) of :func:`solve_wls`: they
+    depend on the groups' axes and variances and the aspect's σ only, not on the values.
+
+    Raises:
+        ValueError: the references do not determine the board size.
+    """
+    rows = [[1.0, 0.0] if g["axis"] == "w" else [0.0, 1.0] for g in groups]
+    rows.append([1.0, -1.0])
+    ws = [1.0 / g["var"] for g in groups]
+    ws.append(1.0 / max(sigma_a, 1e-6) ** 2)
+    a, w = np.array(rows), np.array(ws)
+    n = a.T @ (a * w[:, None])
+    if not _full_rank(n):
+        raise ValueError("references do not determine the board size")
+    return a, w, np.linalg.inv(n)
+
+
 def solve_wls(groups: list[dict[str, Any]], log_a: float, sigma_a: float) -> tuple[float, float, np.ndarray, float, int]:
     """Joint WLS for (log W, log H) from grouped items and the aspect observation.
 
@@ -159,19 +243,8 @@ def solve_wls(groups: list[dict[str, Any]], log_a: float, sigma_a: float) -> tup
     Returns:
         (log_w, log_h, cov, chi2, dof)
     """
-    rows, ys, ws = [], [], []
-    for g in groups:
-        rows.append([1.0, 0.0] if g["axis"] == "w" else [0.0, 1.0])
-        ys.append(g["y"])
-        ws.append(1.0 / g["var"])
-    rows.append([1.0, -1.0])
-    ys.append(log_a)
-    ws.append(1.0 / max(sigma_a, 1e-6) ** 2)
-    a, y, w = np.array(rows), np.array(ys), np.array(ws)
-    n = a.T @ (a * w[:, None])
-    if np.linalg.matrix_rank(n) < 2:
-        raise ValueError("references do not determine the board size")
-    cov = np.linalg.inv(n)
+    a, w, cov = wls_system(groups, sigma_a)
+    y = np.array([g["y"] for g in groups] + [log_a])
     x = cov @ (a.T @ (w * y))
     r = y - a @ x
     chi2 = float(np.sum(w * r * r))
@@ -188,10 +261,11 @@ def group_items(items: list[dict[str, Any]], noise: dict[str, float] | None = No
         by.setdefault((it["row"], it["m"].axis), []).append(it)
     groups = []
     for (row, axis), its in by.items():
-        wts = np.array([1.0 / max(i["s_meas"], 1e-4) ** 2 for i in its])
-        ys = np.array([i["y"] + (noise or {}).get(f"{i['m'].part_id}/{i['m'].dimension}", 0.0) for i in its])
-        y = float(np.sum(wts * ys) / np.sum(wts))
-        var = 1.0 / float(np.sum(wts)) + its[0]["s_tol"] ** 2 + max(i.get("s_shared", 0.0) for i in its) ** 2
+        wts = [1.0 / max(i["s_meas"], 1e-4) ** 2 for i in its]
+        ys = [i["y"] + (noise or {}).get(f"{i['m'].part_id}/{i['m'].dimension}", 0.0) for i in its]
+        sw = npsum(wts)
+        y = npsum([a * b for a, b in zip(wts, ys)]) / sw
+        var = 1.0 / sw + its[0]["s_tol"] ** 2 + max(i.get("s_shared", 0.0) for i in its) ** 2
         groups.append({"row": row, "axis": axis, "y": y, "var": var, "n": len(its),
                        "parts": [i["m"].part_id for i in its], "s_tol": its[0]["s_tol"]})
     return groups
@@ -213,9 +287,13 @@ def _references(items: list[dict[str, Any]], log_a: float, aspect_sigma: float):
         if it.get("reread"):
             r["script_reread"] = it["reread"]
     ids = list(refs)
-    lh = np.array([float(np.average(refs[i]["lh"], weights=1.0 / np.array(refs[i]["var"]))) for i in ids])
-    sd = np.array([math.sqrt(1.0 / float(np.sum(1.0 / np.array(refs[i]["var"])))) for i in ids])
-    conf = np.array([max(1e-3, refs[i]["conf"]) for i in ids])
+    lh, sd = [], []
+    for i in ids:  # np.average(lh, weights=1 / var) and 1 / sqrt(Σ 1 / var), in plain floats
+        wts = [npdiv(1.0, v) for v in refs[i]["var"]]
+        sw = npsum(wts)
+        lh.append(npdiv(npsum([a * b for a, b in zip(refs[i]["lh"], wts)]), sw))
+        sd.append(math.sqrt(npdiv(1.0, sw)))
+    conf = [max(1e-3, refs[i]["conf"]) for i in ids]
     return refs, ids, lh, sd, conf
 
 
@@ -225,7 +303,7 @@ SCRIPT_ROWS = ("char_height", "latin_cap_height")
 
 
 def _reread_scripts(items: list[dict[str, Any]], cat: CatalogIndex, hyp: Hypothesis, ids: list[str],
-                    lh: np.ndarray, thr: np.ndarray, centre: float) -> int:
+                    lh: list[float], thr: list[float], centre: float) -> int:
     """Re-read text lines whose script was guessed from their height when the other script fits.
 
     A detector has one text-line class; the script of a line without a ``script`` attribute is
@@ -267,24 +345,25 @@ def fuse(meas: list[Measurement], cat: CatalogIndex, hyp: Hypothesis, aspect: fl
     log_a = math.log(aspect)
     refs, ids, lh, sd, conf = _references(items, log_a, aspect_sigma)
     centre = weighted_median(lh, conf)
-    thr = np.maximum(config.reject_floor, config.reject_nsigma * sd)
+    thr = [npmax(config.reject_floor, config.reject_nsigma * x) for x in sd]
     reread = _reread_scripts(items, cat, hyp, ids, lh, thr, centre)
     if reread:
         refs, ids, lh, sd, conf = _references(items, log_a, aspect_sigma)
         centre = weighted_median(lh, conf)
-        thr = np.maximum(config.reject_floor, config.reject_nsigma * sd)
-    resid = lh - centre
+        thr = [npmax(config.reject_floor, config.reject_nsigma * x) for x in sd]
+    resid = [x - centre for x in lh]
     conflict = False
     if len(ids) == 2:
-        ok = np.ones(2, bool)
+        ok = [True, True]
         if abs(lh[0] - lh[1]) > max(thr):
             conflict = True
     else:
-        ok = np.abs(resid) <= thr
-        if ok.sum() == 0:
-            ok = np.abs(resid) == np.abs(resid).min()
+        ok = [abs(r) <= t for r, t in zip(resid, thr)]
+        if sum(ok) == 0:
+            r_min = npmin([abs(r) for r in resid])
+            ok = [abs(r) == r_min for r in resid]
             conflict = True
-        elif len(ids) >= 3 and ok.sum() * 2 < len(ids):
+        elif len(ids) >= 3 and sum(ok) * 2 < len(ids):
             conflict = True
     rejected = []
     for i, pid in enumerate(ids):
@@ -298,17 +377,22 @@ def fuse(meas: list[Measurement], cat: CatalogIndex, hyp: Hypothesis, aspect: fl
     log_w, log_h, cov, chi2, dof = solve_wls(groups, log_a, aspect_sigma)
     if dof > 0 and chi2 / dof > 1.0:
         cov = cov * (chi2 / dof)
-    acc = lh[ok]
+    acc = [x for x, k in zip(lh, ok) if k]
     if len(acc) >= 2:
-        spread = float(1.4826 * np.median(np.abs(acc - np.median(acc)))) if len(acc) >= 3 else float(np.ptp(acc) / 2)
+        if len(acc) >= 3:
+            m = npmedian(acc)
+            spread = float(1.4826 * npmedian([abs(x - m) for x in acc]))
+        else:
+            spread = float((npmax(*acc) - npmin(acc)) / 2)
     else:
         spread = 0.0
+    noise = 2.0 * npmedian([x for x, k in zip(sd, ok) if k]) if any(ok) else 0.0
+    z = [npdiv(r, x) for r, x, k in zip(resid, sd, ok) if k]
+    consistency = npsum([q * q for q in z]) if z else 0.0  # numpy squares as q * q
     # references conflict when they disagree beyond both the fixed threshold and what their own
     # measurement noise explains (detected boxes are far noisier than annotations)
-    noise = 2.0 * float(np.median(sd[ok])) if ok.any() else 0.0
     if spread > max(config.conflict_spread, noise):
         conflict = True
-    consistency = float(np.sum((resid[ok] / sd[ok]) ** 2)) if ok.any() else 0.0
     ref_rows = []
     for i, pid in enumerate(ids):
         ref_rows.append({"part_id": pid, "part": refs[pid]["part"], "catalog_mm": refs[pid]["dims"],
