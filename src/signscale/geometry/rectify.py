@@ -66,6 +66,9 @@ class BoardPlane:
         orthogonality: |cos| of the angle between the recovered board axes (0 for a perfect
             rectangle under the right K).
         detail: diagnostics (focal estimate, conditioning) for the basis.
+        monte_carlo: ``(noise (m, 4, 2), h (m, 3, 3))`` of :func:`perturbed_homographies` for
+            ``rectify_board``'s ``n_monte_carlo`` draws (the same seed and σ as its own
+            perturbations, which are their first ``n_perturb``), or None.
     """
 
     quad_px: np.ndarray
@@ -78,6 +81,7 @@ class BoardPlane:
     view_angle_deg: float | None
     orthogonality: float | None
     detail: dict[str, Any] = field(default_factory=dict)
+    monte_carlo: tuple[np.ndarray, np.ndarray] | None = None
 
     def to_metric(self, uv) -> np.ndarray:
         """Board (u, v) → metric board frame (x = u·A, y = v), board-height units."""
@@ -146,15 +150,24 @@ def perturbed_homographies(quad: np.ndarray, sigma_px: float, n: int, seed: int)
         ``(noise (m, 4, 2), h (m, 3, 3))`` for the m ≤ n draws whose quad is still a valid
         board quad, in draw order.
     """
+    d, h, ok = _perturbations(quad, sigma_px, n, seed)
+    return d[ok], h[ok]
+
+
+def _perturbations(quad: np.ndarray, sigma_px: float, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """All ``n`` draws of :func:`perturbed_homographies`: ``(noise, h, ok)`` before the invalid
+    ones are dropped. The generator fills the draws in order, so the first k of n draws are the
+    k draws of the same seed."""
     q = np.asarray(quad, dtype=float)
     d = np.random.default_rng(seed).normal(0.0, sigma_px, (n,) + q.shape)
     h, ok = board_homographies(q[None] + d)
-    return d[ok], h[ok]
+    return d, h, ok
 
 
 def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, int] | None = None, *,
                   corner_sigma_px: float = 1.0, max_view_angle_deg: float = 80.0,
-                  min_side_px: float = 4.0, n_perturb: int = 24, seed: int = 0) -> BoardPlane:
+                  min_side_px: float = 4.0, n_perturb: int = 24, seed: int = 0,
+                  n_monte_carlo: int = 0) -> BoardPlane:
     """Rectify a board from its 4 image corners.
 
     Args:
@@ -166,6 +179,9 @@ def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, 
         min_side_px: boards with a side shorter than this are rejected as too small.
         n_perturb: perturbation draws for the uncertainty.
         seed: RNG seed (results are deterministic).
+        n_monte_carlo: also keep this many perturbation draws for the caller's Monte Carlo
+            (:attr:`BoardPlane.monte_carlo`, equal to ``perturbed_homographies(plane.quad_px,
+            corner_sigma_px, n_monte_carlo, seed)``; drawn with the rectification's own).
 
     Returns:
         A :class:`BoardPlane`.
@@ -190,7 +206,10 @@ def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, 
     else:
         w, hh = camera.width, camera.height
     detail: dict[str, Any] = {}
-    _, pert = perturbed_homographies(q, corner_sigma_px, n_perturb, seed)
+    noise, hs, valid = _perturbations(q, corner_sigma_px, max(n_perturb, n_monte_carlo), seed)
+    pert = hs[:n_perturb][valid[:n_perturb]]
+    mc = valid[:n_monte_carlo]
+    monte_carlo = (noise[:n_monte_carlo][mc], hs[:n_monte_carlo][mc]) if n_monte_carlo > 0 else None
 
     cam = camera
     method = "intrinsics"
@@ -235,7 +254,7 @@ def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, 
                       aspect_sigma=float(math.hypot(noise_sigma, sys_sigma)), aspect_method=method,
                       camera=cam if method != "mean_side_ratio" else None,
                       focal_px=float(cam.fx) if method != "mean_side_ratio" else None,
-                      view_angle_deg=view, orthogonality=ortho, detail=detail)
+                      view_angle_deg=view, orthogonality=ortho, detail=detail, monte_carlo=monte_carlo)
 
 
 def warp_board_region(image: np.ndarray, plane: BoardPlane, uv_box, px_per_unit: float,

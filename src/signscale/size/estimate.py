@@ -58,7 +58,7 @@ from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
 from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
 from .config import REFERENCE_PRIORITY, Z90, SizingConfig
 from .failsafe import TERM_SLACK, measure_structure, rank_records
-from .fusion import CatalogIndex, Fusion, Hypothesis, fuse, wls_system
+from .fusion import Fusion, Hypothesis, catalog_index, fuse, wls_system
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
 from .references import Measurement, board_colour, board_quad_check, box_extent, measure_references
 
@@ -89,7 +89,9 @@ def _failed(obs: SignObservation, reason: str, message: str, detail: dict | None
 
 def _perturbed(plane: BoardPlane, config: SizingConfig) -> tuple[np.ndarray, np.ndarray]:
     """Corner noise ``(n, 4, 2)`` and the perturbed board homographies ``(n, 3, 3)``,
-    deterministic per sign."""
+    deterministic per sign (drawn by :func:`rectify_board` when it was asked to)."""
+    if plane.monte_carlo is not None:
+        return plane.monte_carlo
     return perturbed_homographies(plane.quad_px, config.corner_sigma_px, config.n_monte_carlo, config.seed)
 
 
@@ -320,7 +322,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         cfg = replace(cfg, corner_sigma_px=cfg.annotated_sigma_px)
     elif cfg.calibration_detected is not None:  # detector output: its own fitted interval scale
         cfg = replace(cfg, calibration_ok=cfg.calibration_detected)
-    cat = CatalogIndex.from_table(parts_catalog)
+    cat = catalog_index(parts_catalog)
     design = list(design_catalog or [])
     intrinsics = camera is not None and camera.source != "default"
     if obs.board.frame != "image":
@@ -328,7 +330,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
     try:
         plane = rectify_board(obs.board.quad, camera if intrinsics else None, (obs.image_width, obs.image_height),
                               corner_sigma_px=cfg.corner_sigma_px, max_view_angle_deg=cfg.max_view_angle_deg,
-                              min_side_px=cfg.min_board_side_px, seed=cfg.seed)
+                              min_side_px=cfg.min_board_side_px, seed=cfg.seed, n_monte_carlo=cfg.n_monte_carlo)
     except BoardGeometryError as e:
         return _failed(obs, e.reason, str(e))
     plane, side_ratio = _with_side_ratio(plane, cfg)
@@ -612,7 +614,7 @@ def estimate_no_failsafe(obs: SignObservation, camera: Camera | None, parts_cata
     colour (or ``road_class`` when given, else ``general``). No rejection, no design catalog.
     """
     cfg = config or SizingConfig.default()
-    cat = CatalogIndex.from_table(parts_catalog)
+    cat = catalog_index(parts_catalog)
     intrinsics = camera is not None and camera.source != "default"
     try:
         plane = rectify_board(obs.board.quad, camera if intrinsics else None, (obs.image_width, obs.image_height),

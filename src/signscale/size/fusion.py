@@ -80,6 +80,23 @@ class CatalogIndex:
         return self.rows.get((hyp.road_class, hyp.size_class, part, dimension))
 
 
+#: (table, index) of the last few pyarrow parts catalogs indexed (a Table cannot change).
+_INDEXED: list[tuple[Any, CatalogIndex]] = []
+
+
+def catalog_index(table) -> CatalogIndex:
+    """:meth:`CatalogIndex.from_table`, built once per pyarrow Table (the engine sizes every
+    sign of a bulk build against the same catalog); a list of row dicts is indexed each time."""
+    if not hasattr(table, "to_pylist"):
+        return CatalogIndex.from_table(table)
+    for t, idx in _INDEXED:
+        if t is table:
+            return idx
+    idx = CatalogIndex.from_table(table)
+    _INDEXED[:] = [(table, idx)] + _INDEXED[:3]
+    return idx
+
+
 @dataclass
 class Fusion:
     """Result of fusing the references under one hypothesis.
