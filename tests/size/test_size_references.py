@@ -12,7 +12,7 @@ from signscale.geometry.rectify import rectify_board
 from signscale.size import SizingConfig, observations_from_annotations
 from signscale.size.model import Observation
 from signscale.size.references import (StrokeError, blurred_box_widths, board_colour, measure_references,
-                                       measure_stroke, min_channel, run_moments)
+                                       measure_stroke, min_channel, percentiles_u8, run_moments)
 
 BLUE, GREEN, WHITE = (156, 79, 29), (79, 125, 10), (245, 245, 245)
 
@@ -192,3 +192,14 @@ def test_observations_from_annotations(parts, expect):
         for p in s.parts:
             if p.part_id == "a":
                 assert p.frame == "image" and p.attributes["occluded"] is True
+
+
+@pytest.mark.parametrize("q", [(15, 99.5), 98, (0, 100), (50,), (0.1, 33.3, 66.6)])
+def test_percentiles_u8_are_numpys_to_the_bit(q):
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 7, 100, 1001, 5000):
+        for a in (rng.integers(0, 256, n).astype(np.uint8), np.clip(rng.normal(120, 40, n), 0, 255).astype(np.uint8),
+                  np.full(n, 17, np.uint8)):
+            got = percentiles_u8(a.reshape(1, -1) if n % 2 else a, q)
+            for ref in (np.percentile(a, q), np.percentile(a.astype(float), q)):
+                assert np.shape(got) == np.shape(ref) and np.array_equal(got, ref)

@@ -157,8 +157,11 @@ def blurred_box_widths(integral: np.ndarray, var: np.ndarray, peak: np.ndarray) 
     def f(w: np.ndarray) -> np.ndarray:
         sig2 = v - w * w / 12.0
         sharp = sig2 <= 1e-12
+        iw = i / w
+        if not sharp.any():  # the usual case: the same values without the selections
+            return iw * erf(w / (2.0 * np.sqrt(2.0 * sig2))) - pk
         z = w / (2.0 * np.sqrt(2.0 * np.where(sharp, 1.0, sig2)))
-        return np.where(sharp, i / w, (i / w) * erf(z)) - pk
+        return np.where(sharp, iw, iw * erf(z)) - pk
 
     lo, hi = 1e-3 * wmax, wmax * (1 - 1e-9)
     flat = (f(hi) >= 0) | (f(lo) <= 0)
@@ -255,6 +258,37 @@ def _bounds(uv: np.ndarray, error: type[PixelMeasurementError]) -> tuple[float, 
     return u0, v0, u1, v1
 
 
+def percentiles_u8(a: np.ndarray, q) -> np.ndarray:
+    """``np.percentile(a, q)`` (linear method) of a non-empty uint8 array, from its histogram.
+
+    The order statistics come from the cumulative counts instead of a partition of the whole
+    array; the virtual indices, their bounds and the interpolation are numpy's own steps
+    (``numpy.lib._function_base_impl._quantile``), in the same float64 arithmetic, so the
+    result is the same to the bit.
+    """
+    n = a.size
+    cum = np.cumsum(np.bincount(a.ravel(), minlength=256))
+    virtual = (n - 1) * np.true_divide(np.atleast_1d(np.asarray(q, dtype=float)), 100)
+    prev = np.floor(virtual)
+    nxt = prev + 1
+    above, below = virtual >= n - 1, virtual < 0
+    prev[above] = nxt[above] = -1
+    prev[below] = nxt[below] = 0
+    prev, nxt = prev.astype(np.intp), nxt.astype(np.intp)
+    gamma = np.asanyarray(virtual - prev, dtype=virtual.dtype)
+    lo = np.searchsorted(cum, np.where(prev < 0, n - 1, prev), side="right").astype(float)
+    hi = np.searchsorted(cum, np.where(nxt < 0, n - 1, nxt), side="right").astype(float)
+    diff = hi - lo
+    out = lo + diff * gamma
+    np.subtract(hi, diff * (1 - gamma), out=out, where=gamma >= 0.5)
+    return out.reshape(np.shape(q))
+
+
+def _percentiles(a: np.ndarray, q) -> np.ndarray:
+    """``np.percentile(a, q)``; by :func:`percentiles_u8` for a non-empty uint8 array."""
+    return percentiles_u8(a, q) if a.dtype == np.uint8 and a.size else np.percentile(a, q)
+
+
 def ink_crop(image: np.ndarray, plane: BoardPlane, box: tuple[float, float, float, float], margin: float = 0.0,
              max_px: float = 700.0, error: type[PixelMeasurementError] | None = None,
              core: tuple[float, float, float, float] | None = None) -> InkCrop:
@@ -282,19 +316,24 @@ def ink_crop(image: np.ndarray, plane: BoardPlane, box: tuple[float, float, floa
         raise err(f"box only {box_photo_px:.1f} px in the photo")
     up = float(np.clip(4.0, 1.0, max_px / max(1.0, box_photo_px)))
     crop, region = warp_board_region(image, plane, (u0, v0, u1, v1), photo_ppu * up, margin=margin)
-    g = (min_channel(crop) if crop.ndim == 3 else crop).astype(float)
-    ref = g
+    g8 = min_channel(crop) if crop.ndim == 3 else crop
+    g = g8.astype(float)
+    ref, ref8 = g, g8
     if core is not None:
         a, ppu = plane.aspect, photo_ppu * up
         j0 = int(np.clip(math.floor((core[0] - region[0]) * a * ppu), 0, g.shape[1] - 1))
         j1 = int(np.clip(math.ceil((core[2] - region[0]) * a * ppu), j0 + 1, g.shape[1]))
         i0 = int(np.clip(math.floor((core[1] - region[1]) * ppu), 0, g.shape[0] - 1))
         i1 = int(np.clip(math.ceil((core[3] - region[1]) * ppu), i0 + 1, g.shape[0]))
-        ref = g[i0:i1, j0:j1]
-    bg, fg = np.percentile(ref, (15, 99.5))
+        ref, ref8 = g[i0:i1, j0:j1], g8[i0:i1, j0:j1]
+    # the percentiles of the grey levels (uint8: from their histogram; the same values)
+    bg, fg = _percentiles(ref8, (15, 99.5)) if g8.dtype == np.uint8 else np.percentile(ref, (15, 99.5))
     if fg - bg < 30:
         raise err(f"no white legend (contrast {fg - bg:.0f} grey levels)")
-    p = np.clip((g - bg) / (fg - bg), 0.0, 1.0)
+    if g8.dtype == np.uint8:  # the same arithmetic on the 256 grey levels, then looked up
+        p = np.clip((np.arange(256.0) - bg) / (fg - bg), 0.0, 1.0)[g8]
+    else:
+        p = np.clip((g - bg) / (fg - bg), 0.0, 1.0)
     return InkCrop(p, photo_ppu * up, up, ppu_u, ppu_v, region, float(fg - bg))
 
 
@@ -333,7 +372,7 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
         raise StrokeError("too few stroke runs")
     # mode: the width supported by the most runs within ±6 %
     cand = np.quantile(widths, np.linspace(0.02, 0.98, 49))
-    counts = [int(np.sum(np.abs(widths - c) <= 0.06 * c)) for c in cand]
+    counts = np.count_nonzero(np.abs(widths[None, :] - cand[:, None]) <= 0.06 * cand[:, None], axis=1)
     c0 = cand[int(np.argmax(counts))]
     sel = np.abs(widths - c0) <= 0.08 * c0
     if sel.sum() < 4:
@@ -810,42 +849,53 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
     ground_rgb = np.array(colour["rgb"], dtype=float)
     g_hue, g_sat = (float(x[0]) for x in hue_saturation(ground_rgb))
     inner, _ = warp_board_region(image, plane, (0.05, 0.05, 0.95, 0.95), 48.0)
-    white = float(np.percentile(min_channel(inner), 98))
+    white = float(_percentiles(min_channel(inner), 98))
     g_min = float(ground_rgb.min())
     h_img, w_img = image.shape[:2]
     edges: dict[str, Any] = {}
-    # edge: (fixed coordinate, along-edge axis, inward direction)
+    # the two strips of every edge: (edge, side, box, samples per board unit); edge: (fixed
+    # coordinate, along-edge axis, inward direction)
+    strips = []
     for name, axis, fixed, inward in (("top", "v", 0.0, 1), ("right", "u", 1.0, -1), ("bottom", "v", 1.0, -1),
                                       ("left", "u", 0.0, 1)):
         mid = (0.5, fixed) if axis == "v" else (fixed, 0.5)
         ppu_u, ppu_v = px_per_unit(plane, mid)
         per_px = 1.0 / (ppu_v if axis == "v" else ppu_u)  # board units per photo px across the edge
         ppu = 2.0 * max(ppu_v, ppu_u / plane.aspect)  # 2 samples per photo px
-        fr = {}
-        cut = False
         for side, (a, b) in (("inside", QUAD_STRIP_INSIDE_PX), ("outside", QUAD_STRIP_OUTSIDE_PX)):
             sgn = inward if side == "inside" else -inward
             o0, o1 = sorted((fixed + sgn * a * per_px, fixed + sgn * b * per_px))
             box = (0.1, o0, 0.9, o1) if axis == "v" else (o0, 0.1, o1, 0.9)
-            corners = plane.uv_to_px(np.array([[box[0], box[1]], [box[2], box[1]], [box[2], box[3]], [box[0], box[3]]]))
-            if not (np.all(corners >= 0) and np.all(corners[:, 0] <= w_img) and np.all(corners[:, 1] <= h_img)):
-                cut = True  # the strip leaves the photo: this edge cannot be checked
-                break
-            crop, _ = warp_board_region(image, plane, box, ppu)
-            px = crop.reshape(-1, 3).astype(float)
-            rgb = px[:, ::-1] if bgr else px
-            hue, sat = hue_saturation(rgb)
-            is_ground = (np.abs((hue - g_hue + 180) % 360 - 180) < 30) & (sat > 0.5 * g_sat)
-            if side == "inside":
-                is_white = (sat < 0.3) & (min_channel(rgb) > g_min + 0.5 * (white - g_min))
-                fr[side] = float(np.mean(is_ground | is_white))
-            else:
-                fr[side] = float(np.mean(is_ground))
-        if cut:
+            strips.append((name, side, box, ppu))
+    corners = plane.uv_to_px(np.array([[(u0, v0), (u1, v0), (u1, v1), (u0, v1)]
+                                       for _, _, (u0, v0, u1, v1), _ in strips]).reshape(-1, 2)).reshape(-1, 4, 2)
+    # a strip that leaves the photo: its edge cannot be checked
+    cut = {name for (name, _, _, _), c in zip(strips, corners)
+           if not (np.all(c >= 0) and np.all(c[:, 0] <= w_img) and np.all(c[:, 1] <= h_img))}
+    # every strip's pixels classified at once (element by element: the same as strip by strip)
+    checked = [st for st in strips if st[0] not in cut]
+    rgbs = []
+    for _, _, box, ppu in checked:
+        crop, _ = warp_board_region(image, plane, box, ppu)
+        px = crop.reshape(-1, 3).astype(float)
+        rgbs.append(px[:, ::-1] if bgr else px)
+    fr: dict[tuple[str, str], float] = {}
+    if checked:
+        rgb = np.concatenate(rgbs)
+        hue, sat = hue_saturation(rgb)
+        is_ground = (np.abs((hue - g_hue + 180) % 360 - 180) < 30) & (sat > 0.5 * g_sat)
+        is_white = (sat < 0.3) & (min_channel(rgb) > g_min + 0.5 * (white - g_min))
+        ends = np.cumsum([len(x) for x in rgbs])
+        for (name, side, _, _), k1, k0 in zip(checked, ends, np.r_[0, ends[:-1]]):
+            hit = is_ground[k0:k1] | is_white[k0:k1] if side == "inside" else is_ground[k0:k1]
+            fr[name, side] = float(np.mean(hit))
+    for name in ("top", "right", "bottom", "left"):
+        if name in cut:
             edges[name] = {"inside": None, "outside": None, "off": False, "unchecked": "strip outside the photo"}
             continue
-        off = fr["inside"] < config.quad_min_inside or fr["outside"] > config.quad_max_outside
-        edges[name] = {"inside": round(fr["inside"], 3), "outside": round(fr["outside"], 3), "off": bool(off)}
+        f_in, f_out = fr[name, "inside"], fr[name, "outside"]
+        off = f_in < config.quad_min_inside or f_out > config.quad_max_outside
+        edges[name] = {"inside": round(f_in, 3), "outside": round(f_out, 3), "off": bool(off)}
     bad = [k for k, e in edges.items() if e["off"]]
     if not bad:
         return {"verdict": "consistent", "reason": "every edge on a board colour edge", "edges": edges}
