@@ -114,6 +114,16 @@ def board_homography(board_quad_px) -> np.ndarray:
         QuadError: the quad is not a simple, non-degenerate quadrilateral.
     """
     q = order_corners(board_quad_px)
+    check_board_quad(q)
+    return estimate_homography(UNIT_SQUARE, q)
+
+
+def check_board_quad(q: np.ndarray) -> None:
+    """:func:`board_homography`'s checks of a quad in canonical corner order.
+
+    Raises:
+        QuadError: self-intersecting, zero area or not convex.
+    """
     if not is_simple_quad(q):
         raise QuadError("board quad is self-intersecting")
     if abs(quad_area(q)) < 1e-6:
@@ -121,7 +131,6 @@ def board_homography(board_quad_px) -> np.ndarray:
     # a convex quad is required for a valid projective image of a rectangle
     if not _convex(q[None])[0]:
         raise QuadError("board quad is not convex (cannot be the image of a rectangle)")
-    return estimate_homography(UNIT_SQUARE, q)
 
 
 def _convex(q: np.ndarray) -> np.ndarray:

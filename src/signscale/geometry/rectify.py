@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from .camera import Camera, DEFAULT_HFOV_DEG
-from .homography import HomographyError, apply_homography, board_homographies, board_homography
+from .homography import HomographyError, apply_homography, board_homographies, board_homography, check_board_quad
 from .quad import QuadError, order_corners
 
 #: Plausible focal range (relative to the default camera) for the default_fov systematic error.
@@ -154,13 +154,16 @@ def perturbed_homographies(quad: np.ndarray, sigma_px: float, n: int, seed: int)
     return d[ok], h[ok]
 
 
-def _perturbations(quad: np.ndarray, sigma_px: float, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _perturbations(quad: np.ndarray, sigma_px: float, n: int, seed: int,
+                   with_quad: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All ``n`` draws of :func:`perturbed_homographies`: ``(noise, h, ok)`` before the invalid
     ones are dropped. The generator fills the draws in order, so the first k of n draws are the
-    k draws of the same seed."""
+    k draws of the same seed. ``with_quad``: ``h`` and ``ok`` start with the unperturbed quad's
+    (one batch; every quad's homography is computed on its own, so it is
+    :func:`board_homography`'s for a valid canonical quad)."""
     q = np.asarray(quad, dtype=float)
     d = np.random.default_rng(seed).normal(0.0, sigma_px, (n,) + q.shape)
-    h, ok = board_homographies(q[None] + d)
+    h, ok = board_homographies(np.concatenate([q[None], q[None] + d]) if with_quad else q[None] + d)
     return d, h, ok
 
 
@@ -192,7 +195,10 @@ def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, 
     """
     try:
         q = order_corners(quad_px)
-        h = board_homography(q)
+        check_board_quad(q)
+        # the board's homography and its perturbations' in one batch
+        noise, hs, valid = _perturbations(q, corner_sigma_px, max(n_perturb, n_monte_carlo), seed, with_quad=True)
+        h, hs, valid = (hs[0], hs[1:], valid[1:]) if valid[0] else (board_homography(q), hs[1:], valid[1:])
     except (QuadError, HomographyError) as e:
         raise BoardGeometryError("invalid_board_quad", str(e)) from None
     sides = np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)
@@ -206,7 +212,6 @@ def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, 
     else:
         w, hh = camera.width, camera.height
     detail: dict[str, Any] = {}
-    noise, hs, valid = _perturbations(q, corner_sigma_px, max(n_perturb, n_monte_carlo), seed)
     pert = hs[:n_perturb][valid[:n_perturb]]
     mc = valid[:n_monte_carlo]
     monte_carlo = (noise[:n_monte_carlo][mc], hs[:n_monte_carlo][mc]) if n_monte_carlo > 0 else None
