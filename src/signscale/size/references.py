@@ -266,8 +266,15 @@ def percentiles_u8(a: np.ndarray, q) -> np.ndarray:
     (``numpy.lib._function_base_impl._quantile``), in the same float64 arithmetic, so the
     result is the same to the bit.
     """
+    import cv2
+
     n = a.size
-    cum = np.cumsum(np.bincount(a.ravel(), minlength=256))
+    if n < 2 ** 24:  # OpenCV's histogram (float32 counts: exact below 2^24), several times faster
+        counts = cv2.calcHist([np.ascontiguousarray(a.reshape(-1, a.shape[-1]) if a.ndim else a.reshape(1, 1))],
+                              [0], None, [256], [0, 256]).ravel().astype(np.int64)
+    else:
+        counts = np.bincount(a.ravel(), minlength=256)
+    cum = np.cumsum(counts)
     virtual = (n - 1) * np.true_divide(np.atleast_1d(np.asarray(q, dtype=float)), 100)
     prev = np.floor(virtual)
     nxt = prev + 1
@@ -301,6 +308,8 @@ def ink_crop(image: np.ndarray, plane: BoardPlane, box: tuple[float, float, floa
         PixelMeasurementError (or ``error``): empty box, box off the board, under 4 photo px,
             or no white legend (contrast < 30 grey levels).
     """
+    import cv2
+
     err = error or PixelMeasurementError
     u0, v0, u1, v1 = (float(t) for t in box)
     if u1 - u0 <= 0 or v1 - v0 <= 0:
@@ -316,22 +325,23 @@ def ink_crop(image: np.ndarray, plane: BoardPlane, box: tuple[float, float, floa
         raise err(f"box only {box_photo_px:.1f} px in the photo")
     up = float(np.clip(4.0, 1.0, max_px / max(1.0, box_photo_px)))
     crop, region = warp_board_region(image, plane, (u0, v0, u1, v1), photo_ppu * up, margin=margin)
-    g8 = min_channel(crop) if crop.ndim == 3 else crop
-    g = g8.astype(float)
-    ref, ref8 = g, g8
+    g = min_channel(crop) if crop.ndim == 3 else crop
+    u8 = g.dtype == np.uint8  # else: in float
+    if not u8:
+        g = g.astype(float)
+    ref = g
     if core is not None:
         a, ppu = plane.aspect, photo_ppu * up
         j0 = int(np.clip(math.floor((core[0] - region[0]) * a * ppu), 0, g.shape[1] - 1))
         j1 = int(np.clip(math.ceil((core[2] - region[0]) * a * ppu), j0 + 1, g.shape[1]))
         i0 = int(np.clip(math.floor((core[1] - region[1]) * ppu), 0, g.shape[0] - 1))
         i1 = int(np.clip(math.ceil((core[3] - region[1]) * ppu), i0 + 1, g.shape[0]))
-        ref, ref8 = g[i0:i1, j0:j1], g8[i0:i1, j0:j1]
-    # the percentiles of the grey levels (uint8: from their histogram; the same values)
-    bg, fg = _percentiles(ref8, (15, 99.5)) if g8.dtype == np.uint8 else np.percentile(ref, (15, 99.5))
+        ref = g[i0:i1, j0:j1]
+    bg, fg = _percentiles(ref, (15, 99.5))  # uint8 grey levels: from their histogram, the same values
     if fg - bg < 30:
         raise err(f"no white legend (contrast {fg - bg:.0f} grey levels)")
-    if g8.dtype == np.uint8:  # the same arithmetic on the 256 grey levels, then looked up
-        p = np.clip((np.arange(256.0) - bg) / (fg - bg), 0.0, 1.0)[g8]
+    if u8:  # the same arithmetic on the 256 grey levels, then looked up
+        p = cv2.LUT(g, np.clip((np.arange(256.0) - bg) / (fg - bg), 0.0, 1.0))
     else:
         p = np.clip((g - bg) / (fg - bg), 0.0, 1.0)
     return InkCrop(p, photo_ppu * up, up, ppu_u, ppu_v, region, float(fg - bg))
