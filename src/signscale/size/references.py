@@ -154,22 +154,29 @@ def blurred_box_widths(integral: np.ndarray, var: np.ndarray, peak: np.ndarray) 
         return out
     i, v, pk, wmax = i[ok], v[ok], pk[ok], wmax[ok]
 
-    def f(w: np.ndarray) -> np.ndarray:
+    def model_peak(w: np.ndarray, i: np.ndarray, v: np.ndarray) -> np.ndarray:
         sig2 = v - w * w / 12.0
         sharp = sig2 <= 1e-12
         iw = i / w
         if not sharp.any():  # the usual case: the same values without the selections
-            return iw * erf(w / (2.0 * np.sqrt(2.0 * sig2))) - pk
+            return iw * erf(w / (2.0 * np.sqrt(2.0 * sig2)))
         z = w / (2.0 * np.sqrt(2.0 * np.where(sharp, 1.0, sig2)))
-        return np.where(sharp, iw, iw * erf(z)) - pk
+        return np.where(sharp, iw, iw * erf(z))
 
     lo, hi = 1e-3 * wmax, wmax * (1 - 1e-9)
-    flat = (f(hi) >= 0) | (f(lo) <= 0)
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        up = f(mid) > 0
-        lo, hi = np.where(up, mid, lo), np.where(up, hi, mid)
-    out[ok] = np.where(flat, i / pk, 0.5 * (lo + hi))
+    flat = (model_peak(hi, i, v) - pk >= 0) | (model_peak(lo, i, v) - pk <= 0)
+    res = i / pk
+    # the bisection of the other profiles (each on its own: the same halvings as all at once)
+    b = ~flat
+    if b.any():
+        ib, vb, pkb, lo, hi = i[b], v[b], pk[b], lo[b], hi[b]
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            up = model_peak(mid, ib, vb) > pkb  # f(mid) - P > 0 (exact: x - y > 0 iff x > y)
+            np.copyto(lo, mid, where=up)
+            np.copyto(hi, mid, where=~up)
+        res[b] = 0.5 * (lo + hi)
+    out[ok] = res
     return out
 
 
@@ -218,10 +225,11 @@ def run_moments(profiles: np.ndarray, ext: int) -> tuple[np.ndarray, np.ndarray,
         return none
     # moments of every run's window from row prefix sums (pixel centres at i + ½)
     x = np.arange(n) + 0.5
-    zero = np.zeros((n_rows, 1))
-    c0 = np.concatenate([zero, np.cumsum(p, axis=1)], axis=1)
-    c1 = np.concatenate([zero, np.cumsum(p * x, axis=1)], axis=1)
-    c2 = np.concatenate([zero, np.cumsum(p * x * x, axis=1)], axis=1)
+    px = p * x
+    c0, c1, c2 = np.zeros((3, n_rows, n + 1))  # each a 0 column, then the running sums
+    np.cumsum(p, axis=1, out=c0[:, 1:])
+    np.cumsum(px, axis=1, out=c1[:, 1:])
+    np.cumsum(px * x, axis=1, out=c2[:, 1:])
     integral = c0[r, hi] - c0[r, lo]
     with np.errstate(divide="ignore", invalid="ignore"):
         mean = (c1[r, hi] - c1[r, lo]) / integral
