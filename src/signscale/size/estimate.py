@@ -134,19 +134,31 @@ def _mc_sizes(fusion: Fusion, meas: list[Measurement], plane: BoardPlane, pert, 
         return np.zeros((0, 2))
     box = np.zeros((n, len(ms), 4, 2))
     noise = np.zeros((n, len(ms)))
-    uni = np.zeros((n, len(groups)))
-    asp = np.zeros(n)
-    box_sigma = [m.detail.get("box_sigma_px", config.box_sigma_px) for m in ms]
-    tol = [g["s_tol"] * math.sqrt(3.0) for g in groups]
-    for j in range(n):
-        for k, m in enumerate(ms):
-            if m.uv is not None:
-                box[j, k] = rng.normal(0.0, box_sigma[k], (4, 2))
+    is_box = [m.uv is not None for m in ms]
+    sd = np.array([m.detail.get("box_sigma_px", config.box_sigma_px) if b else m.sigma for m, b in zip(ms, is_box)])
+    tol = np.array([g["s_tol"] * math.sqrt(3.0) for g in groups])
+    if (sd < 0).any() or plane.aspect_sigma < 0:
+        raise ValueError("scale < 0")  # as rng.normal
+    # the generator's standard draws in the order of the per-draw calls rng.normal(0, s, …),
+    # rng.uniform(-t, t); numpy computes those as 0 + s·z and -t + (t - -t)·u, done below at once
+    normal, uniform01 = rng.standard_normal, rng.random
+    zb, zn, zu, za = [], [], [], []
+    for _ in range(n):
+        for b in is_box:
+            if b:
+                zb.append(normal((4, 2)))
             else:
-                noise[j, k] = rng.normal(0.0, m.sigma)
-        for i, t in enumerate(tol):
-            uni[j, i] = rng.uniform(-t, t)
-        asp[j] = rng.normal(0.0, plane.aspect_sigma)
+                zn.append(normal())
+        zu += [uniform01() for _ in range(len(tol))]
+        za.append(normal())
+    bk = np.flatnonzero(is_box)
+    nk = np.flatnonzero(~np.array(is_box, dtype=bool))
+    if len(bk):
+        box[:, bk] = 0.0 + sd[bk][None, :, None, None] * np.array(zb).reshape(n, len(bk), 4, 2)
+    if len(nk):
+        noise[:, nk] = 0.0 + sd[nk][None, :] * np.array(zn).reshape(n, len(nk))
+    uni = -tol + (tol - -tol) * np.array(zu).reshape(n, len(tol))
+    asp = 0.0 + plane.aspect_sigma * np.array(za)
     try:
         wls = _wls_map(groups, plane.aspect_sigma)
     except (ValueError, np.linalg.LinAlgError):
