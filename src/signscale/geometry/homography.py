@@ -18,6 +18,8 @@ from .quad import QuadError, is_simple_quad, order_corners, quad_area
 
 #: The unit square TL, TR, BR, BL in board (u, v) coordinates.
 UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+#: The next corner of each of 4 (what ``np.roll(…, -1)`` gives, without its overhead).
+_NEXT = np.array([1, 2, 3, 0])
 
 
 class HomographyError(ValueError):
@@ -99,7 +101,7 @@ def estimate_homography(src, dst) -> np.ndarray:
 def apply_homography(h: np.ndarray, points) -> np.ndarray:
     """Map (N, 2) points through ``h``; returns (N, 2). Points mapped to infinity become inf."""
     p = np.asarray(points, dtype=float).reshape(-1, 2)
-    q = np.c_[p, np.ones(len(p))] @ np.asarray(h, dtype=float).T
+    q = np.concatenate([p, np.ones((len(p), 1))], axis=1) @ np.asarray(h, dtype=float).T
     with np.errstate(divide="ignore", invalid="ignore"):
         return q[:, :2] / q[:, 2:3]
 
@@ -135,7 +137,7 @@ def check_board_quad(q: np.ndarray) -> None:
 
 def _convex(q: np.ndarray) -> np.ndarray:
     """Whether each quad of ``(M, 4, 2)`` turns the same way at every corner."""
-    a, b, c = q, np.roll(q, -1, axis=1), np.roll(q, -2, axis=1)
+    a, b, c = q, q[:, _NEXT], q[:, _NEXT[_NEXT]]  # np.roll(q, -1 / -2, axis=1)
     cross = (b[..., 0] - a[..., 0]) * (c[..., 1] - b[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - b[..., 0])
     return np.all(cross > 0, axis=1) | np.all(cross < 0, axis=1)
 
@@ -154,7 +156,7 @@ def board_homographies(quads_px) -> tuple[np.ndarray, np.ndarray]:
     finite = np.all(np.isfinite(q), axis=(1, 2))
     q = np.where(finite[:, None, None], q, 0.0)
     x, y = q[..., 0], q[..., 1]
-    area = 0.5 * (np.sum(x * np.roll(y, -1, axis=1), axis=1) - np.sum(y * np.roll(x, -1, axis=1), axis=1))
+    area = 0.5 * (np.sum(x * y[:, _NEXT], axis=1) - np.sum(y * x[:, _NEXT], axis=1))
     q = np.where((area < 0)[:, None, None], q[:, ::-1], q)  # clockwise on screen
     start = np.argmin(q[..., 0] + q[..., 1], axis=1)
     q = np.take_along_axis(q, ((np.arange(4)[None, :] + start[:, None]) % 4)[..., None], axis=1)

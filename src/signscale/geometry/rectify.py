@@ -201,7 +201,7 @@ def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, 
         h, hs, valid = (hs[0], hs[1:], valid[1:]) if valid[0] else (board_homography(q), hs[1:], valid[1:])
     except (QuadError, HomographyError) as e:
         raise BoardGeometryError("invalid_board_quad", str(e)) from None
-    sides = np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)
+    sides = np.linalg.norm(q - q[[1, 2, 3, 0]], axis=1)
     if sides.min() < min_side_px:
         raise BoardGeometryError("board_too_small",
                                  f"shortest board side is {sides.min():.1f} px (< {min_side_px} px)")
