@@ -89,7 +89,16 @@ class BoardPlane:
         return np.c_[p[:, 0] * self.aspect, p[:, 1]]
 
     def px_to_uv(self, px) -> np.ndarray:
-        return apply_homography(np.linalg.inv(self.H), px)
+        return apply_homography(self.H_inv, px)
+
+    @property
+    def H_inv(self) -> np.ndarray:
+        """``np.linalg.inv(H)``, computed once (again only when ``H`` is replaced or changed)."""
+        c = self.__dict__.get("_h_inv")
+        if c is None or c[0] is not self.H or not np.array_equal(c[1], self.H):
+            c = (self.H, self.H.copy(), np.linalg.inv(self.H))
+            self.__dict__["_h_inv"] = c
+        return c[2]
 
     def uv_to_px(self, uv) -> np.ndarray:
         return apply_homography(self.H, uv)

@@ -58,7 +58,7 @@ from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
 from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
 from .config import REFERENCE_PRIORITY, Z90, SizingConfig
 from .failsafe import TERM_SLACK, measure_structure, rank_records
-from .fusion import Fusion, Hypothesis, catalog_index, fuse, wls_system
+from .fusion import Fusion, Hypothesis, catalog_index, fuse, npmax, npmedian, npmin, wls_system
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
 from .references import Measurement, board_colour, board_quad_check, box_extent, measure_references
 
@@ -468,8 +468,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         priors: dict[tuple[str, int], tuple[float, float, float, float]] = {}
         for _, h, f, _ in hyp_rows:
             acc = [math.log(r["implied_board_height_mm"]) for r in f.references]
-            lh = float(np.median(acc))
-            sp = max(FALLBACK_PRIOR_SIGMA, f.spread, float(np.ptp(acc)) / 2 if len(acc) > 1 else 0.0)
+            lh = npmedian(acc)
+            sp = max(FALLBACK_PRIOR_SIGMA, f.spread, float(npmax(*acc) - npmin(acc)) / 2 if len(acc) > 1 else 0.0)
             priors[(h.road_class, int(round(h.char_height_mm)))] = (lh + math.log(plane.aspect), lh, sp, sp)
         if fusion is not None:
             lh, sp = priors[(fusion.hypothesis.road_class, int(round(fusion.hypothesis.char_height_mm)))][1:3]

@@ -67,7 +67,7 @@ class StructureObs:
 
 
 def _edges_uv(plane: BoardPlane, quad_px: np.ndarray) -> dict[str, Any]:
-    uv = apply_homography(np.linalg.inv(plane.H), quad_px)
+    uv = apply_homography(plane.H_inv, quad_px)
     tl, tr, br, bl = uv
     return {"uv": uv, "du": 0.5 * (abs(tr[0] - tl[0]) + abs(br[0] - bl[0])),
             "dv": 0.5 * (abs(bl[1] - tl[1]) + abs(br[1] - tr[1])),
