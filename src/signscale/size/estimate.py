@@ -291,7 +291,7 @@ def _with_side_ratio(plane: BoardPlane, config: SizingConfig) -> tuple[BoardPlan
     if plane.aspect_method == "mean_side_ratio" or config.side_ratio_sigma <= 0:
         return plane, None
     q = plane.quad_px
-    sides = np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)
+    sides = np.linalg.norm(q - q[[1, 2, 3, 0]], axis=1)
     lm = math.log(float((sides[0] + sides[2]) / (sides[1] + sides[3])))
     la, sa, sm = math.log(plane.aspect), max(plane.aspect_sigma, 1e-6), config.side_ratio_sigma
     wa, wm = 1.0 / sa ** 2, 1.0 / sm ** 2

@@ -235,30 +235,68 @@ def score_record(rec: DesignRecord, s: StructureObs, *, size: tuple[float, float
         camera_height_m: camera height prior for the elevation term (None disables it).
         config: settings.
     """
+    return _score(rec, s, _term_sigmas(s, size), size, colour, camera_height_m, config)
+
+
+def _term_sigmas(s: StructureObs, size: tuple[float, float, float, float] | None) -> dict[str, float]:
+    """σ of each ratio term and of the size terms: the same for every record."""
+    sig = {k: math.hypot(sg, TERM_SLACK.get(k, 0.05)) for k, (_, sg) in s.ratios.items()}
+    if size is not None:
+        sig["size_w"] = math.hypot(size[2], TERM_SLACK["size_w"])
+        sig["size_h"] = math.hypot(size[3], TERM_SLACK["size_h"])
+    return sig
+
+
+#: id(record) → (record, predicted ratios, their logs so far): a record is frozen, so what it
+#: predicts is worked out once.
+_PREDICTED: dict[int, tuple[DesignRecord, dict[str, float], dict[str, float]]] = {}
+
+
+def _predicted(rec: DesignRecord) -> tuple[dict[str, float], dict[str, float]]:
+    hit = _PREDICTED.get(id(rec))
+    if hit is None or hit[0] is not rec:
+        W, H = rec.board_width_mm, rec.board_height_mm
+        pred: dict[str, float] = {"aspect": W / H, "column_diameter": rec.column_diameter_mm / W,
+                                  "column_length": rec.column_length_mm / H}
+        if rec.column_spacing_mm:
+            pred["column_spacing"] = rec.column_spacing_mm / W
+        if rec.arm_spacing_mm:
+            pred["arm_spacing"] = rec.arm_spacing_mm / H
+        if rec.edge_to_column_mm and rec.edge_to_column_mm > 0:
+            pred["edge_to_column"] = rec.edge_to_column_mm / W
+        if len(_PREDICTED) > 4096:
+            _PREDICTED.clear()
+        hit = _PREDICTED[id(rec)] = (rec, pred, {})
+    return hit[1], hit[2]
+
+
+def _log(logs: dict[str, float], key: str, value: float) -> float:
+    """math.log(value), remembered under ``key`` (computed when first needed, as it may raise)."""
+    v = logs.get(key)
+    if v is None:
+        v = logs[key] = math.log(value)
+    return v
+
+
+def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, colour, camera_height_m,
+           config: SizingConfig) -> tuple[float, dict[str, float]]:
+    """:func:`score_record` with the term σ of :func:`_term_sigmas`."""
     W, H = rec.board_width_mm, rec.board_height_mm
-    pred: dict[str, float] = {"aspect": W / H, "column_diameter": rec.column_diameter_mm / W,
-                              "column_length": rec.column_length_mm / H}
-    if rec.column_spacing_mm:
-        pred["column_spacing"] = rec.column_spacing_mm / W
-    if rec.arm_spacing_mm:
-        pred["arm_spacing"] = rec.arm_spacing_mm / H
-    if rec.edge_to_column_mm and rec.edge_to_column_mm > 0:
-        pred["edge_to_column"] = rec.edge_to_column_mm / W
+    pred, logs = _predicted(rec)
     terms: dict[str, float] = {}
-    for k, (lv, sg) in s.ratios.items():
+    for k, (lv, _) in s.ratios.items():
         if k not in pred:
             continue
-        sig = math.hypot(sg, TERM_SLACK.get(k, 0.05))
-        terms[k] = ((lv - math.log(pred[k])) / sig) ** 2
+        terms[k] = ((lv - _log(logs, k, pred[k])) / sigmas[k]) ** 2
     if s.elevation is not None and camera_height_m is not None:
         e_pred = (rec.clearance_mm / 1000.0 - camera_height_m) / (H / 1000.0)
         sig = math.sqrt(s.elevation_sigma ** 2 + (config.camera_height_sigma_m / (H / 1000.0)) ** 2
                         + (TERM_SLACK["elevation"] * max(abs(e_pred), 0.5)) ** 2)
         terms["elevation"] = ((s.elevation - e_pred) / sig) ** 2
     if size is not None:
-        lw, lh, sw, sh = size
-        terms["size_w"] = ((lw - math.log(W)) / math.hypot(sw, TERM_SLACK["size_w"])) ** 2
-        terms["size_h"] = ((lh - math.log(H)) / math.hypot(sh, TERM_SLACK["size_h"])) ** 2
+        lw, lh, _, _ = size
+        terms["size_w"] = ((lw - _log(logs, " W", W)) / sigmas["size_w"]) ** 2
+        terms["size_h"] = ((lh - _log(logs, " H", H)) / sigmas["size_h"]) ** 2
     if s.n_columns > rec.column_count:
         terms["column_count"] = COUNT_PENALTY
     if s.n_arms > rec.arm_count:
@@ -268,11 +306,14 @@ def score_record(rec: DesignRecord, s: StructureObs, *, size: tuple[float, float
     return float(sum(terms.values())), {k: round(v, 3) for k, v in terms.items()}
 
 
-def rank_records(records: list[DesignRecord], s: StructureObs, **kw) -> list[tuple[float, DesignRecord, dict]]:
+def rank_records(records: list[DesignRecord], s: StructureObs, *, size: tuple[float, float, float, float] | None,
+                 colour: dict[str, Any] | None, camera_height_m: float | None, config: SizingConfig
+                 ) -> list[tuple[float, DesignRecord, dict]]:
     """All records scored and sorted best first (ties broken by design id for determinism)."""
+    sigmas = _term_sigmas(s, size)  # :func:`score_record` of each, the term σ worked out once
     out = []
     for r in records:
-        sc, t = score_record(r, s, **kw)
+        sc, t = _score(r, s, sigmas, size, colour, camera_height_m, config)
         out.append((sc, r, t))
     out.sort(key=lambda x: (x[0], x[1].design_id))
     return out

@@ -215,8 +215,8 @@ def run_moments(profiles: np.ndarray, ext: int) -> tuple[np.ndarray, np.ndarray,
     same_prev[1:] = r[1:] == r[:-1]
     same_next = np.zeros(len(r), bool)
     same_next[:-1] = same_prev[1:]
-    mid_prev = np.ceil((np.roll(xe, 1) + xs) / 2).astype(int)
-    mid_next = np.floor((xe + np.roll(xs, -1)) / 2).astype(int)
+    mid_prev = np.ceil((np.concatenate([xe[-1:], xe[:-1]]) + xs) / 2).astype(int)  # np.roll(xe, 1)
+    mid_next = np.floor((xe + np.concatenate([xs[1:], xs[:1]])) / 2).astype(int)  # np.roll(xs, -1)
     lo = np.where(same_prev, np.maximum(lo, mid_prev), lo)
     hi = np.where(same_next, np.minimum(hi, mid_next), hi)
     keep = (s > 0) & (e < n) & (lo > 0) & (hi < n) & (hi > lo)
