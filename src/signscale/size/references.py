@@ -718,7 +718,6 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
         if not (-0.05 <= centre[0] <= 1.05 and -0.05 <= centre[1] <= 1.05):
             skipped.append({"part_id": pid, "part": o.part, "reason": "part lies outside the board"})
             continue
-        ppu_u, ppu_v = px_per_unit(plane, centre)
         conf = float(o.confidence)
         box_sigma = config.annotated_sigma_px if o.source == "annotated" else config.box_sigma_px
         crop_px = _crop_box_px(o)
@@ -733,6 +732,7 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
                     out.append(Measurement(pid, o.part, "width", "w", mu, su, conf, "outline", det))
                     out.append(Measurement(pid, o.part, "height", "h", mv, sv, conf, "outline", det))
                     continue
+            ppu_u, ppu_v = px_per_unit(plane, centre)  # the box's size in the photo
             for dim, axis, ext, ppx in (("width", "w", du, ppu_u), ("height", "h", dv, ppu_v)):
                 if ext <= 0:
                     continue
@@ -761,6 +761,7 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
                     out.append(Measurement(pid, o.part, dim, "h", val, sig, conf, "ink", {**det, **info},
                                            sigma_shared=det["sigma_shared"]))
                     continue
+            ppu_v = px_per_unit(plane, centre)[1]
             px = dv * ppu_v if crop_px is None else min(dv * ppu_v, crop_px[1])
             info.update({"px": round(px, 2), "box_sigma_px": box_sigma})
             if pixel_error is not None:
