@@ -11,8 +11,8 @@ from signscale.annotate.model import AnnotatedPart, ImageAnnotation
 from signscale.geometry.rectify import rectify_board
 from signscale.size import SizingConfig, observations_from_annotations
 from signscale.size.model import Observation
-from signscale.size.references import (StrokeError, blurred_box_widths, board_colour, measure_references,
-                                       measure_stroke, min_channel, percentiles_u8, run_moments)
+from signscale.size.references import (StrokeError, blurred_box_widths, board_colour, hue_saturation,
+                                       measure_references, measure_stroke, min_channel, percentiles_u8, run_moments)
 
 BLUE, GREEN, WHITE = (156, 79, 29), (79, 125, 10), (245, 245, 245)
 
@@ -203,3 +203,14 @@ def test_percentiles_u8_are_numpys_to_the_bit(q):
             got = percentiles_u8(a.reshape(1, -1) if n % 2 else a, q)
             for ref in (np.percentile(a, q), np.percentile(a.astype(float), q)):
                 assert np.shape(got) == np.shape(ref) and np.array_equal(got, ref)
+
+
+def test_hue_saturation_is_the_three_branch_formula():
+    rng = np.random.default_rng(5)
+    rgb = np.concatenate([rng.integers(0, 256, (5000, 3)), rng.integers(0, 4, (500, 3)) * 60]).astype(float)
+    r, g, b = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    mx, mn = rgb.max(axis=1), rgb.min(axis=1)
+    d = np.maximum(mx - mn, 1e-9)
+    ref = np.where(mx == r, (60 * (g - b) / d) % 360, np.where(mx == g, 60 * (b - r) / d + 120, 60 * (r - g) / d + 240))
+    hue, sat = hue_saturation(rgb)
+    assert np.array_equal(hue, ref) and np.array_equal(sat, (mx - mn) / np.maximum(mx, 1e-9))

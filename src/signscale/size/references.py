@@ -283,20 +283,26 @@ def percentiles_u8(a: np.ndarray, q) -> np.ndarray:
     else:
         counts = np.bincount(a.ravel(), minlength=256)
     cum = np.cumsum(counts)
-    virtual = (n - 1) * np.true_divide(np.atleast_1d(np.asarray(q, dtype=float)), 100)
-    prev = np.floor(virtual)
-    nxt = prev + 1
-    above, below = virtual >= n - 1, virtual < 0
-    prev[above] = nxt[above] = -1
-    prev[below] = nxt[below] = 0
-    prev, nxt = prev.astype(np.intp), nxt.astype(np.intp)
-    gamma = np.asanyarray(virtual - prev, dtype=virtual.dtype)
-    lo = np.searchsorted(cum, np.where(prev < 0, n - 1, prev), side="right").astype(float)
-    hi = np.searchsorted(cum, np.where(nxt < 0, n - 1, nxt), side="right").astype(float)
-    diff = hi - lo
-    out = lo + diff * gamma
-    np.subtract(hi, diff * (1 - gamma), out=out, where=gamma >= 0.5)
-    return out.reshape(np.shape(q))
+    qs = np.true_divide(np.atleast_1d(np.asarray(q, dtype=float)), 100)
+    if not np.all((qs >= 0) & (qs <= 1)):
+        raise ValueError("Percentiles must be in the range [0, 100]")
+    if n == 0:
+        raise IndexError("index 0 is out of bounds for axis 0 with size 0")
+    steps = []  # numpy's (previous index, next index, gamma) of each, in plain floats
+    for virtual in ((n - 1) * qs).tolist():
+        prev = math.floor(virtual)
+        nxt = prev + 1
+        if virtual >= n - 1:
+            prev = nxt = -1
+        gamma = virtual - prev
+        steps.append((prev, nxt, gamma))
+    # the sorted array's values at those indices: the first grey level whose count passes them
+    at = np.searchsorted(cum, [n - 1 if k < 0 else k for p_n in steps for k in p_n[:2]], side="right").tolist()
+    out = []
+    for (_, _, gamma), lo, hi in zip(steps, at[0::2], at[1::2]):
+        diff = float(hi - lo)
+        out.append(hi - diff * (1 - gamma) if gamma >= 0.5 else lo + diff * gamma)
+    return np.array(out, dtype=float).reshape(np.shape(q))
 
 
 def _percentiles(a: np.ndarray, q) -> np.ndarray:
@@ -799,7 +805,13 @@ def hue_saturation(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     r, g, b = rgb[:, 0], rgb[:, 1], rgb[:, 2]
     mx, mn = max_channel(rgb), min_channel(rgb)
     d = np.maximum(mx - mn, 1e-9)
-    hue = np.where(mx == r, (60 * (g - b) / d) % 360, np.where(mx == g, 60 * (b - r) / d + 120, 60 * (r - g) / d + 240))
+    # max blue: 60 (r − g) / d + 240; max green: 60 (b − r) / d + 120; max red (first): 60 (g − b) / d mod 360,
+    # each computed where it applies
+    hue = 60 * (r - g) / d + 240
+    k = mx == g
+    hue[k] = 60 * (b[k] - r[k]) / d[k] + 120
+    k = mx == r
+    hue[k] = (60 * (g[k] - b[k]) / d[k]) % 360
     return hue, (mx - mn) / np.maximum(mx, 1e-9)
 
 
