@@ -901,8 +901,9 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
     corners = plane.uv_to_px(np.array([[(u0, v0), (u1, v0), (u1, v1), (u0, v1)]
                                        for _, _, (u0, v0, u1, v1), _ in strips]).reshape(-1, 2)).reshape(-1, 4, 2)
     # a strip that leaves the photo: its edge cannot be checked
-    cut = {name for (name, _, _, _), c in zip(strips, corners)
-           if not (np.all(c >= 0) and np.all(c[:, 0] <= w_img) and np.all(c[:, 1] <= h_img))}
+    inside = np.all(corners >= 0, axis=(1, 2)) & np.all(corners[..., 0] <= w_img, axis=1) \
+        & np.all(corners[..., 1] <= h_img, axis=1)
+    cut = {name for (name, _, _, _), ok in zip(strips, inside.tolist()) if not ok}
     # every strip's pixels classified at once (element by element: the same as strip by strip)
     checked = [st for st in strips if st[0] not in cut]
     rgbs = []
@@ -916,10 +917,12 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
         hue, sat = hue_saturation(rgb)
         is_ground = (np.abs((hue - g_hue + 180) % 360 - 180) < 30) & (sat > 0.5 * g_sat)
         is_white = (sat < 0.3) & (min_channel(rgb) > g_min + 0.5 * (white - g_min))
-        ends = np.cumsum([len(x) for x in rgbs])
-        for (name, side, _, _), k1, k0 in zip(checked, ends, np.r_[0, ends[:-1]]):
-            hit = is_ground[k0:k1] | is_white[k0:k1] if side == "inside" else is_ground[k0:k1]
-            fr[name, side] = float(np.mean(hit))
+        sizes = [len(x) for x in rgbs]
+        in_strip = np.repeat([side == "inside" for _, side, _, _ in checked], sizes)
+        # each strip's fraction: its count / its size, as np.mean of its booleans
+        hits = np.add.reduceat((is_ground | (is_white & in_strip)).astype(np.int64), np.cumsum([0] + sizes[:-1]))
+        for (name, side, _, _), k, n in zip(checked, hits.tolist(), sizes):
+            fr[name, side] = k / n
     for name in ("top", "right", "bottom", "left"):
         if name in cut:
             edges[name] = {"inside": None, "outside": None, "off": False, "unchecked": "strip outside the photo"}
