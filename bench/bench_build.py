@@ -1,11 +1,13 @@
 """Bulk-build benchmarks (issue 8 bars), measured in one run on the same images.
 
 1. throughput: end-to-end images/s of the build vs raw onnxruntime detector throughput
-   (both ONNX stages and the board-crop warps, without the corner refinement) on the same
-   images, same thread count; also the CPU seconds per image of both (all threads of this
-   process), whose ratio does not depend on other jobs sharing the cores; and both again for a
-   second, warm build in the same process (loading the detectors and modules excluded, as
-   the raw run excludes them);
+   (every ONNX stage and the crop warps, without the corner refinement) on the same images,
+   same thread count; also the CPU seconds per image of both (all threads of this process).
+   First one cold build (detectors, catalogs and modules loaded inside it), then
+   ``--rounds`` rounds of a raw pass followed by a warm build (as the raw pass, with the
+   detectors and modules already loaded): other jobs on the cores change from minute to
+   minute, so each build is compared with the raw pass right before it, and the median of
+   the rounds' ratios is the figure;
 2. memory: peak RSS of a build over N_small and N_large images (fresh processes);
 3. Dask: images/s with one and with two local Dask workers (one inference thread each).
 
@@ -51,13 +53,13 @@ def _cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def raw_detector_throughput(images: Path, models: Path, workers: int) -> tuple[float, float]:
-    """(images/s, CPU seconds per image) of both ONNX stages on pre-decoded images."""
+def raw_detector_throughput(images: Path, models: Path, workers: int, stages=None) -> tuple[float, float]:
+    """(images/s, CPU seconds per image) of every ONNX stage on pre-decoded images."""
     import cv2
 
     from signscale.detect.onnx import TwoStageConfig, load_detectors
 
-    stages = load_detectors(models, intra_op_threads=1)
+    stages = stages or load_detectors(models, intra_op_threads=1)
     files = sorted(images.glob("*.jpg"))
     imgs = [cv2.imread(str(p)) for p in files]  # decoding outside the timed loop: raw inference only
     raw = TwoStageConfig(refine_corners=False)  # both ONNX stages (+ crop warps), no corner refinement
@@ -85,6 +87,36 @@ def _process(batch, ctx):
     from signscale.build.run import process_batch
 
     return process_batch(batch, ctx)
+
+
+def throughput_rounds(imgs: Path, tmp: Path, models: Path, workers: int, rounds: int) -> dict:
+    """One cold build, then ``rounds`` × (raw pass, warm build); every figure of every round."""
+    from signscale.detect.onnx import load_detectors
+
+    def timed_build(out: Path) -> tuple[float, float, dict]:
+        c0 = _cpu_s()
+        rep = build_local(imgs, out, models, workers)
+        return rep["images_per_s"], (_cpu_s() - c0) / len(list(imgs.glob("*.jpg"))), rep
+
+    stages = load_detectors(models, intra_op_threads=1)
+    raw, raw_cpu = raw_detector_throughput(imgs, models, workers, stages)
+    cold, cold_cpu, rep = timed_build(tmp / "tp-out-cold")
+    out: dict = {"cold": {"raw_img_s": round(raw, 2), "build_img_s": cold, "ratio": round(cold / raw, 3),
+                          "raw_cpu_ms": round(1000 * raw_cpu, 1), "build_cpu_ms": round(1000 * cold_cpu, 1),
+                          "cpu_ratio": round(raw_cpu / cold_cpu, 3), "stage_seconds": rep["stage_seconds"]},
+                 "rounds": []}
+    for k in range(rounds):
+        raw, raw_cpu = raw_detector_throughput(imgs, models, workers, stages)
+        e2e, e2e_cpu, _ = timed_build(tmp / f"tp-out-{k}")
+        out["rounds"].append({"raw_img_s": round(raw, 2), "build_img_s": e2e, "ratio": round(e2e / raw, 3),
+                              "raw_cpu_ms": round(1000 * raw_cpu, 1), "build_cpu_ms": round(1000 * e2e_cpu, 1),
+                              "cpu_ratio": round(raw_cpu / e2e_cpu, 3), "load_avg_1min": round(os.getloadavg()[0], 1)})
+    if out["rounds"]:
+        import statistics
+
+        out["ratio_median"] = statistics.median(r["ratio"] for r in out["rounds"])
+        out["cpu_ratio_median"] = statistics.median(r["cpu_ratio"] for r in out["rounds"])
+    return out
 
 
 def peak_rss_mb(images: Path, out: Path, models: Path, workers: int) -> tuple[float, float]:
@@ -151,6 +183,7 @@ def main() -> None:
     ap.add_argument("--samples", type=Path, default=REPO / "data" / "samples" / "images")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--throughput-n", type=int, default=200)
+    ap.add_argument("--rounds", type=int, default=3, help="raw pass + warm build rounds (median ratio)")
     ap.add_argument("--memory", type=int, nargs=2, default=None, metavar=("N_SMALL", "N_LARGE"))
     ap.add_argument("--dask-n", type=int, default=0)
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results" / "build.json")
@@ -160,23 +193,7 @@ def main() -> None:
     res: dict = {"workers": a.workers, "cpu_count": os.cpu_count()}
     try:
         imgs = make_images(a.samples, tmp / "tp", a.throughput_n)
-        raw, raw_cpu = raw_detector_throughput(imgs, a.models, a.workers)
-        t0, c0 = time.perf_counter(), _cpu_s()
-        rep = build_local(imgs, tmp / "tp-out", a.models, a.workers)
-        e2e_cpu = (_cpu_s() - c0) / a.throughput_n
-        e2e = rep["images_per_s"]
-        # the CPU time per image does not depend on what else shares the cores (the images/s do)
-        res.update(throughput_n=a.throughput_n, raw_detector_img_s=round(raw, 2), end_to_end_img_s=e2e,
-                   ratio=round(e2e / raw, 3), build_wall_s=round(time.perf_counter() - t0, 1),
-                   raw_cpu_ms_per_img=round(1000 * raw_cpu, 1), end_to_end_cpu_ms_per_img=round(1000 * e2e_cpu, 1),
-                   cpu_ratio=round(raw_cpu / e2e_cpu, 3), load_avg_1min=round(os.getloadavg()[0], 1),
-                   stage_seconds=rep["stage_seconds"])
-        # again, warm like the raw run (detectors, catalogs and modules already loaded in this process)
-        c0 = _cpu_s()
-        warm = build_local(imgs, tmp / "tp-out-warm", a.models, a.workers)["images_per_s"]
-        warm_cpu = (_cpu_s() - c0) / a.throughput_n
-        res.update(warm_end_to_end_img_s=warm, warm_ratio=round(warm / raw, 3),
-                   warm_end_to_end_cpu_ms_per_img=round(1000 * warm_cpu, 1), warm_cpu_ratio=round(raw_cpu / warm_cpu, 3))
+        res.update(throughput_n=a.throughput_n, **throughput_rounds(imgs, tmp, a.models, a.workers, a.rounds))
         if a.memory:
             for n in a.memory:
                 d = make_images(a.samples, tmp / f"mem{n}", n)
@@ -197,7 +214,13 @@ def main() -> None:
     a.results.write_text(json.dumps(res, indent=2) + "\n")
     print("| metric | value |\n|---|---|")
     for k, v in res.items():
-        print(f"| {k} | {v} |")
+        if k not in ("cold", "rounds"):
+            print(f"| {k} | {v} |")
+    cols = ("raw_img_s", "build_img_s", "ratio", "raw_cpu_ms", "build_cpu_ms", "cpu_ratio")
+    print("\n| build | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols))
+    for name, r in [("cold", res.get("cold"))] + [(f"warm {i + 1}", r) for i, r in enumerate(res.get("rounds", []))]:
+        if r:
+            print(f"| {name} | " + " | ".join(str(r[c]) for c in cols) + " |")
 
 
 if __name__ == "__main__":
