@@ -220,3 +220,18 @@ def test_structure_stage_supports_replace_the_scene_stage_ones():
     # without the structure model, the scene model's column is used (and joins no board: too far)
     plain = detect_sign_parts(img, scene, None, TwoStageConfig(refine_corners=False))
     assert [p.part for s in plain for p in s.parts] == []
+
+
+def test_shipped_models_are_the_ones_their_provenance_describes(shipped_models):
+    """data/models/provenance.json names, per stage, exactly one shipped model, and its registry
+    row's model.onnx hash is the file in data/models (so the README's recipe made that file)."""
+    import hashlib
+    import json
+
+    rows = json.loads((shipped_models / "provenance.json").read_text())
+    shipped = [r for r in rows if r["shipped"]]
+    assert sorted(r["stage"] for r in shipped) == ["board", "scene", "structure"]
+    for r in shipped:
+        digest = hashlib.sha256((shipped_models / f"{r['stage']}.onnx").read_bytes()).hexdigest()
+        assert r["files"][f"{r['model_id']}/model.onnx"] == digest, r["model_id"]
+        assert r["parent_model"] is None or any(p["model_id"] == r["parent_model"] for p in rows)
