@@ -78,8 +78,9 @@ def _kind(exc: Exception) -> str:
 
 def _decode_plain_jpeg(img, data: bytes) -> np.ndarray | None:
     """OpenCV's decode of an upright 8-bit RGB or grey JPEG (straight to BGR: no RGB copy and
-    no conversion, ~40 % cheaper than PIL's; the same libjpeg-turbo, the same pixels), or None
-    for anything else, or when OpenCV cannot decode it (truncated data: PIL's path then says why).
+    no conversion, ~40 % cheaper than PIL's; both decode with libjpeg-turbo's defaults, and the
+    tests check that the pixels are PIL's), or None for anything else, or when OpenCV cannot
+    decode it (truncated data: PIL's path then says why).
     """
     import cv2
 
