@@ -388,9 +388,8 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
     mom_h, mom_v = run_moments(rows, ext), run_moments(cols, ext)
     widths = blurred_box_widths(*(np.concatenate([a, b]) for a, b in zip(mom_h, mom_v)))
     is_h = np.arange(len(widths)) < len(mom_h[0])
-    widths, is_h = widths[~np.isnan(widths)], is_h[~np.isnan(widths)]
     min_run = max(2.0, 0.8 * up)
-    keep = widths >= min_run
+    keep = widths >= min_run  # NaN (no width) compares False: dropped with the short runs
     widths, is_h = widths[keep], is_h[keep]
     if len(widths) < 5:
         raise StrokeError("too few stroke runs")
