@@ -40,6 +40,7 @@ Measured accuracy: see ``bench/bench_corners.py`` (synthetic 1280 × 720 scenes)
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -195,13 +196,10 @@ def quad_lines(quad: np.ndarray) -> np.ndarray:
     from corner i to corner i + 1.
     """
     q = np.asarray(quad, dtype=float)
-    out = np.zeros((4, 3))
-    for i in range(4):
-        p, r = q[i], q[(i + 1) % 4]
-        d = r - p
-        n = np.array([-d[1], d[0]]) / max(float(np.hypot(*d)), 1e-12)
-        out[i] = (n[0], n[1], float(n @ p))
-    return out
+    d = q[[1, 2, 3, 0]] - q
+    n = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+    # c: one dot product per edge, rounded as numpy's 2-vector dot rounds it (not as n_x p_x + n_y p_y)
+    return np.column_stack([n, [float(n[i] @ q[i]) for i in range(4)]])
 
 
 def intersect(l1: np.ndarray, l2: np.ndarray) -> np.ndarray | None:
@@ -214,22 +212,25 @@ def intersect(l1: np.ndarray, l2: np.ndarray) -> np.ndarray | None:
 
 
 def corners_from_lines(lines: np.ndarray) -> np.ndarray | None:
-    """Corner i = intersection of edge i − 1 and edge i (TL = left ∩ top, ...); ``None`` if parallel."""
-    pts = []
-    for i in range(4):
-        p = intersect(lines[i - 1], lines[i])
-        if p is None:
-            return None
-        pts.append(p)
-    return np.array(pts)
+    """Corner i = intersection of edge i − 1 and edge i (TL = left ∩ top, ...); ``None`` if parallel.
+
+    The 4 systems of :func:`intersect` stacked into one :func:`numpy.linalg.det` and one
+    :func:`numpy.linalg.solve` call (each 2 × 2 system is solved on its own, the same floats).
+    """
+    ln = np.asarray(lines, dtype=float)
+    prev = ln[[3, 0, 1, 2]]
+    a = np.stack([prev[:, :2], ln[:, :2]], axis=1)  # (4, 2, 2): rows (a, b) of lines i − 1 and i
+    if (np.abs(np.linalg.det(a)) < 1e-6).any():
+        return None
+    return np.linalg.solve(a, np.stack([prev[:, 2], ln[:, 2]], axis=1)[:, :, None])[:, :, 0]
 
 
 def is_convex_quad(quad: np.ndarray) -> bool:
     """True when the quad (in its vertex order) is strictly convex and clockwise on screen."""
-    q = np.asarray(quad, dtype=float)
+    q = np.asarray(quad, dtype=float).tolist()  # Python floats: the same double arithmetic, faster
     for i in range(4):
-        a, b, c = q[i], q[(i + 1) % 4], q[(i + 2) % 4]
-        cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
+        (ax, ay), (bx, by), (cx, cy) = q[i], q[(i + 1) % 4], q[(i + 2) % 4]
+        cross = (bx - ax) * (cy - by) - (by - ay) * (cx - bx)
         if cross <= 0:
             return False
     return True
@@ -252,7 +253,7 @@ def fit_line_tls(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     direction of the major axis is ½ atan2(2 s_xy, s_xx − s_yy)); the same line as the last
     right-singular vector of the centred points, without an SVD.
     """
-    c = pts.mean(axis=0)
+    c = pts.sum(axis=0) / len(pts)  # = pts.mean(axis=0), the same sum and division
     d = pts - c
     sxx, syy, sxy = float(d[:, 0] @ d[:, 0]), float(d[:, 1] @ d[:, 1]), float(d[:, 0] @ d[:, 1])
     theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
@@ -311,6 +312,15 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
 # ---------------------------------------------------------------- colour
 
 
+@functools.lru_cache(maxsize=64)
+def _subsample(n: int) -> np.ndarray:
+    """Which 4000 of ``n`` board pixels :func:`ground_colour` clusters: a fixed draw for each ``n``
+    (``default_rng(0)``, without replacement), cached as drawing it costs more than using it."""
+    sel = np.random.default_rng(0).choice(n, 4000, replace=False)
+    sel.flags.writeable = False
+    return sel
+
+
 def ground_colour(img: np.ndarray, quad: np.ndarray, inset: float
                   ) -> tuple[np.ndarray, np.ndarray] | None:
     """Board ground and legend colours (B, G, R floats) from the pixels inside ``quad`` inset by
@@ -319,7 +329,7 @@ def ground_colour(img: np.ndarray, quad: np.ndarray, inset: float
     The larger of two k-means clusters is the ground, the other the legend (white text,
     arrows, border line); ``None`` when fewer than 8 pixels are available. The pixels are
     rasterised in the quad's bounding box only (the same pixels, in the same order, as a mask
-    of the whole image).
+    of the whole image); more than 4000 are subsampled (:func:`_subsample`).
     """
     h, w = img.shape[:2]
     q = None
@@ -335,18 +345,16 @@ def ground_colour(img: np.ndarray, quad: np.ndarray, inset: float
         mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
         shifted = (pts - 16 * np.array([x0, y0])).astype(np.int32)
         cv2.fillPoly(mask, [shifted], 1, cv2.LINE_8, 4)
-        ys, xs = np.nonzero(mask)
-        ys, xs = ys + y0, xs + x0
-        if len(ys) >= 30:
+        n_px = cv2.countNonZero(mask)
+        if n_px >= 30:
             break
     else:
         return None
-    if q is None or len(ys) < 8:
+    if q is None or n_px < 8:
         return None
-    px = img[ys, xs].reshape(-1, 3).astype(np.float32)
+    px = img[y0:y1, x0:x1][mask.view(bool)].astype(np.float32)  # row by row, as np.nonzero orders them
     if len(px) > 4000:
-        sel = np.random.default_rng(0).choice(len(px), 4000, replace=False)
-        px = px[sel]
+        px = px[_subsample(len(px))]
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
     cv2.setRNGSeed(0)
     _, labels, centres = cv2.kmeans(px, 2, None, crit, 2, cv2.KMEANS_PP_CENTERS)
@@ -426,15 +434,17 @@ def _mid_crossing(g: np.ndarray, f: np.ndarray, t: np.ndarray, k: np.ndarray, mi
     ``g``, ``f``: ``(P, K)``; ``k``, ``mid``: ``(P,)``. Returns ``(P,)`` positions along ``t``.
     """
     K = g.shape[1]
+    rows = np.arange(len(k))
+    # g at samples k − 3 … k + 4 (clipped to the profile; a clipped sample is never a crossing)
+    near = g[rows[:, None], np.clip(k[:, None] + np.arange(-3, 5), 0, K - 1)]
     j = k[:, None] + _NEAR_OFFSETS[None, :]
     ok = (j >= 0) & (j <= K - 2)
-    a, b = _at(g, j), _at(g, j + 1)
+    a, b = near[:, _NEAR_OFFSETS + 3], near[:, _NEAR_OFFSETS + 4]  # g at j and j + 1
     hit = ok & ((a - mid[:, None]) * (b - mid[:, None]) <= 0) & (b != a)
     found, o = _first(hit)
-    rows = np.arange(len(k))
     kk = np.where(found, j[rows, o], k)
-    a = np.where(found, a[rows, o], _at(f, k[:, None])[:, 0])
-    b = np.where(found, b[rows, o], _at(f, k[:, None] + 1)[:, 0])
+    a = np.where(found, a[rows, o], f[rows, np.clip(k, 0, K - 1)])
+    b = np.where(found, b[rows, o], f[rows, np.clip(k + 1, 0, K - 1)])
     with np.errstate(divide="ignore", invalid="ignore"):
         frac = np.where(b != a, (mid - a) / (b - a), 0.5)
     return t[kk] + _STEP * np.clip(frac, 0.0, 1.0)
@@ -467,13 +477,18 @@ def _first_departure(d: np.ndarray, t: np.ndarray, k: np.ndarray, win: int) -> n
 
 def _window(a: np.ndarray, win: int) -> tuple[np.ndarray, np.ndarray]:
     """For each sample ``k < K − 1`` of ``a`` ``(P, K)``: the minimum over ``[k − win, k]`` and the
-    maximum over ``[k + 1, k + 1 + win]`` (both clipped to the profile)."""
-    K = a.shape[1]
-    lo = a[:, :K - 1].copy()
-    hi = a[:, 1:].copy()
-    for o in range(1, win + 1):
-        np.minimum(lo[:, o:], a[:, :K - 1 - o], out=lo[:, o:])
-        np.maximum(hi[:, :K - 1 - o], a[:, 1 + o:], out=hi[:, :K - 1 - o])
+    maximum over ``[k + 1, k + 1 + win]`` (both clipped to the profile).
+
+    A running minimum / maximum along each row: ``cv2.erode`` / ``cv2.dilate`` with a
+    ``1 × (win + 1)`` kernel anchored at its last / first sample (their default border never wins,
+    which is the clipping); exact, as minima and maxima are.
+    """
+    if a.size == 0:
+        return a[:, :-1].copy(), a[:, 1:].copy()
+    ker = np.ones((1, win + 1), np.uint8)
+    src = np.ascontiguousarray(a, dtype=np.float64)
+    lo = cv2.erode(src, ker, anchor=(win, 0))[:, :-1]
+    hi = cv2.dilate(src, ker, anchor=(0, 0))[:, 1:]
     return lo, hi
 
 
@@ -484,28 +499,57 @@ def _profile_layout(quad: np.ndarray, S: float, cfg: RefineConfig):
     (inside a clockwise quad). Returns ``(origin (P, 2), normal (P, 2), edge (P,), n_prof (4,))``:
     each profile's foot point on the predicted edge, its unit normal into the board, and its
     edge index; ``n_prof[i]`` is the number of profiles attempted on edge ``i``.
+
+    The foot points lie at ``n`` evenly spaced distances from ``margin`` to ``L − margin`` along
+    each edge, computed for all edges at once as :func:`numpy.linspace` computes them
+    (``margin + j × step`` with ``step = (L − 2 margin) / (n − 1)``, the last one exactly
+    ``L − margin``), so the same floats; a short edge gets one profile at its middle.
     """
-    origin, normal, edge, n_prof = [], [], [], []
-    for i in range(4):
-        p0, p1 = quad[i], quad[(i + 1) % 4]
-        d = p1 - p0
-        L = float(np.hypot(*d))
+    q = np.asarray(quad, dtype=float)
+    d = q[[1, 2, 3, 0]] - q
+    lengths = np.hypot(d[:, 0], d[:, 1]).tolist()
+    n_prof, first, step, last, dirs = [], [], [], [], []
+    for i, L in enumerate(lengths):
         if L < 2:
             n_prof.append(0)
             continue
-        e = d / L
-        nrm = np.array([-e[1], e[0]])  # into the board
+        ex, ey = d[i, 0] / L, d[i, 1] / L
         margin = max(cfg.end_margin * L, min(S, 0.3 * L))
         usable = L - 2 * margin
-        n = int(min(cfg.max_profiles, max(2, usable // cfg.profile_spacing_px + 1))) if usable > 0 else 1
-        s = np.linspace(margin, L - margin, n) if usable > 0 else np.array([L / 2])
-        origin.append(p0 + s[:, None] * e)
-        normal.append(np.broadcast_to(nrm, (n, 2)))
-        edge.append(np.full(n, i))
+        if usable > 0:
+            n = int(min(cfg.max_profiles, max(2, usable // cfg.profile_spacing_px + 1)))
+            first.append(margin)
+            step.append(((L - margin) - margin) / (n - 1))
+            last.append(L - margin)
+        else:
+            n = 1
+            first.append(L / 2)
+            step.append(0.0)
+            last.append(L / 2)
         n_prof.append(n)
-    if not origin:
+        dirs.append((i, ex, ey))
+    if not dirs:
         return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int), np.array(n_prof)
-    return np.concatenate(origin), np.concatenate(normal), np.concatenate(edge), np.array(n_prof)
+    ns = np.array([n_prof[i] for i, _, _ in dirs])
+    which = np.repeat(np.arange(len(dirs)), ns)  # row of each profile in the per-edge lists
+    ends = np.cumsum(ns)
+    j = np.arange(int(ends[-1])) - np.repeat(ends - ns, ns)  # index of the profile along its edge
+    s_along = j * np.array(step)[which] + np.array(first)[which]
+    s_along[ends - 1] = last
+    e = np.array([(ex, ey) for _, ex, ey in dirs])[which]
+    edge = np.array([i for i, _, _ in dirs])[which]
+    origin = q[edge] + s_along[:, None] * e
+    normal = np.column_stack([-e[:, 1], e[:, 0]])  # into the board
+    return origin, normal, edge, np.array(n_prof)
+
+
+def _median_u8(v: np.ndarray) -> np.ndarray:
+    """:func:`numpy.median` over axis 1 of uint8 ``v`` ``(P, m, C)``, ``m ≥ 1``, as float64 (the
+    middle value, or the mean of the two middle ones: exact in float64 either way)."""
+    m = v.shape[1]
+    s = np.sort(v, axis=1)
+    mid = s[:, m // 2].astype(np.float64)
+    return mid if m % 2 else (s[:, m // 2 - 1] + mid) / 2
 
 
 def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, np.ndarray], S: float,
@@ -525,16 +569,23 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     t = np.arange(-T, T + 1e-9, _STEP)
     K = len(t)
     xy = origin[:, None, :] + t[None, :, None] * normal[:, None, :]  # (P, K, 2)
-    inside = ((xy[..., 0] >= 0.5) & (xy[..., 0] <= w - 0.5) & (xy[..., 1] >= 0.5) & (xy[..., 1] <= h - 0.5)).all(1)
+    # origin + t · normal is monotonic in t (and so is its rounding): a profile lies inside the
+    # image exactly when both of its ends do
+    ends = xy[:, [0, K - 1]]
+    inside = ((ends[..., 0] >= 0.5) & (ends[..., 0] <= w - 0.5) & (ends[..., 1] >= 0.5)
+              & (ends[..., 1] <= h - 0.5)).all(1)
     n_in = np.bincount(edge[inside], minlength=4)
     empty = np.zeros((0, 2))
+    none_found = [(empty, int(n_in[i]), int(n_prof[i])) for i in range(4)]
     if not inside.any():
-        return [(empty, int(n_in[i]), int(n_prof[i])) for i in range(4)]
-    xy, origin, normal, edge = xy[inside], origin[inside], normal[inside], edge[inside]
+        return none_found
+    if not inside.all():
+        xy, origin, normal, edge = xy[inside], origin[inside], normal[inside], edge[inside]
     mx = np.ascontiguousarray(xy[..., 0] - 0.5, dtype=np.float32)
     my = np.ascontiguousarray(xy[..., 1] - 0.5, dtype=np.float32)
-    prof = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)  # (P,K,3)
-    c_out = np.median(prof[:, t <= -S], axis=1)  # (P, 3)
+    prof8 = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)  # (P, K, 3) uint8
+    prof = prof8.astype(np.float64)
+    c_out = _median_u8(prof8[:, :int(np.count_nonzero(t <= -S))])  # (P, 3): the outer samples lead t
     ground, legend = colours
     u = ground[None, :] - c_out
     contrast = np.linalg.norm(u, axis=1)
@@ -546,28 +597,40 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     sm = frac.copy()
     sm[:, 1:-1] = 0.25 * frac[:, :-2] + 0.5 * frac[:, 1:-1] + 0.25 * frac[:, 2:]
     win = int(round(2.5 / _STEP))
-    band = np.abs(t[:-1]) <= S
+    # the band |t| ≤ S: slopes b0 … b1 − 1, never the first or last one (|t| ≥ S + 2 there)
+    band = np.flatnonzero(np.abs(t[:-1]) <= S)
+    if not len(band):
+        return none_found
+    b0, b1 = int(band[0]), int(band[-1]) + 1
     # the outermost rise into the board (from background or a side face): a local maximum of
     # the slope inside the band whose low → high change within ±2.5 px is large enough; equal
     # slopes (a plateau, common on 8-bit colours) are each a maximum, whatever the rounding
     df = np.diff(sm, axis=1)
-    peak = (band[None, :] & (df > 0) & (df >= np.roll(df, 1, axis=1) - _TIE)
-            & (df >= np.roll(df, -1, axis=1) - _TIE))
+    mid_df = df[:, b0:b1]
+    peak = (mid_df > 0) & (mid_df >= df[:, b0 - 1:b1 - 1] - _TIE) & (mid_df >= df[:, b0 + 1:b1 + 1] - _TIE)
     lo, hi = _window(sm, win)
-    rise = peak & (hi >= cfg.min_high) & (hi - lo >= cfg.min_rise) & (contrast >= cfg.min_contrast)[:, None]
+    hi_b = hi[:, b0:b1]
+    rise = peak & (hi_b >= cfg.min_high) & (hi_b - lo[:, b0:b1] >= cfg.min_rise) & (contrast >= cfg.min_contrast)[:, None]
     found, k = _first(rise)
-    keep = np.nonzero(found)[0]
+    keep = np.flatnonzero(found)
     if not len(keep):
-        return [(empty, int(n_in[i]), int(n_prof[i])) for i in range(4)]
-    prof, frac, sm, k, c_out = prof[keep], frac[keep], sm[keep], k[keep], c_out[keep]
-    origin, normal, edge = origin[keep], normal[keep], edge[keep]
+        return none_found
+    k = k[keep] + b0
+    if len(keep) < len(found):
+        prof8, prof, frac, sm, c_out = prof8[keep], prof[keep], frac[keep], sm[keep], c_out[keep]
+        origin, normal, edge, lo, hi = origin[keep], normal[keep], edge[keep], lo[keep], hi[keep]
     rows = np.arange(len(keep))
     if unmix:
-        # background right outside this rise (the far end of the profile may be another object)
-        sel = (t[None, :] >= t[k][:, None] - 3.5) & (t[None, :] <= t[k][:, None] - 1.5)
-        c_loc = _masked_median(prof, sel)
+        # background right outside this rise (the far end of the profile may be another object):
+        # the samples with t[k] − 3.5 ≤ t ≤ t[k] − 1.5, which are among k − 7 … k − 3
+        cols = k[:, None] + np.arange(-7, -2)
+        cc = np.maximum(cols, 0)
+        tc, tk = t[cc], t[k][:, None]
+        sel = (cols >= 0) & (tc >= tk - 3.5) & (tc <= tk - 1.5)
+        c_loc = _masked_median(prof[rows[:, None], cc], sel)
         u_loc = ground[None, :] - c_loc
-        ok = (sel.sum(axis=1) >= 2) & (np.linalg.norm(np.nan_to_num(u_loc), axis=1) >= cfg.min_contrast)
+        # c_loc is NaN only without selected samples, which fails the first test anyway
+        ok = (sel.sum(axis=1) >= 2) & (np.linalg.norm(u_loc, axis=1) >= cfg.min_contrast)
         c_loc = np.where(ok[:, None], c_loc, c_out)
         if cfg.subpixel == "unmix":
             z = _unmix_weights(c_loc, ground, legend, cfg.unmix_ridge)
@@ -585,9 +648,11 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     elif cfg.subpixel == "distance":
         tt = _first_departure(np.linalg.norm(prof - c_out[:, None, :], axis=2), t, k, win)
     else:
-        tt = _mid_crossing(frac, sm, t, k, 0.5 * (lo[keep][rows, k] + hi[keep][rows, k]))
+        tt = _mid_crossing(frac, sm, t, k, 0.5 * (lo[rows, k] + hi[rows, k]))
     pts = origin + tt[:, None] * normal
-    return [(pts[edge == i], int(n_in[i]), int(n_prof[i])) for i in range(4)]
+    # the profiles are in edge order: each edge's points are one slice
+    stops = np.cumsum(np.bincount(edge, minlength=4)).tolist()
+    return [(pts[a:b], int(n_in[i]), int(n_prof[i])) for i, (a, b) in enumerate(zip([0] + stops[:3], stops))]
 
 
 def fit_edge(quad: np.ndarray, i: int, pts: np.ndarray, n_in: int, S: float, cfg: RefineConfig,
