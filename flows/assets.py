@@ -22,7 +22,7 @@ from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 
 from signscale import schema
-from signscale.assemble import (StructureSpec, board_texture, build_asset, export_glb, signal_record, signals_xml,
+from signscale.assemble import (StructureSpec, asset_glb, board_texture, signal_record, signals_xml,
                                 spec_from_estimate)
 from signscale.assemble.rebuild import check_sign_id, rebuild_from_tables
 from signscale.workspace import RunDir, safe_join
@@ -55,7 +55,7 @@ def make_asset_task(source: Any, run_dir: str, texture: np.ndarray | None = None
         spec = replace(spec, lat=geo.get("lat"), lon=geo.get("lon"), heading_deg=geo.get("heading_deg"))
     check_sign_id(spec.sign_id)
     run = RunDir(Path(run_dir))
-    glb = export_glb(build_asset(spec, texture=texture))
+    glb = asset_glb(spec, texture=texture)
     schema.atomic_write_bytes(run.asset(spec.sign_id), glb)
     return {"sign_id": spec.sign_id, "asset": run.asset_rel(spec.sign_id), "bytes": len(glb),
             "seconds": round(time.perf_counter() - t0, 4), "signal": signal_record(spec, sign_code=sign_code)}

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 import assemble_fixtures as fx
-from signscale.assemble import (asset_bounds, board_texture, build_asset, export_glb, part_layout, read_asset,
-                                spec_from_design, spec_from_estimate, write_asset)
+from signscale.assemble import (asset_bounds, asset_glb, board_texture, build_asset, export_glb, part_layout,
+                                read_asset, spec_from_design, spec_from_estimate, write_asset)
+from signscale.assemble.gltf import part_extras, sign_extras, structure_extras
 from signscale.assemble.primitives import box, cylinder, quad_xy
 from signscale.assemble.texture import TextureError
 
@@ -50,24 +51,40 @@ def expected_names(s) -> set[str]:
 
 
 @pytest.mark.parametrize("textured", [False, True], ids=["plain", "textured"])
-def test_round_trip_keeps_names_extras_and_bounds(spec, textured):
-    scene = build_asset(spec, texture=texture_image() if textured else None)
-    data = export_glb(scene)
-    back = read_asset(data)
+def test_asset_carries_names_extras_and_bounds(spec, textured):
+    back = read_asset(asset_glb(spec, texture=texture_image() if textured else None))
     assert set(back["nodes"]) == expected_names(spec)
-    g = scene.graph
-    for name in expected_names(spec):
-        parent = g.transforms.parents[name]
-        want = g.transforms.edge_data[(parent, name)].get("metadata")
-        assert back["extras"][name] == want, name
-        if parent != g.base_frame:
-            assert back["parents"][name] == parent, name
+    assert back["extras"][spec.sign_id] == sign_extras(spec, textured=textured)
+    assert back["extras"]["structure"] == structure_extras(spec)
+    for node in part_layout(spec):
+        assert back["extras"][node.name] == part_extras(spec, node), node.name
+        assert back["parents"][node.name] == node.parent, node.name
+    assert back["parents"]["structure"] == spec.sign_id
     assert back["parents"][spec.sign_id] not in expected_names(spec)  # the root hangs off the scene
-    np.testing.assert_allclose(back["bounds"], scene.bounds, atol=1e-6)
+    np.testing.assert_allclose(back["bounds"], asset_bounds(spec), atol=1e-6)
+
+
+@pytest.mark.parametrize("textured", [False, True], ids=["plain", "textured"])
+def test_trimesh_scene_edit_and_export_keep_names_extras_and_geometry(spec, textured):
+    tex = texture_image() if textured else None
+    scene = build_asset(spec, texture=tex)
+    direct = read_asset(asset_glb(spec, texture=tex))
+    back = read_asset(export_glb(scene))
+    assert set(back["nodes"]) == set(direct["nodes"])
+    for name, want in direct["extras"].items():  # trimesh's loader adds its own bookkeeping keys
+        assert {k: v for k, v in back["extras"][name].items() if k in want} == want, name
+    for name, b in direct["node_bounds"].items():
+        np.testing.assert_allclose(back["node_bounds"][name], b, atol=1e-6)
+    if textured:
+        mat = scene.geometry["board_front"].visual.material
+        np.testing.assert_array_equal(np.asarray(mat.baseColorTexture.convert("RGB")), tex)
+        uv = scene.geometry["board_front"].visual.uv  # OpenGL convention back after the loader's flip
+        top = scene.geometry["board_front"].vertices[:, 1] > 0
+        assert np.all(uv[top, 1] > 0.5) and np.all(uv[~top, 1] < 0.5)
 
 
 def test_hierarchy_sign_structure_parts(spec):
-    back = read_asset(export_glb(build_asset(spec)))
+    back = read_asset(asset_glb(spec))
     p = back["parents"]
     assert p["structure"] == spec.sign_id and p["board"] == spec.sign_id and p["board_front"] == "board"
     for n in back["nodes"]:
@@ -76,7 +93,7 @@ def test_hierarchy_sign_structure_parts(spec):
 
 
 def test_part_bounds_equal_the_input_dimensions(spec):
-    nb = read_asset(export_glb(build_asset(spec)))["node_bounds"]
+    nb = read_asset(asset_glb(spec))["node_bounds"]
     size = lambda b: b[1] - b[0]  # noqa: E731
     board = nb["board"]
     np.testing.assert_allclose(size(board), [spec.board_width, spec.board_height, spec.board_thickness], atol=MM)
@@ -112,7 +129,7 @@ def test_board_front_colour_by_road_class(design_by_type, road, channel):
     s = spec_from_design(rec)
     from dataclasses import replace
     s = replace(s, road_class=road)
-    tree = glb_json(export_glb(build_asset(s)))
+    tree = glb_json(asset_glb(s))
     mats = {m["name"]: m for m in tree["materials"]}
     front = mats[f"signscale_board_front_{road}"]["pbrMetallicRoughness"]["baseColorFactor"]
     assert int(np.argmax(front[:3])) == channel
@@ -127,7 +144,7 @@ def test_board_front_colour_by_road_class(design_by_type, road, channel):
 
 
 def test_texture_goes_on_the_front_face_only(spec):
-    tree = glb_json(export_glb(build_asset(spec, texture=texture_image())))
+    tree = glb_json(asset_glb(spec, texture=texture_image()))
     assert len(tree["images"]) == 1 and len(tree["textures"]) == 1
     for n in tree["nodes"]:
         if "mesh" not in n:
@@ -141,7 +158,7 @@ def test_texture_goes_on_the_front_face_only(spec):
 
 
 def test_extras_carry_dimensions_sources_intervals_and_basis(spec):
-    ex = read_asset(export_glb(build_asset(spec)))["extras"]
+    ex = read_asset(asset_glb(spec))["extras"]
     root = ex[spec.sign_id]
     assert root["basis"] == spec.basis and root["units"] == "m" and root["structure_type"] == spec.structure_type
     assert root["dimensions_m"]["board_width"] == pytest.approx(spec.board_width)
@@ -164,11 +181,11 @@ def test_extras_carry_dimensions_sources_intervals_and_basis(spec):
 
 
 def test_asset_bounds_match_the_exported_scene(spec):
-    np.testing.assert_allclose(asset_bounds(spec), read_asset(export_glb(build_asset(spec)))["bounds"], atol=1e-6)
+    np.testing.assert_allclose(asset_bounds(spec), read_asset(asset_glb(spec))["bounds"], atol=1e-6)
 
 
 def test_export_is_deterministic(spec):
-    assert export_glb(build_asset(spec)) == export_glb(build_asset(spec))
+    assert asset_glb(spec) == asset_glb(spec)
 
 
 def test_write_asset_is_atomic_and_complete(spec, tmp_path):

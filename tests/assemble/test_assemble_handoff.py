@@ -179,11 +179,11 @@ def test_read_exif_gps_from_dicts_and_bad_files():
 
 
 def test_geo_goes_into_spec_extras_and_signal(design_by_type):
-    from signscale.assemble import build_asset, export_glb, read_asset
+    from signscale.assemble import asset_glb, read_asset
 
     spec = spec_from_estimate(fx.make_estimate(design_by_type["gantry"], sign_id="geo"))
     lat, lon, heading = geo_place(35.0, 139.0, 90.0, (0.0, -5.0, 30.0))
     spec = replace(spec, lat=lat, lon=lon, heading_deg=heading)
-    root = read_asset(export_glb(build_asset(spec)))["extras"]["geo"]
+    root = read_asset(asset_glb(spec))["extras"]["geo"]
     assert (root["lat"], root["lon"], root["heading_deg"]) == (pytest.approx(lat), pytest.approx(lon), 270.0)
     assert signal_record(spec)["lon"] == pytest.approx(lon)

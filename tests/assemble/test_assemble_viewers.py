@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import assemble_fixtures as fx
-from signscale.assemble import build_asset, export_glb, read_asset, spec_from_estimate
+from signscale.assemble import asset_glb, read_asset, spec_from_estimate
 
 KEYS = ["roadside", "roadside2", "cantilever_l", "cantilever_f", "gantry"]
 CASES = [(k, t) for k in KEYS for t in (False, True)]
@@ -38,7 +38,7 @@ def assets(tmp_path_factory, design_by_type):
         est = fx.make_estimate(rec, sign_id=f"{key}-{int(textured)}", w=rec.board_width_mm / 1000 * 1.05,
                                h=rec.board_height_mm / 1000)
         spec = spec_from_estimate(est)
-        data = export_glb(build_asset(spec, texture=_texture() if textured else None))
+        data = asset_glb(spec, texture=_texture() if textured else None)
         path = d / f"{spec.sign_id}.glb"
         path.write_bytes(data)
         out[(key, textured)] = (spec, path, read_asset(data))

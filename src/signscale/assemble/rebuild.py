@@ -13,7 +13,7 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from ..catalogs.records import DesignRecord
-from .gltf import build_asset, export_glb
+from .gltf import asset_glb
 from .signals import SignalError, signal_record
 from .spec import SpecError, spec_from_rows
 
@@ -121,7 +121,7 @@ def rebuild_from_tables(sign_rows: Iterable[Mapping[str, Any]], part_rows: Itera
                 fail("texture", f"sign {sid!r}: {type(exc).__name__}: {exc}")
                 continue
         try:
-            glb = export_glb(build_asset(spec, texture=tex))
+            glb = asset_glb(spec, texture=tex)
             sig = signal_record(spec, sign_code=row.get("sign_code"))
         except (ValueError, SignalError) as exc:
             fail("export", f"sign {sid!r}: {exc}")
