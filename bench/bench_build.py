@@ -2,13 +2,16 @@
 
 1. throughput: end-to-end images/s of the build vs raw onnxruntime detector throughput
    (every ONNX stage and the crop warps, without the corner refinement) on the same images,
-   same thread count; also the CPU seconds per image of both (all threads of this process).
-   First one cold build (detectors, catalogs and modules loaded inside it), then
+   both on ``--workers`` cores with one inference thread each (the raw pass: that many
+   threads of this process; the build: its default executor, that many worker processes);
+   also the CPU seconds per image of both (every thread and worker process). First one cold
+   build (worker processes started, detectors and catalogs loaded inside it), then
    ``--rounds`` rounds of a raw pass followed by a warm build (as the raw pass, with the
-   detectors and modules already loaded): other jobs on the cores change from minute to
-   minute, so each build is compared with the raw pass right before it, and the median of
-   the rounds' ratios is the figure;
-2. memory: peak RSS of a build over N_small and N_large images (fresh processes);
+   detectors already loaded: one kept pool of worker processes): other jobs on the cores
+   change from minute to minute, so each build is compared with the raw pass right before
+   it, and the median of the rounds' ratios is the figure;
+2. memory: peak resident memory of a build over N_small and N_large images (fresh processes;
+   the build process and its worker processes together, sampled every 0.2 s);
 3. Dask: images/s with one and with two local Dask workers (one inference thread each).
 
 Images: the bundled samples, replicated with distinct bytes (a counter appended after the JPEG
@@ -74,29 +77,32 @@ def raw_detector_throughput(images: Path, models: Path, workers: int, stages=Non
         return len(imgs) / (time.perf_counter() - t0), (_cpu_s() - c0) / len(imgs)
 
 
-def build_local(images: Path, out: Path, models: Path, workers: int, batch_size: int = 32) -> dict:
-    """The build driver with a plain thread pool (no Prefect): what the flow runs per batch."""
+def build_local(images: Path, out: Path, models: Path, workers: int, batch_size: int = 32,
+                executor: str = "processes", pool=None) -> dict:
+    """The build driver without Prefect: what the flow runs, batches on ``executor``
+    (``pool``: warm :class:`~signscale.build.workers.ProcessWorkers` to reuse)."""
     from flows.build_assets import run_build
 
-    with ThreadPoolExecutor(workers) as ex:
-        return run_build(str(images), str(out), camera=None, model=str(models), workers=workers,
-                         batch_size=batch_size, submit=lambda b, ctx: ex.submit(_process, b, ctx))
+    return run_build(str(images), str(out), camera=None, model=str(models), workers=workers,
+                     batch_size=batch_size, executor=executor, pool=pool)
 
 
-def _process(batch, ctx):
-    from signscale.build.run import process_batch
-
-    return process_batch(batch, ctx)
-
-
-def throughput_rounds(imgs: Path, tmp: Path, models: Path, workers: int, rounds: int) -> dict:
-    """One cold build, then ``rounds`` × (raw pass, warm build); every figure of every round."""
+def throughput_rounds(imgs: Path, tmp: Path, models: Path, workers: int, rounds: int,
+                      executor: str = "processes") -> dict:
+    """One cold build (its worker processes started inside it), then ``rounds`` × (raw pass,
+    warm build on one kept pool of worker processes); every figure of every round. CPU
+    seconds count this process and its (finished) children: the pools' workers."""
+    from signscale.build.workers import ProcessWorkers
     from signscale.detect.onnx import load_detectors
 
-    def timed_build(out: Path) -> tuple[float, float, dict]:
-        c0 = _cpu_s()
-        rep = build_local(imgs, out, models, workers)
-        return rep["images_per_s"], (_cpu_s() - c0) / len(list(imgs.glob("*.jpg"))), rep
+    n_img = len(list(imgs.glob("*.jpg")))
+
+    def timed_build(out: Path, pool=None) -> tuple[float, float, dict]:
+        c0 = _cpu_s() + _children_cpu_s()
+        rep = build_local(imgs, out, models, workers, executor=executor, pool=pool)
+        if pool is not None:  # its workers' CPU is counted when they exit: measured per round below
+            return rep["images_per_s"], float("nan"), rep
+        return rep["images_per_s"], (_cpu_s() + _children_cpu_s() - c0) / n_img, rep
 
     stages = load_detectors(models, intra_op_threads=1)
     raw, raw_cpu = raw_detector_throughput(imgs, models, workers, stages)
@@ -105,12 +111,24 @@ def throughput_rounds(imgs: Path, tmp: Path, models: Path, workers: int, rounds:
                           "raw_cpu_ms": round(1000 * raw_cpu, 1), "build_cpu_ms": round(1000 * cold_cpu, 1),
                           "cpu_ratio": round(raw_cpu / cold_cpu, 3), "stage_seconds": rep["stage_seconds"]},
                  "rounds": []}
+    warm = ProcessWorkers(workers, models) if executor == "processes" and workers > 1 else None
+    if warm is not None:
+        build_local(imgs, tmp / "tp-out-warmup", models, workers, executor=executor, pool=warm)
     for k in range(rounds):
         raw, raw_cpu = raw_detector_throughput(imgs, models, workers, stages)
-        e2e, e2e_cpu, _ = timed_build(tmp / f"tp-out-{k}")
+        if warm is not None:  # fresh CPU clocks: the kept pool's workers run this build only
+            c0 = _cpu_s()
+            w0 = _workers_cpu_s(warm)
+            e2e, _, _ = timed_build(tmp / f"tp-out-{k}", warm)
+            e2e_cpu = (_cpu_s() - c0 + _workers_cpu_s(warm) - w0) / n_img
+        else:
+            e2e, e2e_cpu, _ = timed_build(tmp / f"tp-out-{k}")
         out["rounds"].append({"raw_img_s": round(raw, 2), "build_img_s": e2e, "ratio": round(e2e / raw, 3),
                               "raw_cpu_ms": round(1000 * raw_cpu, 1), "build_cpu_ms": round(1000 * e2e_cpu, 1),
                               "cpu_ratio": round(raw_cpu / e2e_cpu, 3), "load_avg_1min": round(os.getloadavg()[0], 1)})
+    if warm is not None:
+        warm.close()
+    out["executor"] = executor if workers > 1 else "threads"
     if out["rounds"]:
         import statistics
 
@@ -119,16 +137,52 @@ def throughput_rounds(imgs: Path, tmp: Path, models: Path, workers: int, rounds:
     return out
 
 
+def _children_cpu_s() -> float:
+    """CPU seconds of this process's finished (waited-for) children, user + system."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _proc_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) of a live process, from /proc."""
+    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _workers_cpu_s(pool) -> float:
+    """CPU seconds of a :class:`ProcessWorkers` pool's live worker processes."""
+    return sum(_proc_cpu_s(pid) for pid in pool.pids())
+
+
+def _tree_rss_mb(pid: int) -> float:
+    """Resident memory of a process and all its descendants (MB), from /proc."""
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            for line in Path(f"/proc/{p}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    total += int(line.split()[1])
+            for t in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(c) for c in (t / "children").read_text().split()]
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+    return total / 1024.0
+
+
 def peak_rss_mb(images: Path, out: Path, models: Path, workers: int) -> tuple[float, float]:
     code = ("import sys; sys.path[:0]=[%r,%r]; from bench.bench_build import build_local; from pathlib import Path;"
             "r=build_local(Path(%r), Path(%r), Path(%r), %d); print(r['images_per_s'])"
             % (str(REPO / "src"), str(REPO), str(images), str(out), str(models), workers))
     t0 = time.perf_counter()
-    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
-    _, status, ru = os.wait4(p.pid, 0)
-    if status != 0:
-        raise RuntimeError(f"build over {images} failed (status {status})")
-    return ru.ru_maxrss / 1024.0, time.perf_counter() - t0
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    peak = 0.0
+    while p.poll() is None:  # the build and its worker processes together, sampled
+        peak = max(peak, _tree_rss_mb(p.pid))
+        time.sleep(0.2)
+    if p.returncode != 0:
+        raise RuntimeError(f"build over {images} failed (status {p.returncode})")
+    return peak, time.perf_counter() - t0
 
 
 def _free_port() -> int:
@@ -184,6 +238,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--throughput-n", type=int, default=200)
     ap.add_argument("--rounds", type=int, default=3, help="raw pass + warm build rounds (median ratio)")
+    ap.add_argument("--executor", choices=("processes", "threads"), default="processes")
     ap.add_argument("--memory", type=int, nargs=2, default=None, metavar=("N_SMALL", "N_LARGE"))
     ap.add_argument("--dask-n", type=int, default=0)
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results" / "build.json")
@@ -193,7 +248,7 @@ def main() -> None:
     res: dict = {"workers": a.workers, "cpu_count": os.cpu_count()}
     try:
         imgs = make_images(a.samples, tmp / "tp", a.throughput_n)
-        res.update(throughput_n=a.throughput_n, **throughput_rounds(imgs, tmp, a.models, a.workers, a.rounds))
+        res.update(throughput_n=a.throughput_n, **throughput_rounds(imgs, tmp, a.models, a.workers, a.rounds, a.executor))
         if a.memory:
             for n in a.memory:
                 d = make_images(a.samples, tmp / f"mem{n}", n)

@@ -20,14 +20,34 @@ from signscale import schema
 from signscale.build import run as br
 from signscale.build.cameras import read_camera_file
 from signscale.build.pipeline import BuildContext
-from signscale.build.inputs import is_url, local_path
+from signscale.build.inputs import is_url, local_path, process_local
 from signscale.build.remote import RemoteRun, local_assets
+from signscale.build.workers import ProcessWorkers, thread_future
 from signscale.workspace import RunDir, models_dir, sample_images_dir
 
 
 @task(cache_policy=NO_CACHE, retries=0)
-def process_batch_task(batch: list[br.PlannedItem], ctx: BuildContext) -> br.BatchResult:
-    return br.process_batch(batch, ctx)
+def process_batch_task(batch: list[br.PlannedItem], ctx: BuildContext, pool: ProcessWorkers | None = None
+                       ) -> br.BatchResult:
+    """One batch: on a worker process of ``pool`` (the task's thread waits for it), else here."""
+    return pool.run(batch, ctx) if pool is not None else br.process_batch(batch, ctx)
+
+
+#: ``executor`` values of :func:`run_build` (``dask`` is chosen by passing an address).
+EXECUTORS = ("processes", "threads")
+
+
+def choose_executor(images: str, workers: int, executor: str, dask: str | None) -> str:
+    """Where batches run: ``dask`` (an address was given), ``processes`` (local default with
+    more than one worker) or ``threads`` (one worker, asked for, or inputs on a filesystem that
+    exists only in this process, such as fsspec's ``memory://``)."""
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    if dask:
+        return "dask"
+    if executor == "threads" or workers <= 1 or process_local(images):
+        return "threads"
+    return "processes"
 
 
 def _task_runner(workers: int, dask: str | None):
@@ -59,13 +79,39 @@ def balanced_batch_size(n_pending: int, batch_size: int, workers: int) -> int:
 
 
 def run_build(images: str, out: str, camera: str | None = None, model: str | None = None, workers: int = 2,
-              force: bool = False, texture: bool = False, batch_size: int = 64, submit=None) -> dict:
-    """The build driver (called inside the flow). ``submit(batch, ctx)`` returns a future."""
+              force: bool = False, texture: bool = False, batch_size: int = 64, submit=None,
+              executor: str = "processes", dask: str | None = None, pool: ProcessWorkers | None = None) -> dict:
+    """The build driver (called inside the flow).
+
+    ``submit(batch, ctx, pool)`` returns a future of the batch's :class:`~signscale.build.run.BatchResult`
+    (default: ``pool.submit``, or a thread per batch); ``pool`` is the run's
+    :class:`~signscale.build.workers.ProcessWorkers` when :func:`choose_executor` picks processes
+    (``None`` otherwise). A ``pool`` passed in is used and left open (a warm pool across runs);
+    else one is started for the run and closed at its end.
+    """
     t_start = time.perf_counter()
+    where = choose_executor(images, workers, executor, dask)
+    mdir = Path(model) if model else models_dir()
+    own_pool = pool is None and where == "processes"
+    if own_pool:
+        pool = ProcessWorkers(workers, mdir)
+    try:
+        report = _run_build(t_start, images, out, camera, mdir, workers, force, texture, batch_size, submit,
+                            pool if where == "processes" else None)
+    finally:
+        if own_pool:
+            pool.close()
+    return report
+
+
+def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: Path, workers: int, force: bool,
+               texture: bool, batch_size: int, submit, pool: ProcessWorkers | None) -> dict:
+    if submit is None:
+        def submit(batch, ctx, pool):
+            return pool.submit(batch, ctx) if pool is not None else thread_future(br.process_batch, batch, ctx)
     remote = RemoteRun(out) if is_url(out) else None
     run = remote.local if remote else RunDir(local_path(out))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
-    mdir = Path(model) if model else models_dir()
     ctx = BuildContext(run=run, models_dir=mdir, cameras=cameras, texture=texture)
     ctx.resources()  # whole-run inputs too: missing/unloadable detectors or catalogs stop here (cached per process)
     with br.BuildLock(run):
@@ -83,7 +129,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
         in_flight: list = []
         try:
             for batch in batches:
-                in_flight.append(submit(batch, ctx))
+                in_flight.append(submit(batch, ctx, pool))
                 if len(in_flight) >= window:
                     processed += _drain(run, in_flight, bar, stage_seconds, first_only=True, remote=remote)
             processed += _drain(run, in_flight, bar, stage_seconds, first_only=False, remote=remote)
@@ -93,6 +139,9 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
         br.write_signals_xml(run)
         br.prune_assets(run)
         report = br.build_report(run, plan, counts, time.perf_counter() - t_start, processed, stage_seconds)
+        report["executor"] = "processes" if pool is not None else "in-flow tasks"
+        if pool is not None:
+            report["worker_processes"], report["worker_restarts"] = pool.n, pool.restarts
         report["camera_rows_unmatched"] = cameras.unmatched({it.rel for it in plan.items})
         schema.atomic_write_json(run.report, report)
         if remote:
@@ -132,13 +181,18 @@ def _report_markdown(report: dict, out: str) -> str:
 
 @flow(name="build-assets", log_prints=True)
 def build_flow(images: str, out: str, camera: str | None = None, model: str | None = None, workers: int = 2,
-               dask: str | None = None, force: bool = False, texture: bool = False, batch_size: int = 64) -> dict:
-    """Bulk sizing-to-mesh over an image folder (local path or fsspec URL)."""
-    def submit(batch, ctx):
-        return process_batch_task.submit(batch, ctx)
+               dask: str | None = None, force: bool = False, texture: bool = False, batch_size: int = 64,
+               executor: str = "processes") -> dict:
+    """Bulk sizing-to-mesh over an image folder (local path or fsspec URL).
+
+    Batches are Prefect tasks on threads (or on the Dask cluster at ``dask``); with the
+    ``processes`` executor each task's thread hands its batch to one of ``workers`` local
+    worker processes (:mod:`signscale.build.workers`)."""
+    def submit(batch, ctx, pool):
+        return process_batch_task.submit(batch, ctx, pool)
 
     report = run_build(images, out, camera=camera, model=model, workers=workers, force=force,
-                       texture=texture, batch_size=batch_size, submit=submit)
+                       texture=texture, batch_size=batch_size, submit=submit, executor=executor, dask=dask)
     create_markdown_artifact(markdown=_report_markdown(report, out), key="build-report",
                              description="signscale build report")
     return report

@@ -38,16 +38,23 @@ def deployments(images: str, out: str, annotations: str | None = None, cron: str
                 retrain_cron: str | None = "0 3 * * *", interval_s: float | None = None,
                 registry: str | None = None) -> list:
     """The deployments ``serve`` runs (``interval_s`` overrides the crons, e.g. for tests)."""
+    from prefect.client.schemas.objects import ConcurrencyLimitConfig, ConcurrencyLimitStrategy
+
     sched = {"interval": timedelta(seconds=interval_s)} if interval_s else {"cron": cron}
-    deps = [scheduled_build_flow.to_deployment(name="scheduled-build",
-                                               parameters={"images": images, "out": out}, **sched)]
+    # one run of each deployment at a time: a run due while the previous one is still going is
+    # cancelled (the next schedule picks up whatever is new), instead of piling up runs that
+    # would fail on the run folder's lock or compete for the cores
+    one = ConcurrencyLimitConfig(limit=1, collision_strategy=ConcurrencyLimitStrategy.CANCEL_NEW)
+    deps = [scheduled_build_flow.to_deployment(name="scheduled-build", parameters={"images": images, "out": out},
+                                               concurrency_limit=one, **sched)]
     if annotations:
         from flows.retrain import retrain_flow
 
         rsched = {"interval": timedelta(seconds=interval_s)} if interval_s else {"cron": retrain_cron}
         reg = registry or os.path.join(out, "models")
         deps.append(retrain_flow.to_deployment(name="retrain-on-annotations",
-                                               parameters={"annotations": annotations, "registry": reg}, **rsched))
+                                               parameters={"annotations": annotations, "registry": reg},
+                                               concurrency_limit=one, **rsched))
     return deps
 
 

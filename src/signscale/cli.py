@@ -72,7 +72,7 @@ def _cmd_build(a: argparse.Namespace) -> int:
     from flows.build_assets import build
     report = build(images=str(a.images), out=str(a.out), camera=str(a.camera) if a.camera else None,
                         model=str(a.model) if a.model else None, workers=a.workers, dask=a.dask,
-                        force=a.force, texture=a.texture, batch_size=a.batch_size)
+                        force=a.force, texture=a.texture, batch_size=a.batch_size, executor=a.executor)
     return 0 if report is not None else 1
 
 
@@ -183,7 +183,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.add_argument("--camera", type=Path)
     s.add_argument("--model", type=Path, help="folder with scene.onnx and board.onnx (default: shipped)")
-    s.add_argument("--workers", type=int, default=2)
+    s.add_argument("--workers", type=int, default=2, help="local worker processes (or threads), one per core")
+    s.add_argument("--executor", choices=("processes", "threads"), default="processes",
+                   help="where local batches run: worker processes (default; threads with --workers 1 or "
+                        "memory:// inputs) or threads of this process")
     s.add_argument("--dask", help="address of a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
     s.add_argument("--force", action="store_true", help="redo images already done")
     s.add_argument("--texture", action="store_true", help="put the rectified board photo on the asset")

@@ -162,7 +162,7 @@ PARTS = pa.schema([
 
 FAILURES = pa.schema([
     _f("image", S, False, "the input item (image, annotation file, row) that failed"),
-    _f("stage", S, False, "load | detect | size | assemble | convert | validate | ..."),
+    _f("stage", S, False, "load | camera | detect | size | assemble | worker | convert | validate | ..."),
     _f("error", S, False, "short machine-readable error kind"),
     _f("message", S, False, "human-readable reason"),
     _f("input_sha256", S, True),

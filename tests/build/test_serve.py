@@ -72,3 +72,14 @@ def test_serve_runs_the_scheduled_build(sample_images, shipped_models, tmp_path,
         if serve is not None:
             _stop(serve)
         _stop(server)
+
+
+def test_scheduled_deployments_run_one_at_a_time(tmp_path):
+    from flows.serve import deployments
+
+    deps = deployments(str(tmp_path / "imgs"), str(tmp_path / "out"), annotations=str(tmp_path / "ann"),
+                       interval_s=3)
+    assert [d.name for d in deps] == ["scheduled-build", "retrain-on-annotations"]
+    for d in deps:
+        assert d.concurrency_limit == 1, d.name
+        assert d.concurrency_options.collision_strategy.value == "CANCEL_NEW", d.name

@@ -27,6 +27,15 @@ def is_url(path: str) -> bool:
     return "://" in str(path) and not str(path).startswith("file://")
 
 
+#: fsspec protocols whose files exist only inside the process that wrote them.
+PROCESS_LOCAL_PROTOCOLS = ("memory",)
+
+
+def process_local(path: str) -> bool:
+    """True for a URL on a filesystem other processes cannot see (fsspec ``memory://``)."""
+    return is_url(path) and str(path).split("://", 1)[0].lower() in PROCESS_LOCAL_PROTOCOLS
+
+
 def _strip_file_scheme(path: str) -> str:
     return path[len("file://"):] if str(path).startswith("file://") else str(path)
 

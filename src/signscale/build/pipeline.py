@@ -1,7 +1,8 @@
 """One image end to end: load → detect → size → assemble → table rows.
 
 :func:`process_image` never raises for a bad item: every problem becomes a failure row with
-the stage it happened in (``load``, ``camera``, ``detect``, ``size``, ``assemble``).
+the stage it happened in (``load``, ``camera``, ``detect``, ``size``, ``assemble``; a worker
+process that dies on an image is recorded as ``worker`` by :mod:`.workers`).
 """
 
 from __future__ import annotations
@@ -34,20 +35,25 @@ class BuildContext:
 
     def resources(self) -> dict[str, Any]:
         """Detectors and catalogs, loaded lazily once per process and shared by threads."""
-        key = str(self.models_dir)
-        res = _RESOURCES.get(key)
-        if res is None:
-            from ..catalogs import load_design_catalog, load_parts_catalog
-            from ..detect.onnx import load_detectors
-            from ..size import SizingConfig
-
-            res = {"stages": load_detectors(self.models_dir), "parts_catalog": load_parts_catalog(),
-                   "design_catalog": load_design_catalog(), "sizing_config": SizingConfig.default()}
-            _RESOURCES[key] = res
-        return res
+        return load_resources(self.models_dir)
 
 
 _RESOURCES: dict[str, dict[str, Any]] = {}
+
+
+def load_resources(models_dir: Path) -> dict[str, Any]:
+    """The detectors of ``models_dir`` and the catalogs, loaded once per process (cached)."""
+    key = str(models_dir)
+    res = _RESOURCES.get(key)
+    if res is None:
+        from ..catalogs import load_design_catalog, load_parts_catalog
+        from ..detect.onnx import load_detectors
+        from ..size import SizingConfig
+
+        res = {"stages": load_detectors(models_dir), "parts_catalog": load_parts_catalog(),
+               "design_catalog": load_design_catalog(), "sizing_config": SizingConfig.default()}
+        _RESOURCES[key] = res
+    return res
 
 
 @dataclass
@@ -63,7 +69,7 @@ class ImageResult:
     seconds: dict[str, float] = field(default_factory=dict)
 
 
-def _fail(res: ImageResult, stage: str, error: str, message: str) -> ImageResult:
+def fail_result(res: ImageResult, stage: str, error: str, message: str) -> ImageResult:
     res.failures.append({"image": res.image, "stage": stage, "error": error,
                          "message": message.strip().splitlines()[0][:500] if message.strip() else error,
                          "input_sha256": res.sha256})
@@ -130,24 +136,24 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
 
     res = ImageResult(key=item.rel, image=item.rel, sha256=None)
     if item.problem:
-        return _fail(res, "load", "unreadable", f"{item.rel}: {item.problem}")
+        return fail_result(res, "load", "unreadable", f"{item.rel}: {item.problem}")
     t0 = time.perf_counter()
     try:
         data = read_bytes(item, MAX_BYTES)
     except OSError as exc:
-        return _fail(res, "load", "unreadable", f"{item.rel}: {exc.strerror or exc}")
+        return fail_result(res, "load", "unreadable", f"{item.rel}: {exc.strerror or exc}")
     res.sha256, res.key = content_key(item.rel, data)
     try:
         img = decode_image(data, item.rel)
     except ImageLoadError as exc:
-        return _fail(res, "load", exc.kind, str(exc))
+        return fail_result(res, "load", exc.kind, str(exc))
     del data
     res.seconds["load"] = time.perf_counter() - t0
 
     try:
         camera = ctx.cameras.camera_for(item.rel, img.width, img.height, img.exif)
     except ValueError as exc:
-        return _fail(res, "camera", "bad_camera", str(exc))
+        return fail_result(res, "camera", "bad_camera", str(exc))
 
     t0 = time.perf_counter()
     try:
@@ -157,7 +163,7 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
         # sign ids: <first 16 hex of the input key>-<k>, boards left to right → stable across runs
         observations = r["stages"].detect(img.bgr, TwoStageConfig(sign_id_prefix=res.key[:16]))
     except Exception as exc:  # a failing stage is recorded, the batch goes on
-        return _fail(res, "detect", type(exc).__name__, f"{exc}\n{traceback.format_exc(limit=1)}")
+        return fail_result(res, "detect", type(exc).__name__, f"{exc}\n{traceback.format_exc(limit=1)}")
     res.seconds["detect"] = time.perf_counter() - t0
     from ..size import estimate_sign
 
@@ -167,7 +173,7 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
             est = estimate_sign(obs, camera, r["parts_catalog"], r["design_catalog"], img.bgr,
                                 camera_height_m=ctx.camera_height_m, config=r["sizing_config"])
         except Exception as exc:
-            _fail(res, "size", type(exc).__name__, f"sign {obs.sign_id}: {exc}")
+            fail_result(res, "size", type(exc).__name__, f"sign {obs.sign_id}: {exc}")
             continue
         res.seconds["size"] = res.seconds.get("size", 0.0) + time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -179,7 +185,7 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
                 res.assets[asset] = glb
                 res.signals.append(signal)
             except Exception as exc:
-                _fail(res, "assemble", type(exc).__name__, f"sign {obs.sign_id}: {exc}")
+                fail_result(res, "assemble", type(exc).__name__, f"sign {obs.sign_id}: {exc}")
                 asset = None
         res.seconds["assemble"] = res.seconds.get("assemble", 0.0) + time.perf_counter() - t0
         if not any(p.part == "board" for p in est.parts):
@@ -195,7 +201,7 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
 
 
 def _assemble(est, img, obs, ctx: BuildContext):
-    from ..assemble import build_asset, export_glb, geo_place, read_exif_gps, signal_record, spec_from_estimate
+    from ..assemble import asset_glb, geo_place, read_exif_gps, signal_record, spec_from_estimate
 
     geo = None
     gps = read_exif_gps(img.exif) if img.exif.get("GPS") else None
@@ -210,6 +216,6 @@ def _assemble(est, img, obs, ctx: BuildContext):
 
         texture = board_texture(img.bgr, obs.board.quad, spec)
     rel = ctx.run.asset_rel(est.sign_id)
-    glb = export_glb(build_asset(spec, texture=texture))
+    glb = asset_glb(spec, texture=texture)
     signal = signal_record(spec, geo=geo)
     return rel, glb, geo, signal

@@ -1,0 +1,151 @@
+"""Local worker processes of the build: same rows as threads, a dying worker is one failure row,
+workers end with a killed build, and the executor choice."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from flows.build_assets import choose_executor, run_build
+from signscale.build.run import process_batch
+from signscale.build.workers import ProcessWorkers
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def process_batch_or_die(batch, ctx):
+    """The build's batch function, except that an image named ``crash*`` kills its worker."""
+    if any(Path(it.rel).name.startswith("crash") for it in batch):
+        os._exit(9)
+    return process_batch(batch, ctx)
+
+
+def _rows(out: Path, name: str):
+    rows = pq.read_table(out / f"{name}.parquet").to_pylist()
+    return sorted(tuple(sorted((k, str(v)) for k, v in r.items())) for r in rows)
+
+
+@pytest.fixture(scope="module")
+def few_images(sample_images, tmp_path_factory):
+    d = tmp_path_factory.mktemp("few")
+    for p in sorted(sample_images.glob("*.jpg"))[:4]:
+        shutil.copy(p, d / p.name)
+    (d / "corrupt.jpg").write_bytes(b"not a jpeg")
+    return d
+
+
+def test_worker_processes_give_the_rows_of_threads(few_images, shipped_models, tmp_path):
+    a = run_build(str(few_images), str(tmp_path / "proc"), model=str(shipped_models), workers=2, batch_size=2,
+                  executor="processes")
+    b = run_build(str(few_images), str(tmp_path / "thr"), model=str(shipped_models), workers=2, batch_size=2,
+                  executor="threads")
+    assert a["executor"] == "processes" and a["worker_processes"] == 2 and a["worker_restarts"] == 0
+    assert b["executor"] == "in-flow tasks"
+    for name in ("signs", "parts", "failures", "signals"):
+        assert _rows(tmp_path / "proc", name) == _rows(tmp_path / "thr", name), name
+    assert sorted(p.name for p in (tmp_path / "proc" / "assets").iterdir()) == \
+        sorted(p.name for p in (tmp_path / "thr" / "assets").iterdir())
+    for p in (tmp_path / "proc" / "assets").iterdir():
+        assert p.read_bytes() == (tmp_path / "thr" / "assets" / p.name).read_bytes(), p.name
+
+
+def test_an_image_that_kills_its_worker_is_a_failure_row_and_the_batch_goes_on(few_images, shipped_models,
+                                                                               tmp_path):
+    from signscale.build.cameras import CameraTable
+    from signscale.build.pipeline import BuildContext
+    from signscale.build.run import plan_build
+    from signscale.workspace import RunDir
+
+    imgs = tmp_path / "imgs"
+    shutil.copytree(few_images, imgs)
+    shutil.copy(next(few_images.glob("*.jpg")), imgs / "crash.jpg")
+    run = RunDir(tmp_path / "out")
+    plan = plan_build(str(imgs), run)
+    ctx = BuildContext(run=run, models_dir=shipped_models, cameras=CameraTable())
+    batch = plan.pending[:3]
+    assert [Path(it.rel).name for it in batch].count("crash.jpg") == 1
+    with ProcessWorkers(1, shipped_models, fn=process_batch_or_die) as pool:
+        res = pool.run(batch, ctx)
+        assert pool.restarts >= 2  # the batch broke the pool twice, then the crashing image twice
+        again = pool.run([it for it in batch if it.rel != "crash.jpg"], ctx)  # the pool works on
+    assert res.keys == [it.key for it in batch]
+    by_image = {r.image: r for r in res.results}
+    assert set(by_image) == {it.rel for it in batch}
+    dead = by_image["crash.jpg"]
+    assert [(f["stage"], f["error"]) for f in dead.failures] == [("worker", "worker_died")]
+    assert dead.key == next(it.key for it in batch if it.rel == "crash.jpg") and not dead.signs
+    others = [r for r in res.results if r.image != "crash.jpg"]
+    assert [r.key for r in others] == [r.key for r in again.results]
+    assert [r.signs for r in others] == [r.signs for r in again.results]
+    assert all(not any(f["stage"] == "worker" for f in r.failures) for r in others)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+_KILLED_PARENT = """
+import sys, time
+sys.path[:0] = {paths!r}
+from signscale.build.workers import ProcessWorkers
+from test_workers import sleepy_batch
+pool = ProcessWorkers(2, {models!r}, fn=sleepy_batch)
+futs = [pool.submit([], None) for _ in range(2)]
+while len(pool.pids()) < 2:
+    time.sleep(0.05)
+time.sleep(1.0)  # both workers started and busy
+print(" ".join(map(str, pool.pids())), flush=True)
+time.sleep(600)
+"""
+
+
+def sleepy_batch(batch, ctx):
+    time.sleep(120)
+
+
+def test_workers_end_when_the_build_is_killed(shipped_models, tmp_path):
+    code = _KILLED_PARENT.format(paths=[str(REPO / "src"), str(REPO), str(Path(__file__).parent)],
+                                 models=str(shipped_models))
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        pids = [int(p) for p in proc.stdout.readline().split()]
+        assert len(pids) == 2 and all(_alive(p) for p in pids)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    deadline = time.time() + 20
+    while time.time() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.1)
+    assert not [p for p in pids if _alive(p)], "worker processes outlived the killed build"
+
+
+@pytest.mark.parametrize("images, workers, executor, dask, want", [
+    ("/data/imgs", 2, "processes", None, "processes"),
+    ("s3://bucket/imgs", 4, "processes", None, "processes"),
+    ("/data/imgs", 1, "processes", None, "threads"),
+    ("/data/imgs", 2, "threads", None, "threads"),
+    ("memory://imgs", 2, "processes", None, "threads"),
+    ("/data/imgs", 2, "processes", "tcp://127.0.0.1:8786", "dask"),
+])
+def test_executor_choice(images, workers, executor, dask, want):
+    assert choose_executor(images, workers, executor, dask) == want
+
+
+def test_unknown_executor_and_bad_worker_count_are_refused(shipped_models):
+    with pytest.raises(ValueError, match="executor must be one of"):
+        choose_executor("/data", 2, "gpu", None)
+    with pytest.raises(ValueError, match="worker processes must be ≥ 1"):
+        ProcessWorkers(0, shipped_models)
+
