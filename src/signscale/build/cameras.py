@@ -2,6 +2,18 @@
 
 Camera file (``--camera``): CSV or Parquet with columns ``image, fx, fy, cx, cy`` (pixels).
 ``image`` is a path relative to IMAGES, or ``*`` for the default of all images.
+
+Optional columns say what the camera is; the sizing engine takes its camera-pitch prior from
+them (the board's elevation above the camera, a size-class cue, needs the pitch). Empty cells
+and absent columns mean "not given" (the defaults, as without the columns):
+
+* ``mount``: ``vehicle`` (a dash camera looking down the road: the fitted vehicle pitch
+  prior), ``handheld`` (a phone aimed by hand: a broad fitted prior) or ``unknown`` (default:
+  the pitch is estimated from the board's own tilt);
+* ``pitch_deg``: the camera's measured pitch in degrees, positive above the horizon (extrinsic
+  calibration, IMU); it overrides the mount's prior;
+* ``pitch_sigma_deg``: its 1-σ in degrees (needs ``pitch_deg``; default
+  ``SizingConfig.measured_pitch_sigma_deg``).
 """
 
 from __future__ import annotations
@@ -12,9 +24,11 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..geometry.camera import Camera
+from ..geometry.camera import MOUNTS, Camera
 
 REQUIRED = ("image", "fx", "fy", "cx", "cy")
+#: Optional columns: what the camera is (see the module doc).
+OPTIONAL = ("mount", "pitch_deg", "pitch_sigma_deg")
 
 
 class CameraFileError(ValueError):
@@ -28,6 +42,9 @@ class CameraTable:
     per_image: dict[str, tuple[float, float, float, float]] = field(default_factory=dict)
     default: tuple[float, float, float, float] | None = None
     problems: dict[str, str] = field(default_factory=dict)  # image → reason (bad row)
+    #: image (or ``*``) → the optional columns given for its row (``mount``, ``pitch_deg``,
+    #: ``pitch_sigma_deg``; only those not empty)
+    kinds: dict[str, dict] = field(default_factory=dict)
 
     def camera_for(self, image: str, width: int, height: int, exif: dict | None = None) -> Camera:
         """Intrinsics for ``image``: file row, ``*`` row, EXIF 35 mm focal, else default FOV.
@@ -37,10 +54,13 @@ class CameraTable:
         """
         if image in self.problems:
             raise ValueError(self.problems[image])
-        row = self.per_image.get(image) or self.default
+        row = self.per_image.get(image)
+        key = image
+        if row is None:
+            row, key = self.default, "*"
         if row is not None:
             fx, fy, cx, cy = row
-            return Camera(fx, fy, cx, cy, width, height, "file")
+            return Camera(fx, fy, cx, cy, width, height, "file", **self.kinds.get(key, {}))
         return camera_from_exif(width, height, exif)
 
     def unmatched(self, images: list[str] | set[str]) -> list[str]:
@@ -58,6 +78,36 @@ def camera_from_exif(width: int, height: int, exif: dict | None) -> Camera:
     if f35 and math.isfinite(f35) and f35 > 0:
         return Camera.from_focal_35mm(width, height, float(f35))
     return Camera.from_fov(width, height)
+
+
+def _empty(v) -> bool:
+    return v is None or (isinstance(v, float) and math.isnan(v)) or (isinstance(v, str) and not v.strip())
+
+
+def _camera_kind(r: dict) -> tuple[dict, str | None]:
+    """The optional columns of one row as :class:`Camera` keywords, or the reason they are bad."""
+    kind: dict = {}
+    m = r.get("mount")
+    if not _empty(m):
+        m = str(m).strip().lower()
+        if m not in MOUNTS:
+            return {}, f"mount={r['mount']!r} is not one of {', '.join(MOUNTS)}"
+        kind["mount"] = m
+    for c, lo, hi, what in (("pitch_deg", -90.0, 90.0, "a pitch within (-90, 90) degrees"),
+                            ("pitch_sigma_deg", 0.0, 45.0, "a 1-sigma within (0, 45] degrees")):
+        v = r.get(c)
+        if _empty(v):
+            continue
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            return {}, f"{c}={v!r} is not a number"
+        if not (math.isfinite(x) and lo < x and (x <= hi if c == "pitch_sigma_deg" else x < hi)):
+            return {}, f"{c}={v!r} must be {what}"
+        kind[c] = x
+    if "pitch_sigma_deg" in kind and "pitch_deg" not in kind:
+        return {}, "pitch_sigma_deg is given without pitch_deg"
+    return kind, None
 
 
 def read_camera_file(path: str | Path | None) -> CameraTable:
@@ -96,9 +146,14 @@ def read_camera_file(path: str | Path | None) -> CameraTable:
                 bad = f"{c}={v:g} must be a positive focal length in pixels"
                 break
             vals.append(v)
+        kind: dict = {}
+        if not bad:
+            kind, bad = _camera_kind(r)
         if bad:
             table.problems[image] = f"camera file row {i + 2} ({image}): {bad}"
             continue
+        if kind:
+            table.kinds[image] = kind
         if image == "*":
             table.default = tuple(vals)  # type: ignore[assignment]
         else:

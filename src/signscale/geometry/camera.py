@@ -16,6 +16,10 @@ import numpy as np
 DEFAULT_HFOV_DEG = 60.0
 #: 35 mm-equivalent sensor width used to turn an EXIF 35 mm focal length into pixels.
 FULL_FRAME_WIDTH_MM = 36.0
+#: What the camera is, as a camera file may say (:attr:`Camera.mount`): a ``vehicle`` (dash)
+#: camera looks down the road with a nearly fixed pitch; a ``handheld`` one (a phone) is aimed
+#: by hand; ``unknown`` (the default) says nothing.
+MOUNTS = ("vehicle", "handheld", "unknown")
 
 
 @dataclass(frozen=True)
@@ -27,6 +31,13 @@ class Camera:
         cx, cy: principal point in pixels.
         width, height: image size in pixels.
         source: where the intrinsics came from: ``file``, ``exif``, ``default`` or ``truth``.
+        mount: what the camera is, one of :data:`MOUNTS` (default ``unknown``); the sizing
+            engine takes a prior on the camera pitch from it (``SizingConfig.pitch_prior``).
+        pitch_deg: measured camera pitch in degrees, positive when the optical axis points above
+            the horizon (e.g. from the vehicle's extrinsic calibration or the phone's IMU), or
+            None.
+        pitch_sigma_deg: 1-σ of ``pitch_deg`` in degrees (None: ``SizingConfig.measured_pitch_sigma_deg``);
+            only with ``pitch_deg``.
     """
 
     fx: float
@@ -36,6 +47,9 @@ class Camera:
     width: int
     height: int
     source: str = "file"
+    mount: str = "unknown"
+    pitch_deg: float | None = None
+    pitch_sigma_deg: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("fx", "fy"):
@@ -48,6 +62,17 @@ class Camera:
                 raise ValueError(f"camera {name} must be finite, got {v!r}")
         if self.width <= 0 or self.height <= 0:
             raise ValueError(f"camera image size must be positive, got {self.width}x{self.height}")
+        if self.mount not in MOUNTS:
+            raise ValueError(f"camera mount must be one of {', '.join(MOUNTS)}, got {self.mount!r}")
+        if self.pitch_deg is not None and not (isinstance(self.pitch_deg, (int, float))
+                                               and math.isfinite(self.pitch_deg) and -90 < self.pitch_deg < 90):
+            raise ValueError(f"camera pitch_deg must be a finite angle within (-90, 90) degrees, got {self.pitch_deg!r}")
+        if self.pitch_sigma_deg is not None:
+            if self.pitch_deg is None:
+                raise ValueError("camera pitch_sigma_deg is given without pitch_deg")
+            if not (isinstance(self.pitch_sigma_deg, (int, float)) and math.isfinite(self.pitch_sigma_deg)
+                    and 0 < self.pitch_sigma_deg <= 45):
+                raise ValueError(f"camera pitch_sigma_deg must be within (0, 45] degrees, got {self.pitch_sigma_deg!r}")
 
     @property
     def K(self) -> np.ndarray:
@@ -85,4 +110,5 @@ class Camera:
 
     def to_dict(self) -> dict:
         return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy,
-                "width": self.width, "height": self.height, "source": self.source}
+                "width": self.width, "height": self.height, "source": self.source, "mount": self.mount,
+                "pitch_deg": self.pitch_deg, "pitch_sigma_deg": self.pitch_sigma_deg}

@@ -46,6 +46,39 @@ class InkModel:
         return math.hypot(self.spread, (self.scatter_px / px) ** 3)
 
 
+@dataclass(frozen=True)
+class PitchPrior:
+    """What is known of a camera's pitch before the board is seen (degrees, positive above the
+    horizon): a Gaussian ``pitch_deg`` ± ``sigma_deg`` and the roll's 1-σ ``roll_sigma_deg``
+    (the roll is taken as 0). ``source``: ``camera_pitch`` (measured, from the camera file),
+    ``vehicle_prior`` or ``handheld_prior`` (the mount's fitted prior)."""
+
+    pitch_deg: float
+    sigma_deg: float
+    roll_sigma_deg: float
+    source: str
+
+
+def pitch_prior(camera, config: "SizingConfig") -> PitchPrior | None:
+    """The camera's pitch prior from what its camera-file row says (``mount``, ``pitch_deg``,
+    ``pitch_sigma_deg``), or None (``unknown`` mount, no measured pitch, or no camera): the pitch
+    is then estimated from the board's own tilt alone."""
+    if camera is None:
+        return None
+    mount = getattr(camera, "mount", "unknown")
+    roll = config.vehicle_roll_sigma_deg if mount == "vehicle" else config.handheld_roll_sigma_deg
+    pd = getattr(camera, "pitch_deg", None)
+    if pd is not None:
+        sg = getattr(camera, "pitch_sigma_deg", None)
+        return PitchPrior(float(pd), float(sg if sg is not None else config.measured_pitch_sigma_deg), roll,
+                          "camera_pitch")
+    if mount == "vehicle":
+        return PitchPrior(config.vehicle_pitch_deg, config.vehicle_pitch_sigma_deg, roll, "vehicle_prior")
+    if mount == "handheld":
+        return PitchPrior(config.handheld_pitch_deg, config.handheld_pitch_sigma_deg, roll, "handheld_prior")
+    return None
+
+
 def calibration_path() -> Path:
     from .. import workspace
     return workspace.data_dir() / "sizing_calibration.json"
@@ -113,6 +146,18 @@ class SizingConfig:
             the fail-safe's match spread (interval).
         colour_penalty: hypothesis-score penalty for a road class contradicting the board colour.
         camera_height_sigma_m: 1-σ of the camera-height prior.
+        vehicle_pitch_deg / vehicle_pitch_sigma_deg / vehicle_roll_sigma_deg: the camera-pitch
+            prior (mean and 1-σ, degrees, positive above the horizon) and the roll's 1-σ of a
+            camera whose ``mount`` is ``vehicle`` (a dash camera looking down the road). Fitted
+            on the validation scenes' dash cameras (seed 6001, ``bench/bench_sizing.py
+            --fit-pitch``: mean and standard deviation of their pitch and roll).
+        handheld_pitch_deg / handheld_pitch_sigma_deg / handheld_roll_sigma_deg: the same for
+            ``mount == 'handheld'`` (phones aimed at the sign by hand; a broad prior), fitted on
+            the validation scenes' phones.
+        measured_pitch_sigma_deg: 1-σ of a camera's measured ``pitch_deg`` when the camera file
+            gives none; its roll σ is the mount's (``handheld`` for an ``unknown`` mount).
+        pitch_min_board_sigma_deg: floor of the board-tilt pitch estimate's 1-σ (its corner-noise
+            Monte-Carlo spread) when it is combined with a pitch prior.
         max_view_angle_deg: boards seen more obliquely are ``failed:board_edge_on``.
         min_board_side_px: boards with a shorter side are ``failed:board_too_small``.
         calibration_ok / calibration_fallback: multipliers of the 1-σ log-uncertainty so that
@@ -155,6 +200,15 @@ class SizingConfig:
     ambiguity_margin: float = 2.0
     colour_penalty: float = 25.0
     camera_height_sigma_m: float = 0.15
+    # fitted by bench/bench_sizing.py --fit-pitch on the validation scenes (seed 6001, 200 scenes)
+    vehicle_pitch_deg: float = 2.25
+    vehicle_pitch_sigma_deg: float = 2.30
+    vehicle_roll_sigma_deg: float = 0.92
+    handheld_pitch_deg: float = 10.61
+    handheld_pitch_sigma_deg: float = 8.48
+    handheld_roll_sigma_deg: float = 2.39
+    measured_pitch_sigma_deg: float = 1.0
+    pitch_min_board_sigma_deg: float = 0.5
     max_view_angle_deg: float = 80.0
     min_board_side_px: float = 4.0
     calibration_ok: float = 1.0

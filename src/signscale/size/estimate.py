@@ -20,8 +20,11 @@ Steps (see the package README section "Sizing" and the modules named):
    chosen class still supplies the column/arm dimensions that were not measured.
 4. **Perspective and depth** (:mod:`signscale.geometry.pnp`), with intrinsics only: IPPE pose
    → distance (camera → board centre) and clearance = camera height prior + the board bottom's
-   height above the camera (gravity = the board's vertical axis, i.e. camera pitch estimated
-   from the board, which is assumed plumb). Columns are measured by back-projecting their
+   height above the camera. Gravity comes from the camera pitch: the camera's pitch prior
+   (:func:`.config.pitch_prior`: a measured ``pitch_deg`` of the camera file, or the fitted
+   prior of its ``vehicle`` / ``handheld`` mount) combined with the board's tilt, or, without a
+   prior, the board's vertical axis alone (the board is assumed plumb); ``basis_detail.pitch``
+   says which. Columns are measured by back-projecting their
    image edges onto the board plane: diameter = silhouette px × the column's own depth / f.
 5. **Uncertainty**: Monte Carlo over board-corner and box-edge pixel noise, stroke noise, the
    aspect and the catalog tolerances (uniform ±tol) for ``ok``; the spread of the design
@@ -56,7 +59,7 @@ from ..geometry.camera import Camera
 from ..geometry.homography import apply_homography
 from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
 from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
-from .config import REFERENCE_PRIORITY, Z90, SizingConfig
+from .config import REFERENCE_PRIORITY, Z90, SizingConfig, pitch_prior
 from .failsafe import TERM_SLACK, measure_structure, rank_records
 from .fusion import Fusion, Hypothesis, catalog_index, fuse, npmax, npmedian, npmin, wls_system
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
@@ -353,6 +356,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
                    **{k: (_r(v) if isinstance(v, float) else v) for k, v in plane.detail.items()},
                    "side_ratio": side_ratio},
         "camera": {"intrinsics": intrinsics, "source": camera.source if camera else None,
+                   "mount": getattr(camera, "mount", None) if camera else None,
                    "camera_height_prior_m": camera_height_m},
         "calibration": {"ok": cfg.calibration_ok, "fallback": cfg.calibration_fallback,
                         "source": cfg.calibration_source},
@@ -364,12 +368,13 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             return _failed(obs, "board_quad_off_edges", qc["reason"], detail)
     meas, skipped = measure_references(obs.parts, plane, image, cfg)
     struct = measure_structure(obs.parts, plane, (obs.image_width, obs.image_height), intrinsics, cfg,
-                               pert[1])
+                               pert[1], pitch_prior(camera, cfg) if intrinsics else None)
     detail["skipped_references"] = skipped
     detail["colour"] = colour
     detail["structure_ratios"] = {k: {"value": _r(math.exp(v)), "sigma_log": _r(s)} for k, (v, s) in struct.ratios.items()}
     if struct.elevation is not None:
         detail["structure_ratios"]["elevation"] = {"value": _r(struct.elevation), "sigma": _r(struct.elevation_sigma)}
+        detail["pitch"] = struct.pitch
     if struct.notes:
         detail["structure_notes"] = struct.notes
     cam_h = camera_height_m if intrinsics else None
@@ -533,8 +538,11 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             clr = camera_height_m + e * H_m
             s_c = math.sqrt((e * H_m * sig_h) ** 2 + (struct.elevation_sigma * H_m) ** 2 + cfg.camera_height_sigma_m ** 2)
             est.clearance = Interval(clr, clr - Z90 * s_c, clr + Z90 * s_c)
+            src = (struct.pitch or {}).get("source", "board_tilt")
             detail["clearance"] = {"camera_height_prior_m": camera_height_m, "bottom_above_camera_m": _r(e * H_m, 3),
-                                   "pitch": "estimated from the board's vertical axis (board assumed plumb)"}
+                                   "pitch": ("estimated from the board's vertical axis (board assumed plumb)"
+                                             if src == "board_tilt" else
+                                             f"{src} combined with the board's tilt (basis_detail.pitch)")}
 
     # ---- parts
     rel_w, rel_h = sig_w, sig_h

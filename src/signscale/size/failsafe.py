@@ -13,9 +13,14 @@ maps them — this is the pinhole correction with each point's own depth, see
 * ``arm_spacing`` — vertical distance of two arms/beams : board height;
 * ``edge_to_column`` — column centre → nearest board edge : board width;
 * ``elevation`` (intrinsics only) — height of the board's bottom edge above the camera :
-  board height, from the homography decomposition with K (gravity = the board's vertical
-  axis, so camera pitch is estimated, not assumed). The design record predicts
-  ``(clearance − camera_height) / board_height`` with the camera height prior.
+  board height, from the homography decomposition with K. Gravity comes from the camera
+  pitch: without a pitch prior (camera mount ``unknown``, no measured pitch) it is the board's
+  vertical axis (the pitch estimated from the board's own tilt, poorly observable on a small
+  quad); with a prior (:func:`signscale.size.config.pitch_prior`: the camera file's measured
+  pitch, or the fitted pitch distribution of its ``vehicle`` / ``handheld`` mount) the pitch is
+  the inverse-variance combination of the prior and the board's tilt, and its σ, the roll's σ
+  and the corner noise make the elevation's σ (:func:`elevation_with_pitch`). The design
+  record predicts ``(clearance − camera_height) / board_height`` with the camera height prior.
 
 **Score** of a design record: Σ over the available terms of ((log measured − log record) / σ)²,
 σ = the measurement's σ ⊕ a per-term model slack (:data:`TERM_SLACK`), plus penalties when the
@@ -37,7 +42,7 @@ from ..catalogs.records import DesignRecord
 from ..geometry.homography import apply_homography
 from ..geometry.pnp import backproject_to_plane
 from ..geometry.rectify import BoardPlane
-from .config import SizingConfig
+from .config import PitchPrior, SizingConfig
 from .model import Observation
 
 #: Model slack (log σ floor) per ratio term: how far real structures may deviate from the record
@@ -63,6 +68,7 @@ class StructureObs:
     arms: list[dict[str, Any]] = field(default_factory=list)
     elevation: float | None = None  # board-bottom height above the camera / board height
     elevation_sigma: float | None = None
+    pitch: dict[str, Any] | None = None  # the pitch the elevation used (source, degrees, σ)
     notes: list[str] = field(default_factory=list)
 
 
@@ -102,6 +108,55 @@ def elevation_ratios(hs: np.ndarray, K: np.ndarray) -> np.ndarray:
     return -np.einsum("nc,nc->n", p, g)
 
 
+def elevation_with_pitch(h: np.ndarray, hs: np.ndarray, K: np.ndarray, prior: PitchPrior,
+                         min_board_sigma_deg: float = 0.5) -> tuple[float, float, dict[str, Any]] | None:
+    """The board bottom's height above the camera (board heights) with gravity from a pitch prior.
+
+    The camera's up direction, with pitch θ (above the horizon) and no roll, is
+    (0, −cos θ, sin θ) in the camera frame (x right, y down, z forward). θ is the
+    inverse-variance combination of the prior and the board's tilt (the pitch at which the
+    board's vertical axis is plumb; its σ is the spread over the corner-noise homographies
+    ``hs``, at least ``min_board_sigma_deg``). The elevation's σ adds in quadrature: the pitch's
+    (∂e/∂θ · σ_θ), the roll's (|x| · σ_roll) and the corner noise's (spread of the elevation
+    over ``hs`` at the same θ).
+
+    Returns:
+        ``(elevation, sigma, detail)`` or None when the homography is degenerate.
+    """
+    ms = np.linalg.solve(K, np.concatenate([np.asarray(h, dtype=float)[None],
+                                            np.asarray(hs, dtype=float).reshape(-1, 3, 3)]))
+    lam = np.linalg.norm(ms[:, :, 1], axis=1)
+    lam = np.where(lam > 0, lam, np.nan)
+    lam = np.where(ms[:, 2, 2] / lam < 0, -lam, lam)
+    p = (ms[:, :, 2] + 0.5 * ms[:, :, 0] + ms[:, :, 1]) / lam[:, None]
+    if not np.all(np.isfinite(p[0])):
+        return None
+    g = ms[:, :, 1] / lam[:, None]
+    tilt = np.degrees(np.arcsin(np.clip(-g[:, 2] / np.linalg.norm(g, axis=1), -1.0, 1.0)))
+    tb = tilt[1:][np.isfinite(tilt[1:])]
+    th0, s0 = prior.pitch_deg, prior.sigma_deg
+    detail: dict[str, Any] = {"source": prior.source, "prior_deg": round(th0, 3), "prior_sigma_deg": round(s0, 3)}
+    if math.isfinite(tilt[0]) and len(tb) > 3:
+        sb = max(float(np.std(tb)), min_board_sigma_deg)
+        w0, wb = 1.0 / s0 ** 2, 1.0 / sb ** 2
+        th, sth = (w0 * th0 + wb * float(tilt[0])) / (w0 + wb), 1.0 / math.sqrt(w0 + wb)
+        detail.update({"board_tilt_deg": round(float(tilt[0]), 3), "board_tilt_sigma_deg": round(sb, 3),
+                       "board_tilt_weight": round(wb / (w0 + wb), 3)})
+    else:
+        th, sth = th0, s0
+    t = math.radians(th)
+    up = np.array([0.0, -math.cos(t), math.sin(t)])
+    e = float(p[0] @ up)
+    de = float(p[0] @ np.array([0.0, math.sin(t), math.cos(t)]))
+    ee = p[1:] @ up
+    ee = ee[np.isfinite(ee)]
+    s_mc = float(np.std(ee)) if len(ee) > 3 else 0.0
+    sig = math.sqrt((de * math.radians(sth)) ** 2 + (abs(float(p[0, 0])) * math.radians(prior.roll_sigma_deg)) ** 2
+                    + s_mc ** 2)
+    detail.update({"pitch_deg": round(th, 3), "pitch_sigma_deg": round(sth, 3)})
+    return e, sig, detail
+
+
 def plane_pose_units(plane: BoardPlane) -> tuple[np.ndarray, np.ndarray]:
     """Board pose (rvec, tvec) in board-height units from the homography and the plane's camera.
 
@@ -127,8 +182,8 @@ def plane_pose_units(plane: BoardPlane) -> tuple[np.ndarray, np.ndarray]:
 
 
 def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: tuple[int, int],
-                      intrinsics: bool, config: SizingConfig, perturbed_h: np.ndarray | None = None
-                      ) -> StructureObs:
+                      intrinsics: bool, config: SizingConfig, perturbed_h: np.ndarray | None = None,
+                      pitch: PitchPrior | None = None) -> StructureObs:
     """Measure the structure ratios of a sign from its column/arm parts (image frame).
 
     Args:
@@ -138,6 +193,8 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
         intrinsics: whether ``plane.camera`` holds real intrinsics (enables ``elevation``).
         config: pixel noise settings.
         perturbed_h: ``(n, 3, 3)`` board homographies under corner noise (for the elevation σ).
+        pitch: the camera's pitch prior (:func:`signscale.size.config.pitch_prior`), or None:
+            gravity from the board's vertical axis.
     """
     s = StructureObs()
     s.ratios["aspect"] = (math.log(plane.aspect), plane.aspect_sigma)
@@ -212,13 +269,19 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
         if sp > 0:
             s.ratios["arm_spacing"] = (math.log(sp), 0.04)
     if intrinsics and plane.camera is not None:
-        e0 = elevation_ratio(plane.H, plane.camera.K, plane.aspect)
-        if e0 is not None:
-            hs = np.zeros((0, 3, 3)) if perturbed_h is None else np.asarray(perturbed_h, dtype=float).reshape(-1, 3, 3)
-            es = elevation_ratios(hs, plane.camera.K)
-            es = es[np.isfinite(es)]
-            sig = float(np.std(es)) if len(es) > 3 else 0.3
-            s.elevation, s.elevation_sigma = e0, sig
+        hs = np.zeros((0, 3, 3)) if perturbed_h is None else np.asarray(perturbed_h, dtype=float).reshape(-1, 3, 3)
+        if pitch is not None:
+            got = elevation_with_pitch(plane.H, hs, plane.camera.K, pitch, config.pitch_min_board_sigma_deg)
+            if got is not None:
+                s.elevation, s.elevation_sigma, s.pitch = got
+        else:
+            e0 = elevation_ratio(plane.H, plane.camera.K, plane.aspect)
+            if e0 is not None:
+                es = elevation_ratios(hs, plane.camera.K)
+                es = es[np.isfinite(es)]
+                sig = float(np.std(es)) if len(es) > 3 else 0.3
+                s.elevation, s.elevation_sigma = e0, sig
+                s.pitch = {"source": "board_tilt"}
     return s
 
 

@@ -18,7 +18,7 @@ from .. import schema
 from ..annotate import native
 from ..annotate.model import AnnotationSet
 from ..catalogs.records import DesignRecord
-from .params import SceneConfig
+from .params import CAMERA_MOUNTS, SceneConfig
 from .scene import SceneError, SceneResult, image_stem, render_scene
 
 
@@ -83,6 +83,31 @@ def results_to_tables(results: list[SceneResult], meta: dict | None = None
     parts = schema.to_table([row for r in results for row in r.truth_parts], "truth_parts") \
         if any(r.truth_parts for r in results) else schema.empty("truth_parts")
     return aset, native.to_table(aset), truth, parts
+
+
+def camera_rows(truth: pa.Table | list[dict]) -> list[dict]:
+    """One camera-file row per image (``signscale build --camera``): the image's intrinsics and
+    what the camera is (``mount``: ``vehicle`` for the dash-camera models, ``handheld`` for
+    phones; :data:`~signscale.synth.params.CAMERA_MOUNTS`), as a user would write it. The camera's
+    pitch is not given (a user rarely knows it). Sorted by image."""
+    rows = truth.to_pylist() if hasattr(truth, "to_pylist") else list(truth)
+    out: dict[str, dict] = {}
+    for r in rows:
+        out.setdefault(r["image"], {"image": r["image"], "fx": r["fx"], "fy": r["fy"], "cx": r["cx"], "cy": r["cy"],
+                                    "mount": CAMERA_MOUNTS.get(r["camera_model"], "unknown")})
+    return [out[k] for k in sorted(out)]
+
+
+def write_camera_file(truth: pa.Table | list[dict], path) -> None:
+    """:func:`camera_rows` as a CSV camera file (written whole, via a temporary name)."""
+    import csv
+    import io
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, ["image", "fx", "fy", "cx", "cy", "mount"], lineterminator="\n")
+    w.writeheader()
+    for r in camera_rows(truth):
+        w.writerow({k: (repr(float(v)) if k in ("fx", "fy", "cx", "cy") else v) for k, v in r.items()})
+    schema.atomic_write_text(path, buf.getvalue())
 
 
 def failures_table(failures: list[SceneFailure]) -> pa.Table:

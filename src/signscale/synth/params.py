@@ -66,6 +66,10 @@ CAMERA_MODELS: dict[str, tuple[float, float, float, float, float, float, float]]
     "nuscenes": (1600, 900, 1266.417, 1266.417, 816.267, 491.507, 1.51),
     "phone": (4032, 2268, 2912.0, 2912.0, 2016.0, 1134.0, 1.50),
 }
+#: What each camera model is, as a camera file's ``mount`` column says it
+#: (:mod:`signscale.build.cameras`): dash cameras are on a vehicle, phones are hand-held.
+CAMERA_MOUNTS: dict[str, str] = {"kitti": "vehicle", "cityscapes": "vehicle", "nuscenes": "vehicle",
+                                 "phone": "handheld"}
 #: Probability of each camera model.
 CAMERA_WEIGHTS: dict[str, float] = {"kitti": 0.2, "cityscapes": 0.2, "nuscenes": 0.2, "phone": 0.4}
 

@@ -1,0 +1,85 @@
+"""The camera-pitch prior: the board's elevation above the camera with gravity from the camera's
+pitch (its camera-file mount or measured pitch) instead of the board's own tilt."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from conftest import CAM, make_scene
+from signscale.geometry.rectify import perturbed_homographies, rectify_board
+from signscale.size import SizingConfig, estimate_sign
+from signscale.size.config import PitchPrior
+from signscale.size.failsafe import elevation_with_pitch
+from signscale.size.model import Observation
+
+
+def _rec(design, did):
+    return next(r for r in design if r.design_id == did)
+
+
+def test_elevation_with_the_true_pitch_is_exact_and_its_sigma_follows_the_prior(design_catalog):
+    rec = _rec(design_catalog, "cantilever_l-gen-01")
+    obs, _ = make_scene(rec, distance=30.0, pitch=-4.0, with_column=False)  # make_scene: -4 = camera 4° up
+    plane = rectify_board(obs.board.quad, CAM, (CAM.width, CAM.height))
+    true_e = (rec.clearance_m - 1.5) / rec.board_height_m
+    _, hs = perturbed_homographies(plane.quad_px, 0.3, 48, 0)
+    e, s, d = elevation_with_pitch(plane.H, hs, CAM.K, PitchPrior(4.0, 0.01, 0.0, "camera_pitch"))
+    assert abs(e - true_e) < 1e-6 and s < 0.1  # σ: 0.3 px corner noise on the distance in board heights
+    assert d["source"] == "camera_pitch" and abs(d["pitch_deg"] - 4.0) < 0.01
+    # a prior 2° off moves the elevation by about distance / H × 2° (board heights); a wide prior
+    # gives a wide σ of that order
+    e2, s2, _ = elevation_with_pitch(plane.H, hs, CAM.K, PitchPrior(2.0, 0.01, 0.0, "camera_pitch"))
+    dist_h = 30.0 / rec.board_height_m
+    assert abs((e - e2) - dist_h * math.radians(2.0)) < 0.1 * dist_h * math.radians(2.0)
+    _, s3, d3 = elevation_with_pitch(plane.H, hs, CAM.K, PitchPrior(4.0, 2.3, 0.9, "vehicle_prior"))
+    assert 0.7 * dist_h * math.radians(2.3) < s3 and d3["board_tilt_weight"] > 0  # annotated corners: the tilt helps
+
+
+def _ambiguous(design_catalog):
+    """A general cantilever board seen by a dash camera pitched 2.25° up from 25 m, its quad
+    *detected* (corner σ 1.75 px: the board's own tilt barely tells the pitch) and one text
+    line as its only reference (references scale alike in every size class) and no column."""
+    rec = _rec(design_catalog, "cantilever_l-gen-03")
+    obs, _ = make_scene(rec, distance=25.0, lateral=-4.0, yaw=10.0, pitch=-2.25, refs=("text_line",),
+                        with_column=False)
+    return rec, replace(obs, board=Observation("board", obs.board.quad, "image", source="detected",
+                                               part_id=obs.board.part_id))
+
+
+def test_vehicle_pitch_prior_resolves_a_size_class_the_board_tilt_gets_wrong(parts_catalog, design_catalog):
+    rec, obs = _ambiguous(design_catalog)
+    cfg = SizingConfig.default()
+    unknown = estimate_sign(obs, replace(CAM, source="file"), parts_catalog, design_catalog, None, config=cfg)
+    vehicle = estimate_sign(obs, replace(CAM, source="file", mount="vehicle"), parts_catalog, design_catalog, None,
+                            config=cfg)
+    measured = estimate_sign(obs, replace(CAM, source="file", pitch_deg=2.25, pitch_sigma_deg=0.3), parts_catalog,
+                             design_catalog, None, config=cfg)
+    right = f"H{int(rec.char_height_mm)}"
+    # without the pitch another class wins, narrowly: the board's tilt says little
+    assert unknown.size_class != right and unknown.basis_detail["pitch"] == {"source": "board_tilt"}
+    sc_u = unknown.basis_detail["size_class"]["scores"]
+    wrong = f"general/{unknown.size_class}"
+    assert 0 < sc_u[f"general/{right}"] - sc_u[wrong] < 1.5
+    assert "board's vertical axis" in unknown.basis_detail["clearance"]["pitch"]
+    # with the vehicle prior (and with a measured pitch) the elevation picks the right class
+    for est, src in ((vehicle, "vehicle_prior"), (measured, "camera_pitch")):
+        assert est.size_class == right and est.status == "ok"
+        assert est.basis_detail["pitch"]["source"] == src
+        assert src in est.basis_detail["clearance"]["pitch"]
+        err = abs(est.board_width.value - rec.board_width_m) / rec.board_width_m
+        assert err < 0.1 < abs(unknown.board_width.value - rec.board_width_m) / rec.board_width_m
+        assert abs(est.clearance.value - rec.clearance_m) < abs(unknown.clearance.value - rec.clearance_m)
+    assert vehicle.basis_detail["camera"]["mount"] == "vehicle"
+    sc_v, sc_m = vehicle.basis_detail["size_class"]["scores"], measured.basis_detail["size_class"]["scores"]
+    # the prior resolves it clearly; a measured pitch separates the classes more than the prior does
+    assert sc_m[wrong] - sc_m[f"general/{right}"] > sc_v[wrong] - sc_v[f"general/{right}"] > 2.0
+
+
+def test_no_prior_without_intrinsics_or_for_an_unknown_camera(parts_catalog, design_catalog):
+    _, obs = _ambiguous(design_catalog)
+    e = estimate_sign(obs, None, parts_catalog, design_catalog, None, config=SizingConfig.default())
+    assert "pitch" not in e.basis_detail
+    assert np.isfinite(e.board_width.value)
