@@ -4,6 +4,7 @@ Usage::
 
     python bench/bench_sizing.py [--n 500] [--seed 6006] [--calib-n 200] [--calib-seed 6001]
                                  [--calibrate] [--cache DIR] [--workers 2] [--detections FILE]
+                                 [--fit-pitch]
 
 What it does, in one run:
 
@@ -17,8 +18,14 @@ What it does, in one run:
 3. sizes the test set with the (fitted) calibration in these modes, all **oracle parts**
    (annotations, so sizing error is measured apart from detection error):
 
-   * ``signscale`` — :func:`signscale.size.estimate_sign` with the truth intrinsics, the photo,
-     and the documented camera-height prior 1.5 m (not the scene's true camera height);
+   * ``signscale`` — :func:`signscale.size.estimate_sign` with the camera of each image from
+     the set's camera file ``cameras.csv`` (written by the synth, or here from the truth's
+     camera columns for sets rendered before: the intrinsics and the ``mount`` — ``vehicle``
+     for dash cameras, ``handheld`` for phones — as a user would give them, read by
+     :func:`signscale.build.cameras.read_camera_file`), the photo, and the documented
+     camera-height prior 1.5 m (not the scene's true camera height);
+   * ``signscale, mount not given`` — the same cameras without the ``mount`` (the pitch from
+     the board's tilt only, as for a user who gives no camera kind);
    * ``signscale, no intrinsics`` — camera None;
    * ``catalog prior`` — baseline: median board W and H of the design records of the sign's
      (true) road class;
@@ -57,6 +64,7 @@ from signscale import schema  # noqa: E402
 from signscale.annotate import native  # noqa: E402
 from signscale.catalogs import load_design_catalog, load_parts_catalog  # noqa: E402
 from signscale.catalogs.design_rules import STK_DIAMETERS_MM  # noqa: E402
+from signscale.build.cameras import read_camera_file  # noqa: E402
 from signscale.geometry.camera import Camera  # noqa: E402
 from signscale.size import SizingConfig, estimate_no_failsafe, estimate_sign, observations_from_annotations  # noqa: E402
 from signscale.size.config import Z90, calibration_path  # noqa: E402
@@ -66,17 +74,29 @@ from signscale.workspace import DatasetDir  # noqa: E402
 REF_KINDS = ("arrow", "route_shield", "text_line")
 
 
+def camera_file(ds: DatasetDir) -> Path:
+    """The set's camera file (``cameras.csv``); written from the truth's camera columns
+    (:func:`signscale.synth.batch.write_camera_file`) when the set was rendered without one."""
+    path = Path(ds.root) / "cameras.csv"
+    if not path.is_file():
+        from signscale.synth.batch import write_camera_file
+        write_camera_file(schema.read_table(ds.truth, "truth"), path)
+    return path
+
+
 def ensure_dataset(root: Path, n: int, seed: int, workers: int) -> DatasetDir:
     ds = DatasetDir(root)
     if ds.truth.is_file() and ds.annotations.is_file():
         rep = json.loads((root / "synth_report.json").read_text()) if (root / "synth_report.json").is_file() else {}
         if rep.get("n_requested") == n and rep.get("seed") == seed:
+            camera_file(ds)
             return ds
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     from flows.synthesize import synthesize
     t0 = time.perf_counter()
     synthesize(str(root), n, seed, workers=workers)
     print(f"[bench] rendered {n} scenes (seed {seed}) in {time.perf_counter() - t0:.0f}s", file=sys.stderr)
+    camera_file(ds)
     return ds
 
 
@@ -195,12 +215,17 @@ def match_boards(signs: list[SignObservation], truths: list[dict], stats: dict |
 def load_set(ds: DatasetDir, detections: Path | None = None, detector: Path | None = None,
              stats: dict | None = None):
     """(sign observation, truth row, photo) of every sign of a rendered set: its annotations, or
-    the detections matched to the truth boards (:func:`match_boards`; ``stats`` gets the counts)."""
+    the detections matched to the truth boards (:func:`match_boards`; ``stats`` gets the counts).
+    Each truth row also holds, under ``camera``, the image's camera from the set's camera file
+    (:func:`camera_file`), which is what the engine is given."""
     import pickle
 
     import cv2
     aset = native.load(ds.annotations)
+    cams = read_camera_file(camera_file(ds))
     truth = {r["sign_id"]: r for r in schema.read_table(ds.truth, "truth").to_pylist()}
+    for r in truth.values():
+        r["camera"] = cams.camera_for(r["image"], int(r["image_width"]), int(r["image_height"]))
     dets = observations_from_detections(detections) if detections else None
     stages, cache = None, None
     if detector is not None:  # the shipped two-stage pipeline, as the bulk build runs it
@@ -231,8 +256,45 @@ def load_set(ds: DatasetDir, detections: Path | None = None, detector: Path | No
     return items
 
 
-def camera_of(tr) -> Camera:
-    return Camera(tr["fx"], tr["fy"], tr["cx"], tr["cy"], int(tr["image_width"]), int(tr["image_height"]), "truth")
+def camera_of(tr, mount: bool = True) -> Camera:
+    """The camera the engine is given for a truth row: the camera file's (``tr['camera']``), or
+    ``mount=False``: the same intrinsics without what the camera is (no pitch prior)."""
+    cam = tr.get("camera") or Camera(tr["fx"], tr["fy"], tr["cx"], tr["cy"], int(tr["image_width"]),
+                                     int(tr["image_height"]), "truth")
+    if not mount:
+        from dataclasses import replace as _replace
+        cam = _replace(cam, mount="unknown", pitch_deg=None, pitch_sigma_deg=None)
+    return cam
+
+
+def true_pitch_roll(tr) -> tuple[float, float]:
+    """The camera's true pitch (above the horizon) and roll in degrees, from the truth's
+    board-to-camera rotation (boards are plumb: the board's y axis is gravity, down)."""
+    import cv2
+    up = -cv2.Rodrigues(np.asarray(tr["rvec"], float))[0][:, 1]
+    return math.degrees(math.asin(float(np.clip(up[2], -1, 1)))), math.degrees(math.atan2(-up[0], -up[1]))
+
+
+def fit_pitch(truth_rows: list[dict]) -> dict:
+    """The pitch prior per camera mount (``--fit-pitch``): mean and standard deviation of the
+    true pitch and the roll's standard deviation over the validation images of each mount
+    (one per image; the values go into :class:`SizingConfig` by hand, with this provenance)."""
+    from signscale.synth.params import CAMERA_MOUNTS
+    by: dict[str, list[tuple[float, float]]] = {}
+    seen = set()
+    for tr in truth_rows:
+        if tr["image"] in seen:
+            continue
+        seen.add(tr["image"])
+        by.setdefault(CAMERA_MOUNTS.get(tr["camera_model"], "unknown"), []).append(true_pitch_roll(tr))
+    out = {}
+    for mount, v in sorted(by.items()):
+        a = np.array(v)
+        out[mount] = {"pitch_deg": round(float(a[:, 0].mean()), 2), "pitch_sigma_deg": round(float(a[:, 0].std()), 2),
+                      "roll_sigma_deg": round(float(np.sqrt(np.mean(a[:, 1] ** 2))), 2),
+                      "pitch_range_deg": [round(float(a[:, 0].min()), 2), round(float(a[:, 0].max()), 2)],
+                      "n_images": int(len(a))}
+    return out
 
 
 def rel_err(est, true) -> float:
@@ -259,6 +321,8 @@ def summarise(rows: list[dict], name: str) -> dict:
     out["column_within_one_pipe"] = float(np.mean(col)) if col else None
     dist = [r["dist_err"] for r in ok if r.get("dist_err") is not None]
     out["distance_median"] = float(np.median(dist)) if dist else None
+    clr = [r["clear_err"] for r in ok if r.get("clear_err") is not None]
+    out["clearance_median_abs_m"] = float(np.median(clr)) if clr else None
     st = {}
     for r in rows:
         st[r.get("status", "?")] = st.get(r.get("status", "?"), 0) + 1
@@ -268,12 +332,12 @@ def summarise(rows: list[dict], name: str) -> dict:
     return out
 
 
-def run_ours(items, pc, dc, cfg, *, intrinsics=True, corrupt_seed=None):
+def run_ours(items, pc, dc, cfg, *, intrinsics=True, corrupt_seed=None, mount=True):
     rows, zs = [], {"ok": [], "fallback": []}
     rng = np.random.default_rng(corrupt_seed) if corrupt_seed is not None else None
     for s, tr, img in items:
         obs = corrupt(s, rng) if rng is not None else s
-        cam = camera_of(tr) if intrinsics else None
+        cam = camera_of(tr, mount) if intrinsics else None
         e = estimate_sign(obs, cam, pc, dc, img, camera_height_m=1.5, config=cfg)
         r = {"status": e.status, "tw": tr["board_width_m"], "th": tr["board_height_m"]}
         if e.board_width is not None:
@@ -289,6 +353,8 @@ def run_ours(items, pc, dc, cfg, *, intrinsics=True, corrupt_seed=None):
                 r["col_ok"] = abs(pipe_index(e.column_diameter.value) - pipe_index(tr["column_diameter_m"])) <= 1
             if e.distance is not None:
                 r["dist_err"] = rel_err(e.distance.value, tr["distance_m"])
+            if e.clearance is not None:
+                r["clear_err"] = abs(e.clearance.value - tr["clearance_m"])
         rows.append(r)
     return rows, zs
 
@@ -390,9 +456,13 @@ def pct(x) -> str:
     return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f} %"
 
 
+def metres(x) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.2f} m"
+
+
 def markdown(results: list[dict], meta: dict) -> str:
     parts = f"detected parts ({meta['detections']})" if meta.get("detections") else "oracle parts (annotations)"
-    lines = [f"# Sizing benchmark (issue 6)", "",
+    lines = ["# Sizing benchmark (issue 6)", "",
              f"{meta['n_signs']} signs on {meta['n_images']} held-out synthetic images (seed {meta['seed']}), "
              f"{parts}; "
              f"calibration: {meta['calibration']}. Generated by `python bench/bench_sizing.py "
@@ -404,13 +474,14 @@ def markdown(results: list[dict], meta: dict) -> str:
                   f"without a truth board (false boards, duplicates, quads over part of a board) are detection "
                   f"errors, not sizing errors, and are left out; {m['missed']} truth boards were not detected.", ""]
     lines += [
-             "| method | sized | W median | W p90 | H median | H p90 | 90 % interval coverage (fallback only) | column ±1 pipe | distance median | size class correct | status |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| method | sized | W median | W p90 | H median | H p90 | 90 % interval coverage (fallback only) | column ±1 pipe | distance median | clearance median abs. error | size class correct | status |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         st = ", ".join(f"{k} {v}" for k, v in sorted(r["status"].items()))
         lines.append(f"| {r['method']} | {r['sized']}/{r['signs']} | {pct(r['w_median'])} | {pct(r['w_p90'])} | "
                      f"{pct(r['h_median'])} | {pct(r['h_p90'])} | {pct(r['coverage90'])} ({pct(r['coverage90_fallback'])}) | "
-                     f"{pct(r['column_within_one_pipe'])} | {pct(r['distance_median'])} | {pct(r['size_class_correct'])} | {st} |")
+                     f"{pct(r['column_within_one_pipe'])} | {pct(r['distance_median'])} | {metres(r.get('clearance_median_abs_m'))} | "
+                     f"{pct(r['size_class_correct'])} | {st} |")
     lines += ["", "## Bars", ""]
     for b in meta["bars"]:
         lines.append(f"- {'PASS' if b['pass'] else 'FAIL'}: {b['bar']} — {b['value']}")
@@ -434,6 +505,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fit-detected", action="store_true",
                     help="with --detector: fit the detected corner and column noise models on the validation set "
                          "(printed and written to <results>/fit_detected.json; SizingConfig holds the values)")
+    ap.add_argument("--fit-pitch", action="store_true",
+                    help="fit the camera-pitch prior of each mount on the validation set's true camera poses "
+                         "(printed and written to <results>/fit_pitch.json; SizingConfig holds the values)")
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -466,7 +540,7 @@ def main(argv: list[str] | None = None) -> int:
         doc.update({"calibration_detected": k, "n_detected": len(zs.get("ok", [])),
                     "fitted_on_detected": (f"bench/bench_sizing.py --calibrate-detected: {len(vitems)} detected signs "
                                            f"of validation set seed {a.calib_seed} (n={a.calib_n}), detector "
-                                           f"{a.detector}, truth intrinsics")})
+                                           f"{a.detector}, the set's camera file (truth intrinsics and mount)")})
         schema.atomic_write_json(calibration_path(), doc)
         print(f"[bench] detected calibration: {k:.3f} from {len(zs.get('ok', []))} signs", file=sys.stderr)
     if a.fit_detected:
@@ -478,17 +552,26 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(fit, indent=1), file=sys.stderr)
         a.results.mkdir(parents=True, exist_ok=True)
         schema.atomic_write_json(a.results / "fit_detected.json", fit)
+    if a.fit_pitch:
+        val = ensure_dataset(a.cache / f"val-{a.calib_seed}-{a.calib_n}", a.calib_n, a.calib_seed, a.workers)
+        fit = fit_pitch(schema.read_table(val.truth, "truth").to_pylist())
+        fit["fitted_on"] = f"validation set seed {a.calib_seed} (n={a.calib_n}), true camera poses"
+        print(json.dumps(fit, indent=1), file=sys.stderr)
+        a.results.mkdir(parents=True, exist_ok=True)
+        schema.atomic_write_json(a.results / "fit_pitch.json", fit)
     cfg = SizingConfig.default()
     match: dict = {}
     items = load_set(test, a.detections, a.detector, match)
     ours, _ = run_ours(items, pc, dc, cfg)
     ours_nok, _ = run_ours(items, pc, dc, cfg, intrinsics=False)
+    ours_nom, _ = run_ours(items, pc, dc, cfg, mount=False)
     prior, nofs = run_baselines(items, pc, dc)
     ours_c, _ = run_ours(items, pc, dc, cfg, corrupt_seed=a.seed + 1)
     _, nofs_c = run_baselines(items, pc, dc, corrupt_seed=a.seed + 1)
     res = [summarise(ours, "signscale (intrinsics)"), summarise(ours_nok, "signscale (no intrinsics)"),
            summarise(prior, "baseline: catalog prior"), summarise(nofs, "baseline: paper, no fail-safe"),
-           summarise(ours_c, "signscale, 30 % refs corrupted"), summarise(nofs_c, "paper no fail-safe, 30 % corrupted")]
+           summarise(ours_c, "signscale, 30 % refs corrupted"), summarise(nofs_c, "paper no fail-safe, 30 % corrupted"),
+           summarise(ours_nom, "signscale (intrinsics, camera mount not given)")]
     r0, rp, rc, rnc = res[0], res[2], res[4], res[5]
     med = max(r0["w_median"], r0["h_median"])
     # the issue's bars: oracle parts median <= 2 %, p90 <= 6 %; detected parts median <= 3 %, p90 <= 8 %

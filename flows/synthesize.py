@@ -7,6 +7,8 @@ Writes (paths from :class:`signscale.workspace.DatasetDir`):
 * ``truth.parquet`` (schema ``truth``, one row per sign) and ``truth_parts.parquet``
   (schema ``truth_parts``, one row per annotated part)
 * ``failures.parquet`` (scenes that could not be composed; normally empty)
+* ``cameras.csv``: the camera file of the images (``image, fx, fy, cx, cy, mount``; the
+  format of ``signscale build --camera``, :func:`signscale.synth.batch.camera_rows`)
 * ``synth_report.json``: seed, counts, fonts, parameter ranges, timings
 
 Publishes the report as the markdown artifact ``synth-report``.
@@ -33,7 +35,7 @@ def synthesize(out: str, n: int, seed: int, width: int = 1280, height: int = 720
     from signscale.annotate import native
     from signscale.catalogs import load_design_catalog, load_parts_catalog
     from signscale.synth import fonts
-    from signscale.synth.batch import SceneFailure, failures_table, render_many, results_to_tables
+    from signscale.synth.batch import SceneFailure, failures_table, render_many, results_to_tables, write_camera_file
     from signscale.synth.params import SceneConfig
 
     if n < 0:
@@ -64,6 +66,7 @@ def synthesize(out: str, n: int, seed: int, width: int = 1280, height: int = 720
     schema.write_table(truth, ds.truth, "truth")
     schema.write_table(truth_parts, ds.truth_parts, "truth_parts")
     schema.write_table(failures_table(failures), ds.failures, "failures")
+    write_camera_file(truth, ds.root / "cameras.csv")
     by_type: dict[str, int] = {}
     by_road: dict[str, int] = {}
     by_cam: dict[str, int] = {}
