@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -260,6 +260,14 @@ def fit_line_tls(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.array([-math.sin(theta), math.cos(theta)]), c
 
 
+@functools.lru_cache(maxsize=16)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(n, 1)``, read-only and cached (it builds an n × n mask each call)."""
+    i, j = np.triu_indices(n, 1)
+    i.flags.writeable = j.flags.writeable = False
+    return i, j
+
+
 def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: int = 200
                 ) -> tuple[np.ndarray | None, np.ndarray]:
     """Robust line through ``(n, 2)`` points.
@@ -276,7 +284,7 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
     if n < 2:
         return None, np.zeros(n, bool)
     if n <= 12:
-        i, j = np.triu_indices(n, 1)
+        i, j = _pairs(n)
     else:  # j from the n - 1 points other than i
         i = rng.integers(0, n, iters)
         j = rng.integers(0, n - 1, iters)
@@ -284,17 +292,20 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
     d = pts[j] - pts[i]
     nrm = np.hypot(d[:, 0], d[:, 1])
     ok = nrm >= 1e-9
-    if not ok.any():
-        return None, np.zeros(n, bool)
-    i, d, nrm = i[ok], d[ok], nrm[ok]
+    if not ok.all():
+        if not ok.any():
+            return None, np.zeros(n, bool)
+        i, d, nrm = i[ok], d[ok], nrm[ok]
     nv = np.column_stack([-d[:, 1], d[:, 0]]) / nrm[:, None]
     r = np.abs(pts @ nv.T - np.einsum("mc,mc->m", pts[i], nv)[None, :]).T  # (pairs, n)
     inl_all = r <= tol
-    count = inl_all.sum(axis=1)
-    resid = np.minimum(r, tol).sum(axis=1)
-    best_i = int(np.lexsort((np.arange(len(count)), resid, -count))[0])
+    count = np.count_nonzero(inl_all, axis=1)
+    resid = np.add.reduce(np.minimum(r, tol), axis=1)  # = .sum(axis=1)
+    # most inliers, then the smallest residual sum, then the first drawn (argmin takes the first)
+    cand = np.flatnonzero(count == count.max())
+    best_i = int(cand[np.argmin(resid[cand])])
     best = inl_all[best_i]
-    if best.sum() < 2:
+    if np.count_nonzero(best) < 2:
         return None, np.zeros(n, bool)
     inl = best
     line = None
@@ -303,7 +314,7 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
         line = np.array([nv[0], nv[1], float(nv @ c)])
         r = np.abs(pts @ nv - line[2])
         new = r <= tol
-        if new.sum() < 2:
+        if np.count_nonzero(new) < 2:
             break
         inl = new
     return line, inl
@@ -388,8 +399,9 @@ def _unmix_weights(c_out: np.ndarray, ground: np.ndarray, legend: np.ndarray, ri
     """
     g_col = ground[None, :] - c_out  # (P, 3)
     l_col = legend[None, :] - c_out
-    lam = (ridge ** 2) * np.einsum("pc,pc->p", g_col, g_col) + 1.0
-    a11 = np.einsum("pc,pc->p", g_col, g_col) + lam
+    gg = np.einsum("pc,pc->p", g_col, g_col)
+    lam = (ridge ** 2) * gg + 1.0
+    a11 = gg + lam
     a22 = np.einsum("pc,pc->p", l_col, l_col) + lam
     a12 = np.einsum("pc,pc->p", g_col, l_col)
     det = a11 * a22 - a12 * a12  # > 0: A is positive definite (λ ≥ 1)
@@ -397,24 +409,42 @@ def _unmix_weights(c_out: np.ndarray, ground: np.ndarray, legend: np.ndarray, ri
     return g_col * x1[:, None] + l_col * x2[:, None]
 
 
+def _dot3(prof: np.ndarray, c: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``np.einsum("pkc,pc->pk", prof - c[:, None, :], z)`` for ``prof`` ``(P, K, 3)`` (uint8 or
+    float), ``c`` and ``z`` ``(P, 3)``, as three 2-d channel operations (numpy broadcasts a
+    length-3 innermost axis slowly) and without the ``(P, K, 3)`` difference array.
+
+    The products are summed in the order einsum's vectorised loop sums three terms,
+    ``(t0 + t2) + t1`` (the same floats: checked bit-equal to the einsum on random values and
+    on the refinement's own inputs).
+    """
+    t0, t1, t2 = ((prof[..., i] - c[:, i:i + 1]) * z[:, i:i + 1] for i in range(3))
+    return (t0 + t2) + t1
+
+
 def _masked_median(vals: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Median over axis 1 of ``vals`` ``(P, m)`` or ``(P, m, C)`` counting only the ``valid``
     ``(P, m)`` entries (as :func:`numpy.median` of each row's valid entries; NaN for none)."""
     v = vals if vals.ndim == 3 else vals[..., None]
-    s = np.sort(np.where(valid[..., None], v, np.inf), axis=1)
-    n = valid.sum(axis=1)[:, None, None]
-    last = v.shape[1] - 1
-    a = np.take_along_axis(s, np.clip((n - 1) // 2, 0, last), axis=1)[:, 0]
-    b = np.take_along_axis(s, np.clip(n // 2, 0, last), axis=1)[:, 0]
-    n = n[:, 0]
-    out = np.where(n > 0, np.where(n % 2 == 1, a, (a + b) / 2), np.nan)
+    s = np.sort(np.where(valid[..., None], v, np.inf), axis=1)  # the valid entries first
+    n = np.count_nonzero(valid, axis=1)
+    rows = np.arange(len(n))
+    a, b = s[rows, np.maximum((n - 1) // 2, 0)], s[rows, n // 2]
+    # the two middle entries, the same one for odd n ((a + a) / 2 = a exactly)
+    out = np.where((n > 0)[:, None], (a + b) / 2, np.nan)
     return out if vals.ndim == 3 else out[:, 0]
 
 
 def _at(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """``a[p, idx[p, ...]]`` per row ``p`` (indices clipped to the row)."""
     flat = idx.reshape(len(idx), -1)
-    return np.take_along_axis(a, np.clip(flat, 0, a.shape[1] - 1), axis=1).reshape(idx.shape)
+    return np.take_along_axis(a, _clip_index(flat, a.shape[1] - 1), axis=1).reshape(idx.shape)
+
+
+def _clip_index(idx: np.ndarray, last: int) -> np.ndarray:
+    """``np.clip(idx, 0, last)`` for integer indices (np.clip looks up the integer type's limits
+    on every call, which costs more than the clipping)."""
+    return np.minimum(np.maximum(idx, 0), last)
 
 
 def _first(cond: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -436,15 +466,15 @@ def _mid_crossing(g: np.ndarray, f: np.ndarray, t: np.ndarray, k: np.ndarray, mi
     K = g.shape[1]
     rows = np.arange(len(k))
     # g at samples k − 3 … k + 4 (clipped to the profile; a clipped sample is never a crossing)
-    near = g[rows[:, None], np.clip(k[:, None] + np.arange(-3, 5), 0, K - 1)]
+    near = g[rows[:, None], _clip_index(k[:, None] + np.arange(-3, 5), K - 1)]
     j = k[:, None] + _NEAR_OFFSETS[None, :]
     ok = (j >= 0) & (j <= K - 2)
     a, b = near[:, _NEAR_OFFSETS + 3], near[:, _NEAR_OFFSETS + 4]  # g at j and j + 1
     hit = ok & ((a - mid[:, None]) * (b - mid[:, None]) <= 0) & (b != a)
     found, o = _first(hit)
     kk = np.where(found, j[rows, o], k)
-    a = np.where(found, a[rows, o], f[rows, np.clip(k, 0, K - 1)])
-    b = np.where(found, b[rows, o], f[rows, np.clip(k + 1, 0, K - 1)])
+    a = np.where(found, a[rows, o], f[rows, _clip_index(k, K - 1)])
+    b = np.where(found, b[rows, o], f[rows, _clip_index(k + 1, K - 1)])
     with np.errstate(divide="ignore", invalid="ignore"):
         frac = np.where(b != a, (mid - a) / (b - a), 0.5)
     return t[kk] + _STEP * np.clip(frac, 0.0, 1.0)
@@ -568,32 +598,33 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     T = S + 3.0
     t = np.arange(-T, T + 1e-9, _STEP)
     K = len(t)
-    xy = origin[:, None, :] + t[None, :, None] * normal[:, None, :]  # (P, K, 2)
+    x = origin[:, :1] + t[None, :] * normal[:, :1]  # (P, K) sample positions
+    y = origin[:, 1:] + t[None, :] * normal[:, 1:]
     # origin + t · normal is monotonic in t (and so is its rounding): a profile lies inside the
     # image exactly when both of its ends do
-    ends = xy[:, [0, K - 1]]
-    inside = ((ends[..., 0] >= 0.5) & (ends[..., 0] <= w - 0.5) & (ends[..., 1] >= 0.5)
-              & (ends[..., 1] <= h - 0.5)).all(1)
+    xe, ye = x[:, ::K - 1], y[:, ::K - 1]  # the first and last sample (K > 1)
+    inside = ((xe >= 0.5) & (xe <= w - 0.5) & (ye >= 0.5) & (ye <= h - 0.5)).all(1)
     n_in = np.bincount(edge[inside], minlength=4)
     empty = np.zeros((0, 2))
     none_found = [(empty, int(n_in[i]), int(n_prof[i])) for i in range(4)]
     if not inside.any():
         return none_found
     if not inside.all():
-        xy, origin, normal, edge = xy[inside], origin[inside], normal[inside], edge[inside]
-    mx = np.ascontiguousarray(xy[..., 0] - 0.5, dtype=np.float32)
-    my = np.ascontiguousarray(xy[..., 1] - 0.5, dtype=np.float32)
-    prof8 = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)  # (P, K, 3) uint8
-    prof = prof8.astype(np.float64)
-    c_out = _median_u8(prof8[:, :int(np.count_nonzero(t <= -S))])  # (P, 3): the outer samples lead t
+        x, y, origin, normal, edge = x[inside], y[inside], origin[inside], normal[inside], edge[inside]
+    mx = (x - 0.5).astype(np.float32)
+    my = (y - 0.5).astype(np.float32)
+    # (P, K, 3) uint8, kept so (the differences to a colour are float64, the same values as
+    # from a float copy)
+    prof = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    c_out = _median_u8(prof[:, :int(np.count_nonzero(t <= -S))])  # (P, 3): the outer samples lead t
     ground, legend = colours
     u = ground[None, :] - c_out
     contrast = np.linalg.norm(u, axis=1)
     unmix = cfg.subpixel in ("unmix", "project")
     if unmix:
-        frac = np.einsum("pkc,pc->pk", prof - c_out[:, None, :], _unmix_weights(c_out, ground, legend, cfg.unmix_ridge))
+        frac = _dot3(prof, c_out, _unmix_weights(c_out, ground, legend, cfg.unmix_ridge))
     else:
-        frac = np.einsum("pkc,pc->pk", prof - c_out[:, None, :], u) / np.maximum(contrast ** 2, 1e-9)[:, None]
+        frac = _dot3(prof, c_out, u) / np.maximum(contrast ** 2, 1e-9)[:, None]
     sm = frac.copy()
     sm[:, 1:-1] = 0.25 * frac[:, :-2] + 0.5 * frac[:, 1:-1] + 0.25 * frac[:, 2:]
     win = int(round(2.5 / _STEP))
@@ -605,7 +636,7 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     # the outermost rise into the board (from background or a side face): a local maximum of
     # the slope inside the band whose low → high change within ±2.5 px is large enough; equal
     # slopes (a plateau, common on 8-bit colours) are each a maximum, whatever the rounding
-    df = np.diff(sm, axis=1)
+    df = sm[:, 1:] - sm[:, :-1]  # np.diff
     mid_df = df[:, b0:b1]
     peak = (mid_df > 0) & (mid_df >= df[:, b0 - 1:b1 - 1] - _TIE) & (mid_df >= df[:, b0 + 1:b1 + 1] - _TIE)
     lo, hi = _window(sm, win)
@@ -617,8 +648,7 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
         return none_found
     k = k[keep] + b0
     if len(keep) < len(found):
-        prof8, prof, frac, sm, c_out = prof8[keep], prof[keep], frac[keep], sm[keep], c_out[keep]
-        origin, normal, edge, lo, hi = origin[keep], normal[keep], edge[keep], lo[keep], hi[keep]
+        prof, frac, c_out = prof[keep], frac[keep], c_out[keep]
     rows = np.arange(len(keep))
     if unmix:
         # background right outside this rise (the far end of the profile may be another object):
@@ -627,17 +657,21 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
         cc = np.maximum(cols, 0)
         tc, tk = t[cc], t[k][:, None]
         sel = (cols >= 0) & (tc >= tk - 3.5) & (tc <= tk - 1.5)
-        c_loc = _masked_median(prof[rows[:, None], cc], sel)
-        u_loc = ground[None, :] - c_loc
-        # c_loc is NaN only without selected samples, which fails the first test anyway
-        ok = (sel.sum(axis=1) >= 2) & (np.linalg.norm(u_loc, axis=1) >= cfg.min_contrast)
+        near = prof[rows[:, None], cc]  # (P, 5, 3) uint8
+        if sel.all():  # the usual case: the whole window, an odd count
+            c_loc = _median_u8(near)
+            ok = np.linalg.norm(ground[None, :] - c_loc, axis=1) >= cfg.min_contrast
+        else:
+            c_loc = _masked_median(near.astype(np.float64), sel)
+            # c_loc is NaN only without selected samples, which fails the first test anyway
+            ok = (np.count_nonzero(sel, axis=1) >= 2) & (np.linalg.norm(ground[None, :] - c_loc, axis=1) >= cfg.min_contrast)
         c_loc = np.where(ok[:, None], c_loc, c_out)
         if cfg.subpixel == "unmix":
             z = _unmix_weights(c_loc, ground, legend, cfg.unmix_ridge)
         else:
             u_loc = ground[None, :] - c_loc
             z = u_loc / np.einsum("pc,pc->p", u_loc, u_loc)[:, None]
-        g = np.where(ok[:, None], np.einsum("pkc,pc->pk", prof - c_loc[:, None, :], z), frac)
+        g = _dot3(prof, c_loc, z) if ok.all() else np.where(ok[:, None], _dot3(prof, c_loc, z), frac)
         # half-way between background (0) and the board level reached; a thin rim that blur
         # keeps below 1 (white line right behind it) sets a lower level
         g_lo, g_hi = _window(g, win)
@@ -648,7 +682,9 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     elif cfg.subpixel == "distance":
         tt = _first_departure(np.linalg.norm(prof - c_out[:, None, :], axis=2), t, k, win)
     else:
-        tt = _mid_crossing(frac, sm, t, k, 0.5 * (lo[rows, k] + hi[rows, k]))
+        tt = _mid_crossing(frac, sm[keep], t, k, 0.5 * (lo[keep, k] + hi[keep, k]))
+    if len(keep) < len(found):
+        origin, normal, edge = origin[keep], normal[keep], edge[keep]
     pts = origin + tt[:, None] * normal
     # the profiles are in edge order: each edge's points are one slice
     stops = np.cumsum(np.bincount(edge, minlength=4)).tolist()
@@ -671,7 +707,7 @@ def fit_edge(quad: np.ndarray, i: int, pts: np.ndarray, n_in: int, S: float, cfg
         ef.reason = f"too few edge points ({len(pts)} of {n_in} profiles, need {need})"
         return ef
     line, inl = ransac_line(pts, cfg.inlier_px, rng)
-    ef.n_inliers = int(inl.sum())
+    ef.n_inliers = int(np.count_nonzero(inl))
     if line is None or ef.n_inliers < need:
         ef.reason = f"too few inliers ({ef.n_inliers} of {n_in} profiles, need {need})"
         return ef
@@ -679,14 +715,15 @@ def fit_edge(quad: np.ndarray, i: int, pts: np.ndarray, n_in: int, S: float, cfg
     if line[:2] @ pred[:2] < 0:
         line = -line
     r = pts[inl] @ line[:2] - line[2]
-    ef.rms_px = float(np.sqrt(np.mean(r ** 2)))
+    ef.rms_px = math.sqrt(float(np.add.reduce(r * r)) / len(r))  # = np.sqrt(np.mean(r ** 2))
     ef.line = line
-    turn = math.degrees(math.acos(float(np.clip(line[:2] @ pred[:2], -1, 1))))
+    turn = math.degrees(math.acos(min(max(float(line[:2] @ pred[:2]), -1.0), 1.0)))
     mid = 0.5 * (p0 + p1)
     move = abs(float(mid @ line[:2] - line[2]))
     along = np.array([-line[1], line[0]])
-    span_in = np.ptp(pts[inl] @ along) if ef.n_inliers > 1 else 0.0
-    span_all = np.ptp(pts @ along) if len(pts) > 1 else 0.0
+    a_in, a_all = pts[inl] @ along, pts @ along
+    span_in = float(a_in.max() - a_in.min()) if ef.n_inliers > 1 else 0.0
+    span_all = float(a_all.max() - a_all.min()) if len(pts) > 1 else 0.0
     if ef.rms_px > cfg.max_rms_px:
         ef.reason = f"residual {ef.rms_px:.2f} px > {cfg.max_rms_px}"
     elif turn > cfg.max_turn_deg:
@@ -705,8 +742,8 @@ def fit_edge(quad: np.ndarray, i: int, pts: np.ndarray, n_in: int, S: float, cfg
 
 def _auto_search(quad: np.ndarray) -> float:
     q = np.asarray(quad, float)
-    sides = [float(np.hypot(*(q[(i + 1) % 4] - q[i]))) for i in range(4)]
-    return float(np.clip(0.1 * min(sides), 5.0, 9.0))
+    d = q[[1, 2, 3, 0]] - q
+    return min(max(0.1 * float(np.hypot(d[:, 0], d[:, 1]).min()), 5.0), 9.0)
 
 
 def _one_pass(img: np.ndarray, quad: np.ndarray, S: float, cfg: RefineConfig,
@@ -806,8 +843,7 @@ def refine_board_quad(image_bgr: np.ndarray, quad, *, search_px: float | None = 
     passes = 1
     if cfg.second_pass:
         S2 = cfg.second_pass_px or max(3.0, S / 3.0)
-        cfg2 = replace(cfg, max_shift_factor=cfg.max_shift_factor)
-        new2, reason2, edges2, _ = _one_pass(img, new, S2, cfg2, ground)
+        new2, reason2, edges2, _ = _one_pass(img, new, S2, cfg, ground)
         if new2 is not None and np.linalg.norm(new2 - q0, axis=1).max() <= cfg.max_shift_factor * S:
             new, reason, edges, passes = new2, reason2, edges2, 2
     if cfg.clamp:
