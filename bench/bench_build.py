@@ -116,16 +116,20 @@ def throughput_rounds(imgs: Path, tmp: Path, models: Path, workers: int, rounds:
         build_local(imgs, tmp / "tp-out-warmup", models, workers, executor=executor, pool=warm)
     for k in range(rounds):
         raw, raw_cpu = raw_detector_throughput(imgs, models, workers, stages)
+        parent_cpu = None
         if warm is not None:  # fresh CPU clocks: the kept pool's workers run this build only
             c0 = _cpu_s()
             w0 = _workers_cpu_s(warm)
             e2e, _, _ = timed_build(tmp / f"tp-out-{k}", warm)
-            e2e_cpu = (_cpu_s() - c0 + _workers_cpu_s(warm) - w0) / n_img
+            parent_cpu = (_cpu_s() - c0) / n_img
+            e2e_cpu = parent_cpu + (_workers_cpu_s(warm) - w0) / n_img
         else:
             e2e, e2e_cpu, _ = timed_build(tmp / f"tp-out-{k}")
         out["rounds"].append({"raw_img_s": round(raw, 2), "build_img_s": e2e, "ratio": round(e2e / raw, 3),
                               "raw_cpu_ms": round(1000 * raw_cpu, 1), "build_cpu_ms": round(1000 * e2e_cpu, 1),
                               "cpu_ratio": round(raw_cpu / e2e_cpu, 3), "load_avg_1min": round(os.getloadavg()[0], 1)})
+        if parent_cpu is not None:  # the build process itself: planning, commits, compaction
+            out["rounds"][-1]["parent_cpu_ms"] = round(1000 * parent_cpu, 1)
     if warm is not None:
         warm.close()
     out["executor"] = executor if workers > 1 else "threads"

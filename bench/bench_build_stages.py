@@ -39,7 +39,7 @@ def main() -> None:
     a = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-    from signscale.assemble import build_asset, export_glb, signal_record, spec_from_estimate
+    from signscale.assemble import asset_glb, signal_record, spec_from_estimate
     from signscale.build.cameras import CameraTable
     from signscale.build.load import decode_image
     from signscale.build.pipeline import part_rows, sign_row
@@ -88,7 +88,7 @@ def main() -> None:
                 est = stage("size: all", estimate_sign, o, cam, pc, dc, img.bgr, config=cfg)
                 if est.status != "failed":
                     spec = stage("assemble", spec_from_estimate, est)
-                    stage("assemble", lambda s: (export_glb(build_asset(s)), signal_record(s)), spec)
+                    stage("assemble", lambda s: (asset_glb(s), signal_record(s)), spec)
                 stage("table rows", lambda e: (sign_row(e, p.name, "", None, cam.source, None), part_rows(e)), est)
         if k:
             passes.append(dict(acc))
