@@ -11,6 +11,7 @@ assets therefore equal the input dimensions.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,6 +89,36 @@ def quad_xy(width: float, height: float, center=(0.0, 0.0, 0.0)) -> MeshData:
     return MeshData(verts, faces, normals, uv)
 
 
+@functools.lru_cache(maxsize=16)
+def _cylinder_frame(segments: int, axis: str):
+    """What a cylinder's mesh has whatever its size: the ring's cosines and sines, the faces,
+    the normals (rotated to ``axis``) and the rotation taking +Y to ``axis`` (``None`` for y).
+    Cached: every sign has several cylinders of the same segment count. Arrays are read-only."""
+    n = segments
+    th = 2 * np.pi * np.arange(n) / n
+    cs, sn = np.cos(th), np.sin(th)
+    radial = np.stack([cs, np.zeros(n), sn], axis=1)
+    i = np.arange(n)
+    j = (i + 1) % n
+    side_f = np.vstack([np.stack([i, n + i, n + j], axis=1), np.stack([i, n + j, j], axis=1)])
+    # caps: centre + ring with flat normals
+    o_top = 2 * n
+    top_f = np.stack([np.zeros(n, dtype=np.int64), 1 + j, 1 + i], axis=1) + o_top
+    o_bot = o_top + n + 1
+    bot_f = np.stack([np.zeros(n, dtype=np.int64), 1 + i, 1 + j], axis=1) + o_bot
+    normals = np.vstack([radial, radial, np.tile([0.0, 1.0, 0.0], (n + 1, 1)), np.tile([0.0, -1.0, 0.0], (n + 1, 1))])
+    faces = np.vstack([side_f, top_f, bot_f]).astype(np.int64)
+    rot = None
+    if axis != "y":
+        # proper rotations taking +Y to the requested axis (winding and handedness preserved)
+        rot = {"x": np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 1]], dtype=float),   # y → x
+               "z": np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=float)}[axis]  # y → z
+        normals = normals @ rot.T
+    for a in (cs, sn, faces, normals):
+        a.flags.writeable = False
+    return cs, sn, faces, normals, rot
+
+
 def cylinder(radius: float, length: float, axis: str = "y", start=(0.0, 0.0, 0.0),
              segments: int = SEGMENTS) -> MeshData:
     """A capped cylinder of ``radius`` from ``start`` along +``axis`` for ``length`` metres.
@@ -104,32 +135,12 @@ def cylinder(radius: float, length: float, axis: str = "y", start=(0.0, 0.0, 0.0
         raise ValueError(f"unknown axis {axis!r}; expected x, y or z")
     if segments < 8 or segments % 4:
         raise ValueError(f"segments must be a multiple of 4 and >= 8, got {segments}")
+    cs, sn, faces, normals, rot = _cylinder_frame(segments, axis)
     n = segments
-    th = 2 * np.pi * np.arange(n) / n
-    cs, sn = np.cos(th), np.sin(th)
     # canonical frame: axis = +Y, cross-section in (x, z)
     ring = np.stack([radius * cs, np.zeros(n), radius * sn], axis=1)
-    radial = np.stack([cs, np.zeros(n), sn], axis=1)
     top = ring + [0.0, length, 0.0]
-    i = np.arange(n)
-    j = (i + 1) % n
-    side_v = np.vstack([ring, top])
-    side_n = np.vstack([radial, radial])
-    side_f = np.vstack([np.stack([i, n + i, n + j], axis=1), np.stack([i, n + j, j], axis=1)])
-    # caps: centre + ring with flat normals
-    o_top = 2 * n
-    top_v = np.vstack([[0.0, length, 0.0], top])
-    top_f = np.stack([np.zeros(n, dtype=np.int64), 1 + j, 1 + i], axis=1) + o_top
-    o_bot = o_top + n + 1
-    bot_v = np.vstack([[0.0, 0.0, 0.0], ring])
-    bot_f = np.stack([np.zeros(n, dtype=np.int64), 1 + i, 1 + j], axis=1) + o_bot
-    verts = np.vstack([side_v, top_v, bot_v])
-    normals = np.vstack([side_n, np.tile([0.0, 1.0, 0.0], (n + 1, 1)), np.tile([0.0, -1.0, 0.0], (n + 1, 1))])
-    faces = np.vstack([side_f, top_f, bot_f]).astype(np.int64)
-    if axis != "y":
-        # proper rotations taking +Y to the requested axis (winding and handedness preserved)
-        rot = {"x": np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 1]], dtype=float),   # y → x
-               "z": np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=float)}[axis]  # y → z
+    verts = np.vstack([ring, top, [[0.0, length, 0.0]], top, [[0.0, 0.0, 0.0]], ring])  # side, top cap, bottom cap
+    if rot is not None:
         verts = verts @ rot.T
-        normals = normals @ rot.T
     return MeshData(verts + np.asarray(start, dtype=float), faces, normals)
