@@ -42,18 +42,22 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from ..geometry.quad import QuadError, is_simple_quad, order_corners, quad_area
+from ..geometry.quad import QuadError, is_simple_quad, order_corners
 
 #: Edge names in quad order: edge i runs from corner i to corner i + 1 (TL→TR is ``top``).
 EDGE_NAMES = ("top", "right", "bottom", "left")
 
 _STEP = 0.5  # profile sampling step (px)
 _TIE = 1e-9  # slopes closer than this count as equal (rounding of the colour unmixing)
+_NEXT = np.array([1, 2, 3, 0])  # corner i + 1 of corner i
+_ADJACENT = np.array([[3, 0], [0, 1], [1, 2], [2, 3]])  # edges meeting at corner 0, 1, 2, 3
+_ROT = np.array([-1.0, 1.0])  # (y, x) * _ROT: a vector (x, y) turned by 90° (exact: sign flips only)
 
 
 @dataclass(frozen=True)
@@ -196,7 +200,7 @@ def quad_lines(quad: np.ndarray) -> np.ndarray:
     from corner i to corner i + 1.
     """
     q = np.asarray(quad, dtype=float)
-    d = q[[1, 2, 3, 0]] - q
+    d = q[_NEXT] - q
     n = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
     # c: one dot product per edge, rounded as numpy's 2-vector dot rounds it (not as n_x p_x + n_y p_y)
     return np.column_stack([n, [float(n[i] @ q[i]) for i in range(4)]])
@@ -217,12 +221,23 @@ def corners_from_lines(lines: np.ndarray) -> np.ndarray | None:
     The 4 systems of :func:`intersect` stacked into one :func:`numpy.linalg.det` and one
     :func:`numpy.linalg.solve` call (each 2 × 2 system is solved on its own, the same floats).
     """
-    ln = np.asarray(lines, dtype=float)
-    prev = ln[[3, 0, 1, 2]]
-    a = np.stack([prev[:, :2], ln[:, :2]], axis=1)  # (4, 2, 2): rows (a, b) of lines i − 1 and i
+    pairs = np.asarray(lines, dtype=float)[_ADJACENT]  # (4, 2, 3): lines i − 1 and i
+    a = pairs[:, :, :2]
     if (np.abs(np.linalg.det(a)) < 1e-6).any():
         return None
-    return np.linalg.solve(a, np.stack([prev[:, 2], ln[:, 2]], axis=1)[:, :, None])[:, :, 0]
+    return np.linalg.solve(a, pairs[:, :, 2:])[:, :, 0]
+
+
+def _row_norm(v: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(v, axis=1)`` of a real 2-d array (what it computes, without its checks)."""
+    return np.sqrt(np.add.reduce(v * v, axis=1))
+
+
+def _area(q: np.ndarray) -> float:
+    """:func:`~signscale.geometry.quad.quad_area` of a ``(4, 2)`` float array without its argument
+    checks and ``np.roll`` (the same two dot products, so the same float)."""
+    x, y = q[:, 0], q[:, 1]
+    return 0.5 * float(np.dot(x, y[_NEXT]) - np.dot(y, x[_NEXT]))
 
 
 def is_convex_quad(quad: np.ndarray) -> bool:
@@ -289,15 +304,16 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
         i = rng.integers(0, n, iters)
         j = rng.integers(0, n - 1, iters)
         j = j + (j >= i)
-    d = pts[j] - pts[i]
+    p_i = pts[i]
+    d = pts[j] - p_i
     nrm = np.hypot(d[:, 0], d[:, 1])
     ok = nrm >= 1e-9
     if not ok.all():
         if not ok.any():
             return None, np.zeros(n, bool)
-        i, d, nrm = i[ok], d[ok], nrm[ok]
-    nv = np.column_stack([-d[:, 1], d[:, 0]]) / nrm[:, None]
-    r = np.abs(pts @ nv.T - np.einsum("mc,mc->m", pts[i], nv)[None, :]).T  # (pairs, n)
+        p_i, d, nrm = p_i[ok], d[ok], nrm[ok]
+    nv = d[:, ::-1] * _ROT / nrm[:, None]  # (−d_y, d_x) / |d|
+    r = np.abs(pts @ nv.T - np.einsum("mc,mc->m", p_i, nv)[None, :]).T  # (pairs, n)
     inl_all = r <= tol
     count = np.count_nonzero(inl_all, axis=1)
     resid = np.add.reduce(np.minimum(r, tol), axis=1)  # = .sum(axis=1)
@@ -363,9 +379,13 @@ def ground_colour(img: np.ndarray, quad: np.ndarray, inset: float
         return None
     if q is None or n_px < 8:
         return None
-    px = img[y0:y1, x0:x1][mask.view(bool)].astype(np.float32)  # row by row, as np.nonzero orders them
-    if len(px) > 4000:
-        px = px[_subsample(len(px))]
+    box = img[y0:y1, x0:x1]
+    if n_px > 4000:  # only the subsampled pixels (np.nonzero lists them row by row, as a mask does)
+        ys, xs = np.nonzero(mask)
+        sel = _subsample(n_px)
+        px = box[ys[sel], xs[sel]].astype(np.float32)
+    else:
+        px = box[mask.view(bool)].astype(np.float32)
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
     cv2.setRNGSeed(0)
     _, labels, centres = cv2.kmeans(px, 2, None, crit, 2, cv2.KMEANS_PP_CENTERS)
@@ -410,9 +430,10 @@ def _unmix_weights(c_out: np.ndarray, ground: np.ndarray, legend: np.ndarray, ri
 
 
 def _dot3(prof: np.ndarray, c: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``np.einsum("pkc,pc->pk", prof - c[:, None, :], z)`` for ``prof`` ``(P, K, 3)`` (uint8 or
-    float), ``c`` and ``z`` ``(P, 3)``, as three 2-d channel operations (numpy broadcasts a
-    length-3 innermost axis slowly) and without the ``(P, K, 3)`` difference array.
+    """``np.einsum("pkc,pc->pk", prof - c[:, None, :], z)`` for ``prof`` ``(P, K, 3)``, ``c`` and
+    ``z`` ``(P, 3)``, as three 2-d channel operations (numpy broadcasts a length-3 innermost axis
+    slowly) and without the ``(P, K, 3)`` difference array. Pass ``prof`` as float64: casting
+    strided uint8 channels costs more than one conversion of the whole array.
 
     The products are summed in the order einsum's vectorised loop sums three terms,
     ``(t0 + t2) + t1`` (the same floats: checked bit-equal to the einsum on random values and
@@ -464,19 +485,20 @@ def _mid_crossing(g: np.ndarray, f: np.ndarray, t: np.ndarray, k: np.ndarray, mi
     ``g``, ``f``: ``(P, K)``; ``k``, ``mid``: ``(P,)``. Returns ``(P,)`` positions along ``t``.
     """
     K = g.shape[1]
-    rows = np.arange(len(k))
-    # g at samples k − 3 … k + 4 (clipped to the profile; a clipped sample is never a crossing)
-    near = g[rows[:, None], _clip_index(k[:, None] + np.arange(-3, 5), K - 1)]
+    rows = np.arange(len(k))[:, None]
     j = k[:, None] + _NEAR_OFFSETS[None, :]
-    ok = (j >= 0) & (j <= K - 2)
-    a, b = near[:, _NEAR_OFFSETS + 3], near[:, _NEAR_OFFSETS + 4]  # g at j and j + 1
-    hit = ok & ((a - mid[:, None]) * (b - mid[:, None]) <= 0) & (b != a)
+    jc = _clip_index(j, K - 2)  # = j where j and j + 1 are samples
+    a, b = g[rows, jc], g[rows, jc + 1]
+    hit = (jc == j) & ((a - mid[:, None]) * (b - mid[:, None]) <= 0) & (b != a)
     found, o = _first(hit)
-    kk = np.where(found, j[rows, o], k)
-    a = np.where(found, a[rows, o], f[rows, _clip_index(k, K - 1)])
-    b = np.where(found, b[rows, o], f[rows, _clip_index(k + 1, K - 1)])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(b != a, (mid - a) / (b - a), 0.5)
+    rows = rows[:, 0]
+    kk = j[rows, o]  # = k without a hit (o = 0, offset 0)
+    a, b = a[rows, o], b[rows, o]
+    if not found.all():
+        a = np.where(found, a, f[rows, _clip_index(k, K - 1)])
+        b = np.where(found, b, f[rows, _clip_index(k + 1, K - 1)])
+    # (mid − a) / (b − a), 0.5 where b = a (that division is not done)
+    frac = np.divide(mid - a, b - a, out=np.full(len(k), 0.5), where=b != a)
     return t[kk] + _STEP * np.clip(frac, 0.0, 1.0)
 
 
@@ -536,41 +558,35 @@ def _profile_layout(quad: np.ndarray, S: float, cfg: RefineConfig):
     ``L − margin``), so the same floats; a short edge gets one profile at its middle.
     """
     q = np.asarray(quad, dtype=float)
-    d = q[[1, 2, 3, 0]] - q
+    d = q[_NEXT] - q
     lengths = np.hypot(d[:, 0], d[:, 1]).tolist()
-    n_prof, first, step, last, dirs = [], [], [], [], []
+    dl, ql = d.tolist(), q.tolist()  # Python floats: the same double arithmetic, less overhead
+    n_prof, rows = [], []
     for i, L in enumerate(lengths):
         if L < 2:
             n_prof.append(0)
             continue
-        ex, ey = d[i, 0] / L, d[i, 1] / L
+        ex, ey = dl[i][0] / L, dl[i][1] / L
         margin = max(cfg.end_margin * L, min(S, 0.3 * L))
         usable = L - 2 * margin
         if usable > 0:
             n = int(min(cfg.max_profiles, max(2, usable // cfg.profile_spacing_px + 1)))
-            first.append(margin)
-            step.append(((L - margin) - margin) / (n - 1))
-            last.append(L - margin)
+            first, step, last = margin, ((L - margin) - margin) / (n - 1), L - margin
         else:
-            n = 1
-            first.append(L / 2)
-            step.append(0.0)
-            last.append(L / 2)
+            n, first, step, last = 1, L / 2, 0.0, L / 2
         n_prof.append(n)
-        dirs.append((i, ex, ey))
-    if not dirs:
+        # per edge: first distance, step, last distance, direction, start corner, normal, index
+        rows.append((first, step, last, ex, ey, ql[i][0], ql[i][1], -ey, ex, i))
+    if not rows:
         return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int), np.array(n_prof)
-    ns = np.array([n_prof[i] for i, _, _ in dirs])
-    which = np.repeat(np.arange(len(dirs)), ns)  # row of each profile in the per-edge lists
+    ns = np.array([n for n in n_prof if n])
     ends = np.cumsum(ns)
+    per = np.array(rows)[np.repeat(np.arange(len(rows)), ns)]  # (P, 10): each profile's edge row
     j = np.arange(int(ends[-1])) - np.repeat(ends - ns, ns)  # index of the profile along its edge
-    s_along = j * np.array(step)[which] + np.array(first)[which]
-    s_along[ends - 1] = last
-    e = np.array([(ex, ey) for _, ex, ey in dirs])[which]
-    edge = np.array([i for i, _, _ in dirs])[which]
-    origin = q[edge] + s_along[:, None] * e
-    normal = np.column_stack([-e[:, 1], e[:, 0]])  # into the board
-    return origin, normal, edge, np.array(n_prof)
+    s_along = j * per[:, 1] + per[:, 0]
+    s_along[ends - 1] = per[ends - 1, 2]
+    origin = per[:, 5:7] + s_along[:, None] * per[:, 3:5]
+    return origin, per[:, 7:9].copy(), per[:, 9].astype(int), np.array(n_prof)
 
 
 def _median_u8(v: np.ndarray) -> np.ndarray:
@@ -613,13 +629,12 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
         x, y, origin, normal, edge = x[inside], y[inside], origin[inside], normal[inside], edge[inside]
     mx = (x - 0.5).astype(np.float32)
     my = (y - 0.5).astype(np.float32)
-    # (P, K, 3) uint8, kept so (the differences to a colour are float64, the same values as
-    # from a float copy)
-    prof = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    c_out = _median_u8(prof[:, :int(np.count_nonzero(t <= -S))])  # (P, 3): the outer samples lead t
+    prof8 = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)  # (P, K, 3) uint8
+    prof = prof8.astype(np.float64)
+    c_out = _median_u8(prof8[:, :int(np.count_nonzero(t <= -S))])  # (P, 3): the outer samples lead t
     ground, legend = colours
     u = ground[None, :] - c_out
-    contrast = np.linalg.norm(u, axis=1)
+    contrast = _row_norm(u)
     unmix = cfg.subpixel in ("unmix", "project")
     if unmix:
         frac = _dot3(prof, c_out, _unmix_weights(c_out, ground, legend, cfg.unmix_ridge))
@@ -657,14 +672,20 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
         cc = np.maximum(cols, 0)
         tc, tk = t[cc], t[k][:, None]
         sel = (cols >= 0) & (tc >= tk - 3.5) & (tc <= tk - 1.5)
-        near = prof[rows[:, None], cc]  # (P, 5, 3) uint8
-        if sel.all():  # the usual case: the whole window, an odd count
+        near = prof8[keep[:, None], cc]  # (P, 5, 3) uint8
+        full = sel.all(axis=1)
+        if (full | (~sel[:, 0] & sel[:, 1:].all(axis=1))).all():
+            # the usual windows: all 5 samples, or the last 4 where the window starts before the
+            # profile (or the rounding of t drops its first sample)
             c_loc = _median_u8(near)
-            ok = np.linalg.norm(ground[None, :] - c_loc, axis=1) >= cfg.min_contrast
+            if not full.all():
+                part = np.flatnonzero(~full)
+                c_loc[part] = _median_u8(near[part, 1:])
+            ok = _row_norm(ground[None, :] - c_loc) >= cfg.min_contrast
         else:
             c_loc = _masked_median(near.astype(np.float64), sel)
             # c_loc is NaN only without selected samples, which fails the first test anyway
-            ok = (np.count_nonzero(sel, axis=1) >= 2) & (np.linalg.norm(ground[None, :] - c_loc, axis=1) >= cfg.min_contrast)
+            ok = (np.count_nonzero(sel, axis=1) >= 2) & (_row_norm(ground[None, :] - c_loc) >= cfg.min_contrast)
         c_loc = np.where(ok[:, None], c_loc, c_out)
         if cfg.subpixel == "unmix":
             z = _unmix_weights(c_loc, ground, legend, cfg.unmix_ridge)
@@ -742,7 +763,7 @@ def fit_edge(quad: np.ndarray, i: int, pts: np.ndarray, n_in: int, S: float, cfg
 
 def _auto_search(quad: np.ndarray) -> float:
     q = np.asarray(quad, float)
-    d = q[[1, 2, 3, 0]] - q
+    d = q[_NEXT] - q
     return min(max(0.1 * float(np.hypot(d[:, 0], d[:, 1]).min()), 5.0), 9.0)
 
 
@@ -754,7 +775,7 @@ def _one_pass(img: np.ndarray, quad: np.ndarray, S: float, cfg: RefineConfig,
         ground = ground_colour(img, quad, S + 1.0)
     if ground is None:
         return None, "board interior too small to estimate its colour", [], None
-    rng = np.random.default_rng(0)
+    rng = _rng0()
     pred = quad_lines(quad)
     edges = [fit_edge(quad, i, pts, n_in, S, cfg, rng, pred)
              for i, (pts, n_in, _) in enumerate(_edge_points(img, quad, ground, S, cfg))]
@@ -768,15 +789,31 @@ def _one_pass(img: np.ndarray, quad: np.ndarray, S: float, cfg: RefineConfig,
         return None, "adjacent edge lines are parallel", edges, ground
     if not is_simple_quad(new) or not is_convex_quad(new):
         return None, "refined quad is not convex", edges, ground
-    shift = np.linalg.norm(new - quad, axis=1)
+    shift = _row_norm(new - quad)
     lim = cfg.max_shift_factor * S
     if shift.max() > lim:
         return None, f"corner {int(shift.argmax())} would move {shift.max():.1f} px > {lim:.1f}", edges, ground
-    a0, a1 = abs(quad_area(quad)), abs(quad_area(new))
+    a0, a1 = abs(_area(quad)), abs(_area(new))
     if a0 <= 0 or not (1 / cfg.area_ratio <= a1 / a0 <= cfg.area_ratio):
         return None, f"area changes by ×{a1 / max(a0, 1e-9):.2f}", edges, ground
     kept_edges = [e.name for e in edges if e.status != "fitted"]
     return new, ("predicted line kept for " + ", ".join(kept_edges)) if kept_edges else "", edges, ground
+
+
+_RNG0 = threading.local()
+
+
+def _rng0() -> np.random.Generator:
+    """A generator in the state of ``np.random.default_rng(0)``: one per thread, reset on each
+    call (seeding a new one costs more than a pass's RANSAC draws). Valid until the next call
+    in the same thread."""
+    gen = getattr(_RNG0, "gen", None)
+    if gen is None:
+        gen = _RNG0.gen = np.random.default_rng(0)
+        _RNG0.state = gen.bit_generator.state
+    else:
+        gen.bit_generator.state = _RNG0.state
+    return gen
 
 
 def _as_image(image_bgr: np.ndarray) -> np.ndarray:
@@ -835,7 +872,7 @@ def refine_board_quad(image_bgr: np.ndarray, quad, *, search_px: float | None = 
         res = [e.rms_px for e in edges] if len(edges) == 4 else nan4
         return RefineResult(q0.copy(), "kept", reason, q0.copy(), np.zeros(4), np.asarray(res, float), edges, g, S, 0)
 
-    if not is_simple_quad(q0) or not is_convex_quad(q0) or abs(quad_area(q0)) < 16.0:
+    if not is_simple_quad(q0) or not is_convex_quad(q0) or abs(_area(q0)) < 16.0:
         return kept("input quad is not a convex quad of at least 16 px²", [], None)
     new, reason, edges, ground = _one_pass(img, q0, S, cfg, None)
     if new is None:
