@@ -72,10 +72,13 @@ def test_an_image_that_kills_its_worker_is_a_failure_row_and_the_batch_goes_on(f
     ctx = BuildContext(run=run, models_dir=shipped_models, cameras=CameraTable())
     batch = plan.pending[:3]
     assert [Path(it.rel).name for it in batch].count("crash.jpg") == 1
-    with ProcessWorkers(1, shipped_models, fn=process_batch_or_die) as pool:
+    with ProcessWorkers(2, shipped_models, fn=process_batch_or_die, chunk=2) as pool:
         res = pool.run(batch, ctx)
-        assert pool.restarts >= 2  # the batch broke the pool twice, then the crashing image twice
+        # the crash broke the shared pool once; the broken chunks' images were redone one by
+        # one apart, the crashing one in two fresh processes (a private pool each)
+        assert pool.restarts == 1 and pool.isolated_pools >= 2
         again = pool.run([it for it in batch if it.rel != "crash.jpg"], ctx)  # the pool works on
+        assert pool.restarts == 1
     assert res.keys == [it.key for it in batch]
     by_image = {r.image: r for r in res.results}
     assert set(by_image) == {it.rel for it in batch}
@@ -102,7 +105,7 @@ sys.path[:0] = {paths!r}
 from signscale.build.workers import ProcessWorkers
 from test_workers import sleepy_batch
 pool = ProcessWorkers(2, {models!r}, fn=sleepy_batch)
-futs = [pool.submit([], None) for _ in range(2)]
+futs = [pool.submit(["x"], None) for _ in range(2)]  # one sleeping chunk each
 while len(pool.pids()) < 2:
     time.sleep(0.05)
 time.sleep(1.0)  # both workers started and busy

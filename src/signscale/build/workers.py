@@ -12,11 +12,13 @@ processes 0.70–0.73× on the same images, before any other change.
   copy in an undefined state);
 * an initializer that loads the detectors and catalogs once per process (so the first batch
   of a worker is not slower than the others);
-* crash isolation: a worker that dies (a native crash, the kernel's OOM killer) breaks a
-  process pool and every batch in it. The pool is restarted and the batch retried once; if it
-  breaks the pool again, its images are run one at a time, each in a fresh pool when needed,
-  and an image that kills its worker becomes a ``worker`` failure row — the rest of the batch
-  and the run go on.
+* chunks: a batch (the unit of commit) is handed to the workers in chunks of a few images,
+  so both workers stay busy until the run's last images, whatever the batch size;
+* crash isolation: a worker that dies (a native crash, the kernel's OOM killer) breaks the
+  pool and every chunk in it. The pool is restarted; the broken chunks' images are re-run one
+  at a time in a private single-worker pool, and an image that kills that worker twice (each
+  time in a fresh process) becomes a ``worker`` failure row — the rest of the batch and the
+  run go on.
 
 Only the parent writes the run's files (:func:`signscale.build.run.commit_batch`), so a worker
 that dies, or outlives a killed parent for the rest of its batch, never leaves a partial file.
@@ -70,25 +72,27 @@ class ProcessWorkers:
         n: number of worker processes (≥ 1).
         models_dir: detectors folder, loaded by each process when it starts.
         fn: the batch function (default :func:`signscale.build.run.process_batch`).
+        chunk: images per task handed to a worker: a batch is split into chunks that any free
+            worker takes, so workers stay busy to the end of a run (a batch is the unit of
+            commit, not of work).
     """
 
-    def __init__(self, n: int, models_dir: str | os.PathLike, fn: BatchFn = process_batch):
+    def __init__(self, n: int, models_dir: str | os.PathLike, fn: BatchFn = process_batch, chunk: int = 4):
         if int(n) < 1:
             raise ValueError(f"worker processes must be ≥ 1, got {n}")
         self.n = int(n)
         self.models_dir = str(models_dir)
         self.fn = fn
-        self.restarts = 0
+        self.chunk = max(1, int(chunk))
+        self.restarts = 0  # of the main pool
+        self.isolated_pools = 0  # single-worker pools started to find images that kill workers
         self._lock = threading.Lock()
-        self._pool, self._generation = self._new_pool(), 0
+        self._isolation = threading.Lock()
+        self._pool, self._generation = self._new_pool(self.n), 0
 
-    def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(self.n, mp_context=multiprocessing.get_context("spawn"),
+    def _new_pool(self, n: int) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_init_worker, initargs=(self.models_dir, 1))
-
-    def _current(self) -> tuple[ProcessPoolExecutor, int]:
-        with self._lock:
-            return self._pool, self._generation
 
     def _restart(self, generation: int) -> None:
         """Replace the pool broken in ``generation`` (once, whichever thread sees it first)."""
@@ -96,30 +100,61 @@ class ProcessWorkers:
             if self._generation != generation:
                 return
             self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool, self._generation = self._new_pool(), generation + 1
+            self._pool, self._generation = self._new_pool(self.n), generation + 1
             self.restarts += 1
 
-    def _attempt(self, batch: list[PlannedItem], ctx) -> BatchResult | None:
-        """Run ``batch`` in the current pool; ``None`` (pool restarted) when a worker died."""
-        pool, gen = self._current()
-        try:
-            return pool.submit(self.fn, batch, ctx).result()
-        except BrokenProcessPool:
-            self._restart(gen)
-            return None
+    def _submit(self, chunk: list[PlannedItem], ctx) -> tuple[Future, int]:
+        with self._lock:
+            return self._pool.submit(self.fn, chunk, ctx), self._generation
 
     def run(self, batch: list[PlannedItem], ctx) -> BatchResult:
-        """Run one batch on a worker process and wait for its result (thread-safe)."""
-        for _ in range(2):
-            res = self._attempt(batch, ctx)
-            if res is not None:
-                return res
-        results: list[ImageResult] = []  # the batch kills its worker: find the image(s) that do
-        for item in batch:
-            one = self._attempt([item], ctx) or self._attempt([item], ctx)
-            results.extend(one.results if one is not None else [_worker_died(item)])
-        return BatchResult(batch_id(batch), [it.key for it in batch], results,
-                           sum(sum(r.seconds.values()) for r in results))
+        """Run one batch on the worker processes and wait for its result (thread-safe).
+
+        The chunks of a batch run in the shared pool. A chunk whose pool broke (its own image
+        or another chunk's killed a worker) is re-run in :meth:`_isolate`, apart from the
+        shared pool and from other threads' retries, so an image is only ever blamed for a
+        crash of its own."""
+        chunks = [batch[i:i + self.chunk] for i in range(0, len(batch), self.chunk)]
+        pending = [(c, *self._submit(c, ctx)) for c in chunks]
+        results: list[ImageResult] = []
+        seconds = 0.0
+        for c, fut, gen in pending:
+            try:
+                res = fut.result()
+                results.extend(res.results)
+                seconds += res.seconds
+            except BrokenProcessPool:
+                self._restart(gen)
+                redone = self._isolate(c, ctx)
+                results.extend(redone)
+                seconds += sum(sum(r.seconds.values()) for r in redone)
+        return BatchResult(batch_id(batch), [it.key for it in batch], results, seconds)
+
+    def _isolate(self, items: list[PlannedItem], ctx) -> list[ImageResult]:
+        """Run ``items`` one at a time in a private single-worker pool (one isolation at a
+        time); an image that kills that worker twice, each time in a fresh process, becomes a
+        ``worker`` failure row."""
+        out: list[ImageResult] = []
+        with self._isolation:
+            pool = None
+            try:
+                for item in items:
+                    for attempt in range(2):
+                        if pool is None:
+                            pool = self._new_pool(1)
+                            self.isolated_pools += 1
+                        try:
+                            out.extend(pool.submit(self.fn, [item], ctx).result().results)
+                            break
+                        except BrokenProcessPool:
+                            pool.shutdown(wait=False, cancel_futures=True)
+                            pool = None
+                    else:
+                        out.append(_worker_died(item))
+            finally:
+                if pool is not None:
+                    pool.shutdown(wait=True)
+        return out
 
     def submit(self, batch: list[PlannedItem], ctx) -> Future:
         """:meth:`run` in a background thread (for drivers that take futures)."""
