@@ -429,18 +429,25 @@ def _unmix_weights(c_out: np.ndarray, ground: np.ndarray, legend: np.ndarray, ri
     return g_col * x1[:, None] + l_col * x2[:, None]
 
 
-def _dot3(prof: np.ndarray, c: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``np.einsum("pkc,pc->pk", prof - c[:, None, :], z)`` for ``prof`` ``(P, K, 3)``, ``c`` and
-    ``z`` ``(P, 3)``, as three 2-d channel operations (numpy broadcasts a length-3 innermost axis
-    slowly) and without the ``(P, K, 3)`` difference array. Pass ``prof`` as float64: casting
-    strided uint8 channels costs more than one conversion of the whole array.
+def _dot3(planes: np.ndarray, c: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``np.einsum("pkc,pc->pk", prof - c[:, None, :], z)`` from the colour planes
+    ``planes[i] = prof[..., i]`` (``(3, P, K)`` float64), ``c`` and ``z`` ``(P, 3)``: three 2-d
+    channel operations (numpy broadcasts a length-3 innermost axis slowly) without a ``(P, K, 3)``
+    difference array.
 
     The products are summed in the order einsum's vectorised loop sums three terms,
     ``(t0 + t2) + t1`` (the same floats: checked bit-equal to the einsum on random values and
     on the refinement's own inputs).
     """
-    t0, t1, t2 = ((prof[..., i] - c[:, i:i + 1]) * z[:, i:i + 1] for i in range(3))
-    return (t0 + t2) + t1
+    t0 = planes[0] - c[:, 0:1]
+    t0 *= z[:, 0:1]
+    t2 = planes[2] - c[:, 2:3]
+    t2 *= z[:, 2:3]
+    t0 += t2
+    t1 = planes[1] - c[:, 1:2]
+    t1 *= z[:, 1:2]
+    t0 += t1
+    return t0
 
 
 def _masked_median(vals: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -477,12 +484,15 @@ def _first(cond: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 _NEAR_OFFSETS = np.array([0, -1, 1, -2, 2, -3, 3])
 
 
-def _mid_crossing(g: np.ndarray, f: np.ndarray, t: np.ndarray, k: np.ndarray, mid: np.ndarray) -> np.ndarray:
+def _mid_crossing(g: np.ndarray, f: np.ndarray, t: np.ndarray, k: np.ndarray, mid: np.ndarray,
+                  first: np.ndarray | None = None) -> np.ndarray:
     """Per row, the sub-pixel crossing of level ``mid`` by ``g`` nearest to sample ``k``.
 
     Samples ``j = k, k − 1, k + 1, …, k ± 3`` are tried in that order for a sign change of
     ``g − mid`` between ``j`` and ``j + 1``; without one, ``f`` is interpolated on ``[k, k + 1]``.
     ``g``, ``f``: ``(P, K)``; ``k``, ``mid``: ``(P,)``. Returns ``(P,)`` positions along ``t``.
+    With ``first`` ``(P,)``, ``g`` and ``f`` hold only samples ``first … first + W − 1`` of each
+    profile and ``k`` counts from ``first``; that stretch must then hold samples ``k − 3 … k + 4``.
     """
     K = g.shape[1]
     rows = np.arange(len(k))[:, None]
@@ -499,7 +509,7 @@ def _mid_crossing(g: np.ndarray, f: np.ndarray, t: np.ndarray, k: np.ndarray, mi
         b = np.where(found, b, f[rows, _clip_index(k + 1, K - 1)])
     # (mid − a) / (b − a), 0.5 where b = a (that division is not done)
     frac = np.divide(mid - a, b - a, out=np.full(len(k), 0.5), where=b != a)
-    return t[kk] + _STEP * np.clip(frac, 0.0, 1.0)
+    return t[kk if first is None else first + kk] + _STEP * np.clip(frac, 0.0, 1.0)
 
 
 def _first_departure(d: np.ndarray, t: np.ndarray, k: np.ndarray, win: int) -> np.ndarray:
@@ -630,16 +640,16 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     mx = (x - 0.5).astype(np.float32)
     my = (y - 0.5).astype(np.float32)
     prof8 = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)  # (P, K, 3) uint8
-    prof = prof8.astype(np.float64)
+    planes = prof8.transpose(2, 0, 1).astype(np.float64)  # (3, P, K): contiguous colour planes
     c_out = _median_u8(prof8[:, :int(np.count_nonzero(t <= -S))])  # (P, 3): the outer samples lead t
     ground, legend = colours
     u = ground[None, :] - c_out
     contrast = _row_norm(u)
     unmix = cfg.subpixel in ("unmix", "project")
     if unmix:
-        frac = _dot3(prof, c_out, _unmix_weights(c_out, ground, legend, cfg.unmix_ridge))
+        frac = _dot3(planes, c_out, _unmix_weights(c_out, ground, legend, cfg.unmix_ridge))
     else:
-        frac = _dot3(prof, c_out, u) / np.maximum(contrast ** 2, 1e-9)[:, None]
+        frac = _dot3(planes, c_out, u) / np.maximum(contrast ** 2, 1e-9)[:, None]
     sm = frac.copy()
     sm[:, 1:-1] = 0.25 * frac[:, :-2] + 0.5 * frac[:, 1:-1] + 0.25 * frac[:, 2:]
     win = int(round(2.5 / _STEP))
@@ -663,7 +673,7 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
         return none_found
     k = k[keep] + b0
     if len(keep) < len(found):
-        prof, frac, c_out = prof[keep], frac[keep], c_out[keep]
+        frac, c_out = frac[keep], c_out[keep]
     rows = np.arange(len(keep))
     if unmix:
         # background right outside this rise (the far end of the profile may be another object):
@@ -692,16 +702,30 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
         else:
             u_loc = ground[None, :] - c_loc
             z = u_loc / np.einsum("pc,pc->p", u_loc, u_loc)[:, None]
-        g = _dot3(prof, c_loc, z) if ok.all() else np.where(ok[:, None], _dot3(prof, c_loc, z), frac)
+        # g is used at samples k − win … k + 1 + win only (its low / high window around the rise
+        # and the crossing search, k − 3 … k + 4), so it is computed there when that stretch lies
+        # inside every profile (always: the band ends 3 px before the profile ends), else on
+        # whole profiles; the same values either way
+        if k.min() >= win and k.max() + win + 1 <= K - 1:
+            span = k[:, None] + np.arange(-win, win + 2)  # (P, 2 win + 2)
+            g = _dot3(planes[:, keep[:, None], span], c_loc, z)
+            if not ok.all():
+                g = np.where(ok[:, None], g, frac[rows[:, None], span])
+            k_g, first = np.full(len(k), win), k - win  # k within the stretch, its first sample
+        else:
+            planes = planes[:, keep]
+            g = _dot3(planes, c_loc, z) if ok.all() else np.where(ok[:, None], _dot3(planes, c_loc, z), frac)
+            k_g, first = k, None
         # half-way between background (0) and the board level reached; a thin rim that blur
         # keeps below 1 (white line right behind it) sets a lower level
         g_lo, g_hi = _window(g, win)
-        lo_l = np.clip(g_lo[rows, k], 0.0, 1.0)
-        hi_l = np.clip(g_hi[rows, k], 0.0, 1.0)
+        lo_l = np.clip(g_lo[rows, k_g], 0.0, 1.0)
+        hi_l = np.clip(g_hi[rows, k_g], 0.0, 1.0)
         level = 0.5 * (lo_l + hi_l) if cfg.adaptive_level else np.full(len(k), 0.5)
-        tt = _mid_crossing(g, g, t, k, level)
+        tt = _mid_crossing(g, g, t, k_g, level, first)
     elif cfg.subpixel == "distance":
-        tt = _first_departure(np.linalg.norm(prof - c_out[:, None, :], axis=2), t, k, win)
+        # uint8 − float64 is float64 of the same values as from a float copy
+        tt = _first_departure(np.linalg.norm(prof8[keep] - c_out[:, None, :], axis=2), t, k, win)
     else:
         tt = _mid_crossing(frac, sm[keep], t, k, 0.5 * (lo[keep, k] + hi[keep, k]))
     if len(keep) < len(found):
