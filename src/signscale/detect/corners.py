@@ -313,10 +313,12 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
             return None, np.zeros(n, bool)
         p_i, d, nrm = p_i[ok], d[ok], nrm[ok]
     nv = d[:, ::-1] * _ROT / nrm[:, None]  # (−d_y, d_x) / |d|
-    r = np.abs(pts @ nv.T - np.einsum("mc,mc->m", p_i, nv)[None, :]).T  # (pairs, n)
+    r = pts @ nv.T  # distances of all points to all pair lines, in place from here on
+    r -= np.einsum("mc,mc->m", p_i, nv)[None, :]
+    r = np.abs(r, out=r).T  # (pairs, n)
     inl_all = r <= tol
     count = np.count_nonzero(inl_all, axis=1)
-    resid = np.add.reduce(np.minimum(r, tol), axis=1)  # = .sum(axis=1)
+    resid = np.add.reduce(np.minimum(r, tol, out=r), axis=1)  # = .sum(axis=1)
     # most inliers, then the smallest residual sum, then the first drawn (argmin takes the first)
     cand = np.flatnonzero(count == count.max())
     best_i = int(cand[np.argmin(resid[cand])])
@@ -759,14 +761,15 @@ def fit_edge(quad: np.ndarray, i: int, pts: np.ndarray, n_in: int, S: float, cfg
     pred = (quad_lines(quad) if pred_lines is None else pred_lines)[i]
     if line[:2] @ pred[:2] < 0:
         line = -line
-    r = pts[inl] @ line[:2] - line[2]
+    p_in = pts[inl]
+    r = p_in @ line[:2] - line[2]
     ef.rms_px = math.sqrt(float(np.add.reduce(r * r)) / len(r))  # = np.sqrt(np.mean(r ** 2))
     ef.line = line
     turn = math.degrees(math.acos(min(max(float(line[:2] @ pred[:2]), -1.0), 1.0)))
     mid = 0.5 * (p0 + p1)
     move = abs(float(mid @ line[:2] - line[2]))
     along = np.array([-line[1], line[0]])
-    a_in, a_all = pts[inl] @ along, pts @ along
+    a_in, a_all = p_in @ along, pts @ along
     span_in = float(a_in.max() - a_in.min()) if ef.n_inliers > 1 else 0.0
     span_all = float(a_all.max() - a_all.min()) if len(pts) > 1 else 0.0
     if ef.rms_px > cfg.max_rms_px:
