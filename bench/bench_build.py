@@ -248,6 +248,9 @@ def main() -> None:
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results" / "build.json")
     a = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import cv2
+
+    cv2.setNumThreads(1)  # one thread per core, as in the build's worker processes
     tmp = Path(tempfile.mkdtemp(prefix="bench-build-"))
     res: dict = {"workers": a.workers, "cpu_count": os.cpu_count()}
     try:

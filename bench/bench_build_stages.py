@@ -38,6 +38,9 @@ def main() -> None:
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results" / "build_stages.json")
     a = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import cv2
+
+    cv2.setNumThreads(1)  # one thread per core, as in the build's worker processes
 
     from signscale.assemble import asset_glb, signal_record, spec_from_estimate
     from signscale.build.cameras import CameraTable

@@ -43,7 +43,13 @@ BatchFn = Callable[..., BatchResult]
 
 
 def _init_worker(models_dir: str, intra_op_threads: int) -> None:
+    import cv2
+
     os.environ.setdefault("OMP_NUM_THREADS", str(intra_op_threads))
+    # one process per core: OpenCV's own thread pool would only oversubscribe the cores
+    # (measured: cv2.kmeans of the corner refinement 0.53 ms CPU with its 2 threads, 0.27 with
+    # one; the same results)
+    cv2.setNumThreads(intra_op_threads)
     _exit_with_parent()
     load_resources(Path(models_dir))
 

@@ -356,7 +356,8 @@ def ground_colour(img: np.ndarray, quad: np.ndarray, inset: float
     ``inset`` px.
 
     The larger of two k-means clusters is the ground, the other the legend (white text,
-    arrows, border line); ``None`` when fewer than 8 pixels are available. The pixels are
+    arrows, border line); ``None`` when no inset (``inset``, half of it, 1 px, none) leaves at
+    least 30 pixels inside the image. The pixels are
     rasterised in the quad's bounding box only (the same pixels, in the same order, as a mask
     of the whole image); more than 4000 are subsampled (:func:`_subsample`).
     """
