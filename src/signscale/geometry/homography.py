@@ -20,6 +20,10 @@ from .quad import QuadError, is_simple_quad, order_corners, quad_area
 UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 #: The next corner of each of 4 (what ``np.roll(…, -1)`` gives, without its overhead).
 _NEXT = np.array([1, 2, 3, 0])
+#: Corner triples (p, r, t) whose orientation sign((r - p) × (t - p)) decides whether edges 0-1
+#: and 2-3 cross (the first four) and whether edges 1-2 and 3-0 do (the last four).
+_ORIENT_P, _ORIENT_R, _ORIENT_T = np.array([(0, 1, 2), (0, 1, 3), (2, 3, 0), (2, 3, 1),
+                                            (1, 2, 3), (1, 2, 0), (3, 0, 1), (3, 0, 2)]).T
 
 
 class HomographyError(ValueError):
@@ -42,33 +46,57 @@ def _normalisers(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t, ok
 
 
-def _dlt(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _dlt(src: np.ndarray, dst: np.ndarray, src_norm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+         ) -> tuple[np.ndarray, np.ndarray]:
     """Normalised DLT for stacks of correspondences ``(M, N, 2)`` (finite, N ≥ 4).
+
+    ``src_norm``: ``(ts, sn, ok_s)`` of the sources when they are known already (the unit square
+    of every board homography, :data:`_UNIT_SQUARE_NORM`): the same values this computes.
 
     Returns ``(h (M, 3, 3), problem (M,))``: ``problem`` is "" for a usable homography (then
     normalised to ``h[2, 2] = 1`` when that is not 0), else why not.
     """
-    ts, ok_s = _normalisers(src)
+    m, n = dst.shape[0], dst.shape[1]
     td, ok_d = _normalisers(dst)
-    ones = np.ones(src.shape[:-1] + (1,))
-    sn = (np.concatenate([src, ones], axis=-1) @ np.swapaxes(ts, -1, -2))[..., :2]
+    ones = np.ones(dst.shape[:-1] + (1,))
+    if src_norm is None:
+        ts, ok_s = _normalisers(src)
+        sn = (np.concatenate([src, ones], axis=-1) @ np.swapaxes(ts, -1, -2))[..., :2]
+    else:
+        ts, sn, ok_s = src_norm
     dn = (np.concatenate([dst, ones], axis=-1) @ np.swapaxes(td, -1, -2))[..., :2]
     x, y, u, v = sn[..., 0], sn[..., 1], dn[..., 0], dn[..., 1]
-    zero, one = np.zeros_like(x), np.ones_like(x)
-    rows_u = np.stack([-x, -y, -one, zero, zero, zero, u * x, u * y, u], axis=-1)
-    rows_v = np.stack([zero, zero, zero, -x, -y, -one, v * x, v * y, v], axis=-1)
-    a = np.stack([rows_u, rows_v], axis=-2).reshape(src.shape[0], -1, 9)  # rows u0, v0, u1, v1, ...
-    _, sv, vt = np.linalg.svd(a)
+    # rows u0, v0, u1, v1, ...: (-x, -y, -1, 0, 0, 0, ux, uy, u) and (0, 0, 0, -x, -y, -1, vx, vy, v)
+    a = np.zeros((m, n, 2, 9))
+    a[..., 0, 0] = a[..., 1, 3] = -x
+    a[..., 0, 1] = a[..., 1, 4] = -y
+    a[..., 0, 2] = a[..., 1, 5] = -1.0
+    a[..., 0, 6], a[..., 0, 7], a[..., 0, 8] = u * x, u * y, u
+    a[..., 1, 6], a[..., 1, 7], a[..., 1, 8] = v * x, v * y, v
+    _, sv, vt = np.linalg.svd(a.reshape(m, -1, 9))
     hn = vt[:, -1].reshape(-1, 3, 3)
     h = np.linalg.inv(np.where(ok_d[:, None, None], td, np.eye(3))) @ hn @ ts
     problem = np.full(len(h), "", dtype=object)
     problem[np.abs(np.linalg.det(h)) < 1e-15 * np.abs(h).max(axis=(1, 2)) ** 3] = "singular homography"
-    if src.shape[1] == 4:
+    if n == 4:
         problem[sv[:, -2] < 1e-10 * sv[:, 0]] = "degenerate correspondences (three points collinear?)"
     problem[~(ok_s & ok_d)] = "points are all identical"
     h22 = h[:, 2, 2]
     scale = np.where(np.abs(h22) > 1e-12, h22, 1.0)
     return h / scale[:, None, None], problem
+
+
+def _unit_square_norm() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(ts (3, 3), sn (4, 2), ok_s)`` of :func:`_dlt` for the unit square as source: its
+    Hartley normaliser and normalised points, computed by :func:`_dlt`'s own steps. They are
+    the same for every homography of a batch (the same numbers in the same operations)."""
+    src = UNIT_SQUARE[None]
+    ts, ok_s = _normalisers(src)
+    sn = (np.concatenate([src, np.ones((1, 4, 1))], axis=-1) @ np.swapaxes(ts, -1, -2))[..., :2]
+    return ts[0], sn[0], ok_s[0]
+
+
+_UNIT_SQUARE_NORM = _unit_square_norm()
 
 
 def estimate_homography(src, dst) -> np.ndarray:
@@ -154,25 +182,33 @@ def board_homographies(quads_px) -> tuple[np.ndarray, np.ndarray]:
     """
     q = np.asarray(quads_px, dtype=float).reshape(-1, 4, 2)
     finite = np.all(np.isfinite(q), axis=(1, 2))
-    q = np.where(finite[:, None, None], q, 0.0)
+    if not finite.all():
+        q = np.where(finite[:, None, None], q, 0.0)
     x, y = q[..., 0], q[..., 1]
     area = 0.5 * (np.sum(x * y[:, _NEXT], axis=1) - np.sum(y * x[:, _NEXT], axis=1))
-    q = np.where((area < 0)[:, None, None], q[:, ::-1], q)  # clockwise on screen
+    rev = area < 0  # clockwise on screen
+    q = np.where(rev[:, None, None], q[:, ::-1], q)
     start = np.argmin(q[..., 0] + q[..., 1], axis=1)
-    q = np.take_along_axis(q, ((np.arange(4)[None, :] + start[:, None]) % 4)[..., None], axis=1)
-
-    def orient(p, r, t):
-        return np.sign((r[:, 0] - p[:, 0]) * (t[:, 1] - p[:, 1]) - (r[:, 1] - p[:, 1]) * (t[:, 0] - p[:, 0]))
-
-    def cross(a, b, c, d):
-        return (orient(a, b, c) * orient(a, b, d) < 0) & (orient(c, d, a) * orient(c, d, b) < 0)
-
-    p0, p1, p2, p3 = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    simple = ~(cross(p0, p1, p2, p3) | cross(p1, p2, p3, p0))
-    ok = finite & simple & (np.abs(area) >= 1e-6) & _convex(q)
+    s0 = int(start[0]) if len(start) else 0
+    if np.all(start == s0):  # the usual case (perturbations of one quad): one rotation for all
+        if s0:
+            q = q[:, (np.arange(4) + s0) % 4]
+    else:
+        q = np.take_along_axis(q, ((np.arange(4)[None, :] + start[:, None]) % 4)[..., None], axis=1)
+    # the orientations of the 8 corner triples of the two diagonal segment-pair tests
+    # (edges 0-1 / 2-3 and 1-2 / 3-0), all at once: sign((r - p) × (t - p))
+    p, r, t = q[:, _ORIENT_P], q[:, _ORIENT_R], q[:, _ORIENT_T]
+    o = np.sign((r[..., 0] - p[..., 0]) * (t[..., 1] - p[..., 1]) - (r[..., 1] - p[..., 1]) * (t[..., 0] - p[..., 0]))
+    cross_02 = (o[:, 0] * o[:, 1] < 0) & (o[:, 2] * o[:, 3] < 0)
+    cross_13 = (o[:, 4] * o[:, 5] < 0) & (o[:, 6] * o[:, 7] < 0)
+    ok = finite & ~(cross_02 | cross_13) & (np.abs(area) >= 1e-6) & _convex(q)
     h = np.full((len(q), 3, 3), np.nan)
     if ok.any():
-        hk, problem = _dlt(np.broadcast_to(UNIT_SQUARE, (int(ok.sum()), 4, 2)), q[ok])
+        k = int(ok.sum())
+        ts, sn, ok_s = _UNIT_SQUARE_NORM
+        norm = (np.ascontiguousarray(np.broadcast_to(ts, (k, 3, 3))), np.broadcast_to(sn, (k, 4, 2)),
+                np.full(k, ok_s))
+        hk, problem = _dlt(np.broadcast_to(UNIT_SQUARE, (k, 4, 2)), q[ok] if k < len(q) else q, norm)
         idx = np.nonzero(ok)[0]
         good = problem == ""
         h[idx[good]] = hk[good]

@@ -60,7 +60,7 @@ from ..geometry.homography import apply_homography
 from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
 from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
 from .config import REFERENCE_PRIORITY, Z90, SizingConfig, pitch_prior
-from .failsafe import TERM_SLACK, measure_structure, rank_records
+from .failsafe import TERM_SLACK, measure_structure, rank_records, rounded_terms
 from .fusion import Fusion, Hypothesis, catalog_index, fuse, npmax, npmedian, npmin, wls_system
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
 from .references import Measurement, board_colour, board_quad_check, box_extent, measure_references
@@ -143,25 +143,33 @@ def _mc_sizes(fusion: Fusion, meas: list[Measurement], plane: BoardPlane, pert, 
     if (sd < 0).any() or plane.aspect_sigma < 0:
         raise ValueError("scale < 0")  # as rng.normal
     # the generator's standard draws in the order of the per-draw calls rng.normal(0, s, …),
-    # rng.uniform(-t, t); numpy computes those as 0 + s·z and -t + (t - -t)·u, done below at once
+    # rng.uniform(-t, t); numpy computes those as 0 + s·z and -t + (t - -t)·u, done below at once.
+    # Per draw: the references' normals (8 for a box, its 4 × 2 edge offsets, else 1), the
+    # groups' uniforms, the aspect's normal. A generator fills an array draw after draw as its
+    # scalar calls would, so each run of normals between two uniform blocks (the previous
+    # draw's aspect, then this draw's references) is one call.
     normal, uniform01 = rng.standard_normal, rng.random
-    zb, zn, zu, za = [], [], [], []
-    for _ in range(n):
-        for b in is_box:
-            if b:
-                zb.append(normal((4, 2)))
-            else:
-                zn.append(normal())
-        zu += [uniform01() for _ in range(len(tol))]
-        za.append(normal())
+    width = [8 if b else 1 for b in is_box]
+    k_ref = sum(width)
+    zr, zu, za = np.empty((n, k_ref)), np.empty((n, len(tol))), np.empty(n)
+    for j in range(n):
+        if j:
+            z = normal(k_ref + 1)
+            za[j - 1], zr[j] = z[0], z[1:]
+        else:
+            zr[j] = normal(k_ref)
+        zu[j] = uniform01(len(tol))
+    za[n - 1] = normal()
+    start = np.cumsum([0] + width[:-1])
     bk = np.flatnonzero(is_box)
     nk = np.flatnonzero(~np.array(is_box, dtype=bool))
     if len(bk):
-        box[:, bk] = 0.0 + sd[bk][None, :, None, None] * np.array(zb).reshape(n, len(bk), 4, 2)
+        cols = (start[bk][:, None] + np.arange(8)).ravel()
+        box[:, bk] = 0.0 + sd[bk][None, :, None, None] * zr[:, cols].reshape(n, len(bk), 4, 2)
     if len(nk):
-        noise[:, nk] = 0.0 + sd[nk][None, :] * np.array(zn).reshape(n, len(nk))
-    uni = -tol + (tol - -tol) * np.array(zu).reshape(n, len(tol))
-    asp = 0.0 + plane.aspect_sigma * np.array(za)
+        noise[:, nk] = 0.0 + sd[nk][None, :] * zr[:, start[nk]]
+    uni = -tol + (tol - -tol) * zu
+    asp = 0.0 + plane.aspect_sigma * za
     try:
         wls = _wls_map(groups, plane.aspect_sigma)
     except (ValueError, np.linalg.LinAlgError):
@@ -378,7 +386,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
     if struct.notes:
         detail["structure_notes"] = struct.notes
     cam_h = camera_height_m if intrinsics else None
-    score_kw = {"colour": colour, "camera_height_m": cam_h, "config": cfg}
+    # terms unrounded: only the chosen record's are reported (rounded there)
+    score_kw = {"colour": colour, "camera_height_m": cam_h, "config": cfg, "round_terms": False}
 
     # ---- hypotheses
     hyp_rows = []
@@ -461,7 +470,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         detail["uncertainty"] = {"method": "monte_carlo" + ("+standard_size" if std is not None else ""), "draws": int(len(draws)), "sigma_log_w": _r(sw),
                                  "sigma_log_h": _r(sh), "calibration": k}
         if ranked:
-            detail["design"] = {"design_id": rec.design_id, "score": _r(ranked[0][0], 3), "terms": ranked[0][2],
+            detail["design"] = {"design_id": rec.design_id, "score": _r(ranked[0][0], 3), "terms": rounded_terms(ranked[0][2]),
                                 "role": "fills column/arm dimensions not measured",
                                 "candidates": [{"design_id": r.design_id, "score": _r(s, 3)} for s, r, _ in ranked[:5]]}
     else:
@@ -503,7 +512,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         est.road_class, est.char_height_mm = rec.road_class, rec.char_height_mm
         est.size_class = f"H{int(round(rec.char_height_mm))}"
         est.basis = f"design:{rec.design_id}"
-        detail["design"] = {"design_id": rec.design_id, "score": _r(best_s, 3), "terms": terms,
+        detail["design"] = {"design_id": rec.design_id, "score": _r(best_s, 3), "terms": rounded_terms(terms),
                             "role": "fail-safe: dimensions taken from the record",
                             "candidates": [{"design_id": r.design_id, "score": _r(s, 3),
                                             "board_mm": [r.board_width_mm, r.board_height_mm]} for s, r, _ in ranked[:5]],

@@ -342,8 +342,9 @@ def _log(logs: dict[str, float], key: str, value: float) -> float:
 
 
 def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, colour, camera_height_m,
-           config: SizingConfig) -> tuple[float, dict[str, float]]:
-    """:func:`score_record` with the term σ of :func:`_term_sigmas`."""
+           config: SizingConfig, round_terms: bool = True) -> tuple[float, dict[str, float]]:
+    """:func:`score_record` with the term σ of :func:`_term_sigmas` (``round_terms`` False:
+    the terms as computed, for :func:`rounded_terms` later)."""
     W, H = rec.board_width_mm, rec.board_height_mm
     pred, logs = _predicted(rec)
     terms: dict[str, float] = {}
@@ -366,17 +367,26 @@ def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, c
         terms["arm_count"] = COUNT_PENALTY
     if colour and colour.get("road_class") and colour["road_class"] != rec.road_class:
         terms["colour"] = config.colour_penalty * float(colour.get("confidence", 0.0))
-    return float(sum(terms.values())), {k: round(v, 3) for k, v in terms.items()}
+    return float(sum(terms.values())), rounded_terms(terms) if round_terms else terms
+
+
+def rounded_terms(terms: dict[str, float]) -> dict[str, float]:
+    """A record's score terms as :func:`score_record` reports them: rounded to 3 decimals."""
+    return {k: round(v, 3) for k, v in terms.items()}
 
 
 def rank_records(records: list[DesignRecord], s: StructureObs, *, size: tuple[float, float, float, float] | None,
-                 colour: dict[str, Any] | None, camera_height_m: float | None, config: SizingConfig
-                 ) -> list[tuple[float, DesignRecord, dict]]:
-    """All records scored and sorted best first (ties broken by design id for determinism)."""
+                 colour: dict[str, Any] | None, camera_height_m: float | None, config: SizingConfig,
+                 round_terms: bool = True) -> list[tuple[float, DesignRecord, dict]]:
+    """All records scored and sorted best first (ties broken by design id for determinism).
+
+    ``round_terms`` False: each record's terms unrounded (the scores are the same); a caller
+    that reports only a few records' terms rounds those with :func:`rounded_terms`.
+    """
     sigmas = _term_sigmas(s, size)  # :func:`score_record` of each, the term σ worked out once
     out = []
     for r in records:
-        sc, t = _score(r, s, sigmas, size, colour, camera_height_m, config)
+        sc, t = _score(r, s, sigmas, size, colour, camera_height_m, config, round_terms)
         out.append((sc, r, t))
     out.sort(key=lambda x: (x[0], x[1].design_id))
     return out

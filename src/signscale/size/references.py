@@ -305,6 +305,60 @@ def percentiles_u8(a: np.ndarray, q) -> np.ndarray:
     return np.array(out, dtype=float).reshape(np.shape(q))
 
 
+def quantile_f8(a: np.ndarray, q):
+    """``np.quantile(a, q)`` (linear method) of a 1-D float64 array without NaN, by one sort.
+
+    The order statistics of a sort are those of numpy's partition; the virtual indices, their
+    bounds and the interpolation ``lo + (hi - lo)·γ`` (``hi - (hi - lo)·(1 - γ)`` for γ ≥ ½) are
+    numpy's own steps (``numpy.lib._function_base_impl._quantile``, as in
+    :func:`percentiles_u8`), so the result is the same to the bit, without numpy's generic
+    overhead (tens of µs a call). Anything else (NaN, empty, another dtype or shape, q outside
+    [0, 1]) goes to ``np.quantile``.
+    """
+    a = np.asarray(a)
+    qs = np.asarray(q, dtype=float)
+    if (a.dtype != np.float64 or a.ndim != 1 or not a.size or qs.ndim > 1
+            or not np.all((qs >= 0) & (qs <= 1)) or np.isnan(a).any()):
+        return np.quantile(a, q)
+    s = np.sort(a)
+    n = len(s)
+    if qs.ndim == 0:
+        virtual = (n - 1) * float(qs)
+        prev = math.floor(virtual)
+        nxt = prev + 1
+        if virtual >= n - 1:
+            prev = nxt = -1
+        gamma = virtual - prev
+        lo, hi = float(s[prev]), float(s[nxt])
+        diff = hi - lo
+        return np.float64(hi - diff * (1 - gamma) if gamma >= 0.5 else lo + diff * gamma)
+    virtual = (n - 1) * qs
+    prev = np.floor(virtual)
+    nxt = prev + 1
+    above = virtual >= n - 1
+    prev[above] = -1
+    nxt[above] = -1
+    prev, nxt = prev.astype(np.intp), nxt.astype(np.intp)
+    gamma = virtual - prev
+    lo, hi = s[prev], s[nxt]
+    diff = hi - lo
+    out = lo + diff * gamma
+    np.subtract(hi, diff * (1 - gamma), out=out, where=gamma >= 0.5)
+    return out
+
+
+def median_f8(a: np.ndarray) -> float:
+    """``float(np.median(a))`` of a non-empty 1-D float64 array without NaN: the middle value,
+    or the mean ``(a + b) / 2`` of the two middle values of a sort (numpy's ``mean`` of the
+    partition's middle elements); anything else goes to ``np.median``."""
+    a = np.asarray(a)
+    if a.dtype != np.float64 or a.ndim != 1 or not a.size or np.isnan(a).any():
+        return float(np.median(a))
+    s = np.sort(a)
+    k = len(s) // 2
+    return float(s[k]) if len(s) % 2 else (float(s[k - 1]) + float(s[k])) / 2.0
+
+
 def _percentiles(a: np.ndarray, q) -> np.ndarray:
     """``np.percentile(a, q)``; by :func:`percentiles_u8` for a non-empty uint8 array."""
     return percentiles_u8(a, q) if a.dtype == np.uint8 and a.size else np.percentile(a, q)
@@ -394,7 +448,7 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
     if len(widths) < 5:
         raise StrokeError("too few stroke runs")
     # mode: the width supported by the most runs within ±6 %
-    cand = np.quantile(widths, np.linspace(0.02, 0.98, 49))
+    cand = quantile_f8(widths, np.linspace(0.02, 0.98, 49))
     counts = np.count_nonzero(np.abs(widths[None, :] - cand[:, None]) <= 0.06 * cand[:, None], axis=1)
     c0 = cand[int(np.argmax(counts))]
     sel = np.abs(widths - c0) <= 0.08 * c0
@@ -403,7 +457,7 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
     n_h, n_v = int(np.sum(sel & is_h)), int(np.sum(sel & ~is_h))
     horizontal = n_h >= n_v
     use = sel & (is_h if horizontal else ~is_h)
-    w_px = float(np.median(widths[use]))
+    w_px = median_f8(widths[use])
     scatter = float(np.std(np.log(widths[use])) / math.sqrt(max(1, use.sum()))) if use.sum() > 1 else 0.05
     # metric crop px → board fraction
     if horizontal:
@@ -569,7 +623,7 @@ def measure_text_line(image: np.ndarray, plane: BoardPlane, uv: np.ndarray, lati
     n = len(r)
     if latin:
         lo, hi = int(math.floor(top)), min(n, int(math.ceil(bottom)) + 1)
-        level = 0.5 * float(np.quantile(c[lo:hi], 0.9))
+        level = 0.5 * float(quantile_f8(c[lo:hi], 0.9))
         base = _last_fall(c, level, lo, hi) if level > 0 else None
         if base is None or base <= top + 0.4 * (bottom - top):
             raise TextLineError("no baseline in the romaji line")
