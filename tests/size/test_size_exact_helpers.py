@@ -63,3 +63,47 @@ def test_a_generator_fills_arrays_as_its_scalar_calls():
     one = [a.standard_normal() for _ in range(17)] + [a.random() for _ in range(3)] + [a.standard_normal()]
     many = list(b.standard_normal(17)) + list(b.random(3)) + list(b.standard_normal(1))
     assert np.array(one).tobytes() == np.array(many).tobytes()
+
+
+def _one_width(i, v, pk):
+    """One profile's blurred_box_widths, halving by halving in numpy scalars, the sharp-profile
+    test made at every halving (the function's general case)."""
+    from scipy.special import erf
+
+    i, v, pk = np.float64(i), np.float64(v), np.float64(pk)
+    wmax = np.sqrt(12.0 * (v if v > 1e-9 else 0.0))
+    if not (i > 0 and wmax > 0 and pk > 0):
+        return np.nan
+
+    def peak(w):
+        sig2 = v - w * w / 12.0
+        return i / w if sig2 <= 1e-12 else i / w * erf(w / (2.0 * np.sqrt(2.0 * sig2)))
+
+    lo, hi = 1e-3 * wmax, wmax * (1 - 1e-9)
+    if peak(hi) - pk >= 0 or peak(lo) - pk <= 0:
+        return i / pk
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if peak(mid) > pk:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def test_blurred_box_widths_shortcut_is_bit_equal():
+    from scipy.special import erf
+
+    from signscale.size.references import blurred_box_widths
+
+    rng = np.random.default_rng(11)
+    for trial in range(60):
+        n = int(rng.integers(1, 120))
+        w, s, a = rng.uniform(0.5, 30, n), rng.uniform(0.05, 3, n), rng.uniform(0.3, 1, n)
+        i, v = a * w, w * w / 12 + s * s
+        pk = a * erf(w / (2 * np.sqrt(2) * s)) * rng.uniform(0.9, 1.02, n)
+        if trial % 3 == 0:  # tiny spreads: profiles sharp within the bisection's range
+            v = v * 10.0 ** -rng.uniform(3, 9, n)
+        got = blurred_box_widths(i, v, pk)
+        want = np.array([_one_width(*x) for x in zip(i, v, pk)])
+        assert got.tobytes() == want.tobytes()

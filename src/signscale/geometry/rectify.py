@@ -111,7 +111,11 @@ def _centred(h: np.ndarray, cx: float, cy: float) -> np.ndarray:
 
 def aspect_from_homography(h: np.ndarray, K: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
     """Aspect W/Hb, axis orthogonality |cos| and the unit axes r1, r2 under intrinsics K."""
-    m = np.linalg.solve(K, h)
+    return _aspect_of(np.linalg.solve(K, h))
+
+
+def _aspect_of(m: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """:func:`aspect_from_homography` from ``m = K⁻¹ h`` (``np.linalg.solve(K, h)``)."""
     a, b = m[:, 0], m[:, 1]
     na, nb = np.linalg.norm(a), np.linalg.norm(b)
     return float(na / nb), float(abs(a @ b) / (na * nb)), a / na, b / nb
@@ -144,8 +148,15 @@ def focal_from_rectangle(h: np.ndarray, cx: float, cy: float) -> float | None:
 
 
 def _view_angle(h: np.ndarray, K: np.ndarray) -> float:
-    m = np.linalg.solve(K, h)
-    n = np.cross(m[:, 0], m[:, 1])
+    return _view_angle_of(np.linalg.solve(K, h))
+
+
+def _view_angle_of(m: np.ndarray) -> float:
+    """:func:`_view_angle` from ``m = K⁻¹ h``."""
+    # np.cross(m[:, 0], m[:, 1]): numpy forms each component as a1·b2 − a2·b1 (one product, the
+    # other, their difference, each rounded), as plain floats do, without np.cross's overhead
+    (a0, a1, a2), (b0, b1, b2) = m[:, 0].tolist(), m[:, 1].tolist()
+    n = np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
     c = m @ np.array([0.5, 0.5, 1.0])
     cosang = abs(n @ c) / (np.linalg.norm(n) * np.linalg.norm(c))
     return float(math.degrees(math.acos(min(1.0, cosang))))
@@ -230,8 +241,10 @@ def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, 
     sys_sigma = 0.0
     if cam is None:
         cx, cy = w / 2.0, hh / 2.0
-        f0 = focal_from_rectangle(h, cx, cy)
-        fs = _focals(pert, cx, cy)
+        # focal_from_rectangle(h) and the perturbations' focals in one batch (quad by quad the same)
+        fs = _focals(np.concatenate([h[None], pert]), cx, cy)
+        f0 = float(fs[0]) if math.isfinite(fs[0]) else None
+        fs = fs[1:]
         ok = f0 is not None and bool(np.all(np.isfinite(fs))) and len(fs) >= n_perturb // 2
         rel = float(np.std(np.log(fs))) if ok else float("inf")
         detail["focal_estimate_px"] = f0
@@ -245,8 +258,9 @@ def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, 
             method = "default_fov"
             detail["focal_ill_conditioned"] = ("no positive solution" if f0 is None else
                                                f"implausible or unstable (f={f0:.0f}px, log-sigma={rel:.2f})")
-    aspect, ortho, _, _ = aspect_from_homography(h, cam.K)
-    view = _view_angle(h, cam.K)
+    m = np.linalg.solve(cam.K, h)  # shared by the aspect and the view angle
+    aspect, ortho, _, _ = _aspect_of(m)
+    view = _view_angle_of(m)
     if view > max_view_angle_deg:
         raise BoardGeometryError("board_edge_on",
                                  f"board seen {view:.1f} deg off its normal (> {max_view_angle_deg} deg)")

@@ -39,6 +39,7 @@ edges (the engine refuses to size a board whose quad is off them).
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -163,6 +164,10 @@ def blurred_box_widths(integral: np.ndarray, var: np.ndarray, peak: np.ndarray) 
         z = w / (2.0 * np.sqrt(2.0 * np.where(sharp, 1.0, sig2)))
         return np.where(sharp, iw, iw * erf(z))
 
+    def usual_peak(w: np.ndarray, i: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """model_peak where no profile is sharp (the same operations)."""
+        return i / w * erf(w / (2.0 * np.sqrt(2.0 * (v - w * w / 12.0))))
+
     lo, hi = 1e-3 * wmax, wmax * (1 - 1e-9)
     flat = (model_peak(hi, i, v) - pk >= 0) | (model_peak(lo, i, v) - pk <= 0)
     res = i / pk
@@ -170,9 +175,13 @@ def blurred_box_widths(integral: np.ndarray, var: np.ndarray, peak: np.ndarray) 
     b = ~flat
     if b.any():
         ib, vb, pkb, lo, hi = i[b], v[b], pk[b], lo[b], hi[b]
+        # every mid stays <= the first hi, and v - w·w / 12 cannot grow with w (each rounding is
+        # monotonic), so when no profile is sharp at hi none is at any mid: model_peak's usual
+        # case then, without its test each halving
+        peak_at = model_peak if np.any(vb - hi * hi / 12.0 <= 1e-12) else usual_peak
         for _ in range(40):
             mid = 0.5 * (lo + hi)
-            up = model_peak(mid, ib, vb) > pkb  # f(mid) - P > 0 (exact: x - y > 0 iff x > y)
+            up = peak_at(mid, ib, vb) > pkb  # f(mid) - P > 0 (exact: x - y > 0 iff x > y)
             np.copyto(lo, mid, where=up)
             np.copyto(hi, mid, where=~up)
         res[b] = 0.5 * (lo + hi)
@@ -282,24 +291,23 @@ def percentiles_u8(a: np.ndarray, q) -> np.ndarray:
                               [0], None, [256], [0, 256]).ravel().astype(np.int64)
     else:
         counts = np.bincount(a.ravel(), minlength=256)
-    cum = np.cumsum(counts)
-    qs = np.true_divide(np.atleast_1d(np.asarray(q, dtype=float)), 100)
-    if not np.all((qs >= 0) & (qs <= 1)):
+    cum = np.cumsum(counts).tolist()
+    # q / 100 and (n - 1)·q as numpy forms them, in plain floats (the same float64 operations)
+    qs = [x / 100 for x in np.asarray(q, dtype=float).ravel().tolist()]
+    if not all(0 <= x <= 1 for x in qs):  # NaN fails too, as numpy's check
         raise ValueError("Percentiles must be in the range [0, 100]")
     if n == 0:
         raise IndexError("index 0 is out of bounds for axis 0 with size 0")
-    steps = []  # numpy's (previous index, next index, gamma) of each, in plain floats
-    for virtual in ((n - 1) * qs).tolist():
+    out = []
+    for virtual in [(n - 1) * x for x in qs]:  # numpy's previous / next index and gamma of each
         prev = math.floor(virtual)
         nxt = prev + 1
         if virtual >= n - 1:
             prev = nxt = -1
         gamma = virtual - prev
-        steps.append((prev, nxt, gamma))
-    # the sorted array's values at those indices: the first grey level whose count passes them
-    at = np.searchsorted(cum, [n - 1 if k < 0 else k for p_n in steps for k in p_n[:2]], side="right").tolist()
-    out = []
-    for (_, _, gamma), lo, hi in zip(steps, at[0::2], at[1::2]):
+        # the sorted array's values at those indices: the first grey level whose count passes
+        # them (np.searchsorted(cum, k, side="right"))
+        lo, hi = (bisect.bisect_right(cum, n - 1 if k < 0 else k) for k in (prev, nxt))
         diff = float(hi - lo)
         out.append(hi - diff * (1 - gamma) if gamma >= 0.5 else lo + diff * gamma)
     return np.array(out, dtype=float).reshape(np.shape(q))
