@@ -12,6 +12,8 @@ Conventions:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .quad import QuadError, is_simple_quad, order_corners, quad_area
@@ -220,6 +222,15 @@ def local_jacobian(h: np.ndarray, point) -> np.ndarray:
     """2×2 Jacobian d(dst)/d(src) of the homography at one source point."""
     x, y = np.asarray(point, dtype=float).reshape(2)
     num = h @ np.array([x, y, 1.0])
+    n0, n1, w = num.tolist()
+    if w != 0 and abs(w) < 1e150 and math.isfinite(n0) and math.isfinite(n1):
+        # (h[i, k]·w − num[i]·h[2, k]) / w² in plain floats: the float64 operations of numpy's
+        # scalars (w ** 2 by the same pow), without their overhead; a w that would divide by 0
+        # or overflow takes numpy's scalars below
+        (h00, h01, _), (h10, h11, _), (h20, h21, _) = np.asarray(h, dtype=float).tolist()
+        w2 = w ** 2
+        return np.array([[(h00 * w - n0 * h20) / w2, (h01 * w - n0 * h21) / w2],
+                         [(h10 * w - n1 * h20) / w2, (h11 * w - n1 * h21) / w2]])
     w = num[2]
     j = np.empty((2, 2))
     for i in range(2):

@@ -391,15 +391,19 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
 
     # ---- hypotheses
     hyp_rows = []
+    by_road: dict[str, list[DesignRecord]] = {}  # the design records of each road class, in order
+    for r in design:
+        by_road.setdefault(r.road_class, []).append(r)
     for hyp in cat.hypotheses:
         f = fuse(meas, cat, hyp, plane.aspect, plane.aspect_sigma, cfg)
         if f is None:
             continue
-        recs = [r for r in design if r.road_class == hyp.road_class and abs(r.char_height_mm - hyp.char_height_mm) < 0.5]
+        road_recs = by_road.get(hyp.road_class, [])
+        recs = [r for r in road_recs if abs(r.char_height_mm - hyp.char_height_mm) < 0.5]
         pen = 0.0
         if not recs:
             pen = NO_CLASS_RECORD_PENALTY
-            recs = [r for r in design if r.road_class == hyp.road_class] or design
+            recs = road_recs or design
         ranked = rank_records(recs, struct, size=(f.log_w, f.log_h, f.sigma_w, f.sigma_h), **score_kw) if recs else []
         dscore = _design_evidence(ranked)
         total = f.consistency + REJECT_PENALTY * len(f.rejected) + dscore + pen
@@ -436,12 +440,11 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         status, reason = "ok", f"{reason}; no design catalog to fall back on"
     detail["status_reason"] = reason or "references_consistent"
 
-    rng = np.random.default_rng(cfg.seed + 1)
     est = SignEstimate(sign_id=obs.sign_id, status=status, basis="")
     if status == "ok":
         assert fusion is not None
         hyp = fusion.hypothesis
-        draws = _mc_sizes(fusion, meas, plane, pert, cfg, rng)
+        draws = _mc_sizes(fusion, meas, plane, pert, cfg, np.random.default_rng(cfg.seed + 1))
         sw = max(float(np.std(draws[:, 0])) if len(draws) > 3 else 0.0, fusion.sigma_w)
         sh = max(float(np.std(draws[:, 1])) if len(draws) > 3 else 0.0, fusion.sigma_h)
         k = cfg.calibration_ok

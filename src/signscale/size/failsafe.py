@@ -351,7 +351,10 @@ def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, c
     for k, (lv, _) in s.ratios.items():
         if k not in pred:
             continue
-        terms[k] = ((lv - _log(logs, k, pred[k])) / sigmas[k]) ** 2
+        lp = logs.get(k)  # _log, inline (the loop runs for every record of every hypothesis)
+        if lp is None:
+            lp = logs[k] = math.log(pred[k])
+        terms[k] = ((lv - lp) / sigmas[k]) ** 2
     if s.elevation is not None and camera_height_m is not None:
         e_pred = (rec.clearance_mm / 1000.0 - camera_height_m) / (H / 1000.0)
         sig = math.sqrt(s.elevation_sigma ** 2 + (config.camera_height_sigma_m / (H / 1000.0)) ** 2

@@ -99,7 +99,14 @@ def box_extent(uv: np.ndarray) -> tuple[float, float]:
 def px_per_unit(plane: BoardPlane, uv_point) -> tuple[float, float]:
     """Image px per unit u and per unit v at a board point."""
     j = local_jacobian(plane.H, uv_point)
-    return float(np.linalg.norm(j[:, 0])), float(np.linalg.norm(j[:, 1]))
+    return _norm(j[:, 0]), _norm(j[:, 1])
+
+
+def _norm(x: np.ndarray) -> float:
+    """``float(np.linalg.norm(x))`` of a real float vector, by numpy's own steps (√ of the
+    dot product of the raveled vector), without its wrapper's checks."""
+    v = x.ravel(order="K")
+    return math.sqrt(v.dot(v))
 
 
 def _crossings(profile: np.ndarray, level: float = 0.5) -> list[tuple[float, float, bool]]:
@@ -876,6 +883,20 @@ def hue_saturation(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return hue, (mx - mn) / np.maximum(mx, 1e-9)
 
 
+def hue_saturation_one(r: float, g: float, b: float) -> tuple[float, float]:
+    """:func:`hue_saturation` of one colour, in plain floats (the same float64 operations,
+    ``%`` with numpy's floored-remainder semantics)."""
+    mx, mn = max(r, g, b), min(r, g, b)
+    d = max(mx - mn, 1e-9)
+    if mx == r:
+        hue = (60 * (g - b) / d) % 360
+    elif mx == g:
+        hue = 60 * (b - r) / d + 120
+    else:
+        hue = 60 * (r - g) / d + 240
+    return hue, (mx - mn) / max(mx, 1e-9)
+
+
 def board_colour(image: np.ndarray | None, plane: BoardPlane, bgr: bool = True) -> dict[str, Any] | None:
     """Road class suggested by the board's ground colour (blue → general, green → expressway).
 
@@ -900,7 +921,7 @@ def board_colour(image: np.ndarray | None, plane: BoardPlane, bgr: bool = True) 
     r, g, b = np.median(ground, axis=0)
     if max(r, g, b) - min(r, g, b) < 15:
         return None
-    hue = float(hue_saturation(np.array([r, g, b]))[0][0])
+    hue = hue_saturation_one(float(r), float(g), float(b))[0]
     if not (100 <= hue <= 270):
         return {"road_class": None, "hue_deg": round(float(hue), 1), "confidence": 0.0,
                 "rgb": [round(float(c)) for c in (r, g, b)]}
@@ -939,7 +960,7 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
     if colour is None or image.ndim != 3:
         return {"verdict": "unchecked", "reason": "no saturated board ground colour", "edges": {}}
     ground_rgb = np.array(colour["rgb"], dtype=float)
-    g_hue, g_sat = (float(x[0]) for x in hue_saturation(ground_rgb))
+    g_hue, g_sat = hue_saturation_one(*ground_rgb.tolist())
     inner, _ = warp_board_region(image, plane, (0.05, 0.05, 0.95, 0.95), 48.0)
     white = float(_percentiles(min_channel(inner), 98))
     g_min = float(ground_rgb.min())
