@@ -107,3 +107,16 @@ def test_blurred_box_widths_shortcut_is_bit_equal():
         got = blurred_box_widths(i, v, pk)
         want = np.array([_one_width(*x) for x in zip(i, v, pk)])
         assert got.tobytes() == want.tobytes()
+
+
+def test_min_channel_of_uint8_crops_is_numpys():
+    from signscale.size.references import min_channel
+
+    rng = np.random.default_rng(5)
+    for k in range(300):
+        a = rng.integers(0, 256, (int(rng.integers(1, 40)), int(rng.integers(1, 60)), 3), dtype=np.uint8)
+        if k % 3 == 0:
+            a[..., k % 2] = 3  # ties and a dark channel
+        got = min_channel(a)
+        assert got.dtype == np.uint8 and got.flags.c_contiguous and np.array_equal(got, a.min(axis=-1))
+        assert np.array_equal(min_channel(a[:, ::-1]), a[:, ::-1].min(axis=-1))  # not contiguous: numpy

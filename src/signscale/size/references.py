@@ -856,9 +856,19 @@ def measure_references(obs_parts: list[Observation], plane: BoardPlane, image: n
     return out, skipped
 
 
+#: A 1 × 3 structuring element: the minimum of each element and its two row neighbours.
+_ROW_TRIPLE = np.ones((1, 3), np.uint8)
+
+
 def min_channel(img: np.ndarray) -> np.ndarray:
     """Per-pixel minimum over the last (colour) axis: the same as ``img.min(axis=-1)``, several
     times faster for 3 channels (numpy reduces a length-3 innermost axis element by element)."""
+    if img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3 and img.size and img.flags.c_contiguous:
+        import cv2
+
+        # a photo crop's rows as interleaved channels: OpenCV's erosion by a 1 × 3 element puts
+        # the minimum of pixel k's three channels at element 3k + 1 (integers: exactly numpy's)
+        return np.ascontiguousarray(cv2.erode(img.reshape(img.shape[0], -1), _ROW_TRIPLE)[:, 1::3])
     return np.minimum(np.minimum(img[..., 0], img[..., 1]), img[..., 2])
 
 
@@ -996,9 +1006,15 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
     fr: dict[tuple[str, str], float] = {}
     if checked:
         rgb = np.concatenate(rgbs)
-        hue, sat = hue_saturation(rgb)
-        is_ground = (np.abs((hue - g_hue + 180) % 360 - 180) < 30) & (sat > 0.5 * g_sat)
-        is_white = (sat < 0.3) & (min_channel(rgb) > g_min + 0.5 * (white - g_min))
+        mx, mn = max_channel(rgb), min_channel(rgb)
+        sat = (mx - mn) / np.maximum(mx, 1e-9)  # hue_saturation's saturation
+        # only pixels saturated enough can be ground: the hue (pixel by pixel, the same values)
+        # of those alone
+        cand = sat > 0.5 * g_sat
+        is_ground = np.zeros(len(rgb), dtype=bool)
+        if cand.any():
+            is_ground[cand] = np.abs((hue_saturation(rgb[cand])[0] - g_hue + 180) % 360 - 180) < 30
+        is_white = (sat < 0.3) & (mn > g_min + 0.5 * (white - g_min))
         sizes = [len(x) for x in rgbs]
         in_strip = np.repeat([side == "inside" for _, side, _, _ in checked], sizes)
         # each strip's fraction: its count / its size, as np.mean of its booleans
