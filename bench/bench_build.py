@@ -77,7 +77,7 @@ def raw_detector_throughput(images: Path, models: Path, workers: int, stages=Non
         return len(imgs) / (time.perf_counter() - t0), (_cpu_s() - c0) / len(imgs)
 
 
-def build_local(images: Path, out: Path, models: Path, workers: int, batch_size: int = 32,
+def build_local(images: Path, out: Path, models: Path, workers: int, batch_size: int = 64,
                 executor: str = "processes", pool=None) -> dict:
     """The build driver without Prefect: what the flow runs, batches on ``executor``
     (``pool``: warm :class:`~signscale.build.workers.ProcessWorkers` to reuse)."""

@@ -68,7 +68,8 @@ def _progress(total: int):
 
 
 def balanced_batch_size(n_pending: int, batch_size: int, workers: int) -> int:
-    """``batch_size``, or smaller so that each worker gets at least 4 batches of a small run.
+    """``batch_size``, or smaller so that each worker gets at least 4 batches of a small run
+    (where a batch is the unit of work: threads and Dask; worker processes take chunks).
 
     Workers take batches as they free up, so the run's end leaves the other workers idle for
     at most one batch: with 2 workers, 100 images in batches of 32 (32, 32, 32, 4) leave one
@@ -121,7 +122,10 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
                 remote.clear_batches()
             remote.pull()
         plan = br.plan_build(images, run, force=force and not remote)
-        batches = list(plan.batches(balanced_batch_size(len(plan.pending), batch_size, workers)))
+        # worker processes take a batch in chunks, so any batch size keeps them busy to the end;
+        # batches that are the unit of work (threads, Dask) are made small enough to balance
+        size = batch_size if pool is not None else balanced_batch_size(len(plan.pending), batch_size, workers)
+        batches = list(plan.batches(size))
         window = max(2, 2 * max(1, workers))
         processed = 0
         stage_seconds: dict[str, float] = {}
