@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from prefect import flow, task
@@ -22,7 +23,7 @@ from signscale.build.cameras import read_camera_file
 from signscale.build.pipeline import BuildContext
 from signscale.build.inputs import is_url, local_path, process_local
 from signscale.build.remote import RemoteRun, local_assets
-from signscale.build.workers import ProcessWorkers, thread_future
+from signscale.build.workers import ProcessWorkers
 from signscale.workspace import RunDir, models_dir, sample_images_dir
 
 
@@ -85,7 +86,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
     """The build driver (called inside the flow).
 
     ``submit(batch, ctx, pool)`` returns a future of the batch's :class:`~signscale.build.run.BatchResult`
-    (default: ``pool.submit``, or a thread per batch); ``pool`` is the run's
+    (default: ``pool.submit``, or a pool of ``workers`` threads); ``pool`` is the run's
     :class:`~signscale.build.workers.ProcessWorkers` when :func:`choose_executor` picks processes
     (``None`` otherwise). A ``pool`` passed in is used and left open (a warm pool across runs);
     else one is started for the run and closed at its end.
@@ -96,20 +97,28 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
     own_pool = pool is None and where == "processes"
     if own_pool:
         pool = ProcessWorkers(workers, mdir)
+    threads = None
+    if submit is None and where != "processes":  # no flow task runner: at most `workers` batches at once
+        threads = ThreadPoolExecutor(max(1, workers), thread_name_prefix="signscale-batch")
+
+        def submit(batch, ctx, _pool):
+            return threads.submit(br.process_batch, batch, ctx)
     try:
         report = _run_build(t_start, images, out, camera, mdir, workers, force, texture, batch_size, submit,
                             pool if where == "processes" else None)
     finally:
         if own_pool:
             pool.close()
+        if threads is not None:
+            threads.shutdown(wait=True)
     return report
 
 
 def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: Path, workers: int, force: bool,
                texture: bool, batch_size: int, submit, pool: ProcessWorkers | None) -> dict:
-    if submit is None:
+    if submit is None:  # worker processes, no flow task runner
         def submit(batch, ctx, pool):
-            return pool.submit(batch, ctx) if pool is not None else thread_future(br.process_batch, batch, ctx)
+            return pool.submit(batch, ctx)
     remote = RemoteRun(out) if is_url(out) else None
     run = remote.local if remote else RunDir(local_path(out))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
