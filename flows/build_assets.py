@@ -1,7 +1,8 @@
 """Bulk sizing-to-mesh: ``signscale build`` and ``signscale demo`` as Prefect flows.
 
 The flow only wires :mod:`signscale.build.run`: plan (list + key inputs, resume), process
-batches as tasks (threads by default, a Dask cluster with ``dask=ADDRESS``), commit each
+batches as tasks (on threads that hand the work to local worker processes by default —
+:mod:`signscale.build.workers` — or on a Dask cluster with ``dask=ADDRESS``), commit each
 finished batch from the flow process (the only writer), compact, report.
 """
 
