@@ -60,6 +60,24 @@ def test_homography_degenerate(dst, exc):
         estimate_homography(UNIT_SQUARE[: len(dst)], dst)
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow is what is being tested
+def test_coordinates_at_the_float_limit_are_a_homography_error_not_a_crash():
+    top = np.finfo(float).max  # overflows in the normalisation (found by the property test)
+    quad = [[1461.2, -1736.3], [2655.6, -70.9], [top, 3907.7], [top, 3447.0]]
+    with pytest.raises(HomographyError, match="too large to normalise"):
+        estimate_homography(UNIT_SQUARE, quad)
+    with pytest.raises(BoardGeometryError) as exc:
+        rectify_board(quad, Camera.from_fov(1280, 720), (1280, 720), n_perturb=8)
+    assert exc.value.reason == "invalid_board_quad"
+    ok = [[100.0, 100.0], [500.0, 110.0], [490.0, 400.0], [110.0, 390.0]]  # a batch with it keeps the others
+    from signscale.geometry.homography import board_homographies
+
+    hs, good = board_homographies(np.array([ok, quad, ok]))
+    assert list(good) == [True, False, True]
+    np.testing.assert_array_equal(hs[0], board_homography(ok))
+    np.testing.assert_array_equal(hs[2], board_homography(ok))
+
+
 @pytest.mark.parametrize("quad", [
     pytest.param([[0, 0], [10, 10], [10, 0], [0, 10]], id="self-intersecting"),
     pytest.param([[0, 0], [10, 0], [3, 3], [0, 10]], id="non-convex"),

@@ -75,7 +75,24 @@ def _dlt(src: np.ndarray, dst: np.ndarray, src_norm: tuple[np.ndarray, np.ndarra
     a[..., 0, 2] = a[..., 1, 5] = -1.0
     a[..., 0, 6], a[..., 0, 7], a[..., 0, 8] = u * x, u * y, u
     a[..., 1, 6], a[..., 1, 7], a[..., 1, 8] = v * x, v * y, v
-    _, sv, vt = np.linalg.svd(a.reshape(m, -1, 9))
+    a = a.reshape(m, -1, 9)
+    # coordinates near the float limit overflow in the normalisation: no SVD of inf / NaN rows
+    # (each stacked matrix is decomposed on its own, so the other homographies are unchanged)
+    fin = np.isfinite(a).all(axis=(1, 2))
+    if not fin.all():
+        a = np.where(fin[:, None, None], a, 0.0)
+    try:
+        _, sv, vt = np.linalg.svd(a)
+        converged = np.ones(m, bool)
+    except np.linalg.LinAlgError:  # rare non-convergence: one by one, failures flagged
+        sv, vt = np.full((m, min(a.shape[1], 9)), np.nan), np.full((m, 9, 9), np.nan)
+        converged = np.zeros(m, bool)
+        for i in range(m):
+            try:
+                _, sv[i], vt[i] = np.linalg.svd(a[i])
+                converged[i] = True
+            except np.linalg.LinAlgError:
+                pass
     hn = vt[:, -1].reshape(-1, 3, 3)
     h = np.linalg.inv(np.where(ok_d[:, None, None], td, np.eye(3))) @ hn @ ts
     problem = np.full(len(h), "", dtype=object)
@@ -83,6 +100,8 @@ def _dlt(src: np.ndarray, dst: np.ndarray, src_norm: tuple[np.ndarray, np.ndarra
     if n == 4:
         problem[sv[:, -2] < 1e-10 * sv[:, 0]] = "degenerate correspondences (three points collinear?)"
     problem[~(ok_s & ok_d)] = "points are all identical"
+    problem[~converged] = "no homography: the SVD did not converge"
+    problem[~fin] = "coordinates too large to normalise"
     h22 = h[:, 2, 2]
     scale = np.where(np.abs(h22) > 1e-12, h22, 1.0)
     return h / scale[:, None, None], problem
