@@ -143,7 +143,7 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
         in_flight: list = []
         try:
             for batch in batches:
-                in_flight.append(submit(batch, ctx, pool))
+                in_flight.append(submit(batch, ctx.for_items(batch), pool))  # its camera rows only
                 if len(in_flight) >= window:
                     processed += _drain(run, in_flight, bar, stage_seconds, first_only=True, remote=remote)
             processed += _drain(run, in_flight, bar, stage_seconds, first_only=False, remote=remote)

@@ -42,3 +42,30 @@ def test_missing_columns_refuse_the_file(tmp_path):
         read_camera_file(_write(tmp_path, "image,fx\na.jpg,1\n"))
     with pytest.raises(CameraFileError, match="not found"):
         read_camera_file(tmp_path / "nope.csv")
+
+
+def test_a_batch_carries_only_its_camera_rows(tmp_path):
+    import pickle
+    import re
+    from pathlib import Path
+
+    from signscale.build.pipeline import BuildContext
+    from signscale.build.run import PlannedItem
+    from signscale.workspace import RunDir
+
+    rows = "".join(f"img{i:05d}.jpg,{1000 + i},{1000 + i},640,360,vehicle\n" for i in range(20000))
+    text = "image,fx,fy,cx,cy,mount\n" + rows + "bad.jpg,0,800,1,1,\n*,800,800,320,240,handheld\n"
+    full = read_camera_file(_write(tmp_path, text))
+    ctx = BuildContext(run=RunDir(tmp_path / "out"), models_dir=Path("m"), cameras=full)
+    names = ["img00007.jpg", "img19999.jpg", "bad.jpg", "other.jpg"]
+    sub = ctx.for_items([PlannedItem(n, n, "k", None) for n in names])
+    assert len(pickle.dumps(sub)) < len(pickle.dumps(ctx)) / 100
+    for n in names:
+        try:
+            want = full.camera_for(n, 1280, 720)
+        except ValueError as exc:
+            with pytest.raises(ValueError, match=re.escape(str(exc))):
+                sub.cameras.camera_for(n, 1280, 720)
+            continue
+        assert sub.cameras.camera_for(n, 1280, 720) == want, n
+    assert sub.cameras.camera_for("other.jpg", 1280, 720).fx == 800  # the * row, with its mount

@@ -63,6 +63,15 @@ class CameraTable:
             return Camera(fx, fy, cx, cy, width, height, "file", **self.kinds.get(key, {}))
         return camera_from_exif(width, height, exif)
 
+    def subset(self, images) -> "CameraTable":
+        """The rows of ``images`` and the ``*`` row only: what a batch of those images needs
+        (a worker gets this with each batch instead of the whole file)."""
+        names = set(images)
+        return CameraTable(per_image={k: v for k, v in self.per_image.items() if k in names},
+                           default=self.default,
+                           problems={k: v for k, v in self.problems.items() if k in names},
+                           kinds={k: v for k, v in self.kinds.items() if k in names or k == "*"})
+
     def unmatched(self, images: list[str] | set[str]) -> list[str]:
         """Image names of the file's rows (good or bad) that name none of ``images``, sorted.
 

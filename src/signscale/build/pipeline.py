@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +36,11 @@ class BuildContext:
     def resources(self) -> dict[str, Any]:
         """Detectors and catalogs, loaded lazily once per process and shared by threads."""
         return load_resources(self.models_dir)
+
+    def for_items(self, items) -> "BuildContext":
+        """This context with only the camera rows of ``items`` (each has ``.rel``): what is
+        sent with a batch to a worker process or Dask worker, whatever the camera file's size."""
+        return replace(self, cameras=self.cameras.subset(it.rel for it in items))
 
 
 _RESOURCES: dict[str, dict[str, Any]] = {}
