@@ -99,7 +99,10 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
     if own_pool:
         pool = ProcessWorkers(workers, mdir)
     threads = None
-    if submit is None and where != "processes":  # no flow task runner: at most `workers` batches at once
+    if submit is None and where == "processes":  # no flow task runner: straight to the workers
+        def submit(batch, ctx, pool):
+            return pool.submit(batch, ctx)
+    elif submit is None:  # no flow task runner: at most `workers` batches at once
         threads = ThreadPoolExecutor(max(1, workers), thread_name_prefix="signscale-batch")
 
         def submit(batch, ctx, _pool):
@@ -117,9 +120,6 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
 
 def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: Path, workers: int, force: bool,
                texture: bool, batch_size: int, submit, pool: ProcessWorkers | None) -> dict:
-    if submit is None:  # worker processes, no flow task runner
-        def submit(batch, ctx, pool):
-            return pool.submit(batch, ctx)
     remote = RemoteRun(out) if is_url(out) else None
     run = remote.local if remote else RunDir(local_path(out))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write

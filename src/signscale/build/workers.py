@@ -30,7 +30,7 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import threading
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Callable
@@ -94,6 +94,7 @@ class ProcessWorkers:
         self.isolated_pools = 0  # single-worker pools started to find images that kill workers
         self._lock = threading.Lock()
         self._isolation = threading.Lock()
+        self._waiters: ThreadPoolExecutor | None = None  # threads of submit(), waiting on chunks
         self._pool, self._generation = self._new_pool(self.n), 0
 
     def _new_pool(self, n: int) -> ProcessPoolExecutor:
@@ -163,8 +164,11 @@ class ProcessWorkers:
         return out
 
     def submit(self, batch: list[PlannedItem], ctx) -> Future:
-        """:meth:`run` in a background thread (for drivers that take futures)."""
-        return thread_future(self.run, batch, ctx)
+        """:meth:`run` on a waiting thread of this pool (for drivers that take futures)."""
+        with self._lock:
+            if self._waiters is None:
+                self._waiters = ThreadPoolExecutor(thread_name_prefix="signscale-batch-wait")
+            return self._waiters.submit(self.run, batch, ctx)
 
     def pids(self) -> list[int]:
         """Process ids of the current pool's live workers (monitoring; empty before the first
@@ -174,6 +178,10 @@ class ProcessWorkers:
 
     def close(self) -> None:
         with self._lock:
+            waiters, self._waiters = self._waiters, None
+        if waiters is not None:
+            waiters.shutdown(wait=True)
+        with self._lock:
             self._pool.shutdown(wait=True, cancel_futures=True)
 
     def __enter__(self) -> "ProcessWorkers":
@@ -181,20 +189,6 @@ class ProcessWorkers:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def thread_future(fn: Callable, *args) -> Future:
-    """``fn(*args)`` run in a new daemon thread, as a future (its result or its exception)."""
-    fut: Future = Future()
-
-    def go() -> None:
-        try:
-            fut.set_result(fn(*args))
-        except BaseException as exc:  # noqa: BLE001 - handed to whoever waits on the future
-            fut.set_exception(exc)
-
-    threading.Thread(target=go, daemon=True).start()
-    return fut
 
 
 def _worker_died(item: PlannedItem) -> ImageResult:
