@@ -97,11 +97,10 @@ def throughput_rounds(imgs: Path, tmp: Path, models: Path, workers: int, rounds:
 
     n_img = len(list(imgs.glob("*.jpg")))
 
-    def timed_build(out: Path, pool=None) -> tuple[float, float, dict]:
+    def timed_build(out: Path) -> tuple[float, float, dict]:
+        """A build with its own workers (their CPU is counted when they exit)."""
         c0 = _cpu_s() + _children_cpu_s()
-        rep = build_local(imgs, out, models, workers, executor=executor, pool=pool)
-        if pool is not None:  # its workers' CPU is counted when they exit: measured per round below
-            return rep["images_per_s"], float("nan"), rep
+        rep = build_local(imgs, out, models, workers, executor=executor)
         return rep["images_per_s"], (_cpu_s() + _children_cpu_s() - c0) / n_img, rep
 
     stages = load_detectors(models, intra_op_threads=1)
@@ -120,7 +119,7 @@ def throughput_rounds(imgs: Path, tmp: Path, models: Path, workers: int, rounds:
         if warm is not None:  # fresh CPU clocks: the kept pool's workers run this build only
             c0 = _cpu_s()
             w0 = _workers_cpu_s(warm)
-            e2e, _, _ = timed_build(tmp / f"tp-out-{k}", warm)
+            e2e = build_local(imgs, tmp / f"tp-out-{k}", models, workers, executor=executor, pool=warm)["images_per_s"]
             parent_cpu = (_cpu_s() - c0) / n_img
             e2e_cpu = parent_cpu + (_workers_cpu_s(warm) - w0) / n_img
         else:
