@@ -74,6 +74,9 @@ def test_resume_gives_same_rows_as_clean_run(images, tmp_path, monkeypatch):
     assert _run(images, killed, stop_after=2) is None
     # a half-written batch (part file without commit record) must be discarded
     (killed / ".batches" / "b-deadbeef.signs.parquet").write_bytes(b"partial")
+    # so must the temporaries of writers killed before their rename (an asset, a table)
+    (killed / "assets" / ".0123456789abcdef-0.glb.x1y2z3.tmp").write_bytes(b"glT")
+    (killed / ".signs.parquet.4242.tmp").write_bytes(b"PAR")
     plan, _ = _run(images, killed)
     assert len(plan.pending) == len(plan.items) - 6
     for name in ("signs", "parts", "failures"):
@@ -81,6 +84,7 @@ def test_resume_gives_same_rows_as_clean_run(images, tmp_path, monkeypatch):
     ids = [r["sign_id"] for r in pq.read_table(killed / "signs.parquet").to_pylist()]
     assert len(ids) == len(set(ids))
     assert sorted(p.name for p in (killed / "assets").iterdir()) == sorted(p.name for p in (clean / "assets").iterdir())
+    assert not list(killed.glob(".*.tmp"))
 
 
 def test_rerun_skips_everything_and_force_redoes(images, tmp_path, monkeypatch):

@@ -10,7 +10,8 @@ Layout of a run folder (``signscale.workspace.RunDir``)::
 
 Crash safety: a batch counts only once its ``done.json`` exists (written atomically after
 its part files and assets). A run killed at any point leaves at most an uncommitted batch,
-whose part files are removed and redone on the next run. The top-level tables are derived
+whose part files are removed and redone on the next run, and possibly atomic-write
+temporaries (``.<name>.*.tmp``), which the next run removes too. The top-level tables are derived
 from the committed batches by :func:`compact`, filtered to the inputs present now, so a
 resumed run ends with exactly the rows of an uninterrupted run.
 
@@ -136,6 +137,19 @@ def clean_uncommitted(run: RunDir) -> int:
     return n
 
 
+def clean_temporaries(run: RunDir) -> int:
+    """Remove atomic-write temporaries (``.<name>.*.tmp``) that a killed run left in the run
+    folder and its assets (a writer is killed between creating its temporary and the rename)."""
+    n = 0
+    for d in (run.root, run.assets):
+        if d.is_dir():
+            for p in d.glob(".*.tmp"):
+                if p.is_file():
+                    p.unlink(missing_ok=True)
+                    n += 1
+    return n
+
+
 def reset(run: RunDir) -> None:
     """``--force``: forget every committed batch and asset."""
     for d in (run.batches, run.assets):
@@ -149,6 +163,7 @@ def plan_build(images: str, run: RunDir, force: bool = False) -> Plan:
         reset(run)
     run.batches.mkdir(parents=True, exist_ok=True)
     clean_uncommitted(run)
+    clean_temporaries(run)
     done = committed_keys(run)
     items = [_item_key(it) for it in list_images(images)]
     seen: set[str] = set()
