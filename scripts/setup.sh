@@ -16,13 +16,17 @@ fi
 python -m pip install -q --upgrade pip wheel setuptools >/dev/null
 
 if [ "$FULL" = 1 ]; then
-  # torch and torchvision first and together: on machines with a local wheel cache this takes
-  # them from disk; elsewhere pip resolves the ranges in pyproject.toml as usual.
-  if ! python -c "import torch, torchvision" >/dev/null 2>&1; then
-    python -m pip install -q "torch==2.14.1" "torchvision==0.29.1" 2>/dev/null \
-      || python -m pip install -q "torch>=2.2,<=2.14.1" "torchvision>=0.17,<=0.29.1"
+  # torch and torchvision first and together. The CPU build of torch (a 190 MB wheel, ~0.9 GB
+  # installed) where pip can find it (this machine's wheel folder carries 2.13.0+cpu); PyPI's
+  # default build carries CUDA (~5.5 GB installed), more than small CI disks hold. PyPI's
+  # torchvision is built for CUDA torch: beside CPU torch its compiled ops cannot load and
+  # signscale.detect.torchvision_ops stands in for the one Ultralytics calls (nms).
+  if ! python -c "import torch" >/dev/null 2>&1; then
+    python -m pip install -q --no-cache-dir "torch==2.13.0+cpu" "torchvision==0.28.0" 2>/dev/null \
+      || python -m pip install -q --no-cache-dir "torch==2.14.1" "torchvision==0.29.1" 2>/dev/null \
+      || python -m pip install -q --no-cache-dir "torch>=2.2,<=2.14.1" "torchvision>=0.17,<=0.29.1"
   fi
-  python -m pip install -q -e ".[train,dask,dev]"
+  python -m pip install -q --no-cache-dir -e ".[train,dask,dev]"
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     need=()
     fc-list 2>/dev/null | grep -qi ipagothic || need+=(fonts-ipafont-gothic)
@@ -36,6 +40,6 @@ if [ "$FULL" = 1 ]; then
     if [ -f package-lock.json ]; then npm ci --silent --no-audit --no-fund >/dev/null; else npm install --silent --no-audit --no-fund >/dev/null; fi
   fi
 else
-  python -m pip install -q -e .
+  python -m pip install -q --no-cache-dir -e .
 fi
 echo "signscale set up in $(pwd)/.venv"

@@ -46,6 +46,7 @@ from ..workspace import ModelsDir
 from .data import dataset_hash, read_yolo_set
 from .registry import Registry, now_utc, sha256_file
 from .torch_backend import STATE_FORMAT
+from .torchvision_ops import ensure_torchvision
 
 OPSET = 17
 #: Default input sizes. Measured on 2 shared cores (yolo11n-pose, batch 16): 640 px ≈ 0.8 s and
@@ -82,6 +83,7 @@ def prepare_ultralytics() -> Path:
                 raise TrainError("no local TTF font found to stand in for Arial.ttf (install fonts-dejavu-core); "
                                  "Ultralytics would otherwise try to download it")
             atomic_write_bytes(dst, src.read_bytes())  # a killed copy must not leave half a font behind
+    ensure_torchvision()  # before Ultralytics' validator or predictor imports it
     from ultralytics.utils import SETTINGS
 
     if SETTINGS.get("sync", True):
