@@ -109,7 +109,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
             return threads.submit(br.process_batch, batch, ctx)
     try:
         report = _run_build(t_start, images, out, camera, mdir, workers, force, texture, batch_size, submit,
-                            pool if where == "processes" else None)
+                            pool if where == "processes" else None, where)
     finally:
         if own_pool:
             pool.close()
@@ -119,7 +119,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
 
 
 def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: Path, workers: int, force: bool,
-               texture: bool, batch_size: int, submit, pool: ProcessWorkers | None) -> dict:
+               texture: bool, batch_size: int, submit, pool: ProcessWorkers | None, where: str) -> dict:
     remote = RemoteRun(out) if is_url(out) else None
     run = remote.local if remote else RunDir(local_path(out))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
@@ -153,7 +153,7 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
         br.write_signals_xml(run)
         br.prune_assets(run)
         report = br.build_report(run, plan, counts, time.perf_counter() - t_start, processed, stage_seconds)
-        report["executor"] = "processes" if pool is not None else "in-flow tasks"
+        report["executor"] = where  # processes | threads | dask (see choose_executor)
         if pool is not None:
             report["worker_processes"], report["worker_restarts"] = pool.n, pool.restarts
         report["camera_rows_unmatched"] = cameras.unmatched({it.rel for it in plan.items})

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import shutil
@@ -116,6 +117,7 @@ def test_dask_cluster_gives_the_local_result(clean_run, images, prefect_api_url,
         r = subprocess.run(SIGNSCALE + ["build", str(images), "--out", str(out), "--batch-size", "2",
                                         "--dask", addr], env=env, capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, r.stderr[-3000:]
+        assert json.loads((out / "report.json").read_text())["executor"] == "dask"
         for name in ("signs", "parts", "failures"):
             assert _rows(out, name) == _rows(clean_run, name), name
     finally:

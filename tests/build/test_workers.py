@@ -48,7 +48,7 @@ def test_worker_processes_give_the_rows_of_threads(few_images, shipped_models, t
     b = run_build(str(few_images), str(tmp_path / "thr"), model=str(shipped_models), workers=2, batch_size=2,
                   executor="threads")
     assert a["executor"] == "processes" and a["worker_processes"] == 2 and a["worker_restarts"] == 0
-    assert b["executor"] == "in-flow tasks"
+    assert b["executor"] == "threads"
     for name in ("signs", "parts", "failures", "signals"):
         assert _rows(tmp_path / "proc", name) == _rows(tmp_path / "thr", name), name
     assert sorted(p.name for p in (tmp_path / "proc" / "assets").iterdir()) == \
