@@ -21,7 +21,8 @@ if [ "$FULL" = 1 ]; then
   # default build carries CUDA (~5.5 GB installed), more than small CI disks hold. PyPI's
   # torchvision is built for CUDA torch: beside CPU torch its compiled ops cannot load and
   # signscale.detect.torchvision_ops stands in for the one Ultralytics calls (nms).
-  if ! python -c "import torch" >/dev/null 2>&1; then
+  # (installed is asked of pip's metadata: beside CPU torch, `import torchvision` fails by design)
+  if ! python -c "import importlib.metadata as m; m.version('torch'); m.version('torchvision')" >/dev/null 2>&1; then
     python -m pip install -q --no-cache-dir "torch==2.13.0+cpu" "torchvision==0.28.0" 2>/dev/null \
       || python -m pip install -q --no-cache-dir "torch==2.14.1" "torchvision==0.29.1" 2>/dev/null \
       || python -m pip install -q --no-cache-dir "torch>=2.2,<=2.14.1" "torchvision>=0.17,<=0.29.1"

@@ -66,6 +66,9 @@ class TorchDetector(Detector):
             if not trusted:
                 raise
             return cls._load_ultralytics(path, intra_op_threads)
+        from .torchvision_ops import ensure_torchvision
+
+        ensure_torchvision()  # a model YAML may name a torchvision layer
         from ultralytics.nn.tasks import DetectionModel, PoseModel
 
         names = list(state["names"])

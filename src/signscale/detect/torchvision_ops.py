@@ -15,17 +15,21 @@ threshold, areas without the +1), imports torchvision again, and points ``torchv
 (which would otherwise refuse to run without the compiled extension) at that operator.
 Everything else torchvision compiles (RoI ops, image decoding) stays unavailable in that mode
 and says so; Ultralytics' detection and pose training, validation, prediction and ONNX export
-use none of it.
+use none of it. The stand-in's greedy loop costs about 4× torchvision's kernel on a
+worst case of 30,000 boxes nearly all kept (5.8 s against 1.4 s), and about the same as it
+when most boxes are suppressed.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 from typing import Any
 
 _MISSING_OP = "operator torchvision::nms does not exist"
 _LIBRARY: Any = None  # the torch.library.Library that owns the stand-in operators (kept alive)
 _mode: str | None = None
+_GUARD = threading.Lock()
 
 
 _BLOCK = 1024
@@ -40,7 +44,25 @@ def _over(a: Any, b: Any, iou_threshold: float) -> Any:
     w = (torch.minimum(a[:, None, 2], b[None, :, 2]) - torch.maximum(a[:, None, 0], b[None, :, 0])).clamp(min=0)
     h = (torch.minimum(a[:, None, 3], b[None, :, 3]) - torch.maximum(a[:, None, 1], b[None, :, 1])).clamp(min=0)
     inter = w * h
-    return inter / (area_a[:, None] + area_b[None, :] - inter) > iou_threshold  # NaN never suppresses
+    # the IoU in the boxes' dtype, compared with the threshold in double, as torchvision's kernel
+    # does (float32 IoU 1/3 is above a threshold of 1/3); NaN never suppresses
+    return (inter / (area_a[:, None] + area_b[None, :] - inter)).double() > iou_threshold
+
+
+def _check_inputs(boxes: Any, scores: Any) -> None:
+    """The argument checks of torchvision's kernel (which raises on each of these)."""
+    import torch
+
+    if boxes.dim() != 2 or boxes.size(1) != 4:
+        raise ValueError(f"boxes should be a (N, 4) tensor, got shape {tuple(boxes.shape)}")
+    if scores.dim() != 1:
+        raise ValueError(f"scores should be a 1-D tensor, got shape {tuple(scores.shape)}")
+    if boxes.size(0) != scores.size(0):
+        raise ValueError(f"boxes and scores should have the same number of elements, got {boxes.size(0)} "
+                         f"and {scores.size(0)}")
+    if boxes.dtype not in (torch.float32, torch.float64) or scores.dtype != boxes.dtype:
+        raise ValueError(f"boxes and scores should be float32 or float64 tensors of one dtype, got {boxes.dtype} "
+                         f"and {scores.dtype}")
 
 
 def nms_reference(boxes: Any, scores: Any, iou_threshold: float) -> Any:
@@ -53,6 +75,7 @@ def nms_reference(boxes: Any, scores: Any, iou_threshold: float) -> Any:
     import numpy as np
     import torch
 
+    _check_inputs(boxes, scores)
     if boxes.numel() == 0:
         return torch.empty((0,), dtype=torch.long, device=boxes.device)
     order = torch.sort(scores, dim=0, descending=True, stable=True).indices
@@ -97,26 +120,36 @@ def _forget_torchvision() -> None:
 
 
 def ensure_torchvision() -> str:
-    """Import torchvision; returns ``"native"``, ``"stand-in"`` (see the module doc) or ``"absent"``."""
+    """Import torchvision; returns ``"native"``, ``"stand-in"`` (see the module doc) or ``"absent"``.
+
+    Decided once per process, under a lock. If the import fails after the stand-in operators
+    were defined, the error propagates and a later call tries again with those operators.
+    """
     global _mode
-    if _mode is not None:
-        return _mode
-    import importlib.util
+    with _GUARD:
+        if _mode is not None:
+            return _mode
+        import importlib
+        import importlib.util
 
-    if importlib.util.find_spec("torchvision") is None:
-        _mode = "absent"
-        return _mode
-    try:
-        import torchvision  # noqa: F401
-        _mode = "native"
-    except RuntimeError as e:
-        if _MISSING_OP not in str(e):
+        if importlib.util.find_spec("torchvision") is None:
+            _mode = "absent"
+            return _mode
+        if _LIBRARY is None:
+            try:
+                importlib.import_module("torchvision")
+                _mode = "native"
+                return _mode
+            except RuntimeError as e:
+                if _MISSING_OP not in str(e):
+                    raise
+            _forget_torchvision()
+            _define_stand_in_ops()
+        try:
+            boxes = importlib.import_module("torchvision.ops.boxes")
+        except BaseException:
+            _forget_torchvision()  # a half-imported torchvision must not pass for a working one
             raise
-        _forget_torchvision()
-        _define_stand_in_ops()
-        import torchvision  # noqa: F811
-        import torchvision.ops.boxes
-
-        torchvision.ops.boxes.nms = torchvision.ops.nms = _nms  # batched_nms calls boxes.nms too
+        boxes.nms = importlib.import_module("torchvision.ops").nms = _nms  # batched_nms calls boxes.nms too
         _mode = "stand-in"
-    return _mode
+        return _mode
