@@ -41,9 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         rep = run_build(a.street, str(Path(tmp) / "out"), model=a.models, workers=a.workers)
         signs = pq.read_table(Path(tmp) / "out" / "signs.parquet",
-                              columns=["image", "status", "basis", "board_width_m", "board_height_m"]).to_pylist()
+                              columns=["image", "status", "basis", "asset", "board_width_m", "board_height_m"]).to_pylist()
     photos = rep["images"] - rep["failures_by_stage"].get("load", 0)
-    phantom = [s for s in signs if s["status"] != "failed"]
+    phantom = [s for s in signs if s["status"] != "failed" and s["asset"]]
     res = {
         "photos": photos,
         "sign_rows": len(signs),

@@ -103,6 +103,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
         def submit(batch, ctx, pool):
             return pool.submit(batch, ctx)
     elif submit is None:  # no flow task runner: at most `workers` batches at once
+        where = "threads"  # also when a Dask address was given: without the flow's task runner, no Dask
         threads = ThreadPoolExecutor(max(1, workers), thread_name_prefix="signscale-batch")
 
         def submit(batch, ctx, _pool):
@@ -159,8 +160,7 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
         report["camera_rows_unmatched"] = cameras.unmatched({it.rel for it in plan.items})
         schema.atomic_write_json(run.report, report)
         if remote:
-            remote.push_outputs([p.name for p in (run.signs, run.parts, run.failures, run.signals,
-                                                   run.signals_xml, run.report)])
+            remote.push_outputs([p.name for p in run.outputs()])
             remote.prune_assets(local_assets(run))
     return report
 

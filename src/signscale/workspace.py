@@ -117,6 +117,10 @@ class RunDir:
     @property
     def lock(self) -> Path: return self.root / ".lock"
 
+    def outputs(self) -> tuple[Path, ...]:
+        """The top-level output files: the four tables, the signals XML and the report."""
+        return (self.signs, self.parts, self.failures, self.signals, self.signals_xml, self.report)
+
     def asset(self, sign_id: str) -> Path:
         return self.assets / f"{sign_id}.glb"
 

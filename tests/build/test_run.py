@@ -77,6 +77,8 @@ def test_resume_gives_same_rows_as_clean_run(images, tmp_path, monkeypatch):
     # so must the temporaries of writers killed before their rename (an asset, a table)
     (killed / "assets" / ".0123456789abcdef-0.glb.x1y2z3.tmp").write_bytes(b"glT")
     (killed / ".signs.parquet.4242.tmp").write_bytes(b"PAR")
+    (killed / ".report.json.k3j2.tmp").write_bytes(b"{")
+    (killed / ".someone-elses.tmp").write_bytes(b"keep")  # not the build's: stays
     plan, _ = _run(images, killed)
     assert len(plan.pending) == len(plan.items) - 6
     for name in ("signs", "parts", "failures"):
@@ -84,7 +86,7 @@ def test_resume_gives_same_rows_as_clean_run(images, tmp_path, monkeypatch):
     ids = [r["sign_id"] for r in pq.read_table(killed / "signs.parquet").to_pylist()]
     assert len(ids) == len(set(ids))
     assert sorted(p.name for p in (killed / "assets").iterdir()) == sorted(p.name for p in (clean / "assets").iterdir())
-    assert not list(killed.glob(".*.tmp"))
+    assert sorted(p.name for p in killed.glob(".*.tmp")) == [".someone-elses.tmp"]
 
 
 def test_rerun_skips_everything_and_force_redoes(images, tmp_path, monkeypatch):

@@ -146,6 +146,15 @@ def test_executor_choice(images, workers, executor, dask, want):
     assert choose_executor(images, workers, executor, dask) == want
 
 
+def test_report_says_threads_when_a_dask_address_comes_without_the_flows_task_runner(few_images, shipped_models,
+                                                                                      tmp_path):
+    """``run_build`` called directly (no flow, so no DaskTaskRunner) runs its batches on threads."""
+    rep = run_build(str(few_images), str(tmp_path / "o"), model=str(shipped_models), workers=2, batch_size=2,
+                    dask="tcp://127.0.0.1:9")  # never contacted
+    assert rep["executor"] == "threads"
+    assert rep["processed"] == 5
+
+
 def test_unknown_executor_and_bad_worker_count_are_refused(shipped_models):
     with pytest.raises(ValueError, match="executor must be one of"):
         choose_executor("/data", 2, "gpu", None)

@@ -138,15 +138,17 @@ def clean_uncommitted(run: RunDir) -> int:
 
 
 def clean_temporaries(run: RunDir) -> int:
-    """Remove atomic-write temporaries (``.<name>.*.tmp``) that a killed run left in the run
-    folder and its assets (a writer is killed between creating its temporary and the rename)."""
+    """Remove atomic-write temporaries (``.<name>.*.tmp``) of the build's own outputs that a
+    killed run left in the run folder and its assets (a writer killed between creating its
+    temporary and the rename). Other files, other programs' temporaries among them, stay."""
+    stale = [p for f in run.outputs() for p in run.root.glob(f".{f.name}.*.tmp")]
+    if run.assets.is_dir():
+        stale += run.assets.glob(".*.glb.*.tmp")
     n = 0
-    for d in (run.root, run.assets):
-        if d.is_dir():
-            for p in d.glob(".*.tmp"):
-                if p.is_file():
-                    p.unlink(missing_ok=True)
-                    n += 1
+    for p in stale:
+        if p.is_file():
+            p.unlink(missing_ok=True)
+            n += 1
     return n
 
 
