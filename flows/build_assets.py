@@ -132,6 +132,7 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
                 br.reset(run)
                 remote.clear_batches()
             remote.pull()
+            remote.clean_uploads()
         plan = br.plan_build(images, run, force=force and not remote)
         # worker processes take a batch in chunks, so any batch size keeps them busy to the end;
         # batches that are the unit of work (threads, Dask) are made small enough to balance

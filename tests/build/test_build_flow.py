@@ -140,6 +140,9 @@ def test_fsspec_urls_for_images_and_output(clean_run, images, prefect_harness, t
     for p in sorted(images.glob("*")):
         if p.is_file():
             fs.pipe_file(f"/in/{p.name}", p.read_bytes())
+    # uploads of a killed earlier run, stopped before their move into place
+    fs.pipe_file("/out/.signs.parquet.upload", b"partial")
+    fs.pipe_file("/out/.batches/.b-0123.done.json.upload", b"{")
     report = build("memory://in", "memory://out", workers=1, batch_size=2)
     assert report["images"] == len([p for p in images.glob("*") if p.is_file()])
     local = tmp_path / "fetched"

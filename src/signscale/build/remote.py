@@ -5,7 +5,8 @@ the URL>``), which keeps the lock, the crash safety and the resume logic local, 
 to the URL:
 
 * at the start, committed batch records and part files are pulled from the URL, so a run on a
-  new machine resumes from what is already there;
+  new machine resumes from what is already there, and upload temporaries a killed run left
+  there are removed;
 * after each committed batch, its part files, assets and commit record are pushed (commit
   record last);
 * at the end, the compacted tables and the report are pushed.
@@ -53,6 +54,20 @@ class RemoteRun:
                 self.fs.get_file(path, str(tmp))
                 tmp.replace(target)
                 n += 1
+        return n
+
+    def clean_uploads(self) -> int:
+        """Remove the temporaries (``.<name>.upload``) of uploads a killed run left on the URL,
+        in its root and ``.batches`` (stray ones in ``assets/`` go with :meth:`prune_assets`)."""
+        n = 0
+        for folder in (self.base, self._remote(".batches")):
+            if not self.fs.isdir(folder):
+                continue
+            for path in self.fs.ls(folder, detail=False):
+                name = path.rstrip("/").rsplit("/", 1)[-1]
+                if name.startswith(".") and name.endswith(".upload"):
+                    self.fs.rm(path)
+                    n += 1
         return n
 
     def clear_batches(self) -> None:
