@@ -83,7 +83,8 @@ def balanced_batch_size(n_pending: int, batch_size: int, workers: int) -> int:
 
 def run_build(images: str, out: str, camera: str | None = None, model: str | None = None, workers: int = 2,
               force: bool = False, texture: bool = False, batch_size: int = 64, submit=None,
-              executor: str = "processes", dask: str | None = None, pool: ProcessWorkers | None = None) -> dict:
+              executor: str = "processes", dask: str | None = None, pool: ProcessWorkers | None = None,
+              keep_changed: bool = False) -> dict:
     """The build driver (called inside the flow).
 
     ``submit(batch, ctx, pool)`` returns a future of the batch's :class:`~signscale.build.run.BatchResult`
@@ -110,7 +111,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
             return threads.submit(br.process_batch, batch, ctx)
     try:
         report = _run_build(t_start, images, out, camera, mdir, workers, force, texture, batch_size, submit,
-                            pool if where == "processes" else None, where)
+                            pool if where == "processes" else None, where, keep_changed=keep_changed)
     finally:
         if own_pool:
             pool.close()
@@ -120,7 +121,8 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
 
 
 def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: Path, workers: int, force: bool,
-               texture: bool, batch_size: int, submit, pool: ProcessWorkers | None, where: str) -> dict:
+               texture: bool, batch_size: int, submit, pool: ProcessWorkers | None, where: str, *,
+               keep_changed: bool = False) -> dict:
     remote = RemoteRun(out) if is_url(out) else None
     run = remote.local if remote else RunDir(local_path(out))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
@@ -133,7 +135,9 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
                 remote.clear_batches()
             remote.pull()
             remote.clean_uploads()
-        plan = br.plan_build(images, run, force=force and not remote)
+        settings = ctx.settings_digest()  # an input processed with other settings is redone (or kept)
+        plan = br.plan_build(images, run, force=force and not remote, keep_changed=keep_changed,
+                             work=lambda it: br.work_key(it.key, settings, cameras.row_key(it.rel)))
         # worker processes take a batch in chunks, so any batch size keeps them busy to the end;
         # batches that are the unit of work (threads, Dask) are made small enough to balance
         size = batch_size if pool is not None else balanced_batch_size(len(plan.pending), batch_size, workers)
@@ -197,8 +201,13 @@ def _report_markdown(report: dict, out: str) -> str:
 @flow(name="build-assets", log_prints=True)
 def build_flow(images: str, out: str, camera: str | None = None, model: str | None = None, workers: int = 2,
                dask: str | None = None, force: bool = False, texture: bool = False, batch_size: int = 64,
-               executor: str = "processes") -> dict:
+               executor: str = "processes", keep_changed: bool = False) -> dict:
     """Bulk sizing-to-mesh over an image folder (local path or fsspec URL).
+
+    An input already done with the same settings (detector files, catalogs, calibration,
+    texture, its camera row) is skipped; one done with other settings is redone, unless
+    ``keep_changed`` keeps its earlier results (``report.json``: ``changed_settings``,
+    ``changed_settings_kept``).
 
     Batches are Prefect tasks on threads (or on the Dask cluster at ``dask``); with the
     ``processes`` executor each task's thread hands its batch to one of ``workers`` local
@@ -207,7 +216,8 @@ def build_flow(images: str, out: str, camera: str | None = None, model: str | No
         return process_batch_task.submit(batch, ctx, pool)
 
     report = run_build(images, out, camera=camera, model=model, workers=workers, force=force,
-                       texture=texture, batch_size=batch_size, submit=submit, executor=executor, dask=dask)
+                       texture=texture, batch_size=batch_size, submit=submit, executor=executor, dask=dask,
+                       keep_changed=keep_changed)
     create_markdown_artifact(markdown=_report_markdown(report, out), key="build-report",
                              description="signscale build report")
     return report

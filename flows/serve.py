@@ -23,13 +23,15 @@ from prefect import flow, serve as prefect_serve
 
 @flow(name="scheduled-build")
 def scheduled_build_flow(images: str, out: str, camera: str | None = None, model: str | None = None,
-                         workers: int = 2) -> dict:
-    """One scheduled bulk build (new images only), then the dashboard of that run folder
+                         workers: int = 2, keep_changed: bool = False) -> dict:
+    """One scheduled bulk build (new images only, and those done with other settings, such as
+    a newly promoted model, unless ``keep_changed``), then the dashboard of that run folder
     (``<out>/dashboard/index.html``)."""
     from flows.build_assets import build_flow
     from flows.dashboard import dashboard_flow
 
-    report = build_flow(images=images, out=out, camera=camera, model=model, workers=workers)
+    report = build_flow(images=images, out=out, camera=camera, model=model, workers=workers,
+                        keep_changed=keep_changed)
     dashboard_flow(out=os.path.join(out, "dashboard"), runs=[out], datasets=[], registry=model)
     return report
 

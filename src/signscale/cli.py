@@ -72,7 +72,8 @@ def _cmd_build(a: argparse.Namespace) -> int:
     from flows.build_assets import build
     report = build(images=str(a.images), out=str(a.out), camera=str(a.camera) if a.camera else None,
                         model=str(a.model) if a.model else None, workers=a.workers, dask=a.dask,
-                        force=a.force, texture=a.texture, batch_size=a.batch_size, executor=a.executor)
+                        force=a.force, texture=a.texture, batch_size=a.batch_size, executor=a.executor,
+                        keep_changed=a.keep_changed)
     return 0 if report is not None else 1
 
 
@@ -189,6 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "memory:// inputs) or threads of this process")
     s.add_argument("--dask", help="address of a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
     s.add_argument("--force", action="store_true", help="redo images already done")
+    s.add_argument("--keep-changed", action="store_true",
+                   help="keep the results of images done with other settings (models, catalogs, calibration, "
+                        "--texture, their camera row) instead of redoing them")
     s.add_argument("--texture", action="store_true", help="put the rectified board photo on the asset")
     s.add_argument("--batch-size", type=int, default=64)
     s.set_defaults(fn=_cmd_build)

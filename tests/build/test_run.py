@@ -124,3 +124,79 @@ def test_second_build_on_same_folder_is_refused(tmp_path):
                 pass
     with br.BuildLock(run):  # released after the first one ended
         pass
+
+
+def _run_with(images, out, settings, batch_size=3, keep_changed=False, camera_rows=None, stop_after=None):
+    """_run with work keys: ``settings`` stands for the build's settings digest, ``camera_rows``
+    (image → str) for the camera file's rows."""
+    run = RunDir(out)
+    ctx = BuildContext(run=run, models_dir=out, cameras=CameraTable())
+    rows = camera_rows or {}
+    with br.BuildLock(run):
+        plan = br.plan_build(str(images), run, keep_changed=keep_changed,
+                             work=lambda it: br.work_key(it.key, settings, rows.get(it.rel, "")))
+        for i, batch in enumerate(plan.batches(batch_size)):
+            if stop_after is not None and i >= stop_after:
+                return plan
+            br.commit_batch(run, br.process_batch(batch, ctx))
+        br.compact(run, plan)
+        br.prune_assets(run)
+        return plan
+
+
+def _work_in_manifests(out):
+    import json
+
+    return {w for m in (out / ".batches").glob("*.done.json") for w in json.loads(m.read_text())["work"]}
+
+
+def test_other_settings_redo_what_they_affect_and_retire_the_earlier_batches(images, tmp_path, monkeypatch):
+    monkeypatch.setattr(br, "process_image", fake_process)
+    clean = tmp_path / "clean"
+    _run(images, clean)
+    out = tmp_path / "o"
+    first = _run_with(images, out, "S1")
+    assert len(first.pending) == len(first.items)
+    assert _run_with(images, out, "S1").pending == []  # same settings: nothing to do
+    s1_work = _work_in_manifests(out)
+
+    second = _run_with(images, out, "S2")  # e.g. another model
+    assert {it.rel for it in second.changed} == {it.rel for it in first.pending}
+    assert len(second.pending) == len(first.pending)
+    assert not (s1_work & _work_in_manifests(out)), "the S1 batches must be retired, not kept beside S2's"
+    for name in ("signs", "parts", "failures"):
+        assert _rows(out, name) == _rows(clean, name)
+
+    kept = _run_with(images, out, "S1", keep_changed=True)  # back to S1, keeping the S2 results
+    assert kept.pending == [] and len(kept.changed) == len(first.pending)
+    for name in ("signs", "parts", "failures"):
+        assert _rows(out, name) == _rows(clean, name)
+
+
+def test_a_changed_camera_row_redoes_that_image_and_its_batch_only(images, tmp_path, monkeypatch):
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    first = _run_with(images, out, "S", batch_size=3)
+    target = first.pending[4].rel  # in the second batch of three
+    plan = _run_with(images, out, "S", batch_size=3, camera_rows={target: '{"row": [1000, 1000, 640, 360]}'})
+    assert [it.rel for it in plan.changed] == [target]
+    assert {it.rel for it in plan.pending} == {it.rel for it in first.pending[3:6]}  # its batch, retired whole
+    assert _run_with(images, out, "S", batch_size=3,
+                     camera_rows={target: '{"row": [1000, 1000, 640, 360]}'}).pending == []
+
+
+def test_a_killed_run_with_other_settings_then_the_first_settings_again(images, tmp_path, monkeypatch):
+    monkeypatch.setattr(br, "process_image", fake_process)
+    clean = tmp_path / "clean"
+    _run(images, clean)
+    out = tmp_path / "o"
+    first = _run_with(images, out, "S1")
+    _run_with(images, out, "S2", stop_after=1)  # killed after its first batch
+    again = _run_with(images, out, "S1")
+    # the S1 batches were retired when S2 started, so every input is redone with S1
+    assert len(again.pending) == len(first.pending)
+    assert _work_in_manifests(out) == {br.work_key(it.key, "S1", "") for it in first.pending}
+    for name in ("signs", "parts", "failures"):
+        assert _rows(out, name) == _rows(clean, name)
+    ids = [r["sign_id"] for r in pq.read_table(out / "signs.parquet").to_pylist()]
+    assert len(ids) == len(set(ids))

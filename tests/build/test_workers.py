@@ -155,6 +155,38 @@ def test_report_says_threads_when_a_dask_address_comes_without_the_flows_task_ru
     assert rep["processed"] == 5
 
 
+def test_a_rerun_with_other_settings_redoes_the_images_or_keeps_them(few_images, shipped_models, tmp_path):
+    out = str(tmp_path / "o")
+    kw = dict(model=str(shipped_models), workers=2, batch_size=2, executor="threads")
+    first = run_build(str(few_images), out, **kw)
+    assert first["processed"] == 5 and first["changed_settings"] == 0
+    assert run_build(str(few_images), out, **kw)["processed"] == 0
+    kept = run_build(str(few_images), out, texture=True, keep_changed=True, **kw)  # other settings, kept
+    assert kept["processed"] == 0 and kept["changed_settings"] == kept["changed_settings_kept"] == 5
+    redone = run_build(str(few_images), out, texture=True, **kw)
+    assert redone["processed"] == 5 and redone["changed_settings"] == 5 and redone["changed_settings_kept"] == 0
+    assert run_build(str(few_images), out, texture=True, **kw)["processed"] == 0
+
+
+def test_settings_digest_follows_the_model_files_and_options(shipped_models, tmp_path):
+    from signscale.build.cameras import CameraTable
+    from signscale.build.pipeline import BuildContext
+    from signscale.workspace import RunDir
+
+    models = tmp_path / "models"
+    shutil.copytree(shipped_models, models)
+
+    def digest(**kw):
+        return BuildContext(run=RunDir(tmp_path / "o"), models_dir=models, cameras=CameraTable(), **kw).settings_digest()
+
+    base = digest()
+    assert digest() == base
+    assert digest(texture=True) != base
+    assert digest(camera_height_m=1.2) != base
+    (models / "board.onnx").write_bytes((models / "board.onnx").read_bytes() + b"\0")  # another board model
+    assert digest() != base
+
+
 def test_unknown_executor_and_bad_worker_count_are_refused(shipped_models):
     with pytest.raises(ValueError, match="executor must be one of"):
         choose_executor("/data", 2, "gpu", None)

@@ -9,7 +9,8 @@ import pytest
 
 from signscale import schema
 from signscale.detect.data import DatasetError, dataset_hash, resolve_data_yaml, stages_of
-from signscale.detect.registry import Registry, RegistryError, sha256_file
+from signscale.detect.registry import Registry, RegistryError
+from signscale.hashing import sha256_file
 from signscale.detect.train import TrainError, train_stage
 
 

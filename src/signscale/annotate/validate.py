@@ -32,7 +32,6 @@ Valid parts get canonical corner order TL, TR, BR, BL and missing sign/board ids
 
 from __future__ import annotations
 
-import hashlib
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -40,6 +39,7 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
+from ..hashing import sha256_file
 from .. import vocab
 from ..geometry.quad import is_simple_quad, order_corners, quad_area
 from ..workspace import PathEscapeError, safe_join
@@ -130,13 +130,6 @@ def inspect_image(path: Path) -> tuple[int, int, str, bool]:
             trailing = fh.read() != b"\xff\xd9"
     return int(w), int(h), fmt, trailing
 
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def resolve_image(root: Path, name: str) -> tuple[Path, str]:

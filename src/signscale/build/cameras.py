@@ -18,6 +18,7 @@ and absent columns mean "not given" (the defaults, as without the columns):
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +63,15 @@ class CameraTable:
             fx, fy, cx, cy = row
             return Camera(fx, fy, cx, cy, width, height, "file", **self.kinds.get(key, {}))
         return camera_from_exif(width, height, exif)
+
+    def row_key(self, image: str) -> str:
+        """What this file says about ``image`` (its row or the ``*`` row, its optional columns,
+        or its row's problem), as a canonical string: part of the image's work key."""
+        row, key = self.per_image.get(image), image
+        if row is None:
+            row, key = self.default, "*"
+        return json.dumps({"problem": self.problems.get(image), "row": list(row) if row else None,
+                           "kind": self.kinds.get(key)}, sort_keys=True)
 
     def subset(self, images) -> "CameraTable":
         """The rows of ``images`` and the ``*`` row only: what a batch of those images needs

@@ -7,6 +7,7 @@ process that dies on an image is recorded as ``worker`` by :mod:`.workers`).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import traceback
 from dataclasses import dataclass, field, replace
@@ -15,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ..hashing import sha256_file
 from ..workspace import RunDir
 from .cameras import CameraTable
 from .inputs import InputItem, content_key, read_bytes
@@ -37,6 +39,24 @@ class BuildContext:
         """Detectors and catalogs, loaded lazily once per process and shared by threads."""
         return load_resources(self.models_dir)
 
+    def settings_digest(self) -> str:
+        """What, besides an image and its camera row, decides its results: the detector files,
+        the catalogs and the sizing calibration (by content), ``texture``, the camera height
+        prior and the package version. A build records it per image (the work key,
+        :func:`signscale.build.run.work_key`)."""
+        from .. import __version__, workspace
+        from ..size.config import calibration_path
+
+        h = hashlib.sha256(f"signscale {__version__}\0texture {self.texture}\0"
+                           f"camera_height {self.camera_height_m!r}\0".encode())
+        files = [self.models_dir / f"{stage}.onnx" for stage in ("scene", "board", "structure")]
+        files += [workspace.parts_catalog_csv(), workspace.parts_catalog_parquet(), workspace.design_catalog_csv(),
+                  workspace.design_catalog_parquet(), calibration_path()]
+        for f in files:
+            h.update(f"{f.name}\0".encode())
+            h.update(sha256_file(f).encode() if f.is_file() else b"absent")
+        return h.hexdigest()
+
     def for_items(self, items) -> "BuildContext":
         """This context with only the camera rows of ``items`` (each has ``.rel``): what is
         sent with a batch to a worker process or Dask worker, whatever the camera file's size."""
@@ -44,6 +64,7 @@ class BuildContext:
 
 
 _RESOURCES: dict[str, dict[str, Any]] = {}
+
 
 
 def load_resources(models_dir: Path) -> dict[str, Any]:

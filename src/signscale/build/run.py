@@ -28,8 +28,8 @@ import json
 import os
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
-from typing import Iterable, Iterator
+from dataclasses import asdict, dataclass, field, replace
+from typing import Callable, Iterable, Iterator
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -89,13 +89,22 @@ class PlannedItem:
     key: str
     sha256: str | None
     problem: str | None = None
+    work: str = ""  # the work key (work_key): the input and the settings it is processed with
+
+    @property
+    def work_id(self) -> str:
+        return self.work or self.key
 
 
 @dataclass
 class Plan:
     items: list[PlannedItem]  # every input present now, in path order
-    pending: list[PlannedItem]  # those not yet committed
+    pending: list[PlannedItem]  # those not yet committed with the current settings
     done_keys: set[str] = field(default_factory=set)
+    #: inputs committed with other settings (models, catalogs, calibration, texture, camera row)
+    #: than this build's: redone (and their earlier batches retired) unless keep_changed
+    changed: list[PlannedItem] = field(default_factory=list)
+    keep_changed: bool = False
 
     def batches(self, size: int) -> Iterator[list[PlannedItem]]:
         for i in range(0, len(self.pending), size):
@@ -116,11 +125,45 @@ def _item_key(item: InputItem) -> PlannedItem:
     return PlannedItem(item.rel, item.url, key, sha)
 
 
+def work_key(key: str, settings: str, camera_row: str) -> str:
+    """What decides an input's results: its content key, the build's settings digest
+    (:meth:`~signscale.build.pipeline.BuildContext.settings_digest`) and its camera row."""
+    return hashlib.sha256(f"{key}\0{settings}\0{camera_row}".encode()).hexdigest()
+
+
+def _manifest_work(doc: dict) -> list[str]:
+    """The work keys of a commit record, in key order (records written before work keys
+    existed have the content keys there, so they match only builds without settings)."""
+    return list(doc.get("work") or doc["keys"])
+
+
 def committed_keys(run: RunDir) -> set[str]:
     keys: set[str] = set()
     for manifest in sorted(run.batches.glob("*.done.json")):
         keys.update(json.loads(manifest.read_text())["keys"])
     return keys
+
+
+def committed_work(run: RunDir) -> dict[str, set[str]]:
+    """Content key → the work keys it is committed with, over every commit record."""
+    out: dict[str, set[str]] = {}
+    for manifest in sorted(run.batches.glob("*.done.json")):
+        doc = json.loads(manifest.read_text())
+        for k, w in zip(doc["keys"], _manifest_work(doc)):
+            out.setdefault(k, set()).add(w)
+    return out
+
+
+def retire_batches(run: RunDir, keys: set[str]) -> int:
+    """Remove the commit records of batches holding any of ``keys`` (results made with other
+    settings, about to be redone); their part files go with :func:`clean_uncommitted`. An
+    image's assets are then written by one settings' batch only."""
+    n = 0
+    for manifest in sorted(run.batches.glob("*.done.json")):
+        if keys.intersection(json.loads(manifest.read_text())["keys"]):
+            manifest.unlink()
+            n += 1
+    return n
 
 
 def clean_uncommitted(run: RunDir) -> int:
@@ -159,28 +202,43 @@ def reset(run: RunDir) -> None:
             shutil.rmtree(d)
 
 
-def plan_build(images: str, run: RunDir, force: bool = False) -> Plan:
-    """List and key every input; decide which still need processing."""
+def plan_build(images: str, run: RunDir, force: bool = False,
+               work: Callable[[PlannedItem], str] | None = None, keep_changed: bool = False) -> Plan:
+    """List and key every input; decide which still need processing.
+
+    ``work(item)`` gives an item's work key (:func:`work_key`); an input committed under
+    another work key was processed with other settings: it is redone, its earlier batches
+    retired first, unless ``keep_changed`` (then its earlier results stay and it is counted in
+    ``Plan.changed``). Without ``work`` the content key is the work key.
+    """
     if force:
         reset(run)
     run.batches.mkdir(parents=True, exist_ok=True)
     clean_uncommitted(run)
     clean_temporaries(run)
-    done = committed_keys(run)
     items = [_item_key(it) for it in list_images(images)]
+    if work is not None:
+        items = [replace(it, work=work(it)) for it in items]
+    committed = committed_work(run)
+    changed = [it for it in items if it.key in committed and it.work_id not in committed[it.key]]
+    if changed and not keep_changed:
+        retire_batches(run, {it.key for it in changed})
+        clean_uncommitted(run)
+        committed = committed_work(run)
     seen: set[str] = set()
     pending = []
     for it in items:
-        if it.key not in done and it.key not in seen:
+        done = it.key in committed and (it.work_id in committed[it.key] or keep_changed)
+        if not done and it.key not in seen:
             pending.append(it)
         seen.add(it.key)
-    return Plan(items=items, pending=pending, done_keys=done)
+    return Plan(items=items, pending=pending, done_keys=set(committed), changed=changed, keep_changed=keep_changed)
 
 
 def batch_id(batch: Iterable[PlannedItem]) -> str:
     h = hashlib.sha256()
     for it in batch:
-        h.update(it.key.encode())
+        h.update(it.work_id.encode())
     return "b-" + h.hexdigest()[:24]
 
 
@@ -190,6 +248,7 @@ class BatchResult:
     keys: list[str]
     results: list[ImageResult]
     seconds: float
+    work: list[str] = field(default_factory=list)  # the items' work keys, in key order
 
 
 def process_batch(batch: list[PlannedItem], ctx: BuildContext) -> BatchResult:
@@ -200,7 +259,8 @@ def process_batch(batch: list[PlannedItem], ctx: BuildContext) -> BatchResult:
         res = process_image(InputItem(it.rel, it.url, it.problem), ctx)
         res.key = it.key  # the planned key (same as computed from the bytes read)
         results.append(res)
-    return BatchResult(batch_id(batch), [it.key for it in batch], results, time.perf_counter() - t0)
+    return BatchResult(batch_id(batch), [it.key for it in batch], results, time.perf_counter() - t0,
+                       [it.work_id for it in batch])
 
 
 def _rows_with_key(results: list[ImageResult], attr: str) -> list[dict]:
@@ -223,7 +283,8 @@ def commit_batch(run: RunDir, br: BatchResult) -> None:
     stats = {"seconds": br.seconds, "n": len(br.results),
              "stage_seconds": _sum_seconds(br.results), "images": [r.image for r in br.results]}
     schema.atomic_write_json(run.batches / f"{br.batch_id}.done.json",
-                             {"batch_id": br.batch_id, "keys": br.keys, "committed_at": time.time(), **stats})
+                             {"batch_id": br.batch_id, "keys": br.keys, "work": br.work or br.keys,
+                              "committed_at": time.time(), **stats})
 
 
 def _empty_with_key(name: str) -> pa.Table:
@@ -246,10 +307,14 @@ def compact(run: RunDir, plan: Plan) -> dict[str, int]:
     batch. Rows are ordered by input path then by batch order; every key appears once.
     """
     order = {it.key: i for i, it in enumerate(plan.items)}
-    manifests = sorted(run.batches.glob("*.done.json"))
+    want = {it.key: it.work_id for it in plan.items}
+    docs = [json.loads(m.read_text()) for m in sorted(run.batches.glob("*.done.json"))]
     owner: dict[str, str] = {}
-    for m in manifests:
-        doc = json.loads(m.read_text())
+    for doc in docs:  # the batch made with this build's settings
+        for k, w in zip(doc["keys"], _manifest_work(doc)):
+            if k in order and k not in owner and w == want[k]:
+                owner[k] = doc["batch_id"]
+    for doc in docs:  # else (keep_changed) the one made with other settings
         for k in doc["keys"]:
             if k in order and k not in owner:
                 owner[k] = doc["batch_id"]
@@ -328,6 +393,8 @@ def build_report(run: RunDir, plan: Plan, counts: dict[str, int], seconds: float
         status[s] = status.get(s, 0) + 1
     return {
         "images": len(plan.items), "processed": processed, "skipped": len(plan.items) - len(plan.pending),
+        "changed_settings": len(plan.changed),
+        "changed_settings_kept": len(plan.changed) if plan.keep_changed else 0,
         "signs": counts.get("signs", 0), "parts": counts.get("parts", 0), "failures": counts.get("failures", 0),
         "failures_by_stage": by_stage, "signs_by_status": status, "seconds": round(seconds, 3),
         "images_per_s": round(processed / seconds, 3) if seconds > 0 and processed else None,

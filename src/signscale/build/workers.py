@@ -135,7 +135,7 @@ class ProcessWorkers:
                 redone = self._isolate(c, ctx)
                 results.extend(redone)
                 seconds += sum(sum(r.seconds.values()) for r in redone)
-        return BatchResult(batch_id(batch), [it.key for it in batch], results, seconds)
+        return BatchResult(batch_id(batch), [it.key for it in batch], results, seconds, [it.work_id for it in batch])
 
     def _isolate(self, items: list[PlannedItem], ctx) -> list[ImageResult]:
         """Run ``items`` one at a time in a private single-worker pool (one isolation at a

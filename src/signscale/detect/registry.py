@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import hashlib
 import json
 import os
 from datetime import datetime, timezone
@@ -29,13 +28,6 @@ from ..workspace import ModelsDir
 class RegistryError(ValueError):
     """Unknown model id, duplicate id, or an unreadable registry file."""
 
-
-def sha256_file(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def now_utc() -> datetime:

@@ -41,10 +41,11 @@ from pathlib import Path
 from typing import Any
 
 from ..env import configure_offline
+from ..hashing import sha256_file
 from ..schema import atomic_write_bytes
 from ..workspace import ModelsDir
 from .data import dataset_hash, read_yolo_set
-from .registry import Registry, now_utc, sha256_file
+from .registry import Registry, now_utc
 from .torch_backend import STATE_FORMAT
 from .torchvision_ops import ensure_torchvision
 

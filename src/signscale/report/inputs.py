@@ -17,7 +17,6 @@ fed synthetic tables in tests:
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -28,6 +27,7 @@ import pandas as pd
 import pyarrow as pa
 
 from .. import schema
+from ..hashing import sha256_file
 from ..workspace import DatasetDir, ModelsDir, PathEscapeError, RunDir, safe_join
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
@@ -47,13 +47,6 @@ def split_of(sha256_hex: str) -> str:
     return _split_of(sha256_hex)
 
 
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
 
 def image_splits(images: Iterable[str], root: Path | None) -> tuple[dict[str, str], list[str]]:
     """Split of each image name (``image`` column values) found under ``root``.
@@ -69,7 +62,7 @@ def image_splits(images: Iterable[str], root: Path | None) -> tuple[dict[str, st
 
     def one(name: str) -> tuple[str, str | None, str | None]:
         try:
-            return name, split_of(file_sha256(safe_join(root, name))), None
+            return name, split_of(sha256_file(safe_join(root, name))), None
         except PathEscapeError as exc:
             return name, None, f"image {name!r}: {exc}"
         except OSError as exc:
