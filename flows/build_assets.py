@@ -138,6 +138,8 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
         settings = ctx.settings_digest()  # an input processed with other settings is redone (or kept)
         plan = br.plan_build(images, run, force=force and not remote, keep_changed=keep_changed,
                              work=lambda it: br.work_key(it.key, settings, cameras.row_key(it.rel)))
+        if remote and plan.retired:
+            remote.retire(plan.retired, br.TABLES)
         # worker processes take a batch in chunks, so any batch size keeps them busy to the end;
         # batches that are the unit of work (threads, Dask) are made small enough to balance
         size = batch_size if pool is not None else balanced_batch_size(len(plan.pending), batch_size, workers)

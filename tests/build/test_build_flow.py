@@ -156,6 +156,31 @@ def test_fsspec_urls_for_images_and_output(clean_run, images, prefect_harness, t
     assert not [p for p in fs.find("/out") if p.endswith(".upload")]
 
 
+def test_fsspec_rerun_with_other_settings_retires_the_batches_on_the_url(images, prefect_harness):
+    """The retired batches leave the bucket too: a later run must not pull them back beside
+    the batches that replaced them (their GLBs were overwritten)."""
+    import fsspec
+
+    from flows.build_assets import build
+
+    fs = fsspec.filesystem("memory")
+    for p in sorted(images.glob("synth*.jpg"))[:2]:
+        fs.pipe_file(f"/in-settings/{p.name}", p.read_bytes())
+
+    def work_keys():
+        return {w for p in fs.find("/out-settings/.batches") if p.endswith(".done.json")
+                for w in json.loads(fs.cat_file(p))["work"]}
+
+    kw = dict(workers=1, batch_size=1)
+    assert build("memory://in-settings", "memory://out-settings", **kw)["processed"] == 2
+    first = work_keys()
+    r = build("memory://in-settings", "memory://out-settings", texture=True, **kw)
+    assert r["processed"] == 2 and r["changed_settings"] == 2
+    assert work_keys() and not (first & work_keys())
+    r = build("memory://in-settings", "memory://out-settings", **kw)  # the first settings again: redone
+    assert r["processed"] == 2 and work_keys() == first
+
+
 def test_locked_output_folder_is_refused(images, prefect_api_url, tmp_path):
     from signscale.build.run import BuildLock
     from signscale.workspace import RunDir

@@ -70,6 +70,15 @@ class RemoteRun:
                     n += 1
         return n
 
+    def retire(self, batch_ids: list[str], tables: tuple[str, ...]) -> None:
+        """Remove retired batches from the URL too (commit record first), so a later run does
+        not pull them back beside the batches that replaced them."""
+        for bid in batch_ids:
+            for rel in [f".batches/{bid}.done.json"] + [f".batches/{bid}.{t}.parquet" for t in tables]:
+                path = self._remote(rel)
+                if self.fs.exists(path):
+                    self.fs.rm(path)
+
     def clear_batches(self) -> None:
         """``--force``: forget the committed batches on the URL too."""
         path = self._remote(".batches")

@@ -105,6 +105,7 @@ class Plan:
     #: than this build's: redone (and their earlier batches retired) unless keep_changed
     changed: list[PlannedItem] = field(default_factory=list)
     keep_changed: bool = False
+    retired: list[str] = field(default_factory=list)  # ids of the batches retired for them
 
     def batches(self, size: int) -> Iterator[list[PlannedItem]]:
         for i in range(0, len(self.pending), size):
@@ -154,16 +155,17 @@ def committed_work(run: RunDir) -> dict[str, set[str]]:
     return out
 
 
-def retire_batches(run: RunDir, keys: set[str]) -> int:
+def retire_batches(run: RunDir, keys: set[str]) -> list[str]:
     """Remove the commit records of batches holding any of ``keys`` (results made with other
     settings, about to be redone); their part files go with :func:`clean_uncommitted`. An
-    image's assets are then written by one settings' batch only."""
-    n = 0
+    image's assets are then written by one settings' batch only. Returns the batch ids."""
+    retired = []
     for manifest in sorted(run.batches.glob("*.done.json")):
-        if keys.intersection(json.loads(manifest.read_text())["keys"]):
+        doc = json.loads(manifest.read_text())
+        if keys.intersection(doc["keys"]):
             manifest.unlink()
-            n += 1
-    return n
+            retired.append(doc["batch_id"])
+    return retired
 
 
 def clean_uncommitted(run: RunDir) -> int:
@@ -221,8 +223,9 @@ def plan_build(images: str, run: RunDir, force: bool = False,
         items = [replace(it, work=work(it)) for it in items]
     committed = committed_work(run)
     changed = [it for it in items if it.key in committed and it.work_id not in committed[it.key]]
+    retired: list[str] = []
     if changed and not keep_changed:
-        retire_batches(run, {it.key for it in changed})
+        retired = retire_batches(run, {it.key for it in changed})
         clean_uncommitted(run)
         committed = committed_work(run)
     seen: set[str] = set()
@@ -232,7 +235,8 @@ def plan_build(images: str, run: RunDir, force: bool = False,
         if not done and it.key not in seen:
             pending.append(it)
         seen.add(it.key)
-    return Plan(items=items, pending=pending, done_keys=set(committed), changed=changed, keep_changed=keep_changed)
+    return Plan(items=items, pending=pending, done_keys=set(committed), changed=changed, keep_changed=keep_changed,
+                retired=retired)
 
 
 def batch_id(batch: Iterable[PlannedItem]) -> str:
