@@ -86,7 +86,10 @@ def build_runs(corpus, build_models, prefect_harness, tmp_path_factory):
     earlier_in = tmp_path_factory.mktemp("earlier")
     for name in ("good_00.jpg", "good_01.jpg"):
         shutil.copy2(images / name, earlier_in / name)
-    earlier_report = build(str(earlier_in), str(out), model=str(build_models), workers=1, batch_size=4)
+    # the same camera file as the corpus run: an image's camera row is part of its settings, and an
+    # image done with another row would rightly be redone (tests/build/test_run.py)
+    earlier_report = build(str(earlier_in), str(out), camera=str(root / "build" / "cameras.csv"),
+                           model=str(build_models), workers=1, batch_size=4)
     earlier = {"snapshot": snapshot(out), "signs": _sign_rows(out, {"good_00.jpg", "good_01.jpg"}),
                "report": earlier_report}
     report = build(str(images), str(out), camera=str(root / "build" / "cameras.csv"), model=str(build_models),
