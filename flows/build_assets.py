@@ -21,9 +21,9 @@ from prefect.cache_policies import NO_CACHE
 from signscale import schema
 from signscale.build import run as br
 from signscale.build.cameras import read_camera_file
-from signscale.build.pipeline import BuildContext
+from signscale.build.pipeline import BuildContext, settings_digest
 from signscale.build.inputs import is_url, local_path, process_local
-from signscale.build.remote import RemoteRun, local_assets
+from signscale.build.remote import RemoteRun
 from signscale.build.workers import ProcessWorkers
 from signscale.workspace import RunDir, models_dir, sample_images_dir
 
@@ -96,6 +96,9 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
     t_start = time.perf_counter()
     where = choose_executor(images, workers, executor, dask)
     mdir = Path(model) if model else models_dir()
+    # before anything loads the models: a promotion while they load is then redone next time,
+    # never recorded as done with the new files
+    settings = settings_digest(mdir, texture)
     own_pool = pool is None and where == "processes"
     if own_pool:
         pool = ProcessWorkers(workers, mdir)
@@ -111,7 +114,8 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
             return threads.submit(br.process_batch, batch, ctx)
     try:
         report = _run_build(t_start, images, out, camera, mdir, workers, force, texture, batch_size, submit,
-                            pool if where == "processes" else None, where, keep_changed=keep_changed)
+                            pool if where == "processes" else None, where, keep_changed=keep_changed,
+                            settings=settings)
     finally:
         if own_pool:
             pool.close()
@@ -122,7 +126,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
 
 def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: Path, workers: int, force: bool,
                texture: bool, batch_size: int, submit, pool: ProcessWorkers | None, where: str, *,
-               keep_changed: bool = False) -> dict:
+               keep_changed: bool = False, settings: str = "") -> dict:
     remote = RemoteRun(out) if is_url(out) else None
     run = remote.local if remote else RunDir(local_path(out))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
@@ -133,9 +137,10 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
             if force:
                 br.reset(run)
                 remote.clear_batches()
+            remote.reconcile(br.TABLES)
             remote.pull()
             remote.clean_uploads()
-        settings = ctx.settings_digest()  # an input processed with other settings is redone (or kept)
+        # an input processed with other settings is redone (or kept)
         plan = br.plan_build(images, run, force=force and not remote, keep_changed=keep_changed,
                              work=lambda it: br.work_key(it.key, settings, cameras.row_key(it.rel)))
         if remote and plan.retired:
@@ -168,7 +173,7 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
         schema.atomic_write_json(run.report, report)
         if remote:
             remote.push_outputs([p.name for p in run.outputs()])
-            remote.prune_assets(local_assets(run))
+            remote.prune_assets(br.referenced_assets(run))
     return report
 
 

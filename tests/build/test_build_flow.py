@@ -181,6 +181,79 @@ def test_fsspec_rerun_with_other_settings_retires_the_batches_on_the_url(images,
     assert r["processed"] == 2 and work_keys() == first
 
 
+def _url_is_consistent(fs, base: str) -> set[str]:
+    """The URL's signs.parquet refers to GLBs that are all there, and to no other; returns them."""
+    import io
+
+    signs = pq.read_table(io.BytesIO(fs.cat_file(f"{base}/signs.parquet"))).to_pylist()
+    referenced = {s["asset"] for s in signs if s["asset"]}
+    on_url = {"assets/" + p.rsplit("/", 1)[-1] for p in fs.find(f"{base}/assets")}
+    assert referenced == on_url, (referenced ^ on_url)
+    return referenced
+
+
+def test_fsspec_output_from_two_machines(images, prefect_harness, monkeypatch, tmp_path):
+    """Two machines (two staging folders) taking turns on one URL: a resume on a new machine
+    keeps the bucket's assets; a machine whose staging folder is out of date (another machine
+    retired its batches for other settings) does not put its stale batches back."""
+    import fsspec
+
+    from flows.build_assets import build
+
+    fs = fsspec.filesystem("memory")
+    for p in sorted(images.glob("synth*.jpg"))[:3]:
+        fs.pipe_file(f"/in-2m/{p.name}", p.read_bytes())
+    kw = dict(workers=1, batch_size=1)
+
+    def on(machine):
+        monkeypatch.setenv("SIGNSCALE_HOME", str(tmp_path / machine))
+
+    on("a")
+    assert build("memory://in-2m", "memory://out-2m", **kw)["processed"] == 3
+    assets = _url_is_consistent(fs, "/out-2m")
+    assert assets
+    on("b")  # a new machine, same settings: nothing to do, and the bucket keeps its GLBs
+    assert build("memory://in-2m", "memory://out-2m", **kw)["processed"] == 0
+    assert _url_is_consistent(fs, "/out-2m") == assets
+    assert build("memory://in-2m", "memory://out-2m", texture=True, **kw)["processed"] == 3  # b: other settings
+    _url_is_consistent(fs, "/out-2m")
+    on("a")  # a's staging folder still holds its first batches, retired on the URL by b
+    r = build("memory://in-2m", "memory://out-2m", **kw)
+    assert r["processed"] == 3 and r["changed_settings"] == 3
+    assert _url_is_consistent(fs, "/out-2m") == assets
+
+
+def test_fsspec_output_batch_committed_but_not_uploaded_is_uploaded_by_the_next_run(images, prefect_harness,
+                                                                                   monkeypatch):
+    """A run killed between a batch's local commit and its upload: the next run uploads it."""
+    import fsspec
+
+    from flows.build_assets import build
+    from signscale.build.remote import RemoteRun
+
+    fs = fsspec.filesystem("memory")
+    for p in sorted(images.glob("synth*.jpg"))[:3]:
+        fs.pipe_file(f"/in-up/{p.name}", p.read_bytes())
+    real = RemoteRun.push_batch
+    calls = []
+
+    def dies_on_the_second(self, *a, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt("killed before the upload")
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(RemoteRun, "push_batch", dies_on_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        build("memory://in-up", "memory://out-up", workers=1, batch_size=1)
+    monkeypatch.setattr(RemoteRun, "push_batch", real)
+    r = build("memory://in-up", "memory://out-up", workers=1, batch_size=1)
+    assert r["processed"] == 1  # the third image; the second was committed locally
+    done = [p for p in fs.find("/out-up/.batches") if p.endswith(".done.json")]
+    assert len(done) == 3
+    _url_is_consistent(fs, "/out-up")
+
+
 def test_locked_output_folder_is_refused(images, prefect_api_url, tmp_path):
     from signscale.build.run import BuildLock
     from signscale.workspace import RunDir

@@ -67,11 +67,12 @@ class CameraTable:
     def row_key(self, image: str) -> str:
         """What this file says about ``image`` (its row or the ``*`` row, its optional columns,
         or its row's problem), as a canonical string: part of the image's work key."""
+        if image in self.problems:  # a bad row: the image fails on it, whatever the * row says
+            return json.dumps({"problem": self.problems[image]})
         row, key = self.per_image.get(image), image
         if row is None:
             row, key = self.default, "*"
-        return json.dumps({"problem": self.problems.get(image), "row": list(row) if row else None,
-                           "kind": self.kinds.get(key)}, sort_keys=True)
+        return json.dumps({"row": list(row) if row else None, "kind": self.kinds.get(key)}, sort_keys=True)
 
     def subset(self, images) -> "CameraTable":
         """The rows of ``images`` and the ``*`` row only: what a batch of those images needs

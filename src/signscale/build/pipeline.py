@@ -40,22 +40,8 @@ class BuildContext:
         return load_resources(self.models_dir)
 
     def settings_digest(self) -> str:
-        """What, besides an image and its camera row, decides its results: the detector files,
-        the catalogs and the sizing calibration (by content), ``texture``, the camera height
-        prior and the package version. A build records it per image (the work key,
-        :func:`signscale.build.run.work_key`)."""
-        from .. import __version__, workspace
-        from ..size.config import calibration_path
-
-        h = hashlib.sha256(f"signscale {__version__}\0texture {self.texture}\0"
-                           f"camera_height {self.camera_height_m!r}\0".encode())
-        files = [self.models_dir / f"{stage}.onnx" for stage in ("scene", "board", "structure")]
-        files += [workspace.parts_catalog_csv(), workspace.parts_catalog_parquet(), workspace.design_catalog_csv(),
-                  workspace.design_catalog_parquet(), calibration_path()]
-        for f in files:
-            h.update(f"{f.name}\0".encode())
-            h.update(sha256_file(f).encode() if f.is_file() else b"absent")
-        return h.hexdigest()
+        """See :func:`settings_digest` (of this context's models, texture and camera height)."""
+        return settings_digest(self.models_dir, self.texture, self.camera_height_m)
 
     def for_items(self, items) -> "BuildContext":
         """This context with only the camera rows of ``items`` (each has ``.rel``): what is
@@ -63,13 +49,40 @@ class BuildContext:
         return replace(self, cameras=self.cameras.subset(it.rel for it in items))
 
 
-_RESOURCES: dict[str, dict[str, Any]] = {}
+def _result_files(models_dir: Path) -> list[Path]:
+    """The files whose content decides an image's results: the detectors, the catalogs that
+    loading reads and the sizing calibration."""
+    from ..catalogs.io import default_catalog_path
+    from ..size.config import calibration_path
 
+    return [Path(models_dir) / f"{stage}.onnx" for stage in ("scene", "board", "structure")] + \
+        [default_catalog_path("parts"), default_catalog_path("design"), calibration_path()]
+
+
+def settings_digest(models_dir: Path, texture: bool = False, camera_height_m: float = 1.5) -> str:
+    """What, besides an image and its camera row, decides its results: the detector files,
+    the catalogs and the sizing calibration (by content), ``texture``, the camera height
+    prior and the package version (a release's code; while developing, ``--force``). A build
+    records it per image (the work key, :func:`signscale.build.run.work_key`)."""
+    from .. import __version__
+
+    h = hashlib.sha256(f"signscale {__version__}\0texture {texture}\0camera_height {camera_height_m!r}\0".encode())
+    for f in _result_files(models_dir):
+        h.update(f"{f.name}\0".encode())
+        h.update(sha256_file(f).encode() if f.is_file() else b"absent")
+    return h.hexdigest()
+
+
+_RESOURCES: dict[tuple, dict[str, Any]] = {}
 
 
 def load_resources(models_dir: Path) -> dict[str, Any]:
-    """The detectors of ``models_dir`` and the catalogs, loaded once per process (cached)."""
-    key = str(models_dir)
+    """The detectors of ``models_dir`` and the catalogs, loaded once per process (cached by the
+    folder and the files' sizes and modification times, so a promoted model or a recompiled
+    catalog is loaded afresh by a long-lived process)."""
+    stamp = tuple((f.stat().st_mtime_ns, f.stat().st_size) if f.is_file() else None
+                  for f in _result_files(models_dir))
+    key = (str(models_dir), stamp)
     res = _RESOURCES.get(key)
     if res is None:
         from ..catalogs import load_design_catalog, load_parts_catalog
@@ -78,6 +91,8 @@ def load_resources(models_dir: Path) -> dict[str, Any]:
 
         res = {"stages": load_detectors(models_dir), "parts_catalog": load_parts_catalog(),
                "design_catalog": load_design_catalog(), "sizing_config": SizingConfig.default()}
+        for old in [k for k in _RESOURCES if k[0] == key[0]]:
+            del _RESOURCES[old]  # the same folder's earlier files
         _RESOURCES[key] = res
     return res
 

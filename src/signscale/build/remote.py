@@ -4,12 +4,15 @@ The build always writes into a local *staging* run folder (``$SIGNSCALE_HOME/sta
 the URL>``), which keeps the lock, the crash safety and the resume logic local, and mirrors it
 to the URL:
 
-* at the start, committed batch records and part files are pulled from the URL, so a run on a
-  new machine resumes from what is already there, and upload temporaries a killed run left
-  there are removed;
+* at the start, the staging folder's commit records are settled with the URL (:meth:`RemoteRun.reconcile`:
+  unpushed ones pushed, ones retired there dropped), committed batch records and part files
+  are pulled from the URL, so a run on a new machine resumes from what is already there, and
+  what killed runs left there (upload temporaries, part files without a record) is removed;
 * after each committed batch, its part files, assets and commit record are pushed (commit
   record last);
-* at the end, the compacted tables and the report are pushed.
+* at the end, the compacted tables and the report are pushed, and GLBs on the URL that the
+  compacted ``signs.parquet`` does not refer to are removed (not the ones merely missing from
+  this machine's staging folder).
 
 Every object is uploaded to a temporary name and then moved into place, so readers of the
 bucket never see a partial file (on stores without atomic rename, ``mv`` is copy + delete and
@@ -19,6 +22,9 @@ the temporary name still keeps partial uploads out of the final names).
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
+
+import pyarrow.parquet as pq
 
 from ..env import state_dir
 from ..workspace import RunDir
@@ -57,8 +63,9 @@ class RemoteRun:
         return n
 
     def clean_uploads(self) -> int:
-        """Remove the temporaries (``.<name>.upload``) of uploads a killed run left on the URL,
-        in its root and ``.batches`` (stray ones in ``assets/`` go with :meth:`prune_assets`)."""
+        """Remove what killed runs left on the URL: upload temporaries (``.<name>.upload``) in
+        its root and ``.batches``, and part files of batches without a commit record there (a
+        killed upload or retire); stray files in ``assets/`` go with :meth:`prune_assets`."""
         n = 0
         for folder in (self.base, self._remote(".batches")):
             if not self.fs.isdir(folder):
@@ -68,6 +75,12 @@ class RemoteRun:
                 if name.startswith(".") and name.endswith(".upload"):
                     self.fs.rm(path)
                     n += 1
+        names = self._remote_names(".batches")
+        done = {n_[: -len(".done.json")] for n_ in names if n_.endswith(".done.json")}
+        for name in names:
+            if name.endswith(".parquet") and name.split(".", 1)[0] not in done:
+                self.fs.rm(self._remote(f".batches/{name}"))
+                n += 1
         return n
 
     def retire(self, batch_ids: list[str], tables: tuple[str, ...]) -> None:
@@ -96,9 +109,47 @@ class RemoteRun:
             self.fs.put_file(str(src), tmp)
             self.fs.mv(tmp, dst)
 
+    def _pushed(self, batch_id: str) -> Path:
+        """Local marker: this committed batch is on the URL (written after its commit record)."""
+        return self.local.batches / f"{batch_id}.pushed"
+
     def push_batch(self, batch_id: str, assets: list[str], tables: tuple[str, ...]) -> None:
         self.push(assets + [f".batches/{batch_id}.{t}.parquet" for t in tables])
         self.push([f".batches/{batch_id}.done.json"])
+        self._pushed(batch_id).touch()
+
+    def _remote_names(self, folder: str) -> set[str]:
+        path = self._remote(folder)
+        if not self.fs.isdir(path):
+            return set()
+        return {p.rstrip("/").rsplit("/", 1)[-1] for p in self.fs.ls(path, detail=False)}
+
+    def reconcile(self, tables: tuple[str, ...]) -> tuple[int, int]:
+        """Before :meth:`pull`: settle the staging folder's commit records that the URL lacks.
+
+        One that was pushed (its marker exists) was retired on the URL by a run elsewhere: it
+        is dropped here, so it cannot stand beside the batch that replaced it. One that was
+        never pushed (a run killed between its local commit and the upload) is pushed now,
+        with its assets. Returns (dropped, pushed).
+        """
+        on_url = self._remote_names(".batches")
+        dropped = pushed = 0
+        for manifest in sorted(self.local.batches.glob("*.done.json")):
+            bid = manifest.name[: -len(".done.json")]
+            marker = self._pushed(bid)
+            if manifest.name in on_url:
+                marker.touch()
+            elif marker.exists():
+                manifest.unlink()
+                marker.unlink()
+                dropped += 1
+            else:
+                signs = self.local.batches / f"{bid}.signs.parquet"
+                assets = [a for a in pq.read_table(signs, columns=["asset"]).column("asset").to_pylist()
+                          if a and (self.local.root / a).is_file()] if signs.is_file() else []
+                self.push_batch(bid, assets, tables)
+                pushed += 1
+        return dropped, pushed
 
     def push_outputs(self, names: list[str]) -> None:
         self.push([n for n in names if (self.local.root / n).exists()])
@@ -111,7 +162,3 @@ class RemoteRun:
             rel = "assets/" + path.rsplit("/", 1)[-1]
             if rel not in keep:
                 self.fs.rm(path)
-
-
-def local_assets(run: RunDir) -> set[str]:
-    return {f"assets/{p.name}" for p in run.assets.glob("*.glb")} if run.assets.is_dir() else set()

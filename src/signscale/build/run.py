@@ -366,11 +366,16 @@ def _with_meta(sch: pa.Schema, name: str) -> pa.Schema:
     return schema.validate(sch.empty_table(), name).schema
 
 
+def referenced_assets(run: RunDir) -> set[str]:
+    """The ``assets/<sign_id>.glb`` paths the compacted ``signs.parquet`` refers to."""
+    return {a for a in pq.read_table(run.signs, columns=["asset"]).column("asset").to_pylist() if a}
+
+
 def prune_assets(run: RunDir) -> int:
     """Remove GLBs no row of ``signs.parquet`` refers to (stale inputs, forced reruns)."""
     if not run.assets.is_dir():
         return 0
-    keep = {a for a in pq.read_table(run.signs, columns=["asset"]).column("asset").to_pylist() if a}
+    keep = referenced_assets(run)
     n = 0
     for p in run.assets.glob("*.glb"):
         if f"assets/{p.name}" not in keep:

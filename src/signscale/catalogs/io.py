@@ -83,6 +83,11 @@ def compile_catalog(src: str | os.PathLike, out: str | os.PathLike, name: str) -
     return table
 
 
+def default_catalog_path(kind: str) -> Path:
+    """The bundled catalog file that loading reads (``kind`` = ``parts`` | ``design``)."""
+    return _default(kind)
+
+
 def _default(kind: str) -> Path:
     pq_path = workspace.parts_catalog_parquet() if kind == "parts" else workspace.design_catalog_parquet()
     if pq_path.is_file():
