@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..geometry.camera import MOUNTS, Camera
+from ..geometry.camera import MOUNTS, Camera, valid_pitch_deg, valid_pitch_sigma_deg
 
 REQUIRED = ("image", "fx", "fy", "cx", "cy")
 #: Optional columns: what the camera is (see the module doc).
@@ -55,23 +55,24 @@ class CameraTable:
         """
         if image in self.problems:
             raise ValueError(self.problems[image])
-        row = self.per_image.get(image)
-        key = image
-        if row is None:
-            row, key = self.default, "*"
+        row, key = self._row(image)
         if row is not None:
             fx, fy, cx, cy = row
             return Camera(fx, fy, cx, cy, width, height, "file", **self.kinds.get(key, {}))
         return camera_from_exif(width, height, exif)
+
+    def _row(self, image: str) -> tuple[tuple[float, float, float, float] | None, str]:
+        """``image``'s intrinsics row and the key of its optional columns: its own row, else the
+        ``*`` row (``(None, "*")`` when the file has neither)."""
+        row = self.per_image.get(image)
+        return (row, image) if row is not None else (self.default, "*")
 
     def row_key(self, image: str) -> str:
         """What this file says about ``image`` (its row or the ``*`` row, its optional columns,
         or its row's problem), as a canonical string: part of the image's work key."""
         if image in self.problems:  # a bad row: the image fails on it, whatever the * row says
             return json.dumps({"problem": self.problems[image]})
-        row, key = self.per_image.get(image), image
-        if row is None:
-            row, key = self.default, "*"
+        row, key = self._row(image)
         return json.dumps({"row": list(row) if row else None, "kind": self.kinds.get(key)}, sort_keys=True)
 
     def subset(self, images) -> "CameraTable":
@@ -113,8 +114,8 @@ def _camera_kind(r: dict) -> tuple[dict, str | None]:
         if m not in MOUNTS:
             return {}, f"mount={r['mount']!r} is not one of {', '.join(MOUNTS)}"
         kind["mount"] = m
-    for c, lo, hi, what in (("pitch_deg", -90.0, 90.0, "a pitch within (-90, 90) degrees"),
-                            ("pitch_sigma_deg", 0.0, 45.0, "a 1-sigma within (0, 45] degrees")):
+    for c, valid, what in (("pitch_deg", valid_pitch_deg, "a pitch within (-90, 90) degrees"),
+                           ("pitch_sigma_deg", valid_pitch_sigma_deg, "a 1-sigma within (0, 45] degrees")):
         v = r.get(c)
         if _empty(v):
             continue
@@ -122,7 +123,7 @@ def _camera_kind(r: dict) -> tuple[dict, str | None]:
             x = float(v)
         except (TypeError, ValueError):
             return {}, f"{c}={v!r} is not a number"
-        if not (math.isfinite(x) and lo < x and (x <= hi if c == "pitch_sigma_deg" else x < hi)):
+        if not valid(x):
             return {}, f"{c}={v!r} must be {what}"
         kind[c] = x
     if "pitch_sigma_deg" in kind and "pitch_deg" not in kind:

@@ -22,6 +22,16 @@ FULL_FRAME_WIDTH_MM = 36.0
 MOUNTS = ("vehicle", "handheld", "unknown")
 
 
+def valid_pitch_deg(v) -> bool:
+    """A camera pitch in degrees: a finite number within (-90, 90)."""
+    return isinstance(v, (int, float)) and math.isfinite(v) and -90 < v < 90
+
+
+def valid_pitch_sigma_deg(v) -> bool:
+    """A camera pitch's 1-σ in degrees: a finite number within (0, 45]."""
+    return isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= 45
+
+
 @dataclass(frozen=True)
 class Camera:
     """Pinhole intrinsics in pixels for an image of ``width`` × ``height``.
@@ -64,14 +74,12 @@ class Camera:
             raise ValueError(f"camera image size must be positive, got {self.width}x{self.height}")
         if self.mount not in MOUNTS:
             raise ValueError(f"camera mount must be one of {', '.join(MOUNTS)}, got {self.mount!r}")
-        if self.pitch_deg is not None and not (isinstance(self.pitch_deg, (int, float))
-                                               and math.isfinite(self.pitch_deg) and -90 < self.pitch_deg < 90):
+        if self.pitch_deg is not None and not valid_pitch_deg(self.pitch_deg):
             raise ValueError(f"camera pitch_deg must be a finite angle within (-90, 90) degrees, got {self.pitch_deg!r}")
         if self.pitch_sigma_deg is not None:
             if self.pitch_deg is None:
                 raise ValueError("camera pitch_sigma_deg is given without pitch_deg")
-            if not (isinstance(self.pitch_sigma_deg, (int, float)) and math.isfinite(self.pitch_sigma_deg)
-                    and 0 < self.pitch_sigma_deg <= 45):
+            if not valid_pitch_sigma_deg(self.pitch_sigma_deg):
                 raise ValueError(f"camera pitch_sigma_deg must be within (0, 45] degrees, got {self.pitch_sigma_deg!r}")
 
     @property
