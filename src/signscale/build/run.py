@@ -255,6 +255,11 @@ class BatchResult:
     work: list[str] = field(default_factory=list)  # the items' work keys, in key order
 
 
+def batch_result(batch: list[PlannedItem], results: list[ImageResult], seconds: float) -> BatchResult:
+    """The result of ``batch``: its id, its items' keys and work keys, ``results`` in item order."""
+    return BatchResult(batch_id(batch), [it.key for it in batch], results, seconds, [it.work_id for it in batch])
+
+
 def process_batch(batch: list[PlannedItem], ctx: BuildContext) -> BatchResult:
     """Process a batch of inputs (runs on a worker: thread, process or Dask worker)."""
     t0 = time.perf_counter()
@@ -263,8 +268,7 @@ def process_batch(batch: list[PlannedItem], ctx: BuildContext) -> BatchResult:
         res = process_image(InputItem(it.rel, it.url, it.problem), ctx)
         res.key = it.key  # the planned key (same as computed from the bytes read)
         results.append(res)
-    return BatchResult(batch_id(batch), [it.key for it in batch], results, time.perf_counter() - t0,
-                       [it.work_id for it in batch])
+    return batch_result(batch, results, time.perf_counter() - t0)
 
 
 def _rows_with_key(results: list[ImageResult], attr: str) -> list[dict]:

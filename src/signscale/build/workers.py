@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Callable
 
 from .pipeline import ImageResult, fail_result, load_resources
-from .run import BatchResult, PlannedItem, batch_id, process_batch
+from .run import BatchResult, PlannedItem, batch_result, process_batch
 
 #: ``(batch, ctx) -> BatchResult``: what a worker runs (a module-level function: it is pickled).
 BatchFn = Callable[..., BatchResult]
@@ -135,7 +135,7 @@ class ProcessWorkers:
                 redone = self._isolate(c, ctx)
                 results.extend(redone)
                 seconds += sum(sum(r.seconds.values()) for r in redone)
-        return BatchResult(batch_id(batch), [it.key for it in batch], results, seconds, [it.work_id for it in batch])
+        return batch_result(batch, results, seconds)
 
     def _isolate(self, items: list[PlannedItem], ctx) -> list[ImageResult]:
         """Run ``items`` one at a time in a private single-worker pool (one isolation at a
