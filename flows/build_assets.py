@@ -131,7 +131,9 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
     run = remote.local if remote else RunDir(local_path(out))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
     ctx = BuildContext(run=run, models_dir=mdir, cameras=cameras, texture=texture)
-    ctx.resources()  # whole-run inputs too: missing/unloadable detectors or catalogs stop here (cached per process)
+    # whole-run inputs too: missing/unloadable detectors or catalogs stop here (cached per process,
+    # loaded afresh when their files changed since the last build of this process)
+    ctx.resources(refresh=True)
     with br.BuildLock(run):
         if remote:
             if force:

@@ -169,15 +169,13 @@ def test_a_rerun_with_other_settings_redoes_the_images_or_keeps_them(few_images,
 
 
 def test_settings_digest_follows_the_model_files_and_options(shipped_models, tmp_path):
-    from signscale.build.cameras import CameraTable
-    from signscale.build.pipeline import BuildContext
-    from signscale.workspace import RunDir
+    from signscale.build.pipeline import settings_digest
 
     models = tmp_path / "models"
     shutil.copytree(shipped_models, models)
 
     def digest(**kw):
-        return BuildContext(run=RunDir(tmp_path / "o"), models_dir=models, cameras=CameraTable(), **kw).settings_digest()
+        return settings_digest(models, **kw)
 
     base = digest()
     assert digest() == base
@@ -185,6 +183,20 @@ def test_settings_digest_follows_the_model_files_and_options(shipped_models, tmp
     assert digest(camera_height_m=1.2) != base
     (models / "board.onnx").write_bytes((models / "board.onnx").read_bytes() + b"\0")  # another board model
     assert digest() != base
+
+
+def test_resources_are_loaded_afresh_by_a_refresh_when_their_files_changed(shipped_models, tmp_path):
+    from signscale.build.pipeline import load_resources
+
+    models = tmp_path / "models"
+    shutil.copytree(shipped_models, models)
+    first = load_resources(models)
+    assert load_resources(models) is first and load_resources(models, refresh=True) is first  # unchanged
+    st = (models / "board.onnx").stat()
+    os.utime(models / "board.onnx", ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # e.g. a promoted model
+    assert load_resources(models) is first  # per image: the cache, no file checks
+    again = load_resources(models, refresh=True)  # per build
+    assert again is not first and load_resources(models) is again
 
 
 def test_unknown_executor_and_bad_worker_count_are_refused(shipped_models):

@@ -35,13 +35,10 @@ class BuildContext:
     texture: bool = False
     camera_height_m: float = 1.5
 
-    def resources(self) -> dict[str, Any]:
-        """Detectors and catalogs, loaded lazily once per process and shared by threads."""
-        return load_resources(self.models_dir)
-
-    def settings_digest(self) -> str:
-        """See :func:`settings_digest` (of this context's models, texture and camera height)."""
-        return settings_digest(self.models_dir, self.texture, self.camera_height_m)
+    def resources(self, refresh: bool = False) -> dict[str, Any]:
+        """Detectors and catalogs, loaded lazily once per process and shared by threads
+        (``refresh``: see :func:`load_resources`)."""
+        return load_resources(self.models_dir, refresh)
 
     def for_items(self, items) -> "BuildContext":
         """This context with only the camera rows of ``items`` (each has ``.rel``): what is
@@ -73,28 +70,34 @@ def settings_digest(models_dir: Path, texture: bool = False, camera_height_m: fl
     return h.hexdigest()
 
 
-_RESOURCES: dict[tuple, dict[str, Any]] = {}
+_RESOURCES: dict[str, tuple[tuple, dict[str, Any]]] = {}  # models folder → (files' stamp, resources)
 
 
-def load_resources(models_dir: Path) -> dict[str, Any]:
-    """The detectors of ``models_dir`` and the catalogs, loaded once per process (cached by the
-    folder and the files' sizes and modification times, so a promoted model or a recompiled
-    catalog is loaded afresh by a long-lived process)."""
-    stamp = tuple((f.stat().st_mtime_ns, f.stat().st_size) if f.is_file() else None
-                  for f in _result_files(models_dir))
-    key = (str(models_dir), stamp)
-    res = _RESOURCES.get(key)
-    if res is None:
+def _stamp(models_dir: Path) -> tuple:
+    return tuple((f.stat().st_mtime_ns, f.stat().st_size) if f.is_file() else None
+                 for f in _result_files(models_dir))
+
+
+def load_resources(models_dir: Path, refresh: bool = False) -> dict[str, Any]:
+    """The detectors of ``models_dir`` and the catalogs, loaded once per process (cached).
+
+    ``refresh`` (once per build, not per image): load them afresh when the files changed since
+    (sizes and modification times), so a long-lived process picks up a promoted model or a
+    recompiled catalog."""
+    key = str(models_dir)
+    entry = _RESOURCES.get(key)
+    if entry is not None and refresh and entry[0] != _stamp(models_dir):
+        entry = None
+    if entry is None:
+        stamp = _stamp(models_dir)  # before loading: files changed meanwhile are loaded next time
         from ..catalogs import load_design_catalog, load_parts_catalog
         from ..detect.onnx import load_detectors
         from ..size import SizingConfig
 
         res = {"stages": load_detectors(models_dir), "parts_catalog": load_parts_catalog(),
                "design_catalog": load_design_catalog(), "sizing_config": SizingConfig.default()}
-        for old in [k for k in _RESOURCES if k[0] == key[0]]:
-            del _RESOURCES[old]  # the same folder's earlier files
-        _RESOURCES[key] = res
-    return res
+        _RESOURCES[key] = entry = (stamp, res)
+    return entry[1]
 
 
 @dataclass
