@@ -67,20 +67,15 @@ class RemoteRun:
         its root and ``.batches``, and part files of batches without a commit record there (a
         killed upload or retire); stray files in ``assets/`` go with :meth:`prune_assets`."""
         n = 0
-        for folder in (self.base, self._remote(".batches")):
-            if not self.fs.isdir(folder):
-                continue
-            for path in self.fs.ls(folder, detail=False):
-                name = path.rstrip("/").rsplit("/", 1)[-1]
-                if name.startswith(".") and name.endswith(".upload"):
-                    self.fs.rm(path)
+        for folder in ("", ".batches"):
+            names = self._remote_names(folder)
+            done = {m[: -len(".done.json")] for m in names if m.endswith(".done.json")}
+            for name in names:
+                upload = name.startswith(".") and name.endswith(".upload")
+                orphan = folder == ".batches" and name.endswith(".parquet") and name.split(".", 1)[0] not in done
+                if upload or orphan:
+                    self.fs.rm(self._remote(f"{folder}/{name}" if folder else name))
                     n += 1
-        names = self._remote_names(".batches")
-        done = {n_[: -len(".done.json")] for n_ in names if n_.endswith(".done.json")}
-        for name in names:
-            if name.endswith(".parquet") and name.split(".", 1)[0] not in done:
-                self.fs.rm(self._remote(f".batches/{name}"))
-                n += 1
         return n
 
     def retire(self, batch_ids: list[str], tables: tuple[str, ...]) -> None:
@@ -119,7 +114,8 @@ class RemoteRun:
         self._pushed(batch_id).touch()
 
     def _remote_names(self, folder: str) -> set[str]:
-        path = self._remote(folder)
+        """Names of the entries of ``folder`` on the URL (``""``: its root)."""
+        path = self._remote(folder) if folder else self.base
         if not self.fs.isdir(path):
             return set()
         return {p.rstrip("/").rsplit("/", 1)[-1] for p in self.fs.ls(path, detail=False)}
