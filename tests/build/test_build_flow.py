@@ -143,6 +143,7 @@ def test_fsspec_urls_for_images_and_output(clean_run, images, prefect_harness, t
     # uploads of a killed earlier run, stopped before their move into place
     fs.pipe_file("/out/.signs.parquet.upload", b"partial")
     fs.pipe_file("/out/.batches/.b-0123.done.json.upload", b"{")
+    fs.pipe_file("/out/.batches/b-0123.signs.parquet", b"PAR1")  # a part file whose record never came
     report = build("memory://in", "memory://out", workers=1, batch_size=2)
     assert report["images"] == len([p for p in images.glob("*") if p.is_file()])
     local = tmp_path / "fetched"
@@ -154,6 +155,7 @@ def test_fsspec_urls_for_images_and_output(clean_run, images, prefect_harness, t
     assets = fs.find("/out/assets")
     assert len(assets) == len([s for s in pq.read_table(clean_run / "signs.parquet").to_pylist() if s["asset"]])
     assert not [p for p in fs.find("/out") if p.endswith(".upload")]
+    assert not fs.exists("/out/.batches/b-0123.signs.parquet")
 
 
 def test_fsspec_rerun_with_other_settings_retires_the_batches_on_the_url(images, prefect_harness):
