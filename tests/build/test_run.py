@@ -65,6 +65,20 @@ def _rows(out, name):
     return sorted(map(lambda r: tuple(sorted(r.items())), pq.read_table(out / f"{name}.parquet").to_pylist()))
 
 
+def _assert_same_rows(out, clean):
+    for name in ("signs", "parts", "failures"):
+        assert _rows(out, name) == _rows(clean, name), name
+
+
+@pytest.fixture
+def clean(images, tmp_path, monkeypatch):
+    """An uninterrupted run of the fake processing over ``images`` (which stays monkeypatched)."""
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "clean"
+    _run(images, out)
+    return out
+
+
 def test_resume_gives_same_rows_as_clean_run(images, tmp_path, monkeypatch):
     monkeypatch.setattr(br, "process_image", fake_process)
     clean = tmp_path / "clean"
@@ -81,8 +95,7 @@ def test_resume_gives_same_rows_as_clean_run(images, tmp_path, monkeypatch):
     (killed / ".someone-elses.tmp").write_bytes(b"keep")  # not the build's: stays
     plan, _ = _run(images, killed)
     assert len(plan.pending) == len(plan.items) - 6
-    for name in ("signs", "parts", "failures"):
-        assert _rows(killed, name) == _rows(clean, name)
+    _assert_same_rows(killed, clean)
     ids = [r["sign_id"] for r in pq.read_table(killed / "signs.parquet").to_pylist()]
     assert len(ids) == len(set(ids))
     assert sorted(p.name for p in (killed / "assets").iterdir()) == sorted(p.name for p in (clean / "assets").iterdir())
@@ -150,10 +163,7 @@ def _work_in_manifests(out):
     return {w for m in (out / ".batches").glob("*.done.json") for w in json.loads(m.read_text())["work"]}
 
 
-def test_other_settings_redo_what_they_affect_and_retire_the_earlier_batches(images, tmp_path, monkeypatch):
-    monkeypatch.setattr(br, "process_image", fake_process)
-    clean = tmp_path / "clean"
-    _run(images, clean)
+def test_other_settings_redo_what_they_affect_and_retire_the_earlier_batches(images, clean, tmp_path):
     out = tmp_path / "o"
     first = _run_with(images, out, "S1")
     assert len(first.pending) == len(first.items)
@@ -164,13 +174,11 @@ def test_other_settings_redo_what_they_affect_and_retire_the_earlier_batches(ima
     assert {it.rel for it in second.changed} == {it.rel for it in first.pending}
     assert len(second.pending) == len(first.pending)
     assert not (s1_work & _work_in_manifests(out)), "the S1 batches must be retired, not kept beside S2's"
-    for name in ("signs", "parts", "failures"):
-        assert _rows(out, name) == _rows(clean, name)
+    _assert_same_rows(out, clean)
 
     kept = _run_with(images, out, "S1", keep_changed=True)  # back to S1, keeping the S2 results
     assert kept.pending == [] and len(kept.changed) == len(first.pending)
-    for name in ("signs", "parts", "failures"):
-        assert _rows(out, name) == _rows(clean, name)
+    _assert_same_rows(out, clean)
 
 
 def test_a_changed_camera_row_redoes_that_image_and_its_batch_only(images, tmp_path, monkeypatch):
@@ -185,10 +193,7 @@ def test_a_changed_camera_row_redoes_that_image_and_its_batch_only(images, tmp_p
                      camera_rows={target: '{"row": [1000, 1000, 640, 360]}'}).pending == []
 
 
-def test_a_killed_run_with_other_settings_then_the_first_settings_again(images, tmp_path, monkeypatch):
-    monkeypatch.setattr(br, "process_image", fake_process)
-    clean = tmp_path / "clean"
-    _run(images, clean)
+def test_a_killed_run_with_other_settings_then_the_first_settings_again(images, clean, tmp_path):
     out = tmp_path / "o"
     first = _run_with(images, out, "S1")
     _run_with(images, out, "S2", stop_after=1)  # killed after its first batch
@@ -196,7 +201,6 @@ def test_a_killed_run_with_other_settings_then_the_first_settings_again(images, 
     # the S1 batches were retired when S2 started, so every input is redone with S1
     assert len(again.pending) == len(first.pending)
     assert _work_in_manifests(out) == {br.work_key(it.key, "S1", "") for it in first.pending}
-    for name in ("signs", "parts", "failures"):
-        assert _rows(out, name) == _rows(clean, name)
+    _assert_same_rows(out, clean)
     ids = [r["sign_id"] for r in pq.read_table(out / "signs.parquet").to_pylist()]
     assert len(ids) == len(set(ids))
