@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..hashing import sha256_file
+from ..hashing import sha256_file_stamped
 from ..workspace import RunDir
 from .cameras import CameraTable
 from .inputs import InputItem, content_key, read_bytes
@@ -60,13 +60,14 @@ def settings_digest(models_dir: Path, texture: bool = False, camera_height_m: fl
     """What, besides an image and its camera row, decides its results: the detector files,
     the catalogs and the sizing calibration (by content), ``texture``, the camera height
     prior and the package version (a release's code; while developing, ``--force``). A build
-    records it per image (the work key, :func:`signscale.build.run.work_key`)."""
+    records it per image (the work key, :func:`signscale.build.run.work_key`). The files are
+    hashed once per process while their stat stamps stay (:func:`~signscale.hashing.sha256_file_stamped`)."""
     from .. import __version__
 
     h = hashlib.sha256(f"signscale {__version__}\0texture {texture}\0camera_height {camera_height_m!r}\0".encode())
     for f in _result_files(models_dir):
         h.update(f"{f.name}\0".encode())
-        h.update(sha256_file(f).encode() if f.is_file() else b"absent")
+        h.update(sha256_file_stamped(f).encode() if f.is_file() else b"absent")
     return h.hexdigest()
 
 
