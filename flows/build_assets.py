@@ -150,7 +150,7 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
         # worker processes take a batch in chunks, so any batch size keeps them busy to the end;
         # batches that are the unit of work (threads, Dask) are made small enough to balance
         size = batch_size if pool is not None else balanced_batch_size(len(plan.pending), batch_size, workers)
-        batches = list(plan.batches(size))
+        batches = list(plan.batches(size, tail=2 * max(1, workers)))  # a short last commit (batch_sizes)
         window = max(2, 2 * max(1, workers))
         processed = 0
         stage_seconds: dict[str, float] = {}

@@ -204,3 +204,38 @@ def test_a_killed_run_with_other_settings_then_the_first_settings_again(images, 
     _assert_same_rows(out, clean)
     ids = [r["sign_id"] for r in pq.read_table(out / "signs.parquet").to_pylist()]
     assert len(ids) == len(set(ids))
+
+
+@pytest.mark.parametrize("n, size, tail", [(300, 64, 4), (10000, 64, 4), (5, 64, 4), (129, 64, 4), (7, 2, 1),
+                                           (3, 1, 2), (300, 64, 0), (1, 1, 4), (0, 64, 4)])
+def test_batch_sizes_cover_the_items_and_shrink_at_the_end(n, size, tail):
+    sizes = br.batch_sizes(n, size, tail)
+    assert sum(sizes) == n and all(0 < s <= size for s in sizes)
+    if tail == 0:
+        assert sizes == [size] * (n // size) + ([n % size] if n % size else [])
+    elif n:
+        assert sizes[-1] <= max(2 * tail, 1)
+        k = next((i for i, s in enumerate(sizes) if s < size), len(sizes))
+        assert sizes[:k] == [size] * k and sizes[k:] == sorted(sizes[k:], reverse=True)
+        assert len(sizes) - k <= 1 + max(1, size).bit_length()  # halving: a few tail batches only
+
+
+def test_plan_batches_follow_batch_sizes(images, tmp_path):
+    plan = br.plan_build(str(images), RunDir(tmp_path / "out"))
+    batches = list(plan.batches(5, tail=1))
+    assert [len(b) for b in batches] == br.batch_sizes(len(plan.pending), 5, 1)
+    assert [it for b in batches for it in b] == plan.pending
+
+
+def test_inputs_are_keyed_in_listing_order_on_threads(tmp_path):
+    from signscale.build.inputs import list_images
+
+    d = tmp_path / "many"
+    d.mkdir()
+    for i in range(150):  # more than two windows of the planning threads
+        (d / f"im{i:03d}.jpg").write_bytes(b"x" * (i % 7 + 1) + bytes([i]))
+    (d / "dir.jpg").mkdir()  # a problem item among them
+    sequential = [br._item_key(it) for it in list_images(str(d))]
+    assert br.keyed_inputs(list_images(str(d)), threads=3) == sequential
+    assert br.keyed_inputs(list_images(str(d)), threads=1) == sequential
+    assert len({it.key for it in sequential}) == 151 and any(it.problem for it in sequential)

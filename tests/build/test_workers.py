@@ -183,6 +183,25 @@ def test_settings_digest_follows_the_model_files_and_options(shipped_models, tmp
     assert digest(camera_height_m=1.2) != base
     (models / "board.onnx").write_bytes((models / "board.onnx").read_bytes() + b"\0")  # another board model
     assert digest() != base
+    # the files are hashed once per process while their stat stamps stay; a rewrite of the
+    # same size with the modification time set back is still seen (its change time moved)
+    grown = digest()
+    f = models / "scene.onnx"
+    st, data = f.stat(), bytearray(f.read_bytes())
+    data[-1] ^= 0xFF
+    time.sleep(0.01)
+    f.write_bytes(bytes(data))
+    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert f.stat().st_size == st.st_size and f.stat().st_mtime_ns == st.st_mtime_ns
+    assert digest() != grown
+
+
+def test_small_batches_give_each_worker_several_chunks(shipped_models):
+    pool = ProcessWorkers(2, shipped_models, chunk=4)  # no process starts before a submit
+    try:
+        assert [pool.chunk_for(n) for n in (64, 16, 11, 8, 7, 6, 1, 0)] == [4, 4, 2, 2, 1, 1, 1, 1]
+    finally:
+        pool.close()
 
 
 def test_resources_are_loaded_afresh_by_a_refresh_when_their_files_changed(shipped_models, tmp_path):

@@ -24,10 +24,12 @@ from __future__ import annotations
 import errno
 import fcntl
 import hashlib
+import itertools
 import json
 import os
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from typing import Callable, Iterable, Iterator
 
@@ -107,9 +109,35 @@ class Plan:
     keep_changed: bool = False
     retired: list[str] = field(default_factory=list)  # ids of the batches retired for them
 
-    def batches(self, size: int) -> Iterator[list[PlannedItem]]:
-        for i in range(0, len(self.pending), size):
-            yield self.pending[i:i + size]
+    def batches(self, size: int, tail: int = 0) -> Iterator[list[PlannedItem]]:
+        """The pending items in batches of ``size`` (see :func:`batch_sizes` for ``tail``)."""
+        i = 0
+        for n in batch_sizes(len(self.pending), size, tail):
+            yield self.pending[i:i + n]
+            i += n
+
+
+def batch_sizes(n: int, size: int, tail: int = 0) -> list[int]:
+    """Sizes of the batches of ``n`` items: ``size`` each; with ``tail`` > 0 the last
+    ``2 × size`` items are split in halves until at most ``2 × tail`` are left, the last batch
+    (64, 64, 64, 54, 27, 14, 7, 6 for 300 items, size 64, tail 4).
+
+    Why: the build commits a batch when its last image is done, and the commit of the run's
+    last batch (its GLBs, four part files, fsyncs) and the last chunks the workers finish one
+    after the other are time the cores sit idle; with a shrinking tail the last commit is that
+    of a few images and every batch before it is committed while the next one runs."""
+    size = max(1, int(size))
+    out: list[int] = []
+    while n > 0:
+        if tail <= 0 or n > 2 * size:
+            take = min(size, n)
+        elif n > 2 * tail:
+            take = min(size, (n + 1) // 2)
+        else:
+            take = min(size, n)
+        out.append(take)
+        n -= take
+    return out
 
 
 def _item_key(item: InputItem) -> PlannedItem:
@@ -124,6 +152,26 @@ def _item_key(item: InputItem) -> PlannedItem:
         return PlannedItem(item.rel, item.url, key, None, problem)
     sha, key = content_key(item.rel, data)
     return PlannedItem(item.rel, item.url, key, sha)
+
+
+#: threads that read and hash the inputs while planning; a window of that many × 16 items is
+#: in flight at a time (a listing of millions is never all submitted at once)
+PLAN_THREADS = 4
+
+
+def keyed_inputs(items: Iterable[InputItem], threads: int = PLAN_THREADS) -> list[PlannedItem]:
+    """:func:`_item_key` of every item, in order, on ``threads`` threads: reading and sha256
+    release the GIL, and on an fsspec URL each read is a request whose latency the threads
+    overlap (sequential reads of 10,000 objects at 50 ms would take over 8 minutes)."""
+    it = iter(items)
+    window = max(1, threads) * 16
+    out: list[PlannedItem] = []
+    with ThreadPoolExecutor(max(1, threads), thread_name_prefix="signscale-plan") as ex:
+        while True:
+            chunk = list(itertools.islice(it, window))
+            if not chunk:
+                return out
+            out.extend(ex.map(_item_key, chunk))
 
 
 def work_key(key: str, settings: str, camera_row: str) -> str:
@@ -218,7 +266,7 @@ def plan_build(images: str, run: RunDir, force: bool = False,
     run.batches.mkdir(parents=True, exist_ok=True)
     clean_uncommitted(run)
     clean_temporaries(run)
-    items = [_item_key(it) for it in list_images(images)]
+    items = keyed_inputs(list_images(images))
     if work is not None:
         items = [replace(it, work=work(it)) for it in items]
     committed = committed_work(run)
@@ -311,8 +359,9 @@ def _sum_seconds(results: list[ImageResult]) -> dict[str, float]:
 def compact(run: RunDir, plan: Plan) -> dict[str, int]:
     """Derive the top-level tables from the committed batches, for the inputs present now.
 
-    Streams batch files into one Parquet writer per table, so memory stays bounded by one
-    batch. Rows are ordered by input path then by batch order; every key appears once.
+    Streams batch files into one Parquet writer per table (the four tables at once, on
+    threads), so memory stays bounded by one batch per table. Rows are ordered by input path
+    then by batch order; every key appears once.
     """
     order = {it.key: i for i, it in enumerate(plan.items)}
     want = {it.key: it.work_id for it in plan.items}
@@ -332,38 +381,46 @@ def compact(run: RunDir, plan: Plan) -> dict[str, int]:
     for k, b in owner.items():
         first[b] = min(first.get(b, order[k]), order[k])
     batch_order = sorted(first, key=first.__getitem__)
-    counts = {}
-    for name in TABLES:
-        target = getattr(run, name)
-        sch = schema.schema_of(name)
-        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-        n = 0
-        writer = pq.ParquetWriter(tmp, _with_meta(sch, name), compression="zstd")
-        try:
-            for b in batch_order:
-                part = run.batches / f"{b}.{name}.parquet"
-                t = pq.read_table(part)
-                if t.num_rows == 0:
-                    continue
-                keys = t.column(KEY_COL).to_pylist()
-                mask = pa.array([owner.get(k) == b for k in keys])
-                t = t.filter(mask)
-                if t.num_rows == 0:
-                    continue
-                # sort rows of this batch by input order (stable within an image)
-                kept = t.column(KEY_COL).to_pylist()
-                idx = sorted(range(t.num_rows), key=lambda i: order[kept[i]])
-                t = t.take(pa.array(idx, pa.int64())).drop_columns([KEY_COL])
-                t = schema.validate(t, name).select(sch.names)
-                writer.write_table(t.cast(sch))
-                n += t.num_rows
-        finally:
-            writer.close()
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-        counts[name] = n
-    return counts
+    # one thread per table: Parquet reads, zstd writes and fsyncs release the GIL, and the
+    # workers are idle while the build compacts (the tables are independent files)
+    with ThreadPoolExecutor(len(TABLES), thread_name_prefix="signscale-compact") as ex:
+        futs = {name: ex.submit(_compact_table, run, name, batch_order, owner, order) for name in TABLES}
+        return {name: fut.result() for name, fut in futs.items()}
+
+
+def _compact_table(run: RunDir, name: str, batch_order: list[str], owner: dict[str, str],
+                   order: dict[str, int]) -> int:
+    """Write the top-level table ``name`` from the part files of ``batch_order`` (the rows of
+    the keys each batch owns, in input order); returns its row count."""
+    target = getattr(run, name)
+    sch = schema.schema_of(name)
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    n = 0
+    writer = pq.ParquetWriter(tmp, _with_meta(sch, name), compression="zstd")
+    try:
+        for b in batch_order:
+            part = run.batches / f"{b}.{name}.parquet"
+            t = pq.read_table(part)
+            if t.num_rows == 0:
+                continue
+            keys = t.column(KEY_COL).to_pylist()
+            mask = pa.array([owner.get(k) == b for k in keys])
+            t = t.filter(mask)
+            if t.num_rows == 0:
+                continue
+            # sort rows of this batch by input order (stable within an image)
+            kept = t.column(KEY_COL).to_pylist()
+            idx = sorted(range(t.num_rows), key=lambda i: order[kept[i]])
+            t = t.take(pa.array(idx, pa.int64())).drop_columns([KEY_COL])
+            t = schema.validate(t, name).select(sch.names)
+            writer.write_table(t.cast(sch))
+            n += t.num_rows
+    finally:
+        writer.close()
+    with open(tmp, "rb") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, target)
+    return n
 
 
 def _with_meta(sch: pa.Schema, name: str) -> pa.Schema:

@@ -12,8 +12,9 @@ processes 0.70–0.73× on the same images, before any other change.
   copy in an undefined state);
 * an initializer that loads the detectors and catalogs once per process (so the first batch
   of a worker is not slower than the others);
-* chunks: a batch (the unit of commit) is handed to the workers in chunks of a few images,
-  so both workers stay busy until the run's last images, whatever the batch size;
+* chunks: a batch (the unit of commit) is handed to the workers in chunks of a few images
+  (single images for a small batch, such as the last ones of a run: ``run.batch_sizes``), so
+  both workers stay busy until the run's last images, whatever the batch size;
 * crash isolation: a worker that dies (a native crash, the kernel's OOM killer) breaks the
   pool and every chunk in it. The pool is restarted; the broken chunks' images are re-run one
   at a time in a private single-worker pool, and an image that kills that worker twice (each
@@ -121,7 +122,8 @@ class ProcessWorkers:
         or another chunk's killed a worker) is re-run in :meth:`_isolate`, apart from the
         shared pool and from other threads' retries, so an image is only ever blamed for a
         crash of its own."""
-        chunks = [batch[i:i + self.chunk] for i in range(0, len(batch), self.chunk)]
+        step = self.chunk_for(len(batch))
+        chunks = [batch[i:i + step] for i in range(0, len(batch), step)]
         pending = [(c, *self._submit(c, ctx)) for c in chunks]
         results: list[ImageResult] = []
         seconds = 0.0
@@ -136,6 +138,12 @@ class ProcessWorkers:
                 results.extend(redone)
                 seconds += sum(sum(r.seconds.values()) for r in redone)
         return batch_result(batch, results, seconds)
+
+    def chunk_for(self, n_items: int) -> int:
+        """Images per task for a batch of ``n_items``: ``chunk``, fewer for a small batch so
+        that it gives each worker at least two tasks (a run's small last batches then end
+        within about one image of each other on every worker, instead of one whole chunk)."""
+        return max(1, min(self.chunk, n_items // (2 * self.n)))
 
     def _isolate(self, items: list[PlannedItem], ctx) -> list[ImageResult]:
         """Run ``items`` one at a time in a private single-worker pool (one isolation at a
