@@ -8,8 +8,9 @@
    build (worker processes started, detectors and catalogs loaded inside it), then
    ``--rounds`` rounds of a raw pass followed by a warm build (as the raw pass, with the
    detectors already loaded: one kept pool of worker processes): other jobs on the cores
-   change from minute to minute, so each build is compared with the raw pass right before
-   it, and the median of the rounds' ratios is the figure;
+   change from minute to minute, so each build is compared with the raw passes right before
+   and right after it (their mean: a last raw pass closes the rounds), and the median of the
+   rounds' bracketed ratios is the figure (the ratio to the raw pass before alone is kept too);
 2. memory: peak resident memory of a build over N_small and N_large images (fresh processes;
    the build process and its worker processes together, sampled every 0.2 s);
 3. Dask: images/s with one and with two local Dask workers (one inference thread each).
@@ -135,7 +136,16 @@ def throughput_rounds(imgs: Path, tmp: Path, models: Path, workers: int, rounds:
     if out["rounds"]:
         import statistics
 
+        # one more raw pass: every build then lies between two raw passes, and its bracketed
+        # ratio (the build against the mean of the raw pass before and the one after) cancels
+        # a drift of the machine's speed over the round
+        after = [r["raw_img_s"] for r in out["rounds"][1:]] + \
+            [round(raw_detector_throughput(imgs, models, workers, stages)[0], 2)]
+        for r, raw_after in zip(out["rounds"], after):
+            r["raw_after_img_s"] = raw_after
+            r["ratio_bracketed"] = round(r["build_img_s"] / ((r["raw_img_s"] + raw_after) / 2), 3)
         out["ratio_median"] = statistics.median(r["ratio"] for r in out["rounds"])
+        out["ratio_bracketed_median"] = statistics.median(r["ratio_bracketed"] for r in out["rounds"])
         out["cpu_ratio_median"] = statistics.median(r["cpu_ratio"] for r in out["rounds"])
     return out
 
@@ -277,11 +287,12 @@ def main() -> None:
     for k, v in res.items():
         if k not in ("cold", "rounds"):
             print(f"| {k} | {v} |")
-    cols = ("raw_img_s", "build_img_s", "ratio", "raw_cpu_ms", "build_cpu_ms", "cpu_ratio")
+    cols = ("raw_img_s", "build_img_s", "raw_after_img_s", "ratio", "ratio_bracketed", "raw_cpu_ms", "build_cpu_ms",
+            "cpu_ratio")
     print("\n| build | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols))
     for name, r in [("cold", res.get("cold"))] + [(f"warm {i + 1}", r) for i, r in enumerate(res.get("rounds", []))]:
         if r:
-            print(f"| {name} | " + " | ".join(str(r[c]) for c in cols) + " |")
+            print(f"| {name} | " + " | ".join(str(r.get(c, "–")) for c in cols) + " |")
 
 
 if __name__ == "__main__":
