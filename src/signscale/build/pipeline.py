@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..hashing import sha256_file_stamped
+from ..hashing import stat_stamp, sha256_file_stamped
 from ..workspace import RunDir
 from .cameras import CameraTable
 from .inputs import InputItem, content_key, read_bytes
@@ -75,16 +75,15 @@ _RESOURCES: dict[str, tuple[tuple, dict[str, Any]]] = {}  # models folder → (f
 
 
 def _stamp(models_dir: Path) -> tuple:
-    return tuple((f.stat().st_mtime_ns, f.stat().st_size) if f.is_file() else None
-                 for f in _result_files(models_dir))
+    return tuple(stat_stamp(f.stat()) if f.is_file() else None for f in _result_files(models_dir))
 
 
 def load_resources(models_dir: Path, refresh: bool = False) -> dict[str, Any]:
     """The detectors of ``models_dir`` and the catalogs, loaded once per process (cached).
 
     ``refresh`` (once per build, not per image): load them afresh when the files changed since
-    (sizes and modification times), so a long-lived process picks up a promoted model or a
-    recompiled catalog."""
+    (their stat stamps: :func:`~signscale.hashing.stat_stamp`), so a long-lived process picks
+    up a promoted model or a recompiled catalog."""
     key = str(models_dir)
     entry = _RESOURCES.get(key)
     if entry is not None and refresh and entry[0] != _stamp(models_dir):
