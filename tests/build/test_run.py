@@ -239,3 +239,58 @@ def test_inputs_are_keyed_in_listing_order_on_threads(tmp_path):
     assert br.keyed_inputs(list_images(str(d)), threads=3) == sequential
     assert br.keyed_inputs(list_images(str(d)), threads=1) == sequential
     assert len({it.key for it in sequential}) == 151 and any(it.problem for it in sequential)
+
+
+def test_a_failing_table_compaction_leaves_every_table_as_it_was(images, tmp_path, monkeypatch):
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out)
+    before = {name: (out / f"{name}.parquet").read_bytes() for name in br.TABLES}
+    assert any(r["image"] == "sub/im01.jpg" for r in pq.read_table(out / "signs.parquet").to_pylist())
+    (images / "sub" / "im01.jpg").unlink()  # the next compaction would drop its rows
+    real = br._compact_table
+
+    def parts_fail(run, name, *a):
+        if name == "parts":
+            raise OSError(28, "No space left on device")
+        return real(run, name, *a)
+
+    monkeypatch.setattr(br, "_compact_table", parts_fail)
+    with pytest.raises(OSError, match="No space left"):
+        _run(images, out)
+    assert {name: (out / f"{name}.parquet").read_bytes() for name in br.TABLES} == before
+    assert not list(out.glob(".*.tmp"))
+    monkeypatch.setattr(br, "_compact_table", real)
+    _run(images, out)
+    assert not any(r["image"] == "sub/im01.jpg" for r in pq.read_table(out / "signs.parquet").to_pylist())
+
+
+def test_planning_hashes_in_pieces_what_the_worker_reads_whole(tmp_path):
+    import hashlib
+
+    from signscale.build.inputs import InputItem, read_bytes, sha256_input
+
+    f = tmp_path / "big.jpg"
+    f.write_bytes(bytes(range(256)) * 41)
+    item = InputItem("big.jpg", str(f))
+    for limit in (10, 10_000, 1 << 20):
+        assert sha256_input(item, limit, chunk=7) == hashlib.sha256(read_bytes(item, limit)).hexdigest()
+
+
+def test_a_read_error_while_planning_on_threads_is_raised(tmp_path, monkeypatch):
+    from signscale.build.inputs import list_images
+
+    d = tmp_path / "many"
+    d.mkdir()
+    for i in range(40):
+        (d / f"im{i:03d}.jpg").write_bytes(bytes([i]))
+    real = br._item_key
+
+    def fails_on_im007(item):
+        if item.rel == "im007.jpg":
+            raise RuntimeError("listing changed under us")
+        return real(item)
+
+    monkeypatch.setattr(br, "_item_key", fails_on_im007)
+    with pytest.raises(RuntimeError, match="listing changed"):
+        br.keyed_inputs(list_images(str(d)), threads=2)

@@ -106,9 +106,35 @@ def read_bytes(item: InputItem, limit: int) -> bytes:
         return fh.read(limit + 1)
 
 
+def sha256_input(item: InputItem, limit: int, chunk: int = 1 << 20) -> str:
+    """Hex sha256 of the bytes :func:`read_bytes` would return (at most ``limit`` + 1), read in
+    ``chunk``-sized pieces: planning hashes inputs on several threads, and none of them holds
+    a whole file (up to 256 MiB) in memory."""
+    h = hashlib.sha256()
+    left = limit + 1
+    if not is_url(item.url):
+        opener = open(item.url, "rb")
+    else:
+        import fsspec
+
+        opener = fsspec.open(item.url, "rb")
+    with opener as fh:
+        while left > 0:
+            piece = fh.read(min(chunk, left))
+            if not piece:
+                break
+            h.update(piece)
+            left -= len(piece)
+    return h.hexdigest()
+
+
+def item_key(rel: str, sha: str) -> str:
+    """The key of the input at ``rel`` with content sha256 ``sha`` (see :func:`content_key`)."""
+    return hashlib.sha256(f"{rel}\0{sha}".encode()).hexdigest()
+
+
 def content_key(rel: str, data: bytes) -> tuple[str, str]:
     """(content sha256, item key). The key covers path and content: a changed or renamed
     image is a new input; the same bytes at the same path are always the same input."""
     sha = hashlib.sha256(data).hexdigest()
-    key = hashlib.sha256(f"{rel}\0{sha}".encode()).hexdigest()
-    return sha, key
+    return sha, item_key(rel, sha)

@@ -21,6 +21,7 @@ already committed; ``force`` clears the batches and assets first.
 
 from __future__ import annotations
 
+import collections
 import errno
 import fcntl
 import hashlib
@@ -38,7 +39,7 @@ import pyarrow.parquet as pq
 
 from .. import schema
 from ..workspace import RunDir
-from .inputs import InputItem, content_key, list_images, read_bytes
+from .inputs import InputItem, item_key, list_images, sha256_input
 from .load import MAX_BYTES
 from .pipeline import BuildContext, ImageResult, process_image
 
@@ -145,33 +146,41 @@ def _item_key(item: InputItem) -> PlannedItem:
         key = hashlib.sha256(f"{item.rel}\0problem\0{item.problem}".encode()).hexdigest()
         return PlannedItem(item.rel, item.url, key, None, item.problem)
     try:
-        data = read_bytes(item, MAX_BYTES)
+        sha = sha256_input(item, MAX_BYTES)  # = sha256(read_bytes(item, MAX_BYTES)), in pieces
     except OSError as exc:
         problem = f"cannot read: {exc.strerror or exc}"
         key = hashlib.sha256(f"{item.rel}\0problem\0{problem}".encode()).hexdigest()
         return PlannedItem(item.rel, item.url, key, None, problem)
-    sha, key = content_key(item.rel, data)
-    return PlannedItem(item.rel, item.url, key, sha)
+    return PlannedItem(item.rel, item.url, item_key(item.rel, sha), sha)
 
 
-#: threads that read and hash the inputs while planning; a window of that many × 16 items is
-#: in flight at a time (a listing of millions is never all submitted at once)
+#: threads that read and hash the inputs while planning; at most that many × 4 items are in
+#: flight (a listing of millions is never all submitted at once)
 PLAN_THREADS = 4
 
 
 def keyed_inputs(items: Iterable[InputItem], threads: int = PLAN_THREADS) -> list[PlannedItem]:
     """:func:`_item_key` of every item, in order, on ``threads`` threads: reading and sha256
     release the GIL, and on an fsspec URL each read is a request whose latency the threads
-    overlap (sequential reads of 10,000 objects at 50 ms would take over 8 minutes)."""
+    overlap (sequential reads of 10,000 objects at 50 ms would take over 8 minutes). A sliding
+    window: one item is submitted as each result is taken, so a slow read holds up only its
+    own slot; on an error (or Ctrl-C) the items not yet started are cancelled."""
+    threads = max(1, int(threads))
     it = iter(items)
-    window = max(1, threads) * 16
     out: list[PlannedItem] = []
-    with ThreadPoolExecutor(max(1, threads), thread_name_prefix="signscale-plan") as ex:
-        while True:
-            chunk = list(itertools.islice(it, window))
-            if not chunk:
-                return out
-            out.extend(ex.map(_item_key, chunk))
+    with ThreadPoolExecutor(threads, thread_name_prefix="signscale-plan") as ex:
+        window = collections.deque(ex.submit(_item_key, x) for x in itertools.islice(it, 4 * threads))
+        try:
+            while window:
+                out.append(window.popleft().result())
+                nxt = next(it, None)
+                if nxt is not None:
+                    window.append(ex.submit(_item_key, nxt))
+        except BaseException:
+            for f in window:
+                f.cancel()
+            raise
+    return out
 
 
 def work_key(key: str, settings: str, camera_row: str) -> str:
@@ -382,19 +391,31 @@ def compact(run: RunDir, plan: Plan) -> dict[str, int]:
         first[b] = min(first.get(b, order[k]), order[k])
     batch_order = sorted(first, key=first.__getitem__)
     # one thread per table: Parquet reads, zstd writes and fsyncs release the GIL, and the
-    # workers are idle while the build compacts (the tables are independent files)
+    # workers are idle while the build compacts (the tables are independent files). The
+    # threads write temporaries only; the tables replace the old ones once all four are
+    # written, so a failure leaves the previous tables as they were (and no temporaries)
+    tmps = {name: getattr(run, name).with_name(f".{getattr(run, name).name}.{os.getpid()}.tmp") for name in TABLES}
     with ThreadPoolExecutor(len(TABLES), thread_name_prefix="signscale-compact") as ex:
-        futs = {name: ex.submit(_compact_table, run, name, batch_order, owner, order) for name in TABLES}
-        return {name: fut.result() for name, fut in futs.items()}
+        futs = {name: ex.submit(_compact_table, run, name, tmps[name], batch_order, owner, order)
+                for name in TABLES}
+        errors = [fut.exception() for fut in futs.values()]
+    failed = [e for e in errors if e is not None]
+    if failed:
+        for tmp in tmps.values():
+            tmp.unlink(missing_ok=True)
+        for other in failed[1:]:  # the first one is raised, the others are told
+            failed[0].add_note(f"compacting another table failed too: {type(other).__name__}: {other}")
+        raise failed[0]
+    for name in TABLES:
+        os.replace(tmps[name], getattr(run, name))
+    return {name: fut.result() for name, fut in futs.items()}
 
 
-def _compact_table(run: RunDir, name: str, batch_order: list[str], owner: dict[str, str],
+def _compact_table(run: RunDir, name: str, tmp, batch_order: list[str], owner: dict[str, str],
                    order: dict[str, int]) -> int:
-    """Write the top-level table ``name`` from the part files of ``batch_order`` (the rows of
-    the keys each batch owns, in input order); returns its row count."""
-    target = getattr(run, name)
+    """Write the top-level table ``name`` to ``tmp`` (fsynced) from the part files of
+    ``batch_order`` (the rows of the keys each batch owns, in input order); returns its row count."""
     sch = schema.schema_of(name)
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
     n = 0
     writer = pq.ParquetWriter(tmp, _with_meta(sch, name), compression="zstd")
     try:
@@ -419,7 +440,6 @@ def _compact_table(run: RunDir, name: str, batch_order: list[str], owner: dict[s
         writer.close()
     with open(tmp, "rb") as fh:
         os.fsync(fh.fileno())
-    os.replace(tmp, target)
     return n
 
 
