@@ -130,17 +130,17 @@ def throughput_rounds(imgs: Path, tmp: Path, models: Path, workers: int, rounds:
                               "cpu_ratio": round(raw_cpu / e2e_cpu, 3), "load_avg_1min": round(os.getloadavg()[0], 1)})
         if parent_cpu is not None:  # the build process itself: planning, commits, compaction
             out["rounds"][-1]["parent_cpu_ms"] = round(1000 * parent_cpu, 1)
+    # one more raw pass (with the kept pool still up, like the others): every build then lies
+    # between two raw passes, and its bracketed ratio (the build against the mean of the raw
+    # pass before and the one after) cancels a drift of the machine's speed over the round
+    last_raw = raw_detector_throughput(imgs, models, workers, stages)[0] if rounds else None
     if warm is not None:
         warm.close()
     out["executor"] = executor if workers > 1 else "threads"
     if out["rounds"]:
         import statistics
 
-        # one more raw pass: every build then lies between two raw passes, and its bracketed
-        # ratio (the build against the mean of the raw pass before and the one after) cancels
-        # a drift of the machine's speed over the round
-        after = [r["raw_img_s"] for r in out["rounds"][1:]] + \
-            [round(raw_detector_throughput(imgs, models, workers, stages)[0], 2)]
+        after = [r["raw_img_s"] for r in out["rounds"][1:]] + [round(last_raw, 2)]
         for r, raw_after in zip(out["rounds"], after):
             r["raw_after_img_s"] = raw_after
             r["ratio_bracketed"] = round(r["build_img_s"] / ((r["raw_img_s"] + raw_after) / 2), 3)
