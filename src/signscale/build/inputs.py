@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -59,14 +60,13 @@ def _list_local(root: Path) -> Iterator[InputItem]:
             rel = full.relative_to(root).as_posix()
             problem = None
             try:
-                st = full.stat()  # follows links: ELOOP / ENOENT for broken ones
-                if full.is_dir():
+                mode = full.stat().st_mode  # one stat, following links: ELOOP / ENOENT for broken ones
+                if stat.S_ISDIR(mode):
                     problem = "is a directory, not an image file"
-                elif not full.is_file():
+                elif not stat.S_ISREG(mode):
                     problem = "not a regular file"
                 elif not os.access(full, os.R_OK):
                     problem = "permission denied"
-                del st
             except OSError as exc:
                 problem = f"cannot access: {exc.strerror or exc}"
             yield InputItem(rel, str(full), problem)
