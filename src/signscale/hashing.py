@@ -1,4 +1,4 @@
-"""Content hashes of files (the one place that reads a file to hash it)."""
+"""Content hashes of files and streams (the one place that reads data to hash it)."""
 
 from __future__ import annotations
 
@@ -6,15 +6,28 @@ import hashlib
 import os
 import threading
 import time
+from typing import BinaryIO
+
+
+def sha256_stream(fh: BinaryIO, limit: int | None = None, chunk: int = 1 << 20) -> str:
+    """Hex sha256 of what ``fh`` reads from here to its end, or of its first ``limit`` bytes,
+    read in ``chunk``-sized pieces (never the whole file in memory)."""
+    h = hashlib.sha256()
+    left = limit
+    while left is None or left > 0:
+        piece = fh.read(chunk if left is None else min(chunk, left))
+        if not piece:
+            break
+        h.update(piece)
+        if left is not None:
+            left -= len(piece)
+    return h.hexdigest()
 
 
 def sha256_file(path: str | os.PathLike) -> str:
     """Hex sha256 of a file's bytes, read in 1 MiB chunks."""
-    h = hashlib.sha256()
     with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+        return sha256_stream(fh)
 
 
 _STAMPED: dict[str, tuple[tuple, str]] = {}  # real path → (stat stamp, digest)
@@ -49,13 +62,10 @@ def sha256_file_stamped(path: str | os.PathLike) -> str:
         hit = _STAMPED.get(real)
     if hit is not None and hit[0] == stat_stamp(os.stat(real)):
         return hit[1]
-    h = hashlib.sha256()
     with open(real, "rb") as fh:
         before = os.fstat(fh.fileno())
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
+        digest = sha256_stream(fh)
         after = os.fstat(fh.fileno())
-    digest = h.hexdigest()
     settled = time.time() - max(after.st_mtime_ns, after.st_ctime_ns) / 1e9 > RACY_S
     if stat_stamp(before) == stat_stamp(after) and settled:
         with _STAMPED_LOCK:

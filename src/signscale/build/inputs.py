@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
+from ..hashing import sha256_stream
+
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".gif")
 
 
@@ -110,8 +112,6 @@ def sha256_input(item: InputItem, limit: int, chunk: int = 1 << 20) -> str:
     """Hex sha256 of the bytes :func:`read_bytes` would return (at most ``limit`` + 1), read in
     ``chunk``-sized pieces: planning hashes inputs on several threads, and none of them holds
     a whole file (up to 256 MiB) in memory."""
-    h = hashlib.sha256()
-    left = limit + 1
     if not is_url(item.url):
         opener = open(item.url, "rb")
     else:
@@ -119,13 +119,7 @@ def sha256_input(item: InputItem, limit: int, chunk: int = 1 << 20) -> str:
 
         opener = fsspec.open(item.url, "rb")
     with opener as fh:
-        while left > 0:
-            piece = fh.read(min(chunk, left))
-            if not piece:
-                break
-            h.update(piece)
-            left -= len(piece)
-    return h.hexdigest()
+        return sha256_stream(fh, limit + 1, chunk)
 
 
 def item_key(rel: str, sha: str) -> str:
