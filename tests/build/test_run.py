@@ -294,3 +294,16 @@ def test_a_read_error_while_planning_on_threads_is_raised(tmp_path, monkeypatch)
     monkeypatch.setattr(br, "_item_key", fails_on_im007)
     with pytest.raises(RuntimeError, match="listing changed"):
         br.keyed_inputs(list_images(str(d)), threads=2)
+
+
+def test_compaction_row_groups_do_not_change_the_rows_or_their_order(images, tmp_path, monkeypatch):
+    monkeypatch.setattr(br, "process_image", fake_process)
+    _run(images, tmp_path / "one")  # every table fits one row group
+    monkeypatch.setattr(br, "ROW_GROUP_BYTES", 1)  # a row group per batch
+    _run(images, tmp_path / "many")
+    for name in br.TABLES:
+        one = pq.ParquetFile(tmp_path / "one" / f"{name}.parquet")
+        many = pq.ParquetFile(tmp_path / "many" / f"{name}.parquet")
+        assert one.read().to_pylist() == many.read().to_pylist(), name
+        assert one.num_row_groups <= 1
+    assert pq.ParquetFile(tmp_path / "many" / "signs.parquet").num_row_groups > 1

@@ -369,7 +369,8 @@ def compact(run: RunDir, plan: Plan) -> dict[str, int]:
     """Derive the top-level tables from the committed batches, for the inputs present now.
 
     Streams batch files into one Parquet writer per table (the four tables at once, on
-    threads), so memory stays bounded by one batch per table. Rows are ordered by input path
+    threads), so memory stays bounded by one batch and one row group (:data:`ROW_GROUP_BYTES`)
+    per table. Rows are ordered by input path
     then by batch order; every key appears once.
     """
     order = {it.key: i for i, it in enumerate(plan.items)}
@@ -411,17 +412,33 @@ def compact(run: RunDir, plan: Plan) -> dict[str, int]:
     return {name: fut.result() for name, fut in futs.items()}
 
 
+#: the compacted tables are written in row groups of about this many bytes of Arrow data
+#: (a row group per batch cost ≈ 3 ms of writing each and made small groups for readers; the
+#: buffer, at most this much per table, keeps compaction's memory bounded)
+ROW_GROUP_BYTES = 8 << 20
+
+
 def _compact_table(run: RunDir, name: str, tmp, batch_order: list[str], owner: dict[str, str],
                    order: dict[str, int]) -> int:
     """Write the top-level table ``name`` to ``tmp`` (fsynced) from the part files of
     ``batch_order`` (the rows of the keys each batch owns, in input order); returns its row count."""
     sch = schema.schema_of(name)
     n = 0
+    buffered: list[pa.Table] = []  # batches' rows not yet written: one row group per flush
+    size = [0]  # their Arrow bytes
     writer = pq.ParquetWriter(tmp, _with_meta(sch, name), compression="zstd")
+
+    def flush() -> None:
+        if buffered:
+            writer.write_table(pa.concat_tables(buffered))
+            buffered.clear()
+            size[0] = 0
+
     try:
         for b in batch_order:
             part = run.batches / f"{b}.{name}.parquet"
-            t = pq.read_table(part)
+            with pq.ParquetFile(part) as pf:  # the file reader: no dataset discovery per part
+                t = pf.read()
             if t.num_rows == 0:
                 continue
             keys = t.column(KEY_COL).to_pylist()
@@ -434,8 +451,12 @@ def _compact_table(run: RunDir, name: str, tmp, batch_order: list[str], owner: d
             idx = sorted(range(t.num_rows), key=lambda i: order[kept[i]])
             t = t.take(pa.array(idx, pa.int64())).drop_columns([KEY_COL])
             t = schema.validate(t, name).select(sch.names)
-            writer.write_table(t.cast(sch))
+            buffered.append(t.cast(sch))
+            size[0] += buffered[-1].nbytes
             n += t.num_rows
+            if size[0] >= ROW_GROUP_BYTES:
+                flush()
+        flush()
     finally:
         writer.close()
     with open(tmp, "rb") as fh:
