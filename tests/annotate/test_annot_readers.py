@@ -132,9 +132,11 @@ def test_good_scene_fields(fmt, tmp_path):
     ("native", "\xff\xfe garbage"),
     ("labelstudio", "[{\"data\": {\"image\": \"a.jpg\"}, \"annotations\": 5}]"),
     ("coco", "{\"images\": 1, \"annotations\": []}"),
+    ("labelstudio", "[{\"data\": {\"image\": \"a.jpg\"}, \"annotations\": true}]"),
+    ("labelstudio", "[{\"data\": {\"image\": \"a.jpg\"}, \"annotations\": [{\"result\": 7}]}]"),
 ], ids=["cvat-truncated", "cvat-entity", "cvat-wrong-root", "ls-truncated", "ls-not-list", "labelme-no-shapes",
         "coco-no-annotations", "native-wrong-format", "native-garbage", "ls-annotations-not-list",
-        "coco-images-not-list"])
+        "coco-images-not-list", "ls-annotations-true", "ls-result-not-list"])
 def test_malformed_file_one_error_others_continue(fmt, text, tmp_path):
     spec = fx.good_spec()
     root = tmp_path / "src"
@@ -222,3 +224,11 @@ def test_reader_rejects_huge_file(tmp_path, monkeypatch):
     monkeypatch.setattr(common, "MAX_FILE_BYTES", 1000)
     with pytest.raises(AnnotationFileError, match="larger than the limit"):
         cvat.read(p)
+
+
+@pytest.mark.parametrize("text", ['[{"annotations": true}]', '[{"annotations": [{"result": 7}]}]',
+                                  '[{"completions": {"id": 1}}]'])
+def test_labelstudio_reader_raises_its_documented_error_on_a_bad_task_structure(text):
+    """Found by the reliability property test: these raised TypeError from the reader itself."""
+    with pytest.raises(AnnotationFileError, match="not a list"):
+        labelstudio.loads(text, "doc")

@@ -77,7 +77,8 @@ def loads(text: str, name: str = "<labelstudio>", label_map: LabelMap | dict | s
     """Parse a Label Studio JSON export.
 
     Raises:
-        AnnotationFileError: malformed JSON or not a list of tasks.
+        AnnotationFileError: malformed JSON, not a list of tasks, or a task whose
+            ``annotations`` or first annotation's ``result`` is not a list.
     """
     lm = as_label_map(label_map)
     doc = parse_json(text, name)
@@ -89,9 +90,14 @@ def loads(text: str, name: str = "<labelstudio>", label_map: LabelMap | dict | s
     res = ReadResult(AnnotationSet(source_format="labelstudio"))
     for ti, task in enumerate(doc):
         data = task.get("data") or {}
-        anns = [a for a in (task.get("annotations") or task.get("completions") or [])
-                if isinstance(a, dict) and not a.get("was_cancelled")]
-        results = anns[0].get("result") or [] if anns else []
+        listed = task.get("annotations") or task.get("completions") or []
+        anns = [a for a in listed if isinstance(a, dict) and not a.get("was_cancelled")] \
+            if isinstance(listed, list) else None
+        results = (anns[0].get("result") or [] if anns else []) if anns is not None else None
+        if not isinstance(results, list):  # the export's structure, like a task that is not an object
+            what = "annotations" if anns is None else "result"
+            raise AnnotationFileError(f"{name}: not a Label Studio JSON export (task #{ti}: \"{what}\" is a "
+                                      f"{type(listed if anns is None else results).__name__}, not a list)")
         to_name = next((r.get("to_name") for r in results if isinstance(r, dict) and r.get("to_name")), "image")
         ref = data.get(to_name) if isinstance(data, dict) else None
         if ref is None and isinstance(data, dict):
