@@ -370,8 +370,7 @@ def compact(run: RunDir, plan: Plan) -> dict[str, int]:
 
     Streams batch files into one Parquet writer per table (the four tables at once, on
     threads), so memory stays bounded by one batch and one row group (:data:`ROW_GROUP_BYTES`)
-    per table. Rows are ordered by input path
-    then by batch order; every key appears once.
+    per table. Rows are ordered by input path then by batch order; every key appears once.
     """
     order = {it.key: i for i, it in enumerate(plan.items)}
     want = {it.key: it.work_id for it in plan.items}
