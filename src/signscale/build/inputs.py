@@ -97,14 +97,18 @@ def list_images(root: str) -> Iterator[InputItem]:
         yield InputItem(rel, f"{proto}://{path}", problem)
 
 
-def read_bytes(item: InputItem, limit: int) -> bytes:
-    """Read an input's bytes (at most ``limit`` + 1, so oversize files are detected cheaply)."""
+def _open(item: InputItem):
+    """The input's file for reading in binary (a local path, or an fsspec URL)."""
     if not is_url(item.url):
-        with open(item.url, "rb") as fh:
-            return fh.read(limit + 1)
+        return open(item.url, "rb")
     import fsspec
 
-    with fsspec.open(item.url, "rb") as fh:
+    return fsspec.open(item.url, "rb")
+
+
+def read_bytes(item: InputItem, limit: int) -> bytes:
+    """Read an input's bytes (at most ``limit`` + 1, so oversize files are detected cheaply)."""
+    with _open(item) as fh:
         return fh.read(limit + 1)
 
 
@@ -112,13 +116,7 @@ def sha256_input(item: InputItem, limit: int, chunk: int = 1 << 20) -> str:
     """Hex sha256 of the bytes :func:`read_bytes` would return (at most ``limit`` + 1), read in
     ``chunk``-sized pieces: planning hashes inputs on several threads, and none of them holds
     a whole file (up to 256 MiB) in memory."""
-    if not is_url(item.url):
-        opener = open(item.url, "rb")
-    else:
-        import fsspec
-
-        opener = fsspec.open(item.url, "rb")
-    with opener as fh:
+    with _open(item) as fh:
         return sha256_stream(fh, limit + 1, chunk)
 
 

@@ -103,7 +103,6 @@ class PlannedItem:
 class Plan:
     items: list[PlannedItem]  # every input present now, in path order
     pending: list[PlannedItem]  # those not yet committed with the current settings
-    done_keys: set[str] = field(default_factory=set)
     #: inputs committed with other settings (models, catalogs, calibration, texture, camera row)
     #: than this build's: redone (and their earlier batches retired) unless keep_changed
     changed: list[PlannedItem] = field(default_factory=list)
@@ -185,7 +184,7 @@ def keyed_inputs(items: Iterable[InputItem], threads: int = PLAN_THREADS) -> lis
 
 def work_key(key: str, settings: str, camera_row: str) -> str:
     """What decides an input's results: its content key, the build's settings digest
-    (:meth:`~signscale.build.pipeline.BuildContext.settings_digest`) and its camera row."""
+    (:func:`~signscale.build.pipeline.settings_digest`) and its camera row."""
     return hashlib.sha256(f"{key}\0{settings}\0{camera_row}".encode()).hexdigest()
 
 
@@ -193,13 +192,6 @@ def _manifest_work(doc: dict) -> list[str]:
     """The work keys of a commit record, in key order (records written before work keys
     existed have the content keys there, so they match only builds without settings)."""
     return list(doc.get("work") or doc["keys"])
-
-
-def committed_keys(run: RunDir) -> set[str]:
-    keys: set[str] = set()
-    for manifest in sorted(run.batches.glob("*.done.json")):
-        keys.update(json.loads(manifest.read_text())["keys"])
-    return keys
 
 
 def committed_work(run: RunDir) -> dict[str, set[str]]:
@@ -292,8 +284,7 @@ def plan_build(images: str, run: RunDir, force: bool = False,
         if not done and it.key not in seen:
             pending.append(it)
         seen.add(it.key)
-    return Plan(items=items, pending=pending, done_keys=set(committed), changed=changed, keep_changed=keep_changed,
-                retired=retired)
+    return Plan(items=items, pending=pending, changed=changed, keep_changed=keep_changed, retired=retired)
 
 
 def batch_id(batch: Iterable[PlannedItem]) -> str:
@@ -424,14 +415,15 @@ def _compact_table(run: RunDir, name: str, tmp, batch_order: list[str], owner: d
     sch = schema.schema_of(name)
     n = 0
     buffered: list[pa.Table] = []  # batches' rows not yet written: one row group per flush
-    size = [0]  # their Arrow bytes
+    buffered_bytes = 0  # their Arrow bytes
     writer = pq.ParquetWriter(tmp, _with_meta(sch, name), compression="zstd")
 
     def flush() -> None:
+        nonlocal buffered_bytes
         if buffered:
             writer.write_table(pa.concat_tables(buffered))
             buffered.clear()
-            size[0] = 0
+            buffered_bytes = 0
 
     try:
         for b in batch_order:
@@ -451,9 +443,9 @@ def _compact_table(run: RunDir, name: str, tmp, batch_order: list[str], owner: d
             t = t.take(pa.array(idx, pa.int64())).drop_columns([KEY_COL])
             t = schema.validate(t, name).select(sch.names)
             buffered.append(t.cast(sch))
-            size[0] += buffered[-1].nbytes
+            buffered_bytes += buffered[-1].nbytes
             n += t.num_rows
-            if size[0] >= ROW_GROUP_BYTES:
+            if buffered_bytes >= ROW_GROUP_BYTES:
                 flush()
         flush()
     finally:
