@@ -50,6 +50,28 @@ def test_homography_round_trip(src, dst):
     assert np.allclose(back, src, atol=1e-9)
 
 
+def test_board_homography_closed_form_is_the_dlt_solution():
+    """The board homography (closed-form square-to-quad solve) is the normalised DLT's exact
+    4-point solution: the same matrix and the same corners, on boards of every shape and place."""
+    from signscale.geometry.quad import order_corners
+
+    rng = np.random.default_rng(11)
+    n = 0
+    for _ in range(500):
+        c, (w, h) = rng.uniform(-500, 3000, 2), rng.uniform(3, 900, 2)
+        quad = c + np.array([[-w, -h], [w, -h], [w, h], [-w, h]]) / 2 * rng.uniform(0.3, 1.7, (4, 1))
+        try:
+            hb = board_homography(quad)
+        except QuadError:
+            continue
+        q = order_corners(quad)
+        hd = estimate_homography(UNIT_SQUARE, q)
+        np.testing.assert_allclose(hb, hd, rtol=1e-7, atol=1e-9 * np.abs(hd).max())
+        np.testing.assert_allclose(apply_homography(hb, UNIT_SQUARE), q, rtol=0, atol=1e-9 * np.abs(q).max())
+        n += 1
+    assert n > 400
+
+
 @pytest.mark.parametrize("dst,exc", [
     pytest.param([[0, 0], [1, 1], [2, 2], [3, 3]], HomographyError, id="collinear"),
     pytest.param([[0, 0], [1, 0]], HomographyError, id="too-few"),

@@ -48,12 +48,8 @@ def _normalisers(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t, ok
 
 
-def _dlt(src: np.ndarray, dst: np.ndarray, src_norm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-         ) -> tuple[np.ndarray, np.ndarray]:
+def _dlt(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Normalised DLT for stacks of correspondences ``(M, N, 2)`` (finite, N ≥ 4).
-
-    ``src_norm``: ``(ts, sn, ok_s)`` of the sources when they are known already (the unit square
-    of every board homography, :data:`_UNIT_SQUARE_NORM`): the same values this computes.
 
     Returns ``(h (M, 3, 3), problem (M,))``: ``problem`` is "" for a usable homography (then
     normalised to ``h[2, 2] = 1`` when that is not 0), else why not.
@@ -61,11 +57,8 @@ def _dlt(src: np.ndarray, dst: np.ndarray, src_norm: tuple[np.ndarray, np.ndarra
     m, n = dst.shape[0], dst.shape[1]
     td, ok_d = _normalisers(dst)
     ones = np.ones(dst.shape[:-1] + (1,))
-    if src_norm is None:
-        ts, ok_s = _normalisers(src)
-        sn = (np.concatenate([src, ones], axis=-1) @ np.swapaxes(ts, -1, -2))[..., :2]
-    else:
-        ts, sn, ok_s = src_norm
+    ts, ok_s = _normalisers(src)
+    sn = (np.concatenate([src, ones], axis=-1) @ np.swapaxes(ts, -1, -2))[..., :2]
     dn = (np.concatenate([dst, ones], axis=-1) @ np.swapaxes(td, -1, -2))[..., :2]
     x, y, u, v = sn[..., 0], sn[..., 1], dn[..., 0], dn[..., 1]
     # rows u0, v0, u1, v1, ...: (-x, -y, -1, 0, 0, 0, ux, uy, u) and (0, 0, 0, -x, -y, -1, vx, vy, v)
@@ -107,19 +100,6 @@ def _dlt(src: np.ndarray, dst: np.ndarray, src_norm: tuple[np.ndarray, np.ndarra
     return h / scale[:, None, None], problem
 
 
-def _unit_square_norm() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(ts (3, 3), sn (4, 2), ok_s)`` of :func:`_dlt` for the unit square as source: its
-    Hartley normaliser and normalised points, computed by :func:`_dlt`'s own steps. They are
-    the same for every homography of a batch (the same numbers in the same operations)."""
-    src = UNIT_SQUARE[None]
-    ts, ok_s = _normalisers(src)
-    sn = (np.concatenate([src, np.ones((1, 4, 1))], axis=-1) @ np.swapaxes(ts, -1, -2))[..., :2]
-    return ts[0], sn[0], ok_s[0]
-
-
-_UNIT_SQUARE_NORM = _unit_square_norm()
-
-
 def estimate_homography(src, dst) -> np.ndarray:
     """Homography ``H`` with ``dst ~ H src`` from N ≥ 4 point pairs (normalised DLT, float64).
 
@@ -155,6 +135,35 @@ def apply_homography(h: np.ndarray, points) -> np.ndarray:
         return q[:, :2] / q[:, 2:3]
 
 
+def _square_to_quads(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Homographies of the unit square (TL, TR, BR, BL) onto quads ``(M, 4, 2)`` in that corner
+    order, in closed form (the square-to-quadrilateral mapping of Heckbert, "Fundamentals of
+    Texture Mapping and Image Warping", 1989, §2.2.3): an exact 4-point solve with ``H[2, 2] = 1``,
+    the homography the normalised DLT estimates, in ≈ 40 array operations for the whole stack
+    instead of one SVD per quad (the Monte Carlo of every sign draws 48).
+
+    Returns ``(h (M, 3, 3), problem (M,))`` like :func:`_dlt`: "" for a usable homography.
+    """
+    x, y = q[..., 0], q[..., 1]
+    sx, sy = x[:, 0] - x[:, 1] + x[:, 2] - x[:, 3], y[:, 0] - y[:, 1] + y[:, 2] - y[:, 3]
+    dx1, dx2, dy1, dy2 = x[:, 1] - x[:, 2], x[:, 3] - x[:, 2], y[:, 1] - y[:, 2], y[:, 3] - y[:, 2]
+    den = dx1 * dy2 - dx2 * dy1
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        g = (sx * dy2 - dx2 * sy) / den
+        k = (dx1 * sy - sx * dy1) / den
+        h = np.empty(q.shape[:1] + (3, 3))
+        h[:, 0, 0], h[:, 0, 1], h[:, 0, 2] = x[:, 1] - x[:, 0] + g * x[:, 1], x[:, 3] - x[:, 0] + k * x[:, 3], x[:, 0]
+        h[:, 1, 0], h[:, 1, 1], h[:, 1, 2] = y[:, 1] - y[:, 0] + g * y[:, 1], y[:, 3] - y[:, 0] + k * y[:, 3], y[:, 0]
+        h[:, 2, 0], h[:, 2, 1], h[:, 2, 2] = g, k, 1.0
+        finite = np.isfinite(h).all(axis=(1, 2))
+        det = np.linalg.det(np.where(finite[:, None, None], h, 0.0))
+        singular = ~(np.abs(det) >= 1e-15 * np.abs(np.where(finite[:, None, None], h, 0.0)).max(axis=(1, 2)) ** 3)
+    problem = np.full(len(h), "", dtype=object)
+    problem[singular] = "singular homography"
+    problem[~finite | (den == 0)] = "degenerate correspondences (three points collinear?)"
+    return h, problem
+
+
 def board_homography(board_quad_px) -> np.ndarray:
     """Board homography (u, v) → image px from the board's 4 image corners.
 
@@ -166,7 +175,10 @@ def board_homography(board_quad_px) -> np.ndarray:
     """
     q = order_corners(board_quad_px)
     check_board_quad(q)
-    return estimate_homography(UNIT_SQUARE, q)
+    h, problem = _square_to_quads(q[None])
+    if problem[0]:
+        raise HomographyError(problem[0])
+    return h[0]
 
 
 def check_board_quad(q: np.ndarray) -> None:
@@ -195,7 +207,8 @@ def board_homographies(quads_px) -> tuple[np.ndarray, np.ndarray]:
     """Board homographies of many quads at once (e.g. Monte-Carlo perturbations of one board).
 
     Quad by quad the same as :func:`board_homography` — canonical corner order, the simple /
-    non-zero area / convex checks, normalised DLT — for an ``(M, 4, 2)`` array.
+    non-zero area / convex checks, the closed-form square-to-quad solve — for an ``(M, 4, 2)``
+    array.
 
     Returns:
         ``(h (M, 3, 3), ok (M,))``: ``ok`` is False where :func:`board_homography` would raise
@@ -225,11 +238,7 @@ def board_homographies(quads_px) -> tuple[np.ndarray, np.ndarray]:
     ok = finite & ~(cross_02 | cross_13) & (np.abs(area) >= 1e-6) & _convex(q)
     h = np.full((len(q), 3, 3), np.nan)
     if ok.any():
-        k = int(ok.sum())
-        ts, sn, ok_s = _UNIT_SQUARE_NORM
-        norm = (np.ascontiguousarray(np.broadcast_to(ts, (k, 3, 3))), np.broadcast_to(sn, (k, 4, 2)),
-                np.full(k, ok_s))
-        hk, problem = _dlt(np.broadcast_to(UNIT_SQUARE, (k, 4, 2)), q[ok] if k < len(q) else q, norm)
+        hk, problem = _square_to_quads(q[ok] if not ok.all() else q)
         idx = np.nonzero(ok)[0]
         good = problem == ""
         h[idx[good]] = hk[good]
