@@ -72,6 +72,32 @@ def test_board_homography_closed_form_is_the_dlt_solution():
     assert n > 400
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize("far", [1e6, 1e12, 1e100, 1.3407807929942597e+154])
+def test_closed_form_board_homography_is_normalised(far):
+    """A corner far out (found by the property test at √(float max)): the closed form works on
+    Hartley-normalised corners, so the homography still maps the corners, or it is refused."""
+    quad = np.array([[11.0, 0.0], [23.0, 134.0], [0.0, far], [0.0, 108.0]])
+    try:
+        h = board_homography(quad)
+    except (QuadError, HomographyError):
+        with pytest.raises(BoardGeometryError):
+            rectify_board(quad, None, (1280, 720), n_perturb=8)
+        return
+    assert np.all(np.isfinite(h))
+    from signscale.geometry.quad import order_corners
+
+    q = order_corners(quad)
+    # this quad is ill-conditioned (one side 1e10 × the others): corners to 1e-6 of its size
+    # (the normalised DLT is off by 1e-4 px on the small corners and 2e-6 of the size on the far one)
+    np.testing.assert_allclose(apply_homography(h, UNIT_SQUARE), q, rtol=0, atol=1e-6 * np.abs(q).max())
+    try:
+        plane = rectify_board(quad, None, (1280, 720), n_perturb=8)
+    except BoardGeometryError:
+        return
+    assert np.isfinite(plane.aspect) and plane.aspect > 0
+
+
 @pytest.mark.parametrize("dst,exc", [
     pytest.param([[0, 0], [1, 1], [2, 2], [3, 3]], HomographyError, id="collinear"),
     pytest.param([[0, 0], [1, 0]], HomographyError, id="too-few"),

@@ -142,9 +142,15 @@ def _square_to_quads(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     the homography the normalised DLT estimates, in ≈ 40 array operations for the whole stack
     instead of one SVD per quad (the Monte Carlo of every sign draws 48).
 
+    The quads are first moved to their centroid and scaled to a mean corner distance of √2
+    (Hartley's normalisation, as in :func:`_dlt`), so the products of coordinates neither lose
+    digits nor overflow (a corner at 1e154 px); ``H = T⁻¹ Hn``.
+
     Returns ``(h (M, 3, 3), problem (M,))`` like :func:`_dlt`: "" for a usable homography.
     """
-    x, y = q[..., 0], q[..., 1]
+    t, ok_t = _normalisers(q)
+    sc, cx, cy = t[:, 0, 0], -t[:, 0, 2] / t[:, 0, 0], -t[:, 1, 2] / t[:, 0, 0]
+    x, y = sc[:, None] * (q[..., 0] - cx[:, None]), sc[:, None] * (q[..., 1] - cy[:, None])
     sx, sy = x[:, 0] - x[:, 1] + x[:, 2] - x[:, 3], y[:, 0] - y[:, 1] + y[:, 2] - y[:, 3]
     dx1, dx2, dy1, dy2 = x[:, 1] - x[:, 2], x[:, 3] - x[:, 2], y[:, 1] - y[:, 2], y[:, 3] - y[:, 2]
     den = dx1 * dy2 - dx2 * dy1
@@ -155,7 +161,10 @@ def _square_to_quads(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         h[:, 0, 0], h[:, 0, 1], h[:, 0, 2] = x[:, 1] - x[:, 0] + g * x[:, 1], x[:, 3] - x[:, 0] + k * x[:, 3], x[:, 0]
         h[:, 1, 0], h[:, 1, 1], h[:, 1, 2] = y[:, 1] - y[:, 0] + g * y[:, 1], y[:, 3] - y[:, 0] + k * y[:, 3], y[:, 0]
         h[:, 2, 0], h[:, 2, 1], h[:, 2, 2] = g, k, 1.0
-        finite = np.isfinite(h).all(axis=(1, 2))
+        # back to pixels: rows 0 and 1 of T⁻¹ Hn (T⁻¹ = [[1/s, 0, cx], [0, 1/s, cy], [0, 0, 1]])
+        h[:, 0] = h[:, 0] / sc[:, None] + cx[:, None] * h[:, 2]
+        h[:, 1] = h[:, 1] / sc[:, None] + cy[:, None] * h[:, 2]
+        finite = np.isfinite(h).all(axis=(1, 2)) & ok_t
         det = np.linalg.det(np.where(finite[:, None, None], h, 0.0))
         singular = ~(np.abs(det) >= 1e-15 * np.abs(np.where(finite[:, None, None], h, 0.0)).max(axis=(1, 2)) ** 3)
     problem = np.full(len(h), "", dtype=object)
