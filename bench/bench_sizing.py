@@ -323,6 +323,9 @@ def summarise(rows: list[dict], name: str) -> dict:
     out["distance_median"] = float(np.median(dist)) if dist else None
     clr = [r["clear_err"] for r in ok if r.get("clear_err") is not None]
     out["clearance_median_abs_m"] = float(np.median(clr)) if clr else None
+    out["clearance_p90_abs_m"] = float(np.quantile(clr, 0.9)) if clr else None
+    ccov = [r["clear_cov"] for r in ok if r.get("clear_cov") is not None]
+    out["clearance_coverage90"] = float(np.mean(ccov)) if ccov else None
     st = {}
     for r in rows:
         st[r.get("status", "?")] = st.get(r.get("status", "?"), 0) + 1
@@ -355,6 +358,7 @@ def run_ours(items, pc, dc, cfg, *, intrinsics=True, corrupt_seed=None, mount=Tr
                 r["dist_err"] = rel_err(e.distance.value, tr["distance_m"])
             if e.clearance is not None:
                 r["clear_err"] = abs(e.clearance.value - tr["clearance_m"])
+                r["clear_cov"] = bool(e.clearance.lo <= tr["clearance_m"] <= e.clearance.hi)
         rows.append(r)
     return rows, zs
 
@@ -474,13 +478,14 @@ def markdown(results: list[dict], meta: dict) -> str:
                   f"without a truth board (false boards, duplicates, quads over part of a board) are detection "
                   f"errors, not sizing errors, and are left out; {m['missed']} truth boards were not detected.", ""]
     lines += [
-             "| method | sized | W median | W p90 | H median | H p90 | 90 % interval coverage (fallback only) | column ±1 pipe | distance median | clearance median abs. error | size class correct | status |",
+             "| method | sized | W median | W p90 | H median | H p90 | 90 % interval coverage (fallback only) | column ±1 pipe | distance median | clearance median / p90 abs. error (90 % coverage) | size class correct | status |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         st = ", ".join(f"{k} {v}" for k, v in sorted(r["status"].items()))
         lines.append(f"| {r['method']} | {r['sized']}/{r['signs']} | {pct(r['w_median'])} | {pct(r['w_p90'])} | "
                      f"{pct(r['h_median'])} | {pct(r['h_p90'])} | {pct(r['coverage90'])} ({pct(r['coverage90_fallback'])}) | "
-                     f"{pct(r['column_within_one_pipe'])} | {pct(r['distance_median'])} | {metres(r.get('clearance_median_abs_m'))} | "
+                     f"{pct(r['column_within_one_pipe'])} | {pct(r['distance_median'])} | {metres(r.get('clearance_median_abs_m'))} / {metres(r.get('clearance_p90_abs_m'))} "
+                     f"({pct(r.get('clearance_coverage90'))}) | "
                      f"{pct(r['size_class_correct'])} | {st} |")
     lines += ["", "## Bars", ""]
     for b in meta["bars"]:

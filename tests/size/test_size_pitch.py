@@ -71,8 +71,14 @@ def test_vehicle_pitch_prior_resolves_a_size_class_the_board_tilt_gets_wrong(par
         assert src in est.basis_detail["clearance"]["pitch"]
         err = abs(est.board_width.value - rec.board_width_m) / rec.board_width_m
         assert err < 0.1 < abs(unknown.board_width.value - rec.board_width_m) / rec.board_width_m
-        assert abs(est.clearance.value - rec.clearance_m) < abs(unknown.clearance.value - rec.clearance_m)
+        # the measured clearance is closer; combined with the record's, it is within 0.1 m
+        measured_m = est.basis_detail["clearance"]["measured_m"]
+        assert abs(measured_m - rec.clearance_m) < abs(unknown.basis_detail["clearance"]["measured_m"] - rec.clearance_m)
+        assert abs(est.clearance.value - rec.clearance_m) < 0.1
     assert vehicle.basis_detail["camera"]["mount"] == "vehicle"
+    # the better the pitch is known, the more the measured clearance counts against the record's
+    weights = [e.basis_detail["clearance"]["measurement_weight"] for e in (unknown, vehicle, measured)]
+    assert weights[0] < weights[1] < weights[2] < 0.5
     sc_v, sc_m = vehicle.basis_detail["size_class"]["scores"], measured.basis_detail["size_class"]["scores"]
     # the prior resolves it clearly; a measured pitch separates the classes more than the prior does
     assert sc_m[wrong] - sc_m[f"general/{right}"] > sc_v[wrong] - sc_v[f"general/{right}"] > 2.0

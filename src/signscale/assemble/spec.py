@@ -490,8 +490,13 @@ def spec_from_estimate(est: Any, *, lat: float | None = None, lon: float | None 
                             ("clearance", "clearance", "board")):
         iv = getattr(est, attr, None)
         if iv is not None and _num(iv.value) is not None:
-            src = part_src(part, board_src if part == "board" else "detected")
-            b.put(dim, _num(iv.value), _iv_info(iv, src))
+            src, note = part_src(part, board_src if part == "board" else "detected"), None
+            clr = (getattr(est, "basis_detail", None) or {}).get("clearance") if dim == "clearance" else None
+            if isinstance(clr, Mapping) and clr.get("source") in PART_SOURCES:
+                # a measured clearance combined with the design record's (see size.estimate._clearance)
+                src = clr["source"]
+                note = f"measured, weight {clr.get('measurement_weight')} against the design record's"
+            b.put(dim, _num(iv.value), _iv_info(iv, src, note))
     part_dims = {"column": (("diameter", "column_diameter"), ("length", "column_height"),
                             ("height", "column_height")),
                  "arm": (("diameter", "arm_diameter"), ("length", "arm_length"))}

@@ -146,6 +146,10 @@ class SizingConfig:
             the fail-safe's match spread (interval).
         colour_penalty: hypothesis-score penalty for a road class contradicting the board colour.
         camera_height_sigma_m: 1-σ of the camera-height prior.
+        clearance_prior_sigma_m: smallest 1-σ of a design record's clearance as the prior of a
+            measured clearance (:func:`signscale.size.estimate._clearance`; the catalog's
+            clearances of one structure type and road class spread by 0.1–0.3 m, and a real
+            installation also differs from its drawing with the road's crossfall and profile).
         vehicle_pitch_deg / vehicle_pitch_sigma_deg / vehicle_roll_sigma_deg: the camera-pitch
             prior (mean and 1-σ, degrees, positive above the horizon) and the roll's 1-σ of a
             camera whose ``mount`` is ``vehicle`` (a dash camera looking down the road). Fitted
@@ -200,6 +204,7 @@ class SizingConfig:
     ambiguity_margin: float = 2.0
     colour_penalty: float = 25.0
     camera_height_sigma_m: float = 0.15
+    clearance_prior_sigma_m: float = 0.25
     # fitted by bench/bench_sizing.py --fit-pitch on the validation scenes (seed 6001, 200 scenes)
     vehicle_pitch_deg: float = 2.25
     vehicle_pitch_sigma_deg: float = 2.30

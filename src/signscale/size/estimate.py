@@ -84,6 +84,45 @@ def _interval(value: float, sigma_log: float) -> Interval:
     return Interval(value, value * math.exp(-Z90 * sigma_log), value * math.exp(Z90 * sigma_log))
 
 
+def _clearance(measured_m: float, sigma_m: float, rec: DesignRecord | None, design: list[DesignRecord],
+               cfg: SizingConfig) -> tuple[Interval | None, dict[str, Any]]:
+    """The board's clearance from its measured value (camera height prior + the board bottom's
+    height above the camera, 1-σ ``sigma_m``) and the matched design record's clearance.
+
+    The record is a prior (its clearance, 1-σ the spread of the clearances of the records of its
+    structure type and road class, at least ``cfg.clearance_prior_sigma_m``): the two are
+    combined by inverse variance, so a measurement from a well-known camera pitch counts and one
+    from a small board's tilt (σ of metres) barely does. A result below the road is impossible:
+    the measurement is then dropped for the prior (or, without a record, no clearance).
+
+    Returns ``(interval or None, basis_detail["clearance"] entries)``; ``source`` there is
+    ``detected`` when the measurement carries at least half the weight, else ``design``.
+    """
+    d: dict[str, Any] = {"measured_m": _r(measured_m, 3), "measured_sigma_m": _r(sigma_m, 3)}
+    if rec is None:
+        if measured_m < 0:
+            d.update(source=None, rejected="the measured clearance is below the road and there is no design record")
+            return None, d
+        d.update(source="detected", measurement_weight=1.0)
+        return Interval(measured_m, measured_m - Z90 * sigma_m, measured_m + Z90 * sigma_m), d
+    group = [r.clearance_mm / 1000.0 for r in design
+             if r.structure_type == rec.structure_type and r.road_class == rec.road_class]
+    prior_m = rec.clearance_mm / 1000.0
+    prior_s = max(cfg.clearance_prior_sigma_m, float(np.std(group)) if len(group) > 1 else 0.0)
+    d["design_prior"] = {"design_id": rec.design_id, "clearance_m": _r(prior_m, 3), "sigma_m": _r(prior_s, 3),
+                         "sigma_from": f"spread of the {len(group)} {rec.structure_type} / {rec.road_class} "
+                                       f"records' clearances, at least {cfg.clearance_prior_sigma_m} m"}
+    w = prior_s ** 2 / (prior_s ** 2 + sigma_m ** 2) if math.isfinite(sigma_m) else 0.0
+    value = w * measured_m + (1.0 - w) * prior_m
+    sigma = math.sqrt(1.0 / (1.0 / prior_s ** 2 + 1.0 / sigma_m ** 2)) if sigma_m > 0 else 0.0
+    if value < 0:
+        d["rejected"] = "the combined clearance is below the road: the measurement is dropped for the record's"
+        w, value, sigma = 0.0, prior_m, prior_s
+    d.update(measurement_weight=_r(w, 4), source="detected" if w >= 0.5 else "design",
+             method="inverse-variance combination of the measured clearance and the design record's")
+    return Interval(value, value - Z90 * sigma, value + Z90 * sigma), d
+
+
 def _failed(obs: SignObservation, reason: str, message: str, detail: dict | None = None) -> SignEstimate:
     d = {"status_reason": reason, "error": message}
     d.update(detail or {})
@@ -549,12 +588,12 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             e = struct.elevation
             clr = camera_height_m + e * H_m
             s_c = math.sqrt((e * H_m * sig_h) ** 2 + (struct.elevation_sigma * H_m) ** 2 + cfg.camera_height_sigma_m ** 2)
-            est.clearance = Interval(clr, clr - Z90 * s_c, clr + Z90 * s_c)
             src = (struct.pitch or {}).get("source", "board_tilt")
-            detail["clearance"] = {"camera_height_prior_m": camera_height_m, "bottom_above_camera_m": _r(e * H_m, 3),
-                                   "pitch": ("estimated from the board's vertical axis (board assumed plumb)"
-                                             if src == "board_tilt" else
-                                             f"{src} combined with the board's tilt (basis_detail.pitch)")}
+            est.clearance, detail["clearance"] = _clearance(clr, s_c, rec, design, cfg)
+            detail["clearance"].update({
+                "camera_height_prior_m": camera_height_m, "bottom_above_camera_m": _r(e * H_m, 3),
+                "pitch": ("estimated from the board's vertical axis (board assumed plumb)" if src == "board_tilt"
+                          else f"{src} combined with the board's tilt (basis_detail.pitch)")})
 
     # ---- parts
     rel_w, rel_h = sig_w, sig_h
