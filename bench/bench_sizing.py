@@ -18,7 +18,9 @@ What it does, in one run:
 3. sizes the test set with the (fitted) calibration in these modes, all **oracle parts**
    (annotations, so sizing error is measured apart from detection error):
 
-   * ``signscale`` — :func:`signscale.size.estimate_sign` with the camera of each image from
+   * ``signscale`` — :func:`signscale.size.estimate_sign` (through the bulk build's
+     :func:`signscale.build.pipeline.estimate_detected_sign`: a detected quad refused as off the
+     board's edges is refined again with wider bands) with the camera of each image from
      the set's camera file ``cameras.csv`` (written by the synth, or here from the truth's
      camera columns for sets rendered before: the intrinsics and the ``mount`` — ``vehicle``
      for dash cameras, ``handheld`` for phones — as a user would give them, read by
@@ -65,8 +67,9 @@ from signscale.annotate import native  # noqa: E402
 from signscale.catalogs import load_design_catalog, load_parts_catalog  # noqa: E402
 from signscale.catalogs.design_rules import STK_DIAMETERS_MM  # noqa: E402
 from signscale.build.cameras import read_camera_file  # noqa: E402
+from signscale.build.pipeline import estimate_detected_sign  # noqa: E402
 from signscale.geometry.camera import Camera  # noqa: E402
-from signscale.size import SizingConfig, estimate_no_failsafe, estimate_sign, observations_from_annotations  # noqa: E402
+from signscale.size import SizingConfig, estimate_no_failsafe, observations_from_annotations  # noqa: E402
 from signscale.size.config import Z90, calibration_path  # noqa: E402
 from signscale.size.model import Observation, SignObservation  # noqa: E402
 from signscale.workspace import DatasetDir  # noqa: E402
@@ -341,7 +344,7 @@ def run_ours(items, pc, dc, cfg, *, intrinsics=True, corrupt_seed=None, mount=Tr
     for s, tr, img in items:
         obs = corrupt(s, rng) if rng is not None else s
         cam = camera_of(tr, mount) if intrinsics else None
-        e = estimate_sign(obs, cam, pc, dc, img, camera_height_m=1.5, config=cfg)
+        e = estimate_detected_sign(obs, cam, pc, dc, img, camera_height_m=1.5, config=cfg)
         r = {"status": e.status, "tw": tr["board_width_m"], "th": tr["board_height_m"]}
         if e.board_width is not None:
             r["w"], r["h"] = e.board_width.value, e.board_height.value

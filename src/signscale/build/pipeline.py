@@ -209,13 +209,11 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
     except Exception as exc:  # a failing stage is recorded, the batch goes on
         return fail_result(res, "detect", type(exc).__name__, f"{exc}\n{traceback.format_exc(limit=1)}")
     res.seconds["detect"] = time.perf_counter() - t0
-    from ..size import estimate_sign
-
     for obs in observations:
         t0 = time.perf_counter()
         try:
-            est = estimate_sign(obs, camera, r["parts_catalog"], r["design_catalog"], img.bgr,
-                                camera_height_m=ctx.camera_height_m, config=r["sizing_config"])
+            est = estimate_detected_sign(obs, camera, r["parts_catalog"], r["design_catalog"], img.bgr,
+                                         camera_height_m=ctx.camera_height_m, config=r["sizing_config"])
         except Exception as exc:
             fail_result(res, "size", type(exc).__name__, f"sign {obs.sign_id}: {exc}")
             continue
@@ -242,6 +240,57 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
         res.signs.append(sign_row(est, item.rel, res.sha256, asset, camera.source, geo))
         res.parts.extend(part_rows(est))
     return res
+
+
+#: Search bands (px, in order) of the corner refinement tried again on a detected board whose
+#: quad the sizing engine refused as off the board's edges (the detector's own refinement
+#: searches 5–9 px). Chosen on the validation scenes (seed 6001, 200 scenes: 62 refused quads;
+#: 25 px alone rescued 31, 12 then 25 px 36, 15 / 25 / 40 px 39 at a quarter more time).
+QUAD_RESCUE_SEARCH_PX = (12.0, 25.0)
+
+
+def requad(obs, quad):
+    """``obs`` with board quad ``quad``: its board-frame parts are moved to the image frame
+    through the old quad's homography (they were found on the old quad's rectified crop)."""
+    from ..geometry.homography import apply_homography, board_homography
+
+    h = board_homography(obs.board.quad)
+    parts = [replace(o, quad=apply_homography(h, o.quad), frame="image") if o.frame == "board" else o
+             for o in obs.parts]
+    return replace(obs, board=replace(obs.board, quad=np.asarray(quad, float), frame="image"), parts=parts)
+
+
+def estimate_detected_sign(obs, camera, parts_catalog, design_catalog, image, *, camera_height_m: float = 1.5,
+                           config=None):
+    """:func:`signscale.size.estimate_sign` of a detected sign, with one rescue: a board quad the
+    engine refuses as off the board's edges (``failed:board_quad_off_edges``) is refined again
+    from where it is with the wider search bands of :data:`QUAD_RESCUE_SEARCH_PX`, and the first
+    refined quad the engine accepts is sized (``basis_detail.quad_rescue``: the band, the refused
+    quad and why it was refused). Otherwise the refusal stands, with the bands tried."""
+    from ..detect.corners import refine_board_quad
+    from ..size import estimate_sign
+
+    kw = {"camera_height_m": camera_height_m, "config": config}
+    est = estimate_sign(obs, camera, parts_catalog, design_catalog, image, **kw)
+    if est.basis != "failed:board_quad_off_edges" or image is None:
+        return est
+    tried = []
+    for search in QUAD_RESCUE_SEARCH_PX:
+        res = refine_board_quad(image, obs.board.quad, search_px=search)
+        if res.status != "refined":
+            tried.append({"search_px": search, "outcome": f"not refined: {res.reason}"})
+            continue
+        again = estimate_sign(requad(obs, res.quad), camera, parts_catalog, design_catalog, image, **kw)
+        if again.status == "failed":
+            tried.append({"search_px": search, "outcome": again.basis})
+            continue
+        again.basis_detail["quad_rescue"] = {
+            "search_px": search, "tried_before": tried, "refused_quad": np.round(obs.board.quad, 2).tolist(),
+            "refused_because": est.basis_detail.get("error"),
+            "corner_shift_px": [round(float(v), 2) for v in res.shift_px]}
+        return again
+    est.basis_detail["quad_rescue"] = {"tried": tried}
+    return est
 
 
 def _assemble(est, img, obs, ctx: BuildContext):

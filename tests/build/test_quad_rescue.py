@@ -1,0 +1,81 @@
+"""A detected board quad the sizing engine refuses as off the board's edges is refined again with
+wider bands (build.pipeline.estimate_detected_sign)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from signscale.build.pipeline import QUAD_RESCUE_SEARCH_PX, estimate_detected_sign, load_resources, requad
+from signscale.geometry.homography import apply_homography, board_homography
+from signscale.size import estimate_sign
+from signscale.size.model import Observation, SignObservation
+
+#: A bundled sample whose detected quad stops about 9 px short of the board's right edge.
+SHORT_QUAD = "synth-2024-000007.jpg"
+
+
+def test_requad_keeps_the_board_frame_parts_where_they_were_in_the_photo():
+    old = np.array([[100.0, 80.0], [420.0, 95.0], [410.0, 260.0], [95.0, 250.0]])
+    new = old + np.array([[-3.0, -2.0], [9.0, -1.0], [8.0, 4.0], [-2.0, 3.0]])
+    arrow = Observation("arrow", [[0.1, 0.2], [0.3, 0.2], [0.3, 0.6], [0.1, 0.6]], "board", part_id="a")
+    column = Observation("column", [[40, 100], [50, 100], [50, 500], [40, 500]], "image", part_id="c")
+    obs = SignObservation("s", Observation("board", old, "image", 0.9, part_id="b"), [arrow, column], 1280, 720)
+    moved = requad(obs, new)
+    np.testing.assert_array_equal(moved.board.quad, new)
+    assert moved.board.part_id == "b" and moved.board.confidence == 0.9 and moved.board.source == "detected"
+    a, c = moved.parts
+    assert a.frame == "image" and a.part_id == "a"
+    np.testing.assert_allclose(a.quad, apply_homography(board_homography(old), arrow.quad))
+    assert c is column  # image-frame parts stay as they are
+    np.testing.assert_array_equal(obs.board.quad, old)  # the original is not changed
+
+
+@pytest.fixture(scope="module")
+def short_quad_sign(shipped_models, sample_images):
+    from signscale.build.cameras import read_camera_file
+    from signscale.build.load import decode_image
+
+    r = load_resources(shipped_models)
+    img = decode_image((sample_images / SHORT_QUAD).read_bytes(), SHORT_QUAD)
+    cam = read_camera_file(sample_images.parent / "cameras.csv").camera_for(SHORT_QUAD, img.width, img.height)
+    obs = r["stages"].detect(img.bgr)
+    assert len(obs) == 1
+    return obs[0], cam, r, img.bgr
+
+
+def test_a_quad_short_of_the_board_edge_is_refined_again_and_sized(short_quad_sign):
+    obs, cam, r, img = short_quad_sign
+    args = (cam, r["parts_catalog"], r["design_catalog"], img)
+    plain = estimate_sign(obs, *args, config=r["sizing_config"])
+    assert plain.basis == "failed:board_quad_off_edges"
+    est = estimate_detected_sign(obs, *args, config=r["sizing_config"])
+    assert est.status != "failed"
+    rescue = est.basis_detail["quad_rescue"]
+    assert rescue["search_px"] in QUAD_RESCUE_SEARCH_PX and "right" in rescue["refused_because"]
+    np.testing.assert_allclose(rescue["refused_quad"], obs.board.quad, atol=0.01)
+    board = next(p for p in est.parts if p.part == "board")
+    assert np.abs(board.quad - obs.board.quad).max() > 3  # the sized quad is the new one
+    assert est.basis_detail["board_quad_check"]["verdict"] != "off_edges"
+
+
+def test_a_quad_that_stays_off_keeps_its_refusal_with_the_bands_tried(short_quad_sign, monkeypatch):
+    import signscale.build.pipeline as pipeline
+
+    obs, cam, r, img = short_quad_sign
+    monkeypatch.setattr(pipeline, "QUAD_RESCUE_SEARCH_PX", (1.0,))  # too narrow to reach the edge
+    est = estimate_detected_sign(obs, cam, r["parts_catalog"], r["design_catalog"], img, config=r["sizing_config"])
+    assert est.basis == "failed:board_quad_off_edges"
+    assert [t["search_px"] for t in est.basis_detail["quad_rescue"]["tried"]] == [1.0]
+
+
+def test_an_accepted_quad_is_not_refined_again(short_quad_sign, monkeypatch):
+    import signscale.detect.corners as corners
+
+    obs, cam, r, img = short_quad_sign
+    est = estimate_detected_sign(obs, cam, r["parts_catalog"], r["design_catalog"], img, config=r["sizing_config"])
+    board = next(p for p in est.parts if p.part == "board")
+    good = requad(obs, board.quad)
+    monkeypatch.setattr(corners, "refine_board_quad", lambda *a, **k: pytest.fail("refined again"))
+    again = estimate_detected_sign(good, cam, r["parts_catalog"], r["design_catalog"], img, config=r["sizing_config"])
+    assert again.status != "failed" and "quad_rescue" not in again.basis_detail
