@@ -1,7 +1,8 @@
 """CPU time per image of each stage of the bulk build, against the raw detector (one thread).
 
 Runs the build's per-image steps one after the other on the bundled samples — hash + decode,
-every ONNX stage without and with the corner refinement, sizing, assembly, table rows — and
+every ONNX stage without and with the corner refinement, sizing (as the build sizes a detected
+sign: with a refused quad refined again), assembly, table rows — and
 times each with the process CPU clock; the sizing engine's calls into
 ``signscale.size.references`` and ``signscale.size.fusion`` are timed apart (wrapped where
 :mod:`signscale.size.estimate` calls them). Every pass covers all samples; the figure of a
@@ -45,11 +46,11 @@ def main() -> None:
     from signscale.assemble import asset_glb, signal_record, spec_from_estimate
     from signscale.build.cameras import CameraTable
     from signscale.build.load import decode_image
-    from signscale.build.pipeline import part_rows, sign_row
+    from signscale.build.pipeline import estimate_detected_sign, part_rows, sign_row
     from signscale.catalogs import load_design_catalog, load_parts_catalog
     from signscale.detect import onnx
     from signscale.detect.onnx import TwoStageConfig, load_detectors
-    from signscale.size import SizingConfig, estimate_sign
+    from signscale.size import SizingConfig
     from signscale.size import estimate as engine
 
     files = sorted(a.samples.glob("*.jpg"))
@@ -88,7 +89,7 @@ def main() -> None:
             obs = stages.detect(img.bgr, TwoStageConfig())
             for o in obs:
                 n_signs += 1
-                est = stage("size: all", estimate_sign, o, cam, pc, dc, img.bgr, config=cfg)
+                est = stage("size: all", estimate_detected_sign, o, cam, pc, dc, img.bgr, config=cfg)
                 if est.status != "failed":
                     spec = stage("assemble", spec_from_estimate, est)
                     stage("assemble", lambda s: (asset_glb(s), signal_record(s)), spec)
