@@ -79,3 +79,55 @@ def test_an_accepted_quad_is_not_refined_again(short_quad_sign, monkeypatch):
     monkeypatch.setattr(corners, "refine_board_quad", lambda *a, **k: pytest.fail("refined again"))
     again = estimate_detected_sign(good, cam, r["parts_catalog"], r["design_catalog"], img, config=r["sizing_config"])
     assert again.status != "failed" and "quad_rescue" not in again.basis_detail
+
+
+def _fake_engine(monkeypatch, second_check):
+    """estimate_sign refusing the detected quad, then answering ``second_check`` for the
+    refined-again one; refine_board_quad always refining (by 5 px)."""
+    import signscale.detect.corners as corners
+    import signscale.size as size
+    from signscale.size.model import SignEstimate
+
+    calls = []
+
+    def estimate(obs, *a, **k):
+        calls.append(obs)
+        if len(calls) == 1:
+            return SignEstimate(obs.sign_id, "failed", "failed:board_quad_off_edges",
+                                basis_detail={"error": "board quad not on the board's edges (right: …)"})
+        return SignEstimate(obs.sign_id, "ok", "parts:text_line", basis_detail={"board_quad_check": second_check})
+
+    class Refined:
+        status, reason, shift_px = "refined", "", np.full(4, 5.0)
+
+        def __init__(self, quad):
+            self.quad = np.asarray(quad, float) + 5.0
+
+    monkeypatch.setattr(size, "estimate_sign", estimate)
+    monkeypatch.setattr(corners, "refine_board_quad", lambda img, quad, search_px: Refined(quad))
+    return calls
+
+
+def _edges(inside):
+    return {name: {"inside": v, "outside": 0.0, "off": False} for name, v in zip(("top", "right", "bottom", "left"),
+                                                                                inside)}
+
+
+@pytest.mark.parametrize("check,taken", [
+    pytest.param({"verdict": "consistent", "edges": _edges([0.9, 0.8, 0.95, 0.7])}, True, id="clear"),
+    pytest.param({"verdict": "consistent", "edges": _edges([0.9, 0.55, 0.95, 0.7])}, False, id="one-edge-weak"),
+    pytest.param({"verdict": "consistent", "edges": _edges([0.9, None, 0.95, 0.7])}, True, id="edge-outside-photo"),
+    pytest.param({"verdict": "consistent", "edges": _edges([None] * 4)}, False, id="nothing-checked"),
+    pytest.param({"verdict": "unchecked", "edges": {}}, False, id="unchecked"),
+])
+def test_a_refined_again_quad_needs_a_clear_check(monkeypatch, check, taken):
+    calls = _fake_engine(monkeypatch, check)
+    obs = SignObservation("s", Observation("board", [[100, 80], [420, 95], [410, 260], [95, 250]], "image"), [],
+                          1280, 720)
+    est = estimate_detected_sign(obs, None, [], [], np.zeros((720, 1280, 3), np.uint8))
+    assert len(calls) == 1 + len(QUAD_RESCUE_SEARCH_PX) if not taken else len(calls) == 2
+    if taken:
+        assert est.status == "ok" and est.basis_detail["quad_rescue"]["search_px"] == QUAD_RESCUE_SEARCH_PX[0]
+    else:
+        assert est.basis == "failed:board_quad_off_edges"
+        assert all("quad check" in t["outcome"] for t in est.basis_detail["quad_rescue"]["tried"])

@@ -247,6 +247,12 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
 #: searches 5–9 px). Chosen on the validation scenes (seed 6001, 200 scenes: 62 refused quads;
 #: 25 px alone rescued 31, 12 then 25 px 36, 15 / 25 / 40 px 39 at a quarter more time).
 QUAD_RESCUE_SEARCH_PX = (12.0, 25.0)
+#: A refined-again quad is sized only when the engine's quad check is conclusive (``consistent``)
+#: and every inside strip is at least this much board colour (the first check asks 40 %). On the
+#: validation scenes 6 of the 36 rescued quads were below 60 %, 3 of them 20–58 % off in size;
+#: on the real street photos (no guide board) the plain rescue turned 4 refused false boards
+#: into phantom assets, an unchecked one and two below 60 % among them.
+QUAD_RESCUE_MIN_INSIDE = 0.6
 
 
 def requad(obs, quad):
@@ -265,8 +271,9 @@ def estimate_detected_sign(obs, camera, parts_catalog, design_catalog, image, *,
     """:func:`signscale.size.estimate_sign` of a detected sign, with one rescue: a board quad the
     engine refuses as off the board's edges (``failed:board_quad_off_edges``) is refined again
     from where it is with the wider search bands of :data:`QUAD_RESCUE_SEARCH_PX`, and the first
-    refined quad the engine accepts is sized (``basis_detail.quad_rescue``: the band, the refused
-    quad and why it was refused). Otherwise the refusal stands, with the bands tried."""
+    refined quad the engine accepts with a clear check (:data:`QUAD_RESCUE_MIN_INSIDE`) is sized
+    (``basis_detail.quad_rescue``: the band, the refused quad and why it was refused). Otherwise
+    the refusal stands, with the bands tried and why each was not taken."""
     from ..detect.corners import refine_board_quad
     from ..size import estimate_sign
 
@@ -283,6 +290,15 @@ def estimate_detected_sign(obs, camera, parts_catalog, design_catalog, image, *,
         again = estimate_sign(requad(obs, res.quad), camera, parts_catalog, design_catalog, image, **kw)
         if again.status == "failed":
             tried.append({"search_px": search, "outcome": again.basis})
+            continue
+        check = again.basis_detail.get("board_quad_check") or {}
+        # edges whose strips leave the photo are not checked (inside None); none checked: not clear
+        inside = min((e["inside"] for e in (check.get("edges") or {}).values() if e.get("inside") is not None),
+                     default=0.0)
+        if check.get("verdict") != "consistent" or inside < QUAD_RESCUE_MIN_INSIDE:
+            tried.append({"search_px": search, "outcome": f"quad check {check.get('verdict')}, least inside "
+                                                         f"board colour {inside:.2f} < {QUAD_RESCUE_MIN_INSIDE}"
+                          if check.get("verdict") == "consistent" else f"quad check {check.get('verdict')}"})
             continue
         again.basis_detail["quad_rescue"] = {
             "search_px": search, "tried_before": tried, "refused_quad": np.round(obs.board.quad, 2).tolist(),
