@@ -29,6 +29,7 @@ def test_requad_keeps_the_board_frame_parts_where_they_were_in_the_photo():
     np.testing.assert_allclose(a.quad, apply_homography(board_homography(old), arrow.quad))
     assert c is column  # image-frame parts stay as they are
     np.testing.assert_array_equal(obs.board.quad, old)  # the original is not changed
+    assert moved.board.attributes == {"quad_source": "rescued"} and obs.board.attributes == {}
 
 
 @pytest.fixture(scope="module")
@@ -131,3 +132,22 @@ def test_a_refined_again_quad_needs_a_clear_check(monkeypatch, check, taken):
     else:
         assert est.basis == "failed:board_quad_off_edges"
         assert all("quad check" in t["outcome"] for t in est.basis_detail["quad_rescue"]["tried"])
+
+
+def test_the_texture_is_cut_from_the_quad_the_sign_was_sized_on(short_quad_sign, shipped_models, tmp_path,
+                                                                 monkeypatch):
+    import signscale.assemble as assemble
+    from signscale.build.cameras import CameraTable
+    from signscale.build.pipeline import BuildContext, _assemble
+    from signscale.build.load import LoadedImage
+    from signscale.workspace import RunDir
+
+    obs, cam, r, img = short_quad_sign
+    est = estimate_detected_sign(obs, cam, r["parts_catalog"], r["design_catalog"], img, config=r["sizing_config"])
+    seen = []
+    real = assemble.board_texture
+    monkeypatch.setattr(assemble, "board_texture", lambda bgr, quad, spec: seen.append(quad) or real(bgr, quad, spec))
+    ctx = BuildContext(run=RunDir(tmp_path / "out"), models_dir=shipped_models, cameras=CameraTable(), texture=True)
+    _assemble(est, LoadedImage(bgr=img, exif={}), obs, ctx)
+    board = next(p for p in est.parts if p.part == "board")
+    np.testing.assert_array_equal(seen[0], board.quad)

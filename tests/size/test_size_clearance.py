@@ -85,3 +85,36 @@ def test_asset_takes_the_clearance_and_its_source(design_catalog, parts_catalog)
     est.clearance, est.basis_detail["clearance"] = iv, d
     spec = spec_from_estimate(est)
     assert spec.clearance == est.design.clearance_m and spec.info("clearance").source == "design"
+
+
+def test_unusable_or_extreme_measurements(design_catalog):
+    rec = _rec(design_catalog, "cantilever_l-gen-03")
+    sp = _group_sigma(design_catalog, rec)
+    for measured, sigma in ((math.nan, 1.0), (5.2, math.nan), (math.inf, 1.0), (5.2, -1.0)):
+        iv, d = _clearance(measured, sigma, rec, design_catalog, CFG)
+        assert iv.value == rec.clearance_m and (iv.hi - iv.value) == pytest.approx(Z90 * sp)  # not a 0-width one
+        assert d["source"] == "design" and d["measurement_weight"] == 0.0 and "no finite measurement" in d["rejected"]
+        iv, d = _clearance(measured, sigma, None, design_catalog, CFG)
+        assert iv is None and "no finite measurement" in d["rejected"]
+    # a σ whose square underflows, and an exact one: the measurement, no division by zero
+    for sigma in (1e-200, 0.0):
+        iv, d = _clearance(5.2, sigma, rec, design_catalog, CFG)
+        assert iv.value == pytest.approx(5.2) and iv.hi == pytest.approx(iv.lo) and d["source"] == "detected"
+    # a prior σ of 0 (a one-record group and no floor) still combines
+    iv, _ = _clearance(5.2, 0.3, rec, [rec], replace(CFG, clearance_prior_sigma_m=0.0))
+    assert rec.clearance_m <= iv.value < 5.2
+
+
+def test_an_annotated_board_keeps_its_clearance_source(design_catalog, parts_catalog):
+    from conftest import CAM, make_scene
+
+    from signscale.size import estimate_sign
+
+    rec = _rec(design_catalog, "cantilever_l-gen-03")
+    obs, _ = make_scene(rec, distance=25.0, lateral=-4.0, yaw=10.0, pitch=-2.25, refs=("text_line", "arrow"))
+    est = estimate_sign(obs, replace(CAM, source="file"), parts_catalog, design_catalog, None)
+    est.parts = [replace(p, source="annotated") if p.part == "board" else p for p in est.parts]
+    est.basis_detail["clearance"] = {**est.basis_detail["clearance"], "source": "detected", "measurement_weight": 0.9}
+    assert spec_from_estimate(est).info("clearance").source == "annotated"
+    est.basis_detail["clearance"] = {**est.basis_detail["clearance"], "source": "design", "measurement_weight": 0.1}
+    assert spec_from_estimate(est).info("clearance").source == "design"

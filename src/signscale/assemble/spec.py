@@ -493,9 +493,12 @@ def spec_from_estimate(est: Any, *, lat: float | None = None, lon: float | None 
             src, note = part_src(part, board_src if part == "board" else "detected"), None
             clr = (getattr(est, "basis_detail", None) or {}).get("clearance") if dim == "clearance" else None
             if isinstance(clr, Mapping) and clr.get("source") in PART_SOURCES:
-                # a measured clearance combined with the design record's (see size.estimate._clearance)
-                src = clr["source"]
-                note = f"measured, weight {clr.get('measurement_weight')} against the design record's"
+                # a measured clearance combined with the design record's (see size.estimate._clearance):
+                # the record's when it carries most of the weight, else the board's own source
+                if clr["source"] == "design":
+                    src = "design"
+                note = (f"measured, weight {clr.get('measurement_weight')} against the design record's"
+                        if clr.get("design_prior") else "measured (no design record to combine it with)")
             b.put(dim, _num(iv.value), _iv_info(iv, src, note))
     part_dims = {"column": (("diameter", "column_diameter"), ("length", "column_height"),
                             ("height", "column_height")),

@@ -263,7 +263,9 @@ def requad(obs, quad):
     h = board_homography(obs.board.quad)
     parts = [replace(o, quad=apply_homography(h, o.quad), frame="image") if o.frame == "board" else o
              for o in obs.parts]
-    return replace(obs, board=replace(obs.board, quad=np.asarray(quad, float), frame="image"), parts=parts)
+    attrs = {**obs.board.attributes, "quad_source": "rescued"}  # its own dict: obs keeps its attributes
+    return replace(obs, board=replace(obs.board, quad=np.asarray(quad, float), frame="image", attributes=attrs),
+                   parts=parts)
 
 
 def estimate_detected_sign(obs, camera, parts_catalog, design_catalog, image, *, camera_height_m: float = 1.5,
@@ -323,7 +325,9 @@ def _assemble(est, img, obs, ctx: BuildContext):
     if ctx.texture:
         from ..assemble import board_texture
 
-        texture = board_texture(img.bgr, obs.board.quad, spec)
+        # the quad the sign was sized on (a refused quad refined again differs from obs's)
+        quad = next((p.quad for p in est.parts if p.part == "board" and p.quad is not None), obs.board.quad)
+        texture = board_texture(img.bgr, quad, spec)
     rel = ctx.run.asset_rel(est.sign_id)
     glb = asset_glb(spec, texture=texture)
     signal = signal_record(spec, geo=geo)

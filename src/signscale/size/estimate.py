@@ -99,7 +99,11 @@ def _clearance(measured_m: float, sigma_m: float, rec: DesignRecord | None, desi
     ``detected`` when the measurement carries at least half the weight, else ``design``.
     """
     d: dict[str, Any] = {"measured_m": _r(measured_m, 3), "measured_sigma_m": _r(sigma_m, 3)}
+    usable = math.isfinite(measured_m) and math.isfinite(sigma_m) and sigma_m >= 0
     if rec is None:
+        if not usable:
+            d.update(source=None, rejected="no finite measurement and no design record")
+            return None, d
         if measured_m < 0:
             d.update(source=None, rejected="the measured clearance is below the road and there is no design record")
             return None, d
@@ -108,14 +112,18 @@ def _clearance(measured_m: float, sigma_m: float, rec: DesignRecord | None, desi
     group = [r.clearance_mm / 1000.0 for r in design
              if r.structure_type == rec.structure_type and r.road_class == rec.road_class]
     prior_m = rec.clearance_mm / 1000.0
-    prior_s = max(cfg.clearance_prior_sigma_m, float(np.std(group)) if len(group) > 1 else 0.0)
+    prior_s = max(cfg.clearance_prior_sigma_m, float(np.std(group)) if len(group) > 1 else 0.0, 1e-3)
     d["design_prior"] = {"design_id": rec.design_id, "clearance_m": _r(prior_m, 3), "sigma_m": _r(prior_s, 3),
                          "sigma_from": f"spread of the {len(group)} {rec.structure_type} / {rec.road_class} "
                                        f"records' clearances, at least {cfg.clearance_prior_sigma_m} m"}
-    w = prior_s ** 2 / (prior_s ** 2 + sigma_m ** 2) if math.isfinite(sigma_m) else 0.0
-    value = w * measured_m + (1.0 - w) * prior_m
-    sigma = math.sqrt(1.0 / (1.0 / prior_s ** 2 + 1.0 / sigma_m ** 2)) if sigma_m > 0 else 0.0
-    if value < 0:
+    if usable:  # prior_s > 0: no division by zero, even when sigma_m ** 2 underflows
+        w = prior_s ** 2 / (prior_s ** 2 + sigma_m ** 2)
+        value = w * measured_m + (1.0 - w) * prior_m
+        sigma = prior_s * sigma_m / math.sqrt(prior_s ** 2 + sigma_m ** 2)
+    if not usable:
+        d["rejected"] = "no finite measurement: the record's clearance"
+        w, value, sigma = 0.0, prior_m, prior_s
+    elif value < 0:
         d["rejected"] = "the combined clearance is below the road: the measurement is dropped for the record's"
         w, value, sigma = 0.0, prior_m, prior_s
     d.update(measurement_weight=_r(w, 4), source="detected" if w >= 0.5 else "design",
