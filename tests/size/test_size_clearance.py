@@ -63,6 +63,9 @@ def test_below_the_road_is_rejected(design_catalog):
     assert iv is None and d["source"] is None and "no design record" in d["rejected"]
     iv, d = _clearance(5.1, 2.0, None, design_catalog, CFG)
     assert iv.value == 5.1 and d["source"] == "detected" and d["measurement_weight"] == 1.0
+    assert iv.lo == pytest.approx(5.1 - Z90 * 2.0)
+    iv, _ = _clearance(1.0, 2.0, None, design_catalog, CFG)  # a wide interval ends at the road
+    assert iv.lo == 0.0 and iv.hi == pytest.approx(1.0 + Z90 * 2.0)
 
 
 def test_asset_takes_the_clearance_and_its_source(design_catalog, parts_catalog):

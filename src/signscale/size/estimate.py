@@ -93,7 +93,8 @@ def _clearance(measured_m: float, sigma_m: float, rec: DesignRecord | None, desi
     structure type and road class, at least ``cfg.clearance_prior_sigma_m``): the two are
     combined by inverse variance, so a measurement from a well-known camera pitch counts and one
     from a small board's tilt (σ of metres) barely does. A result below the road is impossible:
-    the measurement is then dropped for the prior (or, without a record, no clearance).
+    the measurement is then dropped for the prior (or, without a record, no clearance), and an
+    interval's lower end is at least 0.
 
     Returns ``(interval or None, basis_detail["clearance"] entries)``; ``source`` there is
     ``detected`` when the measurement carries at least half the weight, else ``design``.
@@ -108,7 +109,7 @@ def _clearance(measured_m: float, sigma_m: float, rec: DesignRecord | None, desi
             d.update(source=None, rejected="the measured clearance is below the road and there is no design record")
             return None, d
         d.update(source="detected", measurement_weight=1.0)
-        return Interval(measured_m, measured_m - Z90 * sigma_m, measured_m + Z90 * sigma_m), d
+        return Interval(measured_m, max(0.0, measured_m - Z90 * sigma_m), measured_m + Z90 * sigma_m), d
     group = [r.clearance_mm / 1000.0 for r in design
              if r.structure_type == rec.structure_type and r.road_class == rec.road_class]
     prior_m = rec.clearance_mm / 1000.0
@@ -128,7 +129,7 @@ def _clearance(measured_m: float, sigma_m: float, rec: DesignRecord | None, desi
         w, value, sigma = 0.0, prior_m, prior_s
     d.update(measurement_weight=_r(w, 4), source="detected" if w >= 0.5 else "design",
              method="inverse-variance combination of the measured clearance and the design record's")
-    return Interval(value, value - Z90 * sigma, value + Z90 * sigma), d
+    return Interval(value, max(0.0, value - Z90 * sigma), value + Z90 * sigma), d  # never below the road
 
 
 def _failed(obs: SignObservation, reason: str, message: str, detail: dict | None = None) -> SignEstimate:
