@@ -294,13 +294,16 @@ def estimate_detected_sign(obs, camera, parts_catalog, design_catalog, image, *,
             tried.append({"search_px": search, "outcome": again.basis})
             continue
         check = again.basis_detail.get("board_quad_check") or {}
+        verdict = check.get("verdict")
         # edges whose strips leave the photo are not checked (inside None); none checked: not clear
         inside = min((e["inside"] for e in (check.get("edges") or {}).values() if e.get("inside") is not None),
                      default=0.0)
-        if check.get("verdict") != "consistent" or inside < QUAD_RESCUE_MIN_INSIDE:
-            tried.append({"search_px": search, "outcome": f"quad check {check.get('verdict')}, least inside "
-                                                         f"board colour {inside:.2f} < {QUAD_RESCUE_MIN_INSIDE}"
-                          if check.get("verdict") == "consistent" else f"quad check {check.get('verdict')}"})
+        if verdict != "consistent":
+            tried.append({"search_px": search, "outcome": f"quad check {verdict}"})
+            continue
+        if inside < QUAD_RESCUE_MIN_INSIDE:
+            tried.append({"search_px": search, "outcome": f"quad check {verdict}, least inside board colour "
+                                                         f"{inside:.2f} < {QUAD_RESCUE_MIN_INSIDE}"})
             continue
         again.basis_detail["quad_rescue"] = {
             "search_px": search, "tried_before": tried, "refused_quad": np.round(obs.board.quad, 2).tolist(),

@@ -117,16 +117,16 @@ def _clearance(measured_m: float, sigma_m: float, rec: DesignRecord | None, desi
     d["design_prior"] = {"design_id": rec.design_id, "clearance_m": _r(prior_m, 3), "sigma_m": _r(prior_s, 3),
                          "sigma_from": f"spread of the {len(group)} {rec.structure_type} / {rec.road_class} "
                                        f"records' clearances, at least {cfg.clearance_prior_sigma_m} m"}
-    if usable:  # prior_s > 0: no division by zero, even when sigma_m ** 2 underflows
-        w = prior_s ** 2 / (prior_s ** 2 + sigma_m ** 2)
-        value = w * measured_m + (1.0 - w) * prior_m
-        sigma = prior_s * sigma_m / math.sqrt(prior_s ** 2 + sigma_m ** 2)
     if not usable:
         d["rejected"] = "no finite measurement: the record's clearance"
         w, value, sigma = 0.0, prior_m, prior_s
-    elif value < 0:
-        d["rejected"] = "the combined clearance is below the road: the measurement is dropped for the record's"
-        w, value, sigma = 0.0, prior_m, prior_s
+    else:  # prior_s > 0: no division by zero, even when sigma_m ** 2 underflows
+        w = prior_s ** 2 / (prior_s ** 2 + sigma_m ** 2)
+        value = w * measured_m + (1.0 - w) * prior_m
+        sigma = prior_s * sigma_m / math.sqrt(prior_s ** 2 + sigma_m ** 2)
+        if value < 0:
+            d["rejected"] = "the combined clearance is below the road: the measurement is dropped for the record's"
+            w, value, sigma = 0.0, prior_m, prior_s
     d.update(measurement_weight=_r(w, 4), source="detected" if w >= 0.5 else "design",
              method="inverse-variance combination of the measured clearance and the design record's")
     return Interval(value, max(0.0, value - Z90 * sigma), value + Z90 * sigma), d  # never below the road
