@@ -39,6 +39,29 @@ def test_nms(boxes, scores, iou, expect):
     assert keep.tolist() == expect
 
 
+@pytest.mark.parametrize("boxes,cover,expect", [
+    # a thin arm box and its copy shifted across it by 40 % of its height: IoU 0.43, cover 0.6
+    ([[0, 0, 100, 10], [0, 4, 100, 14]], None, [0, 1]),
+    ([[0, 0, 100, 10], [0, 4, 100, 14]], 0.3, [0]),
+    ([[0, 0, 100, 10], [0, 4, 100, 14]], 0.7, [0, 1]),
+    # a short box lying inside a long one (IoU 0.2): the same column cut short
+    ([[0, 0, 10, 100], [0, 40, 10, 60]], 0.3, [0]),
+    # two arms one above the other, apart: kept whatever the cover
+    ([[0, 0, 100, 10], [0, 30, 100, 40]], 0.01, [0, 1]),
+], ids=["iou-only-keeps-shifted", "cover-drops-shifted", "cover-above-overlap", "inside", "apart"])
+def test_nms_cover(boxes, cover, expect):
+    keep = nms(np.array(boxes, float), np.array([0.9, 0.8]), 0.5, cover)
+    assert keep.tolist() == expect
+
+
+def test_box_cover():
+    from signscale.detect.onnx import box_cover
+
+    got = box_cover(np.array([[0, 0, 10, 10]], float), np.array([[2, 2, 4, 4], [5, 0, 15, 10], [20, 20, 30, 30],
+                                                                 [3, 3, 3, 9]], float))
+    np.testing.assert_allclose(got, [[1.0, 0.5, 0.0, 0.0]])  # inside, half, apart, empty box
+
+
 def test_decode_class_aware_and_keypoints():
     # two identical boxes of different classes both survive; keypoints travel with their box
     nc, nk = 2, 4
@@ -217,6 +240,23 @@ def test_structure_stage_supports_replace_the_scene_stage_ones():
     col = next(p for p in supports if p.part == "column")
     np.testing.assert_allclose(col.attributes["box"], col_photo, atol=1e-6)
     assert col.confidence == pytest.approx(0.7)  # the higher-scoring of the two views
+    # one arm boxed twice in a window, the copies offset across it (IoU 0.33, below the NMS's
+    # 0.5): kept once, the higher-scoring box; a second arm below it stays
+    win0 = structure.wins[0]
+
+    class TwiceBoxed(FakeDetector):
+        def predict(self, image, conf=0.25, iou=0.7):
+            self.calls.append(image.shape)
+            return [_det("arm", 1, 0.5, win0.boxes_to_crop([150, 40, 300, 46])[0]),
+                    _det("arm", 1, 0.6, win0.boxes_to_crop([150, 43, 300, 49])[0]),
+                    _det("arm", 1, 0.4, win0.boxes_to_crop([150, 80, 300, 86])[0])]
+
+    from signscale.detect.onnx import structure_supports
+
+    twice = TwiceBoxed([], imgsz=(96, 96))
+    got = structure_supports(img, [boards[0].box], twice)
+    assert sorted(round(d.confidence, 2) for d in got) == [0.4, 0.6]
+    assert len(structure_supports(img, [boards[0].box], twice, merge_cover=None)) == 3  # IoU alone keeps both copies
     # without the structure model, the scene model's column is used (and joins no board: too far)
     plain = detect_sign_parts(img, scene, None, TwoStageConfig(refine_corners=False))
     assert [p.part for s in plain for p in s.parts] == []

@@ -48,6 +48,10 @@ from ..vocab import BOARD_PARTS, SCENE_PARTS, STRUCTURE_PARTS
 _MAX_WH = 7680.0
 _MAX_NMS = 30000
 PAD_VALUE = 114
+#: :func:`structure_supports`: a support box more than this fraction of whose area (or of the
+#: other's, the smaller) lies in a higher-scored box of its class is the same support seen twice
+#: (chosen on the validation scenes, seed 6001: README, "Part detectors")
+SUPPORT_COVER = 0.3
 
 
 class ModelError(ValueError):
@@ -127,8 +131,9 @@ def _unletterbox(xy: np.ndarray, lb: Letterbox, clip: bool) -> np.ndarray:
     return out
 
 
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU of ``(n, 4)`` and ``(m, 4)`` xyxy boxes → ``(n, m)``."""
+def _overlaps(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairwise intersection areas ``(n, m)`` of ``(n, 4)`` and ``(m, 4)`` xyxy boxes, and the
+    areas of each (``(n,)``, ``(m,)``)."""
     a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
     b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
     lt = np.maximum(a[:, None, :2], b[None, :, :2])
@@ -136,12 +141,30 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
     area_a = np.prod(np.clip(a[:, 2:] - a[:, :2], 0, None), axis=1)
     area_b = np.prod(np.clip(b[:, 2:] - b[:, :2], 0, None), axis=1)
+    return inter, area_a, area_b
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise IoU of ``(n, 4)`` and ``(m, 4)`` xyxy boxes → ``(n, m)``."""
+    inter, area_a, area_b = _overlaps(a, b)
     union = area_a[:, None] + area_b[None, :] - inter
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
-def nms(boxes: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
+def box_cover(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise intersection over the smaller box's area of ``(n, 4)`` and ``(m, 4)`` xyxy boxes
+    → ``(n, m)`` (1 when one box lies inside the other; 0 for empty boxes)."""
+    inter, area_a, area_b = _overlaps(a, b)
+    small = np.minimum(area_a[:, None], area_b[None, :])
+    return np.where(small > 0, inter / np.maximum(small, 1e-12), 0.0)
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, iou: float, cover: float | None = None) -> np.ndarray:
     """Greedy NMS (torchvision semantics: drop boxes with IoU > ``iou`` to a kept, higher one).
+
+    ``cover``: also drop a box when more than this fraction of the smaller of it and a kept,
+    higher one lies in both (:func:`box_cover`) — for thin objects, where a shifted duplicate
+    has a low IoU although most of it lies on the same object.
 
     Returns:
         Indices of kept boxes, by decreasing score.
@@ -155,8 +178,10 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
         if order.size == 1:
             break
         rest = order[1:]
-        ious = box_iou(boxes[i:i + 1], boxes[rest])[0]
-        order = rest[ious <= iou]
+        drop = box_iou(boxes[i:i + 1], boxes[rest])[0] > iou
+        if cover is not None:
+            drop |= box_cover(boxes[i:i + 1], boxes[rest])[0] > cover
+        order = rest[~drop]
     return np.asarray(keep, dtype=np.int64)
 
 
@@ -444,13 +469,16 @@ class TwoStageConfig:
 
 
 def structure_supports(image: np.ndarray, board_boxes: Sequence[np.ndarray], structure_det: Detector,
-                       conf: float = 0.25, iou: float = 0.7, merge_iou: float = 0.5) -> list[Detection]:
+                       conf: float = 0.25, iou: float = 0.7, merge_iou: float = 0.5,
+                       merge_cover: float | None = SUPPORT_COVER) -> list[Detection]:
     """Columns and arms found by the structure model in the window around each board box.
 
-    Each window's detections (NMS at ``iou``) are mapped back to photo pixels; where windows
-    overlap (boards of one sign, neighbouring signs), the same support seen twice is merged by
-    class-aware NMS in the photo at ``merge_iou`` (two distinct supports of one class are side by
-    side or one above the other, and thin: they do not overlap).
+    Each window's detections (NMS at ``iou``) are mapped back to photo pixels; the same support
+    seen twice — in overlapping windows (boards of one sign, neighbouring signs), or as two
+    boxes offset across a thin support, whose IoU is low — is merged by class-aware NMS in the
+    photo at ``merge_iou`` and ``merge_cover`` (:func:`nms`; :data:`SUPPORT_COVER`): two
+    distinct supports of one class are side by side or one above the other, and thin, so they
+    do not overlap.
     """
     size = int(max(structure_det.imgsz))
     found: list[Detection] = []
@@ -463,7 +491,7 @@ def structure_supports(image: np.ndarray, board_boxes: Sequence[np.ndarray], str
         return found
     boxes = np.stack([d.box for d in found])
     offs = np.array([STRUCTURE_PARTS.index(d.part) for d in found], dtype=float)[:, None] * _MAX_WH
-    keep = nms(boxes + offs, np.array([d.confidence for d in found]), merge_iou)
+    keep = nms(boxes + offs, np.array([d.confidence for d in found]), merge_iou, merge_cover)
     return [found[i] for i in sorted(int(k) for k in keep)]
 
 
