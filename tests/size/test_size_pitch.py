@@ -89,3 +89,39 @@ def test_no_prior_without_intrinsics_or_for_an_unknown_camera(parts_catalog, des
     e = estimate_sign(obs, None, parts_catalog, design_catalog, None, config=SizingConfig.default())
     assert "pitch" not in e.basis_detail
     assert np.isfinite(e.board_width.value)
+
+
+def test_the_photo_horizon_gives_the_pitch_an_unknown_mount_lacks(parts_catalog, design_catalog, monkeypatch):
+    """The horizon (the road's vanishing point) found in the photo stands in for the pitch prior
+    of a camera whose mount is not known; it is found once per photo when not given."""
+    import signscale.size.estimate as est_mod
+    from signscale.geometry.horizon import Horizon
+
+    rec, obs = _ambiguous(design_catalog)
+    cfg = SizingConfig.default()
+    cam = replace(CAM, source="file")
+    photo = np.full((CAM.height, CAM.width, 3), 90, np.uint8)  # blank: no vanishing point in it
+    right = f"H{int(rec.char_height_mm)}"
+    hz = Horizon(2.25, 0.3, (CAM.cx, CAM.cy + CAM.fy * math.tan(math.radians(2.25))), 14, 0.7, {"inliers": 14})
+    given = estimate_sign(obs, cam, parts_catalog, design_catalog, photo, config=cfg, horizon=hz)
+    assert given.size_class == right and given.basis_detail["pitch"]["source"] == "horizon"
+    assert given.basis_detail["horizon"]["used"] and given.basis_detail["horizon"]["pitch_deg"] == 2.25
+    assert abs(given.clearance.value - rec.clearance_m) < 0.1
+    # found in the photo (none in a blank one): the board's tilt alone, as without the photo
+    found = estimate_sign(obs, cam, parts_catalog, design_catalog, photo, config=cfg)
+    assert found.basis_detail["horizon"] == {"found": False, "used": False}
+    assert found.basis_detail["pitch"] == {"source": "board_tilt"} and found.size_class != right
+    # given as "none found": not searched again
+    monkeypatch.setattr(est_mod, "estimate_horizon", lambda *a: (_ for _ in ()).throw(AssertionError("searched")))
+    none = estimate_sign(obs, cam, parts_catalog, design_catalog, photo, config=cfg, horizon=None)
+    assert none.basis_detail["horizon"] == {"found": False, "used": False}
+    # not used: a measured pitch in the camera, no intrinsics, or switched off
+    for c, k in ((replace(cam, pitch_deg=2.25, pitch_sigma_deg=0.3), cfg), (replace(CAM, source="default"), cfg),
+                 (cam, replace(cfg, horizon=False))):
+        assert "horizon" not in estimate_sign(obs, c, parts_catalog, design_catalog, photo, config=k).basis_detail
+    try:
+        estimate_sign(obs, cam, parts_catalog, design_catalog, photo, config=cfg, horizon="yes")
+    except ValueError as e:
+        assert "horizon must be" in str(e)
+    else:
+        raise AssertionError("a bad horizon argument was accepted")

@@ -209,11 +209,17 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
     except Exception as exc:  # a failing stage is recorded, the batch goes on
         return fail_result(res, "detect", type(exc).__name__, f"{exc}\n{traceback.format_exc(limit=1)}")
     res.seconds["detect"] = time.perf_counter() - t0
+    horizon, horizon_found = None, False
     for obs in observations:
         t0 = time.perf_counter()
         try:
+            if not horizon_found:  # once per photo, for all its signs
+                from ..size.estimate import photo_horizon
+
+                horizon, horizon_found = photo_horizon(img.bgr, camera, r["sizing_config"]), True
             est = estimate_detected_sign(obs, camera, r["parts_catalog"], r["design_catalog"], img.bgr,
-                                         camera_height_m=ctx.camera_height_m, config=r["sizing_config"])
+                                         camera_height_m=ctx.camera_height_m, config=r["sizing_config"],
+                                         horizon=horizon)
         except Exception as exc:
             fail_result(res, "size", type(exc).__name__, f"sign {obs.sign_id}: {exc}")
             continue
@@ -268,19 +274,18 @@ def requad(obs, quad):
                    parts=parts)
 
 
-def estimate_detected_sign(obs, camera, parts_catalog, design_catalog, image, *, camera_height_m: float = 1.5,
-                           config=None):
+def estimate_detected_sign(obs, camera, parts_catalog, design_catalog, image, **sizing):
     """:func:`signscale.size.estimate_sign` of a detected sign, with one rescue: a board quad the
     engine refuses as off the board's edges (``failed:board_quad_off_edges``) is refined again
     from where it is with the wider search bands of :data:`QUAD_RESCUE_SEARCH_PX`, and the first
     refined quad the engine accepts with a clear check (:data:`QUAD_RESCUE_MIN_INSIDE`) is sized
     (``basis_detail.quad_rescue``: the band, the refused quad and why it was refused). Otherwise
-    the refusal stands, with the bands tried and why each was not taken."""
+    the refusal stands, with the bands tried and why each was not taken. ``sizing``: the keyword
+    arguments of :func:`signscale.size.estimate_sign` (``camera_height_m``, ``config``, ``horizon``)."""
     from ..detect.corners import refine_board_quad
     from ..size import estimate_sign
 
-    kw = {"camera_height_m": camera_height_m, "config": config}
-    est = estimate_sign(obs, camera, parts_catalog, design_catalog, image, **kw)
+    est = estimate_sign(obs, camera, parts_catalog, design_catalog, image, **sizing)
     if est.basis != "failed:board_quad_off_edges" or image is None:
         return est
     tried = []
@@ -289,7 +294,7 @@ def estimate_detected_sign(obs, camera, parts_catalog, design_catalog, image, *,
         if res.status != "refined":
             tried.append({"search_px": search, "outcome": f"not refined: {res.reason}"})
             continue
-        again = estimate_sign(requad(obs, res.quad), camera, parts_catalog, design_catalog, image, **kw)
+        again = estimate_sign(requad(obs, res.quad), camera, parts_catalog, design_catalog, image, **sizing)
         if again.status == "failed":
             tried.append({"search_px": search, "outcome": again.basis})
             continue

@@ -79,6 +79,40 @@ def pitch_prior(camera, config: "SizingConfig") -> PitchPrior | None:
     return None
 
 
+def with_horizon(prior: PitchPrior | None, horizon, camera, config: "SizingConfig"
+                 ) -> tuple[PitchPrior | None, dict[str, Any]]:
+    """The pitch prior with the photo's horizon (:func:`signscale.geometry.horizon.estimate_horizon`)
+    taken into account, and what was done (``basis_detail.horizon``).
+
+    The horizon's pitch assumes no roll: a roll of σ_roll moves the horizon at the image centre by
+    |cx − x_vp| · tan σ_roll, which is added to its σ. A measured pitch of the camera file is kept
+    as it is; without a mount prior the horizon is the prior (source ``horizon``); otherwise the
+    two are combined by inverse variance (source ``horizon+<prior>``), unless they disagree by
+    more than ``config.horizon_max_z`` combined σ: the horizon is then taken for a false one
+    (lines of something else meeting by chance) and the prior is kept.
+    """
+    if horizon is None:
+        return prior, {"found": False, "used": False}
+    detail: dict[str, Any] = {"found": True, "pitch_deg": round(horizon.pitch_deg, 3),
+                              "fit_sigma_deg": round(horizon.sigma_deg, 3), **horizon.detail}
+    if prior is not None and prior.source == "camera_pitch":
+        return prior, {**detail, "used": False, "reason": "the camera file gives a measured pitch"}
+    roll = prior.roll_sigma_deg if prior is not None else config.handheld_roll_sigma_deg
+    off = abs(float(camera.cx) - horizon.vp_px[0]) * math.tan(math.radians(roll))
+    sh = math.hypot(horizon.sigma_deg, math.degrees(math.atan2(off, float(camera.fy))))
+    detail["sigma_deg"] = round(sh, 3)
+    if prior is None:
+        return PitchPrior(horizon.pitch_deg, sh, roll, "horizon"), {**detail, "used": True}
+    z = abs(horizon.pitch_deg - prior.pitch_deg) / math.hypot(prior.sigma_deg, sh)
+    detail["z_vs_prior"] = round(z, 2)
+    if z > config.horizon_max_z:
+        return prior, {**detail, "used": False, "reason": f"{z:.1f} σ from the {prior.source}"}
+    w0, w1 = 1.0 / prior.sigma_deg ** 2, 1.0 / sh ** 2
+    th = (w0 * prior.pitch_deg + w1 * horizon.pitch_deg) / (w0 + w1)
+    return (PitchPrior(th, 1.0 / math.sqrt(w0 + w1), roll, f"horizon+{prior.source}"),
+            {**detail, "used": True, "weight": round(w1 / (w0 + w1), 3)})
+
+
 def calibration_path() -> Path:
     from .. import workspace
     return workspace.data_dir() / "sizing_calibration.json"
@@ -162,6 +196,10 @@ class SizingConfig:
             gives none; its roll σ is the mount's (``handheld`` for an ``unknown`` mount).
         pitch_min_board_sigma_deg: floor of the board-tilt pitch estimate's 1-σ (its corner-noise
             Monte-Carlo spread) when it is combined with a pitch prior.
+        horizon: with intrinsics and the photo, take the camera's pitch also from the horizon
+            (the road's vanishing point, :mod:`signscale.geometry.horizon`; :func:`with_horizon`).
+        horizon_max_z: a horizon further than this many combined σ from the mount's pitch prior
+            is not used.
         max_view_angle_deg: boards seen more obliquely are ``failed:board_edge_on``.
         min_board_side_px: boards with a shorter side are ``failed:board_too_small``.
         calibration_ok / calibration_fallback: multipliers of the 1-σ log-uncertainty so that
@@ -214,6 +252,8 @@ class SizingConfig:
     handheld_roll_sigma_deg: float = 2.39
     measured_pitch_sigma_deg: float = 1.0
     pitch_min_board_sigma_deg: float = 0.5
+    horizon: bool = True
+    horizon_max_z: float = 3.0
     max_view_angle_deg: float = 80.0
     min_board_side_px: float = 4.0
     calibration_ok: float = 1.0

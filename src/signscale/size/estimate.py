@@ -57,9 +57,10 @@ import numpy as np
 from ..catalogs.records import DesignRecord
 from ..geometry.camera import Camera
 from ..geometry.homography import apply_homography
+from ..geometry.horizon import Horizon, estimate_horizon
 from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
 from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
-from .config import REFERENCE_PRIORITY, Z90, SizingConfig, pitch_prior
+from .config import REFERENCE_PRIORITY, Z90, SizingConfig, pitch_prior, with_horizon
 from .failsafe import TERM_SLACK, measure_structure, rank_records, rounded_terms
 from .fusion import Fusion, Hypothesis, catalog_index, fuse, npmax, npmedian, npmin, wls_system
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
@@ -364,9 +365,28 @@ def _hypothesis_order(h: Hypothesis) -> tuple:
     return (h.road_class, h.char_height_mm)
 
 
+#: :func:`estimate_sign`'s ``horizon`` default: find the photo's horizon itself.
+FIND_HORIZON = "find"
+
+
+def _horizon_used(camera: Camera | None, image: np.ndarray | None, cfg: SizingConfig) -> bool:
+    """Whether the sizing takes the camera's pitch also from the photo's horizon: with
+    ``cfg.horizon``, the photo, real intrinsics and no measured pitch in the camera."""
+    return (cfg.horizon and image is not None and camera is not None and camera.source != "default"
+            and getattr(camera, "pitch_deg", None) is None)
+
+
+def photo_horizon(image: np.ndarray | None, camera: Camera | None, config: SizingConfig | None = None
+                  ) -> Horizon | None:
+    """The photo's horizon as :func:`estimate_sign` would find it (None when it finds none or does
+    not use one): found once per photo, it is given to the sizing of each of its signs."""
+    cfg = config or SizingConfig.default()
+    return estimate_horizon(image, camera) if _horizon_used(camera, image, cfg) else None
+
+
 def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, design_catalog: list[DesignRecord],
                   image: np.ndarray | None = None, *, camera_height_m: float = 1.5,
-                  config: SizingConfig | None = None) -> SignEstimate:
+                  config: SizingConfig | None = None, horizon: Horizon | None | str = FIND_HORIZON) -> SignEstimate:
     """Estimate one sign's dimensions (pure; no I/O).
 
     Args:
@@ -381,6 +401,10 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         camera_height_m: prior camera height above the road (documented default 1.5 m;
             σ = ``config.camera_height_sigma_m``).
         config: settings; default :meth:`SizingConfig.default` (with the fitted calibration).
+        horizon: the photo's horizon (:func:`signscale.geometry.horizon.estimate_horizon`, or
+            None when it has none) when the caller has found it already (once per photo for all
+            its signs); by default it is found here, when it is used (``config.horizon``, the
+            image and intrinsics given, no measured pitch in the camera).
 
     Returns:
         A :class:`SignEstimate` (never raises for bad geometry: status ``failed`` instead).
@@ -423,8 +447,14 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         if qc["verdict"] == "off_edges":
             return _failed(obs, "board_quad_off_edges", qc["reason"], detail)
     meas, skipped = measure_references(obs.parts, plane, image, cfg)
+    prior = pitch_prior(camera, cfg) if intrinsics else None
+    if _horizon_used(camera, image, cfg):
+        if isinstance(horizon, str) and horizon != FIND_HORIZON:
+            raise ValueError(f"horizon must be a Horizon, None or {FIND_HORIZON!r}, got {horizon!r}")
+        hz = estimate_horizon(image, camera) if isinstance(horizon, str) else horizon
+        prior, detail["horizon"] = with_horizon(prior, hz, camera, cfg)
     struct = measure_structure(obs.parts, plane, (obs.image_width, obs.image_height), intrinsics, cfg,
-                               pert[1], pitch_prior(camera, cfg) if intrinsics else None)
+                               pert[1], prior)
     detail["skipped_references"] = skipped
     detail["colour"] = colour
     detail["structure_ratios"] = {k: {"value": _r(math.exp(v)), "sigma_log": _r(s)} for k, (v, s) in struct.ratios.items()}

@@ -1,0 +1,182 @@
+"""The camera's pitch from the horizon: the vanishing point of the road's direction.
+
+A level road's edges, lane markings, kerbs and the facades along it are parallel horizontal
+lines: in the photo they meet in one vanishing point, which lies on the horizon. With the
+camera's intrinsics and its roll taken as 0, the horizon's height in the photo gives the
+camera's pitch: ``pitch = atan((y_vp − cy) / fy)``, positive when the optical axis points
+above the horizon (the horizon then lies below the image centre).
+
+The vanishing point is found as the point most line segments point at (pure numpy + OpenCV):
+
+1. line segments of the photo at a working width of :data:`WORK_WIDTH` px (OpenCV's LSD),
+   keeping the oblique ones (between :data:`MIN_SLOPE_DEG` and :data:`MAX_SLOPE_DEG` from the
+   horizontal: verticals and horizontals carry no depth direction) at least
+   :data:`MIN_LENGTH_FRACTION` of the working width long;
+2. candidates from pairs of segments, each scored by the length of the segments whose direction
+   points at it within :data:`ANGLE_TOL_DEG` (a deterministic sample of pairs of long segments);
+3. the best candidate refined by weighted least squares on its inliers (the point nearest to
+   their lines, length-weighted), its 1-σ from the lines' residual scatter.
+
+It is accepted only when the inliers are many (:data:`MIN_INLIERS`), come from both sides of the
+vanishing point (lines converging from the left and from the right: one family of parallel
+facade lines alone does not fix a point), fan out in at least :data:`MIN_DIRECTIONS` directions
+(the sides of one object, e.g. a warning triangle meeting at its apex, are two), hold a good part
+of the oblique segments' length, and the point lies within the photo's width and a plausible
+pitch range; otherwise there is no horizon estimate (``None``) and the sizing keeps the camera's
+pitch prior. Close-ups of signs against a wall (most of the real street photos in
+``../shared/real-street``) show no road and give none.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+
+WORK_WIDTH = 320
+MIN_LENGTH_FRACTION = 0.03
+MIN_SLOPE_DEG = 8.0
+MAX_SLOPE_DEG = 80.0
+ANGLE_TOL_DEG = 1.5
+MIN_INLIERS = 6
+MIN_SUPPORT = 0.25
+MIN_DIRECTIONS = 4
+MIN_DIRECTION_GAP_DEG = 4.0
+MAX_PITCH_DEG = 35.0
+N_CANDIDATES = 60
+#: 1-σ (degrees) of what the vanishing point's fit does not show: a road not quite level, lines
+#: not quite parallel to it (fitted on the validation scenes, ``bench/bench_horizon.py``)
+MODEL_SIGMA_DEG = 0.5
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """A horizon estimate: the camera's pitch (degrees above the horizon, roll taken as 0) with
+    its 1-σ, the vanishing point in photo pixels and how it was found (``detail``)."""
+
+    pitch_deg: float
+    sigma_deg: float
+    vp_px: tuple[float, float]
+    n_inliers: int
+    support: float
+    detail: dict[str, Any] = field(default_factory=dict)
+
+
+def _segments(gray: np.ndarray) -> np.ndarray:
+    """``(n, 4)`` line segments x1, y1, x2, y2 (LSD) of a grey image."""
+    lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
+    lines = lsd.detect(gray)[0]
+    return np.zeros((0, 4)) if lines is None else lines.reshape(-1, 4).astype(np.float64)
+
+
+def _lines(seg: np.ndarray) -> np.ndarray:
+    """Homogeneous lines through the segments, normalised so that l·(x, y, 1) is the distance."""
+    p = np.c_[seg[:, :2], np.ones(len(seg))]
+    q = np.c_[seg[:, 2:], np.ones(len(seg))]
+    ln = np.cross(p, q)
+    return ln / np.linalg.norm(ln[:, :2], axis=1, keepdims=True)
+
+
+def _pointing(seg: np.ndarray, vp: np.ndarray) -> np.ndarray:
+    """Angle (radians) between each segment and the direction from its midpoint to ``vp``."""
+    d = seg[:, 2:] - seg[:, :2]
+    m = 0.5 * (seg[:, :2] + seg[:, 2:])
+    t = vp[None, :] - m
+    cross = np.abs(d[:, 0] * t[:, 1] - d[:, 1] * t[:, 0])
+    dot = np.abs(np.sum(d * t, axis=1))
+    return np.arctan2(cross, dot)
+
+
+def estimate_horizon(image: np.ndarray, camera: Camera) -> Horizon | None:
+    """The camera's pitch from the road's vanishing point (module doc), or None when the photo
+    does not show one clearly.
+
+    Args:
+        image: the photo, H×W×3 BGR uint8 (or grey H×W).
+        camera: its intrinsics (``fy``, ``cy`` in the photo's pixels).
+    """
+    if image is None or image.ndim not in (2, 3) or min(image.shape[:2]) < 16:
+        return None
+    h, w = image.shape[:2]
+    s = min(1.0, WORK_WIDTH / float(w))
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if s < 1.0:
+        gray = cv2.resize(gray, (int(round(w * s)), int(round(h * s))), interpolation=cv2.INTER_AREA)
+    seg = (_segments(gray) + 0.5) / s - 0.5  # pixel centres of the working image in the photo
+    if len(seg) < MIN_INLIERS:
+        return None
+    d = seg[:, 2:] - seg[:, :2]
+    length = np.hypot(d[:, 0], d[:, 1])
+    slope = np.degrees(np.arctan2(np.abs(d[:, 1]), np.abs(d[:, 0])))
+    keep = (length >= MIN_LENGTH_FRACTION * w) & (slope >= MIN_SLOPE_DEG) & (slope <= MAX_SLOPE_DEG)
+    seg, length = seg[keep], length[keep]
+    if len(seg) < MIN_INLIERS:
+        return None
+    lines = _lines(seg)
+    tol = math.radians(ANGLE_TOL_DEG)
+    y_lo = camera.cy + camera.fy * math.tan(math.radians(-MAX_PITCH_DEG))
+    y_hi = camera.cy + camera.fy * math.tan(math.radians(MAX_PITCH_DEG))
+
+    def plausible(v: np.ndarray) -> bool:
+        return bool(np.all(np.isfinite(v)) and -0.5 * w <= v[0] <= 1.5 * w and y_lo <= v[1] <= y_hi)
+
+    # candidates: intersections of pairs among the longest segments (deterministic), each
+    # scored by the length of the segments pointing at it
+    top = np.argsort(-length, kind="stable")[:int(math.ceil(math.sqrt(2 * N_CANDIDATES))) + 1]
+    ia, ib = np.triu_indices(len(top), k=1)
+    x = np.cross(lines[top[ia]], lines[top[ib]])
+    ok = np.abs(x[:, 2]) > 1e-12
+    cand = x[ok, :2] / x[ok, 2:3]
+    cand = cand[[plausible(c) for c in cand]]
+    if not len(cand):
+        return None
+    d = seg[None, :, 2:] - seg[None, :, :2]
+    t = cand[:, None, :] - 0.5 * (seg[None, :, :2] + seg[None, :, 2:])
+    ang = np.arctan2(np.abs(d[..., 0] * t[..., 1] - d[..., 1] * t[..., 0]), np.abs(np.sum(d * t, axis=2)))
+    scores = ((ang < tol) * length[None, :]).sum(axis=1)
+    best = cand[int(np.argmax(scores))]
+    inl = _pointing(seg, best) < tol
+    v = best
+    for _ in range(3):  # weighted least squares on the inliers, then their set again
+        li, wi = lines[inl], length[inl]
+        a_m = li[:, :2] * wi[:, None]
+        sol, *_ = np.linalg.lstsq(a_m, -li[:, 2] * wi, rcond=None)
+        if not plausible(sol):
+            break
+        v = sol
+        inl = _pointing(seg, v) < tol
+    li, wi = lines[inl], length[inl]
+    n_in = int(inl.sum())
+    support = float(wi.sum() / length.sum())
+    # both sides: segments whose midpoints lie left and right of the vanishing point
+    mid_x = 0.5 * (seg[inl, 0] + seg[inl, 2])
+    sides = (int(np.sum(mid_x < v[0])), int(np.sum(mid_x > v[0])))
+    # distinct directions: a road scene's lines fan out from the point (road edges, lane
+    # markings, kerbs, facades); the edges of one object (a warning triangle's sides meet at its
+    # apex) are two or so
+    ang = np.sort(np.degrees(np.arctan2(seg[inl, 1] + seg[inl, 3] - 2 * v[1], seg[inl, 0] + seg[inl, 2] - 2 * v[0])))
+    n_dir = 1 + int(np.sum(np.diff(ang) > MIN_DIRECTION_GAP_DEG)) if len(ang) else 0
+    detail = {"segments": int(len(seg)), "inliers": n_in, "support": round(support, 3), "sides": list(sides),
+              "directions": n_dir, "vp_px": [round(float(v[0]), 1), round(float(v[1]), 1)]}
+    if (n_in < MIN_INLIERS or support < MIN_SUPPORT or min(sides) < 2 or n_dir < MIN_DIRECTIONS
+            or not plausible(v)):
+        return None
+    # the point's y uncertainty: residual distances of the inlier lines, length-weighted
+    r = li[:, :2] @ v + li[:, 2]
+    jtj = (li[:, :2] * wi[:, None]).T @ li[:, :2]
+    dof = max(n_in - 2, 1)
+    s2 = float(np.sum(wi * r ** 2) / np.sum(wi)) * n_in / dof
+    try:
+        cov = s2 * np.linalg.inv(jtj / np.mean(wi))
+    except np.linalg.LinAlgError:
+        return None
+    sig_y = math.sqrt(max(float(cov[1, 1]), 0.0))
+    pitch = math.degrees(math.atan2(v[1] - camera.cy, camera.fy))
+    dpitch = math.degrees(sig_y * camera.fy / (camera.fy ** 2 + (v[1] - camera.cy) ** 2))
+    detail["fit_sigma_deg"] = round(dpitch, 3)
+    return Horizon(pitch, math.hypot(dpitch, MODEL_SIGMA_DEG), (float(v[0]), float(v[1])), n_in, support, detail)

@@ -1,0 +1,37 @@
+"""The bulk build finds a photo's horizon once and sizes each of its signs with it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import signscale.size.estimate as est_mod
+from signscale.build import pipeline
+from signscale.build.cameras import read_camera_file
+from signscale.build.inputs import InputItem
+from signscale.build.pipeline import BuildContext, load_resources
+from signscale.workspace import RunDir
+
+SAMPLE = "synth-2024-000001.jpg"
+
+
+def test_one_horizon_per_photo_for_all_its_signs(shipped_models, sample_images, tmp_path, monkeypatch):
+    r = load_resources(shipped_models)
+
+    class TwoSigns:
+        """The shipped stages, their one sign reported twice (two boards of one photo)."""
+
+        def detect(self, image, config=None):
+            (obs,) = r["stages"].detect(image, config)
+            return [obs, replace(obs, sign_id=obs.sign_id + "b")]
+
+    found = []
+    real = est_mod.estimate_horizon
+    monkeypatch.setattr(est_mod, "estimate_horizon", lambda img, cam: found.append(cam) or real(img, cam))
+    ctx = BuildContext(run=RunDir(tmp_path / "o"), models_dir=shipped_models,
+                       cameras=read_camera_file(sample_images.parent / "cameras.csv"))
+    monkeypatch.setattr(ctx.__class__, "resources", lambda self, refresh=False: {**r, "stages": TwoSigns()})
+    res = pipeline.process_image(InputItem(SAMPLE, str(sample_images / SAMPLE)), ctx)
+    assert len(res.signs) == 2 and not res.failures
+    assert len(found) == 1 and found[0].source == "file"  # found once, with the camera file's intrinsics
+    details = [s["basis_detail"] for s in res.signs]
+    assert all('"horizon"' in d for d in details)
