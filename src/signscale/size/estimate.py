@@ -22,9 +22,11 @@ Steps (see the package README section "Sizing" and the modules named):
    → distance (camera → board centre) and clearance = camera height prior + the board bottom's
    height above the camera. Gravity comes from the camera pitch: the camera's pitch prior
    (:func:`.config.pitch_prior`: a measured ``pitch_deg`` of the camera file, or the fitted
-   prior of its ``vehicle`` / ``handheld`` mount) combined with the board's tilt, or, without a
-   prior, the board's vertical axis alone (the board is assumed plumb); ``basis_detail.pitch``
-   says which. Columns are measured by back-projecting their
+   prior of its ``vehicle`` / ``handheld`` mount, with the photo's horizon — the road's
+   vanishing point, :mod:`signscale.geometry.horizon`, :func:`.config.with_horizon` — unless the
+   pitch was measured) combined with the board's tilt, or, without any of them, the board's
+   vertical axis alone (the board is assumed plumb); ``basis_detail.pitch`` and
+   ``basis_detail.horizon`` say which. Columns are measured by back-projecting their
    image edges onto the board plane: diameter = silhouette px × the column's own depth / f.
 5. **Uncertainty**: Monte Carlo over board-corner and box-edge pixel noise, stroke noise, the
    aspect and the catalog tolerances (uniform ±tol) for ``ok``; the spread of the design
