@@ -57,6 +57,37 @@ def test_detected_column_box_is_debiased(did, design_catalog):
         CFG.column_box_width, rel=0.03)
 
 
+def test_a_detected_column_no_design_could_have_is_left_out(design_catalog):
+    """A lamp post or another sign's support boxed as this sign's column (longer or wider,
+    relative to the board, than any design's column) is not measured nor counted; the real one is."""
+    from signscale.size.failsafe import support_limits
+
+    rec = _rec(design_catalog, "roadside-gen-01")
+    obs, _ = make_scene(rec, refs=())
+    col = next(p for p in obs.parts if p.part == "column")
+    plane = rectify_board(obs.board.quad, CAM, (CAM.width, CAM.height), corner_sigma_px=0.3)
+    limits = support_limits(design_catalog)
+    real = _as_detected_box(col, CFG.column_box_width, CFG.column_box_length)
+    q = real.quad.copy()
+    q[:, 0] += 3.0 * (q[1, 0] - q[0, 0])  # beside it: a post 4 x as wide, as tall
+    cx = q[:, 0].mean()
+    q[:, 0] = cx + (q[:, 0] - cx) * 4.0
+    wide = Observation("column", q, "image", 0.95, "detected", "post")
+    alone = measure_structure([real], plane, (CAM.width, CAM.height), True, CFG, limits=limits)
+    both = measure_structure([real, wide], plane, (CAM.width, CAM.height), True, CFG, limits=limits)
+    assert [c["part_id"] for c in both.columns] == [real.part_id] and both.n_columns == 1
+    assert both.ratios["column_diameter"] == alone.ratios["column_diameter"]
+    assert "column_spacing" not in both.ratios
+    assert any(n.startswith("column post:") and "ignored" in n for n in both.notes)
+    # without the limits (no design catalog) it is measured: the wider box sets the diameter
+    loose = measure_structure([real, wide], plane, (CAM.width, CAM.height), True, CFG)
+    assert loose.n_columns == 2 and loose.ratios["column_diameter"][0] > alone.ratios["column_diameter"][0] + 1.0
+    # an annotated column is taken as it is
+    ann = replace(wide, source="annotated")
+    assert measure_structure([ann], plane, (CAM.width, CAM.height), True, CFG, limits=limits).n_columns == 1
+    assert support_limits([]) is None
+
+
 def _line(pid: str, dv: float, dim: str, source: str = "relative_height") -> Measurement:
     return Measurement(pid, "text_line", dim, "h", dv, 0.02, 0.9, "box_height",
                        {"script": "latin" if dim == "latin_cap_height" else "ja", "script_source": source})

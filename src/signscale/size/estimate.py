@@ -63,7 +63,7 @@ from ..geometry.horizon import Horizon, estimate_horizon
 from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
 from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
 from .config import REFERENCE_PRIORITY, Z90, SizingConfig, pitch_prior, with_horizon
-from .failsafe import TERM_SLACK, measure_structure, rank_records, rounded_terms
+from .failsafe import TERM_SLACK, measure_structure, rank_records, rounded_terms, support_limits
 from .fusion import Fusion, Hypothesis, catalog_index, fuse, npmax, npmedian, npmin, wls_system
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
 from .references import Measurement, board_colour, board_quad_check, box_extent, measure_references
@@ -456,7 +456,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         hz = estimate_horizon(image, camera) if isinstance(horizon, str) else horizon
         prior, detail["horizon"] = with_horizon(prior, hz, camera, cfg)
     struct = measure_structure(obs.parts, plane, (obs.image_width, obs.image_height), intrinsics, cfg,
-                               pert[1], prior)
+                               pert[1], prior, support_limits(design))
     detail["skipped_references"] = skipped
     detail["colour"] = colour
     detail["structure_ratios"] = {k: {"value": _r(math.exp(v)), "sigma_log": _r(s)} for k, (v, s) in struct.ratios.items()}

@@ -181,9 +181,25 @@ def plane_pose_units(plane: BoardPlane) -> tuple[np.ndarray, np.ndarray]:
     return cv2.Rodrigues(R)[0].reshape(3), t
 
 
+#: Margins on the design catalog's longest column (in board heights) and widest column (in board
+#: widths) beyond which a detected column is not taken for the sign's support (:func:`support_limits`).
+SUPPORT_LENGTH_MARGIN = 1.5
+SUPPORT_DIAMETER_MARGIN = 2.0
+
+
+def support_limits(records: list[DesignRecord]) -> tuple[float, float] | None:
+    """(longest, widest) column a sign may have, in board heights and board widths: the design
+    catalog's largest column length : board height and column diameter : board width, times
+    :data:`SUPPORT_LENGTH_MARGIN` / :data:`SUPPORT_DIAMETER_MARGIN`; None without records."""
+    if not records:
+        return None
+    return (SUPPORT_LENGTH_MARGIN * max(r.column_length_mm / r.board_height_mm for r in records),
+            SUPPORT_DIAMETER_MARGIN * max(r.column_diameter_mm / r.board_width_mm for r in records))
+
+
 def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: tuple[int, int],
                       intrinsics: bool, config: SizingConfig, perturbed_h: np.ndarray | None = None,
-                      pitch: PitchPrior | None = None) -> StructureObs:
+                      pitch: PitchPrior | None = None, limits: tuple[float, float] | None = None) -> StructureObs:
     """Measure the structure ratios of a sign from its column/arm parts (image frame).
 
     Args:
@@ -195,13 +211,16 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
         perturbed_h: ``(n, 3, 3)`` board homographies under corner noise (for the elevation σ).
         pitch: the camera's pitch prior (:func:`signscale.size.config.pitch_prior`), or None:
             gravity from the board's vertical axis.
+        limits: (longest, widest) column of any design (:func:`support_limits`): a detected
+            column longer or wider than that, relative to the board, is something else (a lamp
+            post, another sign's support, a building edge) and is left out, with a note.
     """
     s = StructureObs()
     s.ratios["aspect"] = (math.log(plane.aspect), plane.aspect_sigma)
     w_img, h_img = image_size
     cols = [p for p in parts if p.part == "column" and p.frame == "image"]
     arms = [p for p in parts if p.part == "arm" and p.frame == "image"]
-    s.n_columns, s.n_arms = len(cols), len(arms)
+    s.n_arms = len(arms)
     for c in cols:
         q = np.asarray(c.quad, dtype=float)
         e = _edges_uv(plane, q)
@@ -221,11 +240,17 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
             bool(c.attributes.get("occluded", False)) and c.source != "annotated")
         inside = (q[:, 0].min() > 1 and q[:, 1].min() > 1 and q[:, 0].max() < w_img - 1
                   and q[:, 1].max() < h_img - 1)
+        if limits is not None and c.source != "annotated" and (e["dv"] / lf > limits[0] or e["du"] / wf > limits[1]):
+            s.notes.append(f"column {c.part_id}: {e['dv'] / lf:.2f} board heights long, {e['du'] / wf:.3f} board "
+                           f"widths wide, beyond any design's ({limits[0]:.2f} / {limits[1]:.3f} with margins): "
+                           f"not this sign's support; ignored")
+            continue
         s.columns.append({"part_id": c.part_id, "du": e["du"] / wf, "dv": e["dv"] / lf, "cu": e["cu"],
                           "width_px": float(width_px), "length_px": float(length_px), "width_fraction": wf,
                           "full_length": inside and not occluded, "quad": q,
                           "sigma_d": math.hypot(_px_sigma(width_px, sig_px), ws),
                           "sigma_l": math.hypot(_px_sigma(length_px, sig_px), ls)})
+    s.n_columns = len(s.columns)
     if s.columns and plane.camera is not None:
         # a column is a cylinder: its silhouette is not foreshortened, so its diameter is
         # silhouette px × its own depth / f (depth from the board plane, board-height units)
