@@ -52,6 +52,7 @@ def main() -> None:
     from signscale.detect.onnx import TwoStageConfig, load_detectors
     from signscale.size import SizingConfig
     from signscale.size import estimate as engine
+    from signscale.size.estimate import photo_horizon
 
     files = sorted(a.samples.glob("*.jpg"))
     datas = [p.read_bytes() for p in files]
@@ -87,9 +88,11 @@ def main() -> None:
             cam = cams.camera_for(p.name, img.width, img.height, img.exif)
             stage("raw detector", stages.detect, img.bgr, TwoStageConfig(refine_corners=False))
             obs = stages.detect(img.bgr, TwoStageConfig())
+            # once per photo, as the build does (signscale.build.pipeline.process_image)
+            hz = stage("size: horizon (once per photo)", photo_horizon, img.bgr, cam, cfg) if obs else None
             for o in obs:
                 n_signs += 1
-                est = stage("size: all", estimate_detected_sign, o, cam, pc, dc, img.bgr, config=cfg)
+                est = stage("size: all", estimate_detected_sign, o, cam, pc, dc, img.bgr, config=cfg, horizon=hz)
                 if est.status != "failed":
                     spec = stage("assemble", spec_from_estimate, est)
                     stage("assemble", lambda s: (asset_glb(s), signal_record(s)), spec)

@@ -4,7 +4,8 @@ On rendered scenes (the sizing benchmark's sets, rendered and cached the same wa
 horizon (:func:`signscale.geometry.horizon.estimate_horizon`, given the camera file's intrinsics)
 is compared with the camera's true pitch (from the truth's board-to-camera rotation, boards
 being plumb): how often a horizon is found, the error's median / 90th percentile, the share of
-true pitches inside the estimate's ±1.645 σ, and the time per photo; per camera mount, next to
+true pitches inside the estimate's ±1.645 σ (the σ the sizing uses, with the roll's share:
+:func:`signscale.size.config.with_horizon`), and the time per photo; per camera mount, next to
 the mount's pitch prior (``SizingConfig``) that the engine has without a horizon.
 
     python bench/bench_horizon.py [--n 200 --seed 6001] [--results bench/results/horizon.json]
@@ -31,7 +32,7 @@ from bench_sizing import camera_file, ensure_dataset, true_pitch_roll  # noqa: E
 from signscale import schema  # noqa: E402
 from signscale.build.cameras import read_camera_file  # noqa: E402
 from signscale.geometry.horizon import estimate_horizon  # noqa: E402
-from signscale.size.config import SizingConfig  # noqa: E402
+from signscale.size.config import SizingConfig, pitch_prior, with_horizon  # noqa: E402
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -67,15 +68,17 @@ def main(argv: list[str] | None = None) -> int:
     for tr in schema.read_table(ds.truth, "truth").to_pylist():
         first.setdefault(tr["image"], tr)
     rows, times = [], []
+    cfg = SizingConfig()
     for name, tr in sorted(first.items()):
         img = cv2.imread(str(ds.images / name), cv2.IMREAD_COLOR)
         cam = cams.camera_for(name, int(tr["image_width"]), int(tr["image_height"]))
         t0 = time.perf_counter()
         hz = estimate_horizon(img, cam)
         times.append(time.perf_counter() - t0)
+        # the σ the sizing gives it: with the roll's share for the mount (size.config.with_horizon)
+        sig = with_horizon(pitch_prior(cam, cfg), hz, cam, cfg)[1]["sigma_deg"] if hz else None
         rows.append({"image": name, "mount": cam.mount, "true_pitch_deg": true_pitch_roll(tr)[0],
-                     "pitch_deg": hz.pitch_deg if hz else None, "sigma_deg": hz.sigma_deg if hz else None})
-    cfg = SizingConfig()
+                     "pitch_deg": hz.pitch_deg if hz else None, "sigma_deg": sig})
     priors = {"vehicle": cfg.vehicle_pitch_sigma_deg, "handheld": cfg.handheld_pitch_sigma_deg}
     doc = {"set": f"seed {a.seed}, {a.n} scenes", "all": summarise(rows),
            "by_mount": {m: {**summarise([r for r in rows if r["mount"] == m]), "prior_sigma_deg": priors.get(m)}

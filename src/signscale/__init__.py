@@ -5,4 +5,4 @@ The package follows the paper's stages (see README, "Architecture"):
 knowledge bases in ``catalogs`` and the tables owned by ``schema``.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

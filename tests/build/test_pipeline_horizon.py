@@ -24,14 +24,19 @@ def test_one_horizon_per_photo_for_all_its_signs(shipped_models, sample_images, 
             (obs,) = r["stages"].detect(image, config)
             return [obs, replace(obs, sign_id=obs.sign_id + "b")]
 
+    from signscale.geometry.horizon import Horizon
+
     found = []
-    real = est_mod.estimate_horizon
-    monkeypatch.setattr(est_mod, "estimate_horizon", lambda img, cam: found.append(cam) or real(img, cam))
+    hz = Horizon(1.5, 0.4, (640.0, 389.0), 12, 0.5, {"inliers": 12})  # the sample shows no road: one given
+    monkeypatch.setattr(est_mod, "estimate_horizon", lambda img, cam: found.append(cam) or hz)
     ctx = BuildContext(run=RunDir(tmp_path / "o"), models_dir=shipped_models,
                        cameras=read_camera_file(sample_images.parent / "cameras.csv"))
     monkeypatch.setattr(ctx.__class__, "resources", lambda self, refresh=False: {**r, "stages": TwoSigns()})
     res = pipeline.process_image(InputItem(SAMPLE, str(sample_images / SAMPLE)), ctx)
     assert len(res.signs) == 2 and not res.failures
     assert len(found) == 1 and found[0].source == "file"  # found once, with the camera file's intrinsics
-    details = [s["basis_detail"] for s in res.signs]
-    assert all('"horizon"' in d for d in details)
+    import json
+
+    details = [json.loads(s["basis_detail"]) for s in res.signs]
+    assert [d["horizon"]["used"] for d in details] == [True, True]
+    assert all(d["horizon"]["pitch_deg"] == 1.5 and d["pitch"]["source"].startswith("horizon") for d in details)

@@ -48,9 +48,11 @@ def test_nms(boxes, scores, iou, expect):
     ([[0, 0, 10, 100], [0, 40, 10, 60]], 0.3, [0]),
     # two arms one above the other, apart: kept whatever the cover
     ([[0, 0, 100, 10], [0, 30, 100, 40]], 0.01, [0, 1]),
-], ids=["iou-only-keeps-shifted", "cover-drops-shifted", "cover-above-overlap", "inside", "apart"])
+    # a wide box over two thin posts (12 of its 100 px each): not the same thin object, all kept
+    ([[0, 0, 100, 200], [0, 0, 12, 200], [88, 0, 100, 200]], 0.3, [0, 1, 2]),
+], ids=["iou-only-keeps-shifted", "cover-drops-shifted", "cover-above-overlap", "inside", "apart", "wide-over-thin"])
 def test_nms_cover(boxes, cover, expect):
-    keep = nms(np.array(boxes, float), np.array([0.9, 0.8]), 0.5, cover)
+    keep = nms(np.array(boxes, float), np.linspace(0.9, 0.7, len(boxes)), 0.5, cover)
     assert keep.tolist() == expect
 
 

@@ -47,7 +47,7 @@ def test_pitch_from_the_vanishing_point(pitch):
     # the vanishing point of the road ahead: on the principal column, on the horizon
     assert hz.vp_px[0] == pytest.approx(CAM.cx, abs=15)
     assert hz.vp_px[1] == pytest.approx(CAM.cy + CAM.fy * math.tan(math.radians(pitch)), abs=6)
-    assert 0 < hz.sigma_deg < 2 and hz.n_inliers >= 6
+    assert hz.detail["fit_sigma_deg"] < 0.1 and hz.n_inliers >= 6  # exact lines: the fit's own σ is tiny
 
 
 def test_yawed_camera_keeps_the_pitch():
@@ -109,3 +109,25 @@ def test_with_horizon_combines_keeps_or_rejects():
     meas = PitchPrior(1.0, 0.2, 0.92, "camera_pitch")
     got, d = with_horizon(meas, _hz(3.0), CAM, cfg)
     assert got is meas and not d["used"]
+
+
+@pytest.mark.parametrize("kind", ["grey", "one-channel", "bgra", "float01", "float255", "uint16"])
+def test_other_image_types_give_the_same_pitch(kind):
+    img = road_photo(3.0)
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    other = {"grey": grey, "one-channel": grey[:, :, None], "bgra": cv2.cvtColor(img, cv2.COLOR_BGR2BGRA),
+             "float01": img.astype(np.float32) / 255.0, "float255": img.astype(np.float64),
+             "uint16": img.astype(np.uint16) * 257}[kind]
+    hz = estimate_horizon(other, CAM)
+    assert hz is not None and hz.pitch_deg == pytest.approx(3.0, abs=0.3)
+
+
+@pytest.mark.parametrize("shape,dtype", [((16, 20000, 3), np.uint8), ((20000, 16, 3), np.uint8), ((720, 1280, 2), np.uint8),
+                                         ((720, 1280, 3), np.float32), ((0, 0, 3), np.uint8), ((720, 1280), bool)],
+                         ids=["very-wide", "very-tall", "two-channels", "nan-float", "empty", "bool"])
+def test_odd_images_give_none_or_a_horizon_never_an_error(shape, dtype):
+    img = np.zeros(shape, dtype)
+    if dtype == np.float32 and img.size:
+        img[::7] = np.nan
+        img[1::7] = np.inf
+    assert estimate_horizon(img, CAM) is None

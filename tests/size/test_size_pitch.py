@@ -119,9 +119,10 @@ def test_the_photo_horizon_gives_the_pitch_an_unknown_mount_lacks(parts_catalog,
     for c, k in ((replace(cam, pitch_deg=2.25, pitch_sigma_deg=0.3), cfg), (replace(CAM, source="default"), cfg),
                  (cam, replace(cfg, horizon=False))):
         assert "horizon" not in estimate_sign(obs, c, parts_catalog, design_catalog, photo, config=k).basis_detail
-    try:
-        estimate_sign(obs, cam, parts_catalog, design_catalog, photo, config=cfg, horizon="yes")
-    except ValueError as e:
-        assert "horizon must be" in str(e)
-    else:
-        raise AssertionError("a bad horizon argument was accepted")
+    for c, img in ((cam, photo), (replace(CAM, source="default"), None)):  # refused, used or not
+        try:
+            estimate_sign(obs, c, parts_catalog, design_catalog, img, config=cfg, horizon="yes")
+        except ValueError as e:
+            assert "horizon must be" in str(e)
+        else:
+            raise AssertionError("a bad horizon argument was accepted")

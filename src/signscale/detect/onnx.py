@@ -163,8 +163,9 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou: float, cover: float | None =
     """Greedy NMS (torchvision semantics: drop boxes with IoU > ``iou`` to a kept, higher one).
 
     ``cover``: also drop a box when more than this fraction of the smaller of it and a kept,
-    higher one lies in both (:func:`box_cover`) — for thin objects, where a shifted duplicate
-    has a low IoU although most of it lies on the same object.
+    higher one lies in both (:func:`box_cover`) and the two are about as thick (their shorter
+    sides within a factor 2) — for thin objects, where a shifted duplicate has a low IoU although
+    most of it lies on the same object; a wide box does not swallow the thin ones inside it.
 
     Returns:
         Indices of kept boxes, by decreasing score.
@@ -180,7 +181,9 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou: float, cover: float | None =
         rest = order[1:]
         drop = box_iou(boxes[i:i + 1], boxes[rest])[0] > iou
         if cover is not None:
-            drop |= box_cover(boxes[i:i + 1], boxes[rest])[0] > cover
+            thin = np.minimum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
+            alike = 2.0 * np.minimum(thin[i], thin[rest]) >= np.maximum(thin[i], thin[rest])
+            drop |= (box_cover(boxes[i:i + 1], boxes[rest])[0] > cover) & alike
         order = rest[~drop]
     return np.asarray(keep, dtype=np.int64)
 

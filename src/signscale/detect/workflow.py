@@ -64,9 +64,11 @@ def evaluate_supports_in_photo(scene: Detector, structure: Detector, data_yaml: 
     The scene model's boards (conf ≥ ``board_conf``, default the pipeline's threshold
     ``TwoStageConfig.scene_conf``) open the
     structure windows; the structure model's supports (conf ≥ 0.001) are mapped back to photo
-    pixels and scored against the photo's column/arm boxes with the same AP as every stage, so
-    the figures compare one to one with the scene model's own column/arm AP. The board class is
-    the scene model's boards (conf ≥ 0.001).
+    pixels and merged as the pipeline merges them (:func:`structure_supports`: class-aware NMS
+    at IoU 0.5 and, for the thin supports, the cover rule :data:`SUPPORT_COVER` — the pipeline's
+    supports, not a plain NMS), then scored against the photo's column/arm boxes with the same
+    AP as every stage; the figures compare with the scene model's own column/arm AP. The board
+    class is the scene model's boards (conf ≥ 0.001).
     """
     from .onnx import TwoStageConfig, structure_supports
 

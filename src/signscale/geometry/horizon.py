@@ -18,11 +18,12 @@ The vanishing point is found as the point most line segments point at (pure nump
    their lines, length-weighted), its 1-σ from the lines' residual scatter.
 
 It is accepted only when the inliers are many (:data:`MIN_INLIERS`), come from both sides of the
-vanishing point (lines converging from the left and from the right: one family of parallel
-facade lines alone does not fix a point), fan out in at least :data:`MIN_DIRECTIONS` directions
+vanishing point (lines converging from the left and from the right, as a road's two edges and
+the facades on both sides do: a point that lines from one side only point at is more often
+where one object's edges happen to meet, so it is not taken, at the cost of some true ones), fan out in at least :data:`MIN_DIRECTIONS` directions
 (the sides of one object, e.g. a warning triangle meeting at its apex, are two), hold a good part
-of the oblique segments' length, and the point lies within the photo's width and a plausible
-pitch range; otherwise there is no horizon estimate (``None``) and the sizing keeps the camera's
+of the oblique segments' length, and the point lies within half a photo width of the photo and a
+plausible pitch range; otherwise there is no horizon estimate (``None``) and the sizing keeps the camera's
 pitch prior. Close-ups of signs against a wall (most of the real street photos in
 ``../shared/real-street``) show no road and give none.
 """
@@ -67,6 +68,27 @@ class Horizon:
     detail: dict[str, Any] = field(default_factory=dict)
 
 
+def _grey_u8(image) -> np.ndarray | None:
+    """The photo as a grey uint8 image, or None when it is not an image of at least 16 × 16 px."""
+    a = np.asarray(image) if image is not None else None
+    if a is None or a.ndim not in (2, 3) or a.size == 0 or min(a.shape[:2]) < 16:
+        return None
+    if a.ndim == 3:
+        if a.shape[2] == 1:
+            a = a[:, :, 0]
+        elif a.shape[2] in (3, 4) and a.dtype == np.uint8:
+            return cv2.cvtColor(np.ascontiguousarray(a[:, :, :3]), cv2.COLOR_BGR2GRAY)
+        elif a.shape[2] in (3, 4):
+            a = a[:, :, :3].astype(np.float64) @ np.array([0.114, 0.587, 0.299])  # BGR → luma
+        else:
+            return None
+    if a.dtype != np.uint8:
+        a = np.nan_to_num(a.astype(np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+        lo, hi = float(a.min()), float(a.max())
+        a = np.zeros(a.shape, np.uint8) if hi <= lo else np.round((a - lo) * (255.0 / (hi - lo))).astype(np.uint8)
+    return np.ascontiguousarray(a)
+
+
 def _segments(gray: np.ndarray) -> np.ndarray:
     """``(n, 4)`` line segments x1, y1, x2, y2 (LSD) of a grey image."""
     lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
@@ -97,17 +119,22 @@ def estimate_horizon(image: np.ndarray, camera: Camera) -> Horizon | None:
     does not show one clearly.
 
     Args:
-        image: the photo, H×W×3 BGR uint8 (or grey H×W).
+        image: the photo, H×W×3 BGR (or grey H×W, or H×W×1), uint8 or another numeric type
+            (stretched to 0–255 for the line detector).
         camera: its intrinsics (``fy``, ``cy`` in the photo's pixels).
     """
-    if image is None or image.ndim not in (2, 3) or min(image.shape[:2]) < 16:
+    gray = _grey_u8(image)
+    if gray is None:
         return None
-    h, w = image.shape[:2]
+    h, w = gray.shape
     s = min(1.0, WORK_WIDTH / float(w))
-    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    if s < 1.0:
-        gray = cv2.resize(gray, (int(round(w * s)), int(round(h * s))), interpolation=cv2.INTER_AREA)
-    seg = (_segments(gray) + 0.5) / s - 0.5  # pixel centres of the working image in the photo
+    try:
+        if s < 1.0:
+            gray = cv2.resize(gray, (max(1, int(round(w * s))), max(1, int(round(h * s)))),
+                              interpolation=cv2.INTER_AREA)
+        seg = (_segments(gray) + 0.5) / s - 0.5  # pixel centres of the working image in the photo
+    except cv2.error:  # a photo the line detector cannot take: no horizon, the prior stays
+        return None
     if len(seg) < MIN_INLIERS:
         return None
     d = seg[:, 2:] - seg[:, :2]

@@ -85,7 +85,7 @@ def with_horizon(prior: PitchPrior | None, horizon, camera, config: "SizingConfi
     taken into account, and what was done (``basis_detail.horizon``).
 
     The horizon's pitch assumes no roll: a roll of σ_roll moves the horizon at the image centre by
-    |cx − x_vp| · tan σ_roll, which is added to its σ. A measured pitch of the camera file is kept
+    |cx − x_vp| / fx · tan σ_roll (normalised), which is added to its σ. A measured pitch of the camera file is kept
     as it is; without a mount prior the horizon is the prior (source ``horizon``); otherwise the
     two are combined by inverse variance (source ``horizon+<prior>``), unless they disagree by
     more than ``config.horizon_max_z`` combined σ: the horizon is then taken for a false one
@@ -93,13 +93,13 @@ def with_horizon(prior: PitchPrior | None, horizon, camera, config: "SizingConfi
     """
     if horizon is None:
         return prior, {"found": False, "used": False}
-    detail: dict[str, Any] = {"found": True, "pitch_deg": round(horizon.pitch_deg, 3),
-                              "fit_sigma_deg": round(horizon.sigma_deg, 3), **horizon.detail}
+    detail: dict[str, Any] = {"found": True, "pitch_deg": round(horizon.pitch_deg, 3), **horizon.detail,
+                              "horizon_sigma_deg": round(horizon.sigma_deg, 3)}
     if prior is not None and prior.source == "camera_pitch":
         return prior, {**detail, "used": False, "reason": "the camera file gives a measured pitch"}
     roll = prior.roll_sigma_deg if prior is not None else config.handheld_roll_sigma_deg
     off = abs(float(camera.cx) - horizon.vp_px[0]) * math.tan(math.radians(roll))
-    sh = math.hypot(horizon.sigma_deg, math.degrees(math.atan2(off, float(camera.fy))))
+    sh = math.hypot(horizon.sigma_deg, math.degrees(math.atan2(off, float(camera.fx))))  # normalised offset
     detail["sigma_deg"] = round(sh, 3)
     if prior is None:
         return PitchPrior(horizon.pitch_deg, sh, roll, "horizon"), {**detail, "used": True}

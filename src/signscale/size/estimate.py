@@ -414,6 +414,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
     Raises:
         ValueError: malformed catalogs (a parts-catalog row without its columns).
     """
+    if isinstance(horizon, str) and horizon != FIND_HORIZON:
+        raise ValueError(f"horizon must be a Horizon, None or {FIND_HORIZON!r}, got {horizon!r}")
     cfg = config or SizingConfig.default()
     if obs.board.source == "annotated":
         cfg = replace(cfg, corner_sigma_px=cfg.annotated_sigma_px)
@@ -451,8 +453,6 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
     meas, skipped = measure_references(obs.parts, plane, image, cfg)
     prior = pitch_prior(camera, cfg) if intrinsics else None
     if _horizon_used(camera, image, cfg):
-        if isinstance(horizon, str) and horizon != FIND_HORIZON:
-            raise ValueError(f"horizon must be a Horizon, None or {FIND_HORIZON!r}, got {horizon!r}")
         hz = estimate_horizon(image, camera) if isinstance(horizon, str) else horizon
         prior, detail["horizon"] = with_horizon(prior, hz, camera, cfg)
     struct = measure_structure(obs.parts, plane, (obs.image_width, obs.image_height), intrinsics, cfg,
