@@ -225,11 +225,12 @@ class SizingConfig:
     shield_max_box_ratio: float = 1.35
     shield_ink: InkModel = InkModel(1.009, 0.0195, 3.85, 0.0)
     shield_ink_h: InkModel = InkModel(1.0369, 0.0245, 0.0, 0.0156)
-    # fitted by bench/bench_sizing.py --fit-detected on the validation scenes (seed 6001, 200 scenes)
-    column_box_width: float = 1.733
-    column_box_width_sigma: float = 0.286
-    column_box_length: float = 0.986
-    column_box_length_sigma: float = 0.072
+    # fitted by bench/bench_sizing.py --fit-detected on the validation scenes (seed 6001, 200 scenes);
+    # the column box model refitted for the structure model structure-20261213T003444-d97dc4
+    column_box_width: float = 1.612
+    column_box_width_sigma: float = 0.297
+    column_box_length: float = 0.979
+    column_box_length_sigma: float = 0.049
     side_ratio_sigma: float = 0.13
     quad_check: bool = True
     quad_min_inside: float = 0.4
