@@ -412,7 +412,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         A :class:`SignEstimate` (never raises for bad geometry: status ``failed`` instead).
 
     Raises:
-        ValueError: malformed catalogs (a parts-catalog row without its columns).
+        ValueError: malformed catalogs (a parts-catalog row without its columns), or a
+            ``horizon`` string other than :data:`FIND_HORIZON`.
     """
     if isinstance(horizon, str) and horizon != FIND_HORIZON:
         raise ValueError(f"horizon must be a Horizon, None or {FIND_HORIZON!r}, got {horizon!r}")
