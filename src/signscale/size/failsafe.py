@@ -22,7 +22,8 @@ maps them — this is the pinhole correction with each point's own depth, see
   and the corner noise make the elevation's σ (:func:`elevation_with_pitch`). The design
   record predicts ``(clearance − camera_height) / board_height`` with the camera height prior.
 
-**Score** of a design record: Σ over the available terms of ((log measured − log record) / σ)²,
+**Score** of a design record: Σ over the available terms of z² = ((log measured − log record) / σ)²
+(for the terms of :data:`ROBUST_TERMS`, the column length, the heavy-tailed c² log(1 + z²/c²)),
 σ = the measurement's σ ⊕ a per-term model slack (:data:`TERM_SLACK`), plus penalties when the
 record cannot carry what is seen (more columns or arms than the record has: 16 each) and when
 its road class contradicts the board colour (``colour_penalty`` × colour confidence). When a
@@ -51,6 +52,13 @@ TERM_SLACK: dict[str, float] = {"aspect": 0.02, "column_diameter": 0.10, "column
                                 "column_spacing": 0.04, "arm_spacing": 0.06, "edge_to_column": 0.15,
                                 "elevation": 0.05, "size_w": 0.02, "size_h": 0.02}
 COUNT_PENALTY = 16.0
+#: Terms scored with a heavy-tailed (Cauchy) likelihood instead of a Gaussian one: c² log(1 + z²/c²)
+#: for z = (measured − predicted) / σ, which is z² for small z and grows only logarithmically past
+#: about c σ. A detected column's box that stops short of the road (its foot hidden, or the box
+#: cut) is an outlier its fitted σ (0.05 in log) does not cover, and a Gaussian term let it pick
+#: a record of another size class. c chosen on the validation scenes (seed 6001: size class
+#: right 88.0 % quadratic, 89.0 / 90.1 / 90.1 / 89.5 / 89.0 % for c = 3 / 4 / 5 / 7 / 10).
+ROBUST_TERMS: dict[str, float] = {"column_length": 4.0}
 
 
 @dataclass
@@ -379,7 +387,9 @@ def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, c
         lp = logs.get(k)  # _log, inline (the loop runs for every record of every hypothesis)
         if lp is None:
             lp = logs[k] = math.log(pred[k])
-        terms[k] = ((lv - lp) / sigmas[k]) ** 2
+        z2 = ((lv - lp) / sigmas[k]) ** 2
+        c = ROBUST_TERMS.get(k)
+        terms[k] = z2 if c is None else c * c * math.log1p(z2 / (c * c))
     if s.elevation is not None and camera_height_m is not None:
         e_pred = (rec.clearance_mm / 1000.0 - camera_height_m) / (H / 1000.0)
         sig = math.sqrt(s.elevation_sigma ** 2 + (config.camera_height_sigma_m / (H / 1000.0)) ** 2
