@@ -173,6 +173,8 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou: float, cover: float | None =
     order = np.argsort(-scores, kind="stable")
     keep: list[int] = []
     boxes = np.asarray(boxes, dtype=np.float64)
+    if cover is not None:  # each box's shorter side, for "about as thick"
+        thin = np.minimum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
     while order.size:
         i = int(order[0])
         keep.append(i)
@@ -181,7 +183,6 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou: float, cover: float | None =
         rest = order[1:]
         drop = box_iou(boxes[i:i + 1], boxes[rest])[0] > iou
         if cover is not None:
-            thin = np.minimum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
             alike = 2.0 * np.minimum(thin[i], thin[rest]) >= np.maximum(thin[i], thin[rest])
             drop |= (box_cover(boxes[i:i + 1], boxes[rest])[0] > cover) & alike
         order = rest[~drop]

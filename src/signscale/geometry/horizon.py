@@ -105,12 +105,12 @@ def _lines(seg: np.ndarray) -> np.ndarray:
 
 
 def _pointing(seg: np.ndarray, vp: np.ndarray) -> np.ndarray:
-    """Angle (radians) between each segment and the direction from its midpoint to ``vp``."""
+    """Angle (radians) between each segment and the direction from its midpoint to ``vp``:
+    ``(n,)`` for one point ``(2,)``, ``(k, n)`` for ``k`` points ``(k, 2)``."""
     d = seg[:, 2:] - seg[:, :2]
-    m = 0.5 * (seg[:, :2] + seg[:, 2:])
-    t = vp[None, :] - m
-    cross = np.abs(d[:, 0] * t[:, 1] - d[:, 1] * t[:, 0])
-    dot = np.abs(np.sum(d * t, axis=1))
+    t = np.asarray(vp)[..., None, :] - 0.5 * (seg[:, :2] + seg[:, 2:])
+    cross = np.abs(d[:, 0] * t[..., 1] - d[:, 1] * t[..., 0])
+    dot = np.abs(np.sum(d * t, axis=-1))
     return np.arctan2(cross, dot)
 
 
@@ -162,10 +162,7 @@ def estimate_horizon(image: np.ndarray, camera: Camera) -> Horizon | None:
     cand = cand[[plausible(c) for c in cand]]
     if not len(cand):
         return None
-    d = seg[None, :, 2:] - seg[None, :, :2]
-    t = cand[:, None, :] - 0.5 * (seg[None, :, :2] + seg[None, :, 2:])
-    ang = np.arctan2(np.abs(d[..., 0] * t[..., 1] - d[..., 1] * t[..., 0]), np.abs(np.sum(d * t, axis=2)))
-    scores = ((ang < tol) * length[None, :]).sum(axis=1)
+    scores = ((_pointing(seg, cand) < tol) * length[None, :]).sum(axis=1)
     best = cand[int(np.argmax(scores))]
     inl = _pointing(seg, best) < tol
     v = best

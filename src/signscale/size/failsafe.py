@@ -248,12 +248,13 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
             bool(c.attributes.get("occluded", False)) and c.source != "annotated")
         inside = (q[:, 0].min() > 1 and q[:, 1].min() > 1 and q[:, 0].max() < w_img - 1
                   and q[:, 1].max() < h_img - 1)
-        if limits is not None and c.source != "annotated" and (e["dv"] / lf > limits[0] or e["du"] / wf > limits[1]):
-            s.notes.append(f"column {c.part_id}: {e['dv'] / lf:.2f} board heights long, {e['du'] / wf:.3f} board "
+        du, dv = e["du"] / wf, e["dv"] / lf
+        if limits is not None and c.source != "annotated" and (dv > limits[0] or du > limits[1]):
+            s.notes.append(f"column {c.part_id}: {dv:.2f} board heights long, {du:.3f} board "
                            f"widths wide, beyond any design's ({limits[0]:.2f} / {limits[1]:.3f} with margins): "
                            f"not this sign's support; ignored")
             continue
-        s.columns.append({"part_id": c.part_id, "du": e["du"] / wf, "dv": e["dv"] / lf, "cu": e["cu"],
+        s.columns.append({"part_id": c.part_id, "du": du, "dv": dv, "cu": e["cu"],
                           "width_px": float(width_px), "length_px": float(length_px), "width_fraction": wf,
                           "full_length": inside and not occluded, "quad": q,
                           "sigma_d": math.hypot(_px_sigma(width_px, sig_px), ws),
