@@ -13,13 +13,17 @@ Rules applied by :func:`validate`:
 * a non-nullable column must not contain nulls.
 
 Writes go to a temporary file in the destination folder and are renamed into place, so a
-reader sees the old file or the new one, never half a file.
+reader sees the old file or the new one, never half a file. The temporary's name carries the
+writer's process id (``.<name>.<pid>.<random>.tmp``), so a later run can tell the leftovers of a
+killed writer from a live writer's file (:func:`remove_stale_temporaries`).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -380,11 +384,52 @@ _FILE_MODE = 0o666 & ~_umask()
 
 
 def _atomic_target(path: Path) -> tuple[int, str]:
-    """A temporary file beside ``path`` with normal file permissions (mkstemp makes 0600)."""
+    """A temporary file beside ``path`` (``.<name>.<pid>.<random>.tmp``) with normal file
+    permissions (mkstemp makes 0600)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
     os.chmod(tmp, _FILE_MODE)
     return fd, tmp
+
+
+# mkstemp's random part is letters, digits and "_", never a dot
+_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[A-Za-z0-9_]+\.tmp$")
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, owned by someone else
+        return True
+    except OSError:
+        return False
+    return True
+
+
+def remove_stale_temporaries(folder: str | os.PathLike, names: Iterable[str] | None = None) -> list[Path]:
+    """Remove the atomic-write temporaries in ``folder`` whose writer process is gone (a writer
+    killed between creating its temporary and the rename); returns what was removed.
+
+    ``names`` limits the sweep to the temporaries of those target file names. A temporary of a
+    live process (this one included) stays, and so does every other file. Process ids are of
+    this machine: a folder shared by writers on several machines needs the caller's own lock.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    wanted = None if names is None else set(names)
+    removed = []
+    for p in folder.iterdir():
+        m = _TEMPORARY.match(p.name)
+        if not m or (wanted is not None and m["name"] not in wanted):
+            continue
+        if _process_alive(int(m["pid"])) or not p.is_file():
+            continue
+        p.unlink(missing_ok=True)
+        removed.append(p)
+    return sorted(removed)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
@@ -401,6 +446,20 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def atomic_copy(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Copy ``src`` (contents and times) to ``dst`` via a temporary file beside it and a rename."""
+    dst = Path(dst)
+    fd, tmp = _atomic_target(dst)
+    os.close(fd)
+    try:
+        shutil.copy2(src, tmp)
+        os.replace(tmp, dst)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return dst
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

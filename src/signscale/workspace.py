@@ -176,6 +176,10 @@ class DatasetDir:
     @property
     def failures(self) -> Path: return self.root / "failures.parquet"
 
+    def converted(self) -> tuple[Path, ...]:
+        """The top-level files a conversion writes (the YOLO sets are folders of their own)."""
+        return (self.annotations, self.annotations_table, self.invalid, self.report)
+
     def image(self, name: str) -> Path:
         """Path of image ``name`` (a plain file name) inside ``images/``."""
         return safe_join(self.images, name)

@@ -111,3 +111,23 @@ def test_label_map_overrides_and_ignore(tmp_path):
     assert lm.resolve("sign board") == "board" and normalise("  A__b -c ") == "a b c"
     with pytest.raises(LabelMapError, match="'x' maps to 'y'"):
         LabelMap({"x": "y"})
+
+
+def test_a_rerun_removes_what_a_killed_conversion_left_half_written(tmp_path):
+    """A conversion killed between a temporary's creation and its rename leaves the temporary;
+    the rerun removes it (deterministic counterpart of the SIGKILL test in tests/reliability)."""
+    import subprocess
+    import sys
+
+    src, _ = _cvat_folder(tmp_path)
+    out = tmp_path / "ds"
+    cv.convert(src, "cvat", out, images=src / "imgs")
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    left = [out / f".invalid.parquet.{proc.pid}.ab12_c.tmp", out / f".convert_report.json.{proc.pid}.x.tmp",
+            out / "images" / f".scene_a.jpg.{proc.pid}.y.tmp"]
+    for p in left:
+        p.write_bytes(b"half a file")
+    cv.convert(src, "cvat", out, images=src / "imgs")
+    assert [p for p in left if p.exists()] == []
+    assert not [p for p in out.rglob(".*") if ".tmp" in p.name]

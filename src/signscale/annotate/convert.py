@@ -13,7 +13,8 @@ Steps (each a function, so the Prefect flow can wrap them as tasks):
    issue) and validate it against its images (:func:`signscale.annotate.validate.validate_set`).
 3. :func:`signscale.annotate.validate.merge_results` — one set; an image annotated in two files
    keeps the first.
-4. :func:`write_native_set` — ``DatasetDir(out)``: images linked into ``images/``, the valid set
+4. :func:`write_native_set` — ``DatasetDir(out)``: the temporaries a killed run left removed,
+   images linked into ``images/``, the valid set
    as ``annotations.json`` (native, ``meta.images_root = "images"``) and
    ``annotations.parquet`` (schema ``annotations``), the issues as ``invalid.parquet`` (schema
    ``invalid``).
@@ -174,6 +175,10 @@ def write_native_set(merged: ValidationResult, out: str | Path) -> dict[str, str
     """
     ds = DatasetDir(Path(out))
     ds.root.mkdir(parents=True, exist_ok=True)
+    # what a killed conversion left half-written: temporaries whose writer is gone
+    schema.remove_stale_temporaries(ds.root, [p.name for p in ds.converted()])
+    for folder in {safe_join(ds.images, name).parent for name in merged.images}:
+        schema.remove_stale_temporaries(folder)
     for name, info in merged.images.items():
         yolo.place_image(info.path, safe_join(ds.images, name))
     aset = merged.valid

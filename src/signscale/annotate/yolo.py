@@ -44,6 +44,7 @@ files of an earlier run remain.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import re
@@ -107,13 +108,15 @@ def place_image(src: Path, dst: Path, reencode: bool = False) -> None:
     if reencode:
         from PIL import Image, ImageOps
 
+        buf = io.BytesIO()
         with Image.open(src) as im:
-            ImageOps.exif_transpose(im).convert("RGB").save(dst, "JPEG", quality=95)
+            ImageOps.exif_transpose(im).convert("RGB").save(buf, "JPEG", quality=95)
+        schema.atomic_write_bytes(dst, buf.getvalue())
         return
     try:
         os.link(src, dst)
     except OSError:
-        shutil.copy2(src, dst)
+        schema.atomic_copy(src, dst)
 
 
 def _data_yaml(path: Path, final: Path, names: tuple[str, ...], counts: dict[str, int], pose: bool,

@@ -1,0 +1,55 @@
+"""Atomic writes leave temporaries named after their writer, and a later run removes those of a
+writer that is gone (a process killed between creating its temporary and the rename)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from signscale import schema
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_a_temporary_names_the_writer_and_is_gone_after_the_write(tmp_path, monkeypatch):
+    seen = []
+    real = os.replace
+    monkeypatch.setattr(os, "replace", lambda a, b: (seen.append(os.path.basename(a)), real(a, b)))
+    schema.atomic_write_text(tmp_path / "a.json", "{}")
+    schema.atomic_copy(tmp_path / "a.json", tmp_path / "b.json")
+    assert [n.split(".")[:4] for n in seen] == [["", "a", "json", str(os.getpid())],
+                                                 ["", "b", "json", str(os.getpid())]]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.json"]
+    assert (tmp_path / "b.json").read_text() == "{}"
+
+
+def test_only_temporaries_of_gone_writers_are_removed(tmp_path):
+    dead, live = _dead_pid(), os.getpid()
+    files = {
+        f".invalid.parquet.{dead}.k2_x9a.tmp": True,      # a killed writer's: removed
+        f".scene_001.jpg.{dead}.abc.tmp": True,           # any target name in the folder
+        f".invalid.parquet.{live}.zz1.tmp": False,        # a live writer's (this process): kept
+        "invalid.parquet": False,                         # the output itself
+        f"notes.{dead}.abc.tmp": False,                   # not a hidden temporary of ours
+        f".invalid.parquet.{dead}.tmp": False,            # another naming (the build's compaction)
+        ".other.tmp": False,
+    }
+    for name in files:
+        (tmp_path / name).write_text("x")
+    removed = schema.remove_stale_temporaries(tmp_path)
+    assert sorted(p.name for p in removed) == sorted(n for n, gone in files.items() if gone)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(n for n, gone in files.items() if not gone)
+
+
+def test_the_sweep_can_be_limited_to_named_targets(tmp_path):
+    dead = _dead_pid()
+    for name in (f".a.json.{dead}.q.tmp", f".b.json.{dead}.q.tmp"):
+        (tmp_path / name).write_text("x")
+    assert [p.name for p in schema.remove_stale_temporaries(tmp_path, ["a.json"])] == [f".a.json.{dead}.q.tmp"]
+    assert [p.name for p in tmp_path.iterdir()] == [f".b.json.{dead}.q.tmp"]
+    assert schema.remove_stale_temporaries(tmp_path / "missing") == []
