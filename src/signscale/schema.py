@@ -396,7 +396,8 @@ def _atomic_target(path: Path) -> tuple[int, str]:
 _TEMPORARY = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[A-Za-z0-9_]+\.tmp$")
 
 
-def _process_alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists on this machine (owner of a temporary or partial folder)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -425,7 +426,7 @@ def remove_stale_temporaries(folder: str | os.PathLike, names: Iterable[str] | N
         m = _TEMPORARY.match(p.name)
         if not m or (wanted is not None and m["name"] not in wanted):
             continue
-        if _process_alive(int(m["pid"])) or not p.is_file():
+        if process_alive(int(m["pid"])) or not p.is_file():
             continue
         p.unlink(missing_ok=True)
         removed.append(p)

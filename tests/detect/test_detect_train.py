@@ -61,6 +61,33 @@ def test_failed_export_leaves_registry_unchanged(models_copy, toy_ds, monkeypatc
         train_stage(toy_ds.yolo_board / "data.yaml", "board", out, epochs=1, imgsz=64, batch=4)
     assert (out / "registry.parquet").read_bytes() == before
     assert len([p for p in out.iterdir() if p.is_dir() and p.name.startswith("board-")]) == 1
+    assert not list(out.glob(".*.partial")), "a failed training removes its partial folder"
+
+
+def test_stale_partial_folders_of_dead_trainings_are_removed(tmp_path):
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    from signscale.detect.train import OWNER_FILE, remove_stale_partials
+    from signscale.workspace import ModelsDir
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    owners = {"dead": {"pid": dead.pid, "host": socket.gethostname()},
+              "live": {"pid": os.getpid(), "host": socket.gethostname()},
+              "elsewhere": {"pid": dead.pid, "host": socket.gethostname() + "-other"},
+              "unreadable": "{not json"}
+    for name, owner in owners.items():
+        d = tmp_path / f".board-{name}.partial"
+        (d / "run").mkdir(parents=True)
+        (d / OWNER_FILE).write_text(owner if isinstance(owner, str) else json.dumps(owner))
+    (tmp_path / ".board-noowner.partial").mkdir()
+    assert remove_stale_partials(ModelsDir(tmp_path)) == [tmp_path / ".board-dead.partial"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".board-elsewhere.partial", ".board-live.partial",
+                                                          ".board-noowner.partial", ".board-unreadable.partial"]
+    assert remove_stale_partials(ModelsDir(tmp_path / "missing")) == []
 
 
 @pytest.mark.parametrize("change", ["label", "image", "move", "none"])

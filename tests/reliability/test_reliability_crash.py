@@ -128,6 +128,13 @@ def test_training_killed_midway_leaves_the_registry_unchanged(tmp_path):
     assert visible == {k: v for k, v in before.items() if not k.startswith(".")}, "registry or models changed"
     assert Registry(models).rows() == rows_before
     assert schema.read_table(models / "registry.parquet", "registry").num_rows == 1
+    # the killed run's partial folder (its checkpoints) is what the next training removes first
+    from signscale.detect.train import remove_stale_partials
+    from signscale.workspace import ModelsDir
+
+    left = sorted(models.glob(".scene-*.partial"))
+    assert left and remove_stale_partials(ModelsDir(models)) == left
+    assert not list(models.glob(".*.partial"))
 
 
 # ------------------------------------------------------------------ concurrency

@@ -27,6 +27,9 @@ Output of :func:`train_stage` in a models folder (:class:`signscale.workspace.Mo
 
 Training happens in ``<out>/.<model_id>.partial`` and is renamed into place when complete;
 the registry row is the last thing written, so a killed training leaves the registry unchanged.
+A partial folder records its owner (``owner.json``: process id and host); a failed training
+removes its own, and every training first removes those of killed trainings on this host
+(:func:`remove_stale_partials`), so checkpoints of dead runs do not pile up.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import socket
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -42,6 +46,7 @@ from typing import Any
 
 from ..env import configure_offline
 from ..hashing import sha256_file
+from .. import schema
 from ..schema import atomic_write_bytes
 from ..workspace import ModelsDir
 from .data import dataset_hash, read_yolo_set
@@ -183,13 +188,51 @@ def train_stage(data_yaml: str | Path, stage: str, out: str | Path, epochs: int 
     dhash = dataset_hash(data_yaml)
 
     prepare_ultralytics()
+    model_id = new_model_id(stage)
+    remove_stale_partials(models)
+    work = models.partial(model_id)
+    work.mkdir(parents=True, exist_ok=True)
+    schema.atomic_write_json(work / OWNER_FILE, {"pid": os.getpid(), "host": socket.gethostname(),
+                                                "model_id": model_id, "started_at": now_utc()})
+    try:
+        return _train_into(work, models, reg, model_id, data_yaml, stage, model=model, epochs=epochs,
+                           imgsz=imgsz, batch=batch, seed=seed, threads=threads, dhash=dhash,
+                           parent_model=parent_model, notes=notes, extra_args=extra_args)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+
+
+#: The owner record of a partial training folder (see the module docstring).
+OWNER_FILE = "owner.json"
+
+
+def remove_stale_partials(models: ModelsDir) -> list[Path]:
+    """Remove the partial folders (``.<model_id>.partial``) of trainings on this host whose process
+    is gone (killed); returns them. A live training's folder, another host's and one without an
+    owner record stay."""
+    removed = []
+    host = socket.gethostname()
+    for p in sorted(models.root.glob(".*.partial")) if models.root.is_dir() else []:
+        try:
+            owner = json.loads((p / OWNER_FILE).read_text())
+            pid, owner_host = int(owner["pid"]), str(owner["host"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if owner_host == host and not schema.process_alive(pid):
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p)
+    return removed
+
+
+def _train_into(work: Path, models: ModelsDir, reg: Registry, model_id: str, data_yaml: Path, stage: str, *,
+                model: str, epochs: int, imgsz: int, batch: int, seed: int, threads: int, dhash: str,
+                parent_model: str | None, notes: str | None, extra_args: dict[str, Any] | None) -> TrainResult:
+    """Train, export and register into the partial folder ``work`` (see :func:`train_stage`)."""
     import torch
     import ultralytics
     from ultralytics import YOLO
 
-    model_id = new_model_id(stage)
-    work = models.partial(model_id)
-    work.mkdir(parents=True, exist_ok=True)
     cfg = f"{model}{STAGE_SPECS[stage]['suffix']}.yaml"
     args = dict(data=str(data_yaml), epochs=int(epochs), imgsz=imgsz, batch=int(batch), seed=int(seed),
                 deterministic=True, workers=0, device="cpu", plots=False, amp=False, pretrained=False,
@@ -224,6 +267,7 @@ def train_stage(data_yaml: str | Path, stage: str, out: str | Path, epochs: int 
         if (run / name).is_file():
             shutil.copyfile(run / name, work / name)
     shutil.rmtree(run, ignore_errors=True)
+    (work / OWNER_FILE).unlink()
     final = models.model(model_id)
     os.replace(work, final)
 
