@@ -45,6 +45,8 @@ def synthesize(out: str, n: int, seed: int, width: int = 1280, height: int = 720
     t0 = time.perf_counter()
     ds = DatasetDir(Path(out))
     ds.images.mkdir(parents=True, exist_ok=True)
+    for folder in (ds.root, ds.images):  # what a killed run left half-written
+        schema.remove_stale_temporaries(folder)
     records = load_design_catalog()
     parts = load_parts_catalog()
     cfg = SceneConfig(width=width, height=height, nuisances=nuisances)

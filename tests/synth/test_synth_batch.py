@@ -48,6 +48,24 @@ def test_dataset_bytes_do_not_depend_on_workers(tmp_path):
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
 
 
+def test_a_rerun_removes_the_temporaries_a_killed_synth_left(tmp_path):
+    import subprocess
+    import sys
+
+    from flows.synthesize import synthesize
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    ds = DatasetDir(tmp_path / "ds")
+    ds.images.mkdir(parents=True)
+    left = [ds.root / f".truth.parquet.{dead.pid}.a1.tmp", ds.images / f".synth-3-000000.jpg.{dead.pid}.b2.tmp"]
+    for p in left:
+        p.write_bytes(b"half a file")
+    synthesize(str(ds.root), 1, 3, width=160, height=96, workers=1)
+    assert not [p for p in ds.root.rglob(".*") if ".tmp" in p.name]
+    assert [p.name for p in ds.images.iterdir()] == ["synth-3-000000.jpg"]
+
+
 def test_cli_synth_writes_a_dataset(tmp_path, prefect_harness):
     from signscale.cli import main
 
