@@ -38,6 +38,8 @@ def test_only_temporaries_of_gone_writers_are_removed(tmp_path):
         f"notes.{dead}.abc.tmp": False,                   # not a hidden temporary of ours
         f".invalid.parquet.{dead}.tmp": False,            # another naming (the build's compaction)
         ".other.tmp": False,
+        f".x.{'9' * 40}.abc.tmp": False,                   # no process can have that id: left alone
+        ".x.0.abc.tmp": False,
     }
     for name in files:
         (tmp_path / name).write_text("x")

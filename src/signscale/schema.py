@@ -397,7 +397,12 @@ _TEMPORARY = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[A-Za-z0-9_]+\.tmp$")
 
 
 def process_alive(pid: int) -> bool:
-    """Whether process ``pid`` exists on this machine (owner of a temporary or partial folder)."""
+    """Whether process ``pid`` exists on this machine (owner of a temporary or partial folder).
+
+    A number that cannot be a process id (≤ 0, or beyond any pid) counts as alive: what it
+    names is left alone."""
+    if not 0 < pid < 2 ** 31:
+        return True
     try:
         os.kill(pid, 0)
     except ProcessLookupError:

@@ -78,15 +78,17 @@ def test_stale_partial_folders_of_dead_trainings_are_removed(tmp_path):
     owners = {"dead": {"pid": dead.pid, "host": socket.gethostname()},
               "live": {"pid": os.getpid(), "host": socket.gethostname()},
               "elsewhere": {"pid": dead.pid, "host": socket.gethostname() + "-other"},
-              "unreadable": "{not json"}
+              "unreadable": "{not json",
+              "bogus-pid": {"pid": 10 ** 30, "host": socket.gethostname()}}
     for name, owner in owners.items():
         d = tmp_path / f".board-{name}.partial"
         (d / "run").mkdir(parents=True)
         (d / OWNER_FILE).write_text(owner if isinstance(owner, str) else json.dumps(owner))
     (tmp_path / ".board-noowner.partial").mkdir()
     assert remove_stale_partials(ModelsDir(tmp_path)) == [tmp_path / ".board-dead.partial"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".board-elsewhere.partial", ".board-live.partial",
-                                                          ".board-noowner.partial", ".board-unreadable.partial"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".board-bogus-pid.partial", ".board-elsewhere.partial",
+                                                          ".board-live.partial", ".board-noowner.partial",
+                                                          ".board-unreadable.partial"]
     assert remove_stale_partials(ModelsDir(tmp_path / "missing")) == []
 
 
