@@ -38,7 +38,9 @@ What it does, in one run:
      relabelled as another reference class), same corruption for both;
 
 4. prints a markdown table and writes it to ``bench/results/sizing.md`` (plus
-   ``bench/results/sizing.json`` with every number).
+   ``bench/results/sizing.json`` with every number), with what lies beyond the p90 bar's
+   tolerance for the first method (:func:`p90_breakdown`: a wrong size class, a board quad
+   that misses part of the board, a right class off for another reason).
 
 ``--detections FILE`` (hook for the detected-parts bar, needs trained detectors): a
 ``detections`` table (schema ``detections``) of the test images is used instead of the
@@ -308,6 +310,45 @@ def pipe_index(d_m: float) -> int:
     return int(np.argmin([abs(d_m * 1000 - s) for s in STK_DIAMETERS_MM]))
 
 
+def quad_extent(quad, truth_quad) -> dict:
+    """Mean top/bottom and left/right side lengths of a sign's (detected) board quad over the
+    truth quad's: ``{"qw": ratio, "qh": ratio}`` (1.0 for a quad on the board)."""
+    def sides(q):
+        q = np.asarray(q, dtype=float).reshape(4, 2)
+        n = np.linalg.norm(q - q[[1, 2, 3, 0]], axis=1)
+        return 0.5 * (n[0] + n[2]), 0.5 * (n[1] + n[3])
+    (w, h), (tw, th) = sides(quad), sides(truth_quad)
+    return {"qw": w / tw if tw > 0 else None, "qh": h / th if th > 0 else None}
+
+
+#: How close an error must follow its quad's extent error to be put down to the quad (relative).
+EXTENT_MATCH = 0.05
+
+
+def p90_breakdown(rows: list[dict], tol: float) -> dict:
+    """Per axis, how many sized signs are within ``tol`` and what the others are: a wrong size
+    class, a quad that misses part of the board (or takes in more: the error follows the quad's
+    extent error), or a right class off for another reason (the fused size, its snap to the
+    class's standard sizes)."""
+    ok = [r for r in rows if r.get("w") is not None]
+    out: dict = {"tolerance": tol, "sized": len(ok)}
+    for ax, est, true in (("w", "w", "tw"), ("h", "h", "th")):
+        c = {"within": 0, "wrong_class": 0, "quad_extent": 0, "right_class_other": 0}
+        for r in ok:
+            e = r[est] / r[true]
+            q = r.get("q" + ax)
+            if abs(e - 1) <= tol:
+                c["within"] += 1
+            elif r.get("class_ok") is False:
+                c["wrong_class"] += 1
+            elif q is not None and abs(q - 1) > tol and abs(e / q - 1) < EXTENT_MATCH:
+                c["quad_extent"] += 1
+            else:
+                c["right_class_other"] += 1
+        out[ax] = c
+    return out
+
+
 def summarise(rows: list[dict], name: str) -> dict:
     ok = [r for r in rows if r.get("w") is not None]
     n = len(rows)
@@ -345,7 +386,8 @@ def run_ours(items, pc, dc, cfg, *, intrinsics=True, corrupt_seed=None, mount=Tr
         obs = corrupt(s, rng) if rng is not None else s
         cam = camera_of(tr, mount) if intrinsics else None
         e = estimate_detected_sign(obs, cam, pc, dc, img, camera_height_m=1.5, config=cfg)
-        r = {"status": e.status, "tw": tr["board_width_m"], "th": tr["board_height_m"]}
+        r = {"status": e.status, "tw": tr["board_width_m"], "th": tr["board_height_m"],
+             **quad_extent(s.board.quad, tr["board_quad"])}
         if e.board_width is not None:
             r["w"], r["h"] = e.board_width.value, e.board_height.value
             r["cov"] = float(np.mean([e.board_width.lo <= tr["board_width_m"] <= e.board_width.hi,
@@ -378,7 +420,8 @@ def run_baselines(items, pc, dc, corrupt_seed=None):
         rows_p.append({"status": "prior", "w": w, "h": h, "tw": tr["board_width_m"], "th": tr["board_height_m"]})
         obs = corrupt(s, rng) if rng is not None else s
         e = estimate_no_failsafe(obs, camera_of(tr), pc, img)
-        r = {"status": e.status, "tw": tr["board_width_m"], "th": tr["board_height_m"]}
+        r = {"status": e.status, "tw": tr["board_width_m"], "th": tr["board_height_m"],
+             **quad_extent(s.board.quad, tr["board_quad"])}
         if e.board_width is not None:
             r["w"], r["h"] = e.board_width.value, e.board_height.value
             r["class_ok"] = e.size_class == tr["size_class"] and e.road_class == tr["road_class"]
@@ -490,6 +533,16 @@ def markdown(results: list[dict], meta: dict) -> str:
                      f"{pct(r['column_within_one_pipe'])} | {pct(r['distance_median'])} | {metres(r.get('clearance_median_abs_m'))} / {metres(r.get('clearance_p90_abs_m'))} "
                      f"({pct(r.get('clearance_coverage90'))}) | "
                      f"{pct(r['size_class_correct'])} | {st} |")
+    b = results[0].get("p90_breakdown") if results else None
+    if b and b["sized"]:
+        lines += ["", f"## Beyond {b['tolerance'] * 100:g} %, the p90 bar ({results[0]['method']}, "
+                  f"{b['sized']} sized signs)", "",
+                  "| axis | within | wrong size class | quad misses part of the board (or more) | right class, other |",
+                  "|---|---|---|---|---|"]
+        for ax, label in (("w", "width"), ("h", "height")):
+            c = b[ax]
+            lines.append(f"| {label} | {c['within']} ({c['within'] / b['sized']:.1%}) | {c['wrong_class']} | "
+                         f"{c['quad_extent']} | {c['right_class_other']} |")
     lines += ["", "## Bars", ""]
     for b in meta["bars"]:
         lines.append(f"- {'PASS' if b['pass'] else 'FAIL'}: {b['bar']} — {b['value']}")
@@ -584,6 +637,7 @@ def main(argv: list[str] | None = None) -> int:
     med = max(r0["w_median"], r0["h_median"])
     # the issue's bars: oracle parts median <= 2 %, p90 <= 6 %; detected parts median <= 3 %, p90 <= 8 %
     mode, bar_med, bar_p90 = ("detected", 0.03, 0.08) if (a.detections or a.detector) else ("oracle", 0.02, 0.06)
+    r0["p90_breakdown"] = p90_breakdown(ours, bar_p90)  # what lies beyond the p90 bar's tolerance
     bars = [
         {"bar": f"{mode} W,H median |rel err| <= {bar_med:.0%}",
          "value": f"W {pct(r0['w_median'])}, H {pct(r0['h_median'])}", "pass": med <= bar_med},
