@@ -56,6 +56,7 @@ import math
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -442,6 +443,24 @@ def fit_calibration(zs: dict[str, list[float]], target: float = 0.9) -> dict[str
     return out
 
 
+#: Fail-safe temperatures tried by :func:`fit_fallback_temperature` (powers of two: the fit is coarse).
+TEMPERATURES = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0)
+
+
+def fit_fallback_temperature(items, pc, dc, cfg: SizingConfig, target: float = 0.9) -> tuple[float, dict]:
+    """The smallest of :data:`TEMPERATURES` at which the detected signs' fail-safe intervals
+    cover at least ``target`` of the truth (W and H), and the coverage at each one tried (the
+    largest when none reaches it). The point estimates do not depend on the temperature."""
+    seen: dict[str, float] = {}
+    for t in TEMPERATURES:
+        rows, _ = run_ours(items, pc, dc, replace(cfg, fallback_temperature_detected=t))
+        cov = summarise(rows, "fit")["coverage90_fallback"]
+        seen[f"{t:g}"] = round(cov, 3) if cov is not None else None
+        if cov is None or cov >= target:
+            return t, seen
+    return TEMPERATURES[-1], seen
+
+
 def fit_detected(items, cfg: SizingConfig) -> dict:
     """The detector's noise models the engine uses for detected parts, fitted on (validation)
     items (``--fit-detected``; the values go into :class:`SizingConfig` by hand, with this
@@ -597,13 +616,18 @@ def main(argv: list[str] | None = None) -> int:
         vitems = load_set(val, detector=a.detector)
         _, zs = run_ours(vitems, pc, dc, SizingConfig())
         k = fit_calibration(zs)["ok"]
+        temp, temps = fit_fallback_temperature(vitems, pc, dc, replace(SizingConfig.default(), calibration_detected=k))
         doc = json.loads(calibration_path().read_text()) if calibration_path().is_file() else {}
         doc.update({"calibration_detected": k, "n_detected": len(zs.get("ok", [])),
+                    "fallback_temperature_detected": temp, "fallback_temperature_coverage": temps,
                     "fitted_on_detected": (f"bench/bench_sizing.py --calibrate-detected: {len(vitems)} detected signs "
                                            f"of validation set seed {a.calib_seed} (n={a.calib_n}), detector "
-                                           f"{a.detector}, the set's camera file (truth intrinsics and mount)")})
+                                           f"{a.detector}, the set's camera file (truth intrinsics and mount); "
+                                           f"fallback temperature: the smallest of {list(TEMPERATURES)} whose "
+                                           f"fallback intervals cover >= 90 %")})
         schema.atomic_write_json(calibration_path(), doc)
-        print(f"[bench] detected calibration: {k:.3f} from {len(zs.get('ok', []))} signs", file=sys.stderr)
+        print(f"[bench] detected calibration: {k:.3f} from {len(zs.get('ok', []))} signs, fallback temperature "
+              f"{temp:g} ({temps})", file=sys.stderr)
     if a.fit_detected:
         if a.detector is None:
             ap.error("--fit-detected needs --detector MODELS")

@@ -199,3 +199,27 @@ def test_no_failsafe_baseline_uses_one_reference(parts_catalog, design_catalog):
     est = estimate_no_failsafe(obs, CAM, parts_catalog, road_class="general")
     assert est.basis == "parts:route_shield" and est.size_class == "H300"
     assert est.board_width.value == pytest.approx(truth["W"], rel=5e-3)
+
+
+@pytest.mark.parametrize("board_source", ["detected", "annotated"])
+def test_fallback_temperature_widens_the_match_spread_not_the_estimate(board_source, parts_catalog, design_catalog):
+    """A fail-safe sign's interval comes from the near records' spread; a temperature above 1
+    (fitted for detected boards) shares the weight among more of them: the interval widens, the
+    record and the estimate stay. Annotated boards keep the scores as they are."""
+    rec = rec_by_id(design_catalog, "cantilever_l-gen-04")
+    obs, _ = make_scene(rec)
+    obs = _scaled_shield(obs, 1.6)
+    obs.board.source = board_source
+    base = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=CFG)
+    hot = estimate_sign(obs, CAM, parts_catalog, design_catalog,
+                        config=replace(CFG, fallback_temperature_detected=64.0))
+    assert base.status == hot.status == "fallback"
+    assert hot.design.design_id == base.design.design_id
+    assert hot.board_width.value == base.board_width.value
+    t = hot.basis_detail["uncertainty"]["temperature"]
+    width = lambda e: e.board_width.hi / e.board_width.lo  # noqa: E731
+    if board_source == "detected":
+        assert t == 64.0 and hot.basis_detail["design"]["n_within_margin"] > base.basis_detail["design"]["n_within_margin"]
+        assert width(hot) > width(base)
+    else:
+        assert t == 1.0 and width(hot) == width(base)

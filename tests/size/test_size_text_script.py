@@ -44,6 +44,13 @@ def test_detected_calibration_is_read_and_validated(tmp_path):
     p.write_text(json.dumps({"calibration_ok": 0.2, "calibration_fallback": 1.0, "calibration_detected": 99}))
     with pytest.raises(ValueError, match="calibration_detected"):
         load_calibration(SizingConfig(), p)
+    p.write_text(json.dumps({"calibration_ok": 0.2, "calibration_fallback": 1.0, "fallback_temperature_detected": 8}))
+    assert load_calibration(SizingConfig(), p).fallback_temperature_detected == 8.0
+    for bad in ("hot", 0.01, float("nan")):
+        p.write_text(json.dumps({"calibration_ok": 0.2, "calibration_fallback": 1.0,
+                                 "fallback_temperature_detected": bad}))
+        with pytest.raises(ValueError, match="fallback_temperature_detected"):
+            load_calibration(SizingConfig(), p)
 
 
 @pytest.mark.parametrize("attrs, expected", [

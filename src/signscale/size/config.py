@@ -206,6 +206,14 @@ class SizingConfig:
             90 % intervals cover ~90 % of truth (fitted, see module doc).
         calibration_detected: ``calibration_ok`` for signs whose board was *detected* (fitted
             on the shipped detector's output; ``None``: use ``calibration_ok``).
+        fallback_temperature: temperature T of the fail-safe's match spread: the design
+            candidates within ``ambiguity_margin`` × T of the best score are weighted
+            exp(−Δscore / 2T) (T = 1: the scores as likelihoods). A T above 1 says the scores
+            are overconfident: more of the near records share the weight, and the interval widens
+            where there are plausible alternatives, not where one record fits clearly.
+        fallback_temperature_detected: ``fallback_temperature`` for signs whose board was
+            *detected* (fitted on the shipped detector's output; ``None``: use
+            ``fallback_temperature``).
         calibration_source: where the calibration factors came from.
         seed: RNG seed of the Monte Carlo (the engine is deterministic).
     """
@@ -260,6 +268,8 @@ class SizingConfig:
     calibration_ok: float = 1.0
     calibration_fallback: float = 1.0
     calibration_detected: float | None = None
+    fallback_temperature: float = 1.0
+    fallback_temperature_detected: float | None = None
     calibration_source: str = "uncalibrated"
     seed: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
@@ -268,6 +278,21 @@ class SizingConfig:
     def default(cls) -> "SizingConfig":
         """Defaults plus the fitted calibration from ``data/sizing_calibration.json`` if present."""
         return load_calibration(cls())
+
+
+def _optional_number(doc: dict, key: str, lo: float, hi: float, path: Path) -> float | None:
+    """``doc[key]`` as a float within [lo, hi], or None when absent; a ValueError naming the
+    file and the key otherwise."""
+    v = doc.get(key)
+    if v is None:
+        return None
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: {key} must be a number, got {v!r}") from None
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise ValueError(f"{path}: {key} must be within [{lo:g}, {hi:g}], got {v}")
+    return v
 
 
 def load_calibration(cfg: SizingConfig, path: str | Path | None = None) -> SizingConfig:
@@ -289,13 +314,8 @@ def load_calibration(cfg: SizingConfig, path: str | Path | None = None) -> Sizin
     for name, k in (("calibration_ok", k_ok), ("calibration_fallback", k_fb)):
         if not (math.isfinite(k) and 0.05 <= k <= 20):
             raise ValueError(f"{p}: {name} must be within [0.05, 20], got {k}")
-    k_det = doc.get("calibration_detected")
-    if k_det is not None:
-        try:
-            k_det = float(k_det)
-        except (TypeError, ValueError):
-            raise ValueError(f"{p}: calibration_detected must be a number, got {k_det!r}") from None
-        if not (math.isfinite(k_det) and 0.05 <= k_det <= 20):
-            raise ValueError(f"{p}: calibration_detected must be within [0.05, 20], got {k_det}")
+    k_det = _optional_number(doc, "calibration_detected", 0.05, 20, p)
+    t_det = _optional_number(doc, "fallback_temperature_detected", 0.1, 1000, p)
     return replace(cfg, calibration_ok=k_ok, calibration_fallback=k_fb, calibration_detected=k_det,
+                   fallback_temperature_detected=t_det,
                    calibration_source=f"{p.name}: {doc.get('fitted_on', 'fitted')}")

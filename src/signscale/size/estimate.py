@@ -30,7 +30,8 @@ Steps (see the package README section "Sizing" and the modules named):
    image edges onto the board plane: diameter = silhouette px × the column's own depth / f.
 5. **Uncertainty**: Monte Carlo over board-corner and box-edge pixel noise, stroke noise, the
    aspect and the catalog tolerances (uniform ±tol) for ``ok``; the spread of the design
-   candidates within ``ambiguity_margin`` for ``fallback``; both multiplied by the fitted
+   candidates within ``ambiguity_margin`` for ``fallback`` (weighted by their scores at the
+   fitted temperature, ``SizingConfig.fallback_temperature``); both multiplied by the fitted
    calibration factor (:mod:`.config`) and turned into 90 % intervals (± 1.645 σ in log).
 6. **Basis**: :attr:`SignEstimate.basis_detail` (JSON-serialisable dict) — references with
    their implied board sizes, rejected/skipped references and why, hypothesis scores
@@ -420,8 +421,11 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
     cfg = config or SizingConfig.default()
     if obs.board.source == "annotated":
         cfg = replace(cfg, corner_sigma_px=cfg.annotated_sigma_px)
-    elif cfg.calibration_detected is not None:  # detector output: its own fitted interval scale
-        cfg = replace(cfg, calibration_ok=cfg.calibration_detected)
+    else:  # detector output: its own fitted interval scale and fail-safe spread
+        if cfg.calibration_detected is not None:
+            cfg = replace(cfg, calibration_ok=cfg.calibration_detected)
+        if cfg.fallback_temperature_detected is not None:
+            cfg = replace(cfg, fallback_temperature=cfg.fallback_temperature_detected)
     cat = catalog_index(parts_catalog)
     design = list(design_catalog or [])
     intrinsics = camera is not None and camera.source != "default"
@@ -583,8 +587,9 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             ranked += rank_records(recs, struct, size=prior, **score_kw)
         ranked.sort(key=lambda x: (x[0], x[1].design_id))
         best_s, rec, terms = ranked[0]
-        cands = [(s, r) for s, r, _ in ranked if s <= best_s + cfg.ambiguity_margin]
-        wts = np.array([math.exp(-0.5 * (s - best_s)) for s, _ in cands])
+        temp = cfg.fallback_temperature
+        cands = [(s, r) for s, r, _ in ranked if s <= best_s + cfg.ambiguity_margin * temp]
+        wts = np.array([math.exp(-0.5 * (s - best_s) / temp) for s, _ in cands])
         lw = np.array([math.log(r.board_width_mm / rec.board_width_mm) for _, r in cands])
         lhh = np.array([math.log(r.board_height_mm / rec.board_height_mm) for _, r in cands])
         sw = math.sqrt(float(np.sum(wts * lw ** 2) / np.sum(wts)) + 0.02 ** 2)
@@ -602,7 +607,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
                                             "board_mm": [r.board_width_mm, r.board_height_mm]} for s, r, _ in ranked[:5]],
                             "n_within_margin": len(cands)}
         detail["uncertainty"] = {"method": "design_match_spread", "sigma_log_w": _r(sw), "sigma_log_h": _r(sh),
-                                 "calibration": k}
+                                 "calibration": k, "temperature": _r(temp)}
     est.design = rec
     est.structure_type = rec.structure_type if rec else None
     est.confidence = _r(math.exp(-Z90 * max(sig_w, sig_h)), 4)
