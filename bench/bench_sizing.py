@@ -391,6 +391,8 @@ def run_ours(items, pc, dc, cfg, *, intrinsics=True, corrupt_seed=None, mount=Tr
              **quad_extent(s.board.quad, tr["board_quad"])}
         if e.board_width is not None:
             r["w"], r["h"] = e.board_width.value, e.board_height.value
+            r["w_lo"], r["w_hi"], r["h_lo"], r["h_hi"] = (e.board_width.lo, e.board_width.hi,
+                                                          e.board_height.lo, e.board_height.hi)
             r["cov"] = float(np.mean([e.board_width.lo <= tr["board_width_m"] <= e.board_width.hi,
                                       e.board_height.lo <= tr["board_height_m"] <= e.board_height.hi]))
             for iv, t in ((e.board_width, tr["board_width_m"]), (e.board_height, tr["board_height_m"])):
@@ -444,21 +446,40 @@ def fit_calibration(zs: dict[str, list[float]], target: float = 0.9) -> dict[str
 
 
 #: Fail-safe temperatures tried by :func:`fit_fallback_temperature` (powers of two: the fit is coarse).
-TEMPERATURES = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0)
+TEMPERATURES = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
 
 
-def fit_fallback_temperature(items, pc, dc, cfg: SizingConfig, target: float = 0.9) -> tuple[float, dict]:
-    """The smallest of :data:`TEMPERATURES` at which the detected signs' fail-safe intervals
-    cover at least ``target`` of the truth (W and H), and the coverage at each one tried (the
-    largest when none reaches it). The point estimates do not depend on the temperature."""
-    seen: dict[str, float] = {}
+def interval_score(rows: list[dict], status: str = "fallback", alpha: float = 0.1) -> float | None:
+    """Mean interval score (Winkler; a proper scoring rule for a central 1 − ``alpha`` interval)
+    of the W and H intervals of the signs with ``status``, in log space: the interval's width
+    plus 2 / alpha times how far the truth lies outside it. Lower is better: it rewards narrow
+    intervals and punishes misses, so neither coverage nor width alone can win. None without
+    such signs."""
+    out = []
+    for r in rows:
+        if r.get("status") != status or r.get("w") is None:
+            continue
+        for lo, hi, t in ((r["w_lo"], r["w_hi"], r["tw"]), (r["h_lo"], r["h_hi"], r["th"])):
+            l, u, y = math.log(lo), math.log(hi), math.log(t)
+            out.append((u - l) + 2.0 / alpha * (max(l - y, 0.0) + max(y - u, 0.0)))
+    return float(np.mean(out)) if out else None
+
+
+def fit_fallback_temperature(items, pc, dc, cfg: SizingConfig) -> tuple[float, dict]:
+    """The one of :data:`TEMPERATURES` whose detected fail-safe intervals have the lowest
+    interval score (:func:`interval_score`) on ``items``, and per temperature tried its score
+    and coverage. The point estimates do not depend on the temperature."""
+    seen: dict[str, dict] = {}
+    best = (math.inf, 1.0)
     for t in TEMPERATURES:
         rows, _ = run_ours(items, pc, dc, replace(cfg, fallback_temperature_detected=t))
-        cov = summarise(rows, "fit")["coverage90_fallback"]
-        seen[f"{t:g}"] = round(cov, 3) if cov is not None else None
-        if cov is None or cov >= target:
-            return t, seen
-    return TEMPERATURES[-1], seen
+        score = interval_score(rows)
+        if score is None:
+            return 1.0, seen
+        seen[f"{t:g}"] = {"interval_score": round(score, 3),
+                          "coverage": round(summarise(rows, "fit")["coverage90_fallback"], 3)}
+        best = min(best, (score, t))
+    return best[1], seen
 
 
 def fit_detected(items, cfg: SizingConfig) -> dict:
@@ -619,12 +640,12 @@ def main(argv: list[str] | None = None) -> int:
         temp, temps = fit_fallback_temperature(vitems, pc, dc, replace(SizingConfig.default(), calibration_detected=k))
         doc = json.loads(calibration_path().read_text()) if calibration_path().is_file() else {}
         doc.update({"calibration_detected": k, "n_detected": len(zs.get("ok", [])),
-                    "fallback_temperature_detected": temp, "fallback_temperature_coverage": temps,
+                    "fallback_temperature_detected": temp, "fallback_temperature_fit": temps,
                     "fitted_on_detected": (f"bench/bench_sizing.py --calibrate-detected: {len(vitems)} detected signs "
                                            f"of validation set seed {a.calib_seed} (n={a.calib_n}), detector "
                                            f"{a.detector}, the set's camera file (truth intrinsics and mount); "
-                                           f"fallback temperature: the smallest of {list(TEMPERATURES)} whose "
-                                           f"fallback intervals cover >= 90 %")})
+                                           f"fallback temperature: the one of {list(TEMPERATURES)} with the lowest "
+                                           f"interval score (Winkler, alpha 0.1, log W and H) of the fallback signs")})
         schema.atomic_write_json(calibration_path(), doc)
         print(f"[bench] detected calibration: {k:.3f} from {len(zs.get('ok', []))} signs, fallback temperature "
               f"{temp:g} ({temps})", file=sys.stderr)
