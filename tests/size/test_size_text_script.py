@@ -63,3 +63,12 @@ def test_board_stage_box_resolution(attrs, expected):
 
     o = Observation("text_line", np.zeros((4, 2)), "board", attributes=attrs)
     assert _crop_box_px(o) == expected
+
+
+@pytest.mark.parametrize("field", ["fallback_temperature", "fallback_temperature_detected"])
+@pytest.mark.parametrize("bad", [0, -1.0, float("inf"), "hot"])
+def test_a_fail_safe_temperature_must_be_positive(field, bad):
+    from signscale.size.config import SizingConfig
+
+    with pytest.raises(ValueError, match=field):
+        SizingConfig(**{field: bad})

@@ -274,6 +274,12 @@ class SizingConfig:
     seed: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        for name in ("fallback_temperature", "fallback_temperature_detected"):
+            t = getattr(self, name)
+            if t is not None and not (isinstance(t, (int, float)) and math.isfinite(t) and t > 0):
+                raise ValueError(f"SizingConfig.{name} must be a positive number, got {t!r}")
+
     @classmethod
     def default(cls) -> "SizingConfig":
         """Defaults plus the fitted calibration from ``data/sizing_calibration.json`` if present."""
