@@ -72,6 +72,7 @@ from signscale.catalogs.design_rules import STK_DIAMETERS_MM  # noqa: E402
 from signscale.build.cameras import read_camera_file  # noqa: E402
 from signscale.build.pipeline import estimate_detected_sign  # noqa: E402
 from signscale.geometry.camera import Camera  # noqa: E402
+from signscale.geometry.quad import quad_sides  # noqa: E402
 from signscale.size import SizingConfig, estimate_no_failsafe, observations_from_annotations  # noqa: E402
 from signscale.size.config import Z90, calibration_path  # noqa: E402
 from signscale.size.model import Observation, SignObservation  # noqa: E402
@@ -315,9 +316,8 @@ def quad_extent(quad, truth_quad) -> dict:
     """Mean top/bottom and left/right side lengths of a sign's (detected) board quad over the
     truth quad's: ``{"qw": ratio, "qh": ratio}`` (1.0 for a quad on the board)."""
     def sides(q):
-        q = np.asarray(q, dtype=float).reshape(4, 2)
-        n = np.linalg.norm(q - q[[1, 2, 3, 0]], axis=1)
-        return 0.5 * (n[0] + n[2]), 0.5 * (n[1] + n[3])
+        top, right, bottom, left = quad_sides(np.asarray(q, dtype=float).reshape(4, 2))
+        return 0.5 * (top + bottom), 0.5 * (right + left)
     (w, h), (tw, th) = sides(quad), sides(truth_quad)
     return {"qw": w / tw if tw > 0 else None, "qh": h / th if th > 0 else None}
 

@@ -219,3 +219,12 @@ def test_warp_board_region_puts_content_where_it_belongs():
     ys, xs = np.nonzero(white)
     assert xs.min() == pytest.approx(50, abs=2) and xs.max() == pytest.approx(99, abs=2)
     assert ys.min() == pytest.approx(25, abs=2) and ys.max() == pytest.approx(74, abs=2)
+
+
+def test_quad_sides_are_top_right_bottom_left():
+    from signscale.geometry.quad import QuadError, quad_sides
+
+    np.testing.assert_allclose(quad_sides([[0, 0], [4, 0], [4, 3], [0, 3]]), [4, 3, 4, 3])
+    np.testing.assert_allclose(quad_sides([0, 0, 6, 0, 6, 8, 0, 8]), [6, 8, 6, 8])
+    with pytest.raises(QuadError, match="4 corners"):
+        quad_sides([[0, 0], [1, 0], [1, 1]])

@@ -33,6 +33,14 @@ def quad_area(points) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
+def quad_sides(points) -> np.ndarray:
+    """Side lengths of a quad TL, TR, BR, BL: ``[top, right, bottom, left]``."""
+    p = _as_points(points)
+    if len(p) != 4:
+        raise QuadError(f"a quad has 4 corners, got {len(p)}")
+    return np.linalg.norm(p - p[[1, 2, 3, 0]], axis=1)
+
+
 def _segments_cross(a, b, c, d) -> bool:
     def orient(p, q, r):
         return np.sign((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))

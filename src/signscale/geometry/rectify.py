@@ -35,7 +35,7 @@ import numpy as np
 
 from .camera import Camera, DEFAULT_HFOV_DEG
 from .homography import HomographyError, apply_homography, board_homographies, board_homography, check_board_quad
-from .quad import QuadError, order_corners
+from .quad import QuadError, order_corners, quad_sides
 
 #: Plausible focal range (relative to the default camera) for the default_fov systematic error.
 FOCAL_RANGE = (0.6, 1.6)
@@ -221,7 +221,7 @@ def rectify_board(quad_px, camera: Camera | None = None, image_size: tuple[int, 
         h, hs, valid = (hs[0], hs[1:], valid[1:]) if valid[0] else (board_homography(q), hs[1:], valid[1:])
     except (QuadError, HomographyError) as e:
         raise BoardGeometryError("invalid_board_quad", str(e)) from None
-    sides = np.linalg.norm(q - q[[1, 2, 3, 0]], axis=1)
+    sides = quad_sides(q)
     if sides.min() < min_side_px:
         raise BoardGeometryError("board_too_small",
                                  f"shortest board side is {sides.min():.1f} px (< {min_side_px} px)")

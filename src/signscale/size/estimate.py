@@ -62,6 +62,7 @@ from ..geometry.camera import Camera
 from ..geometry.homography import apply_homography
 from ..geometry.horizon import Horizon, estimate_horizon
 from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
+from ..geometry.quad import quad_sides
 from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
 from .config import REFERENCE_PRIORITY, Z90, SizingConfig, pitch_prior, with_horizon
 from .failsafe import TERM_SLACK, measure_structure, rank_records, rounded_terms, support_limits
@@ -353,8 +354,7 @@ def _with_side_ratio(plane: BoardPlane, config: SizingConfig) -> tuple[BoardPlan
     """
     if plane.aspect_method == "mean_side_ratio" or config.side_ratio_sigma <= 0:
         return plane, None
-    q = plane.quad_px
-    sides = np.linalg.norm(q - q[[1, 2, 3, 0]], axis=1)
+    sides = quad_sides(plane.quad_px)
     lm = math.log(float((sides[0] + sides[2]) / (sides[1] + sides[3])))
     la, sa, sm = math.log(plane.aspect), max(plane.aspect_sigma, 1e-6), config.side_ratio_sigma
     wa, wm = 1.0 / sa ** 2, 1.0 / sm ** 2
