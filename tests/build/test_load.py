@@ -88,13 +88,36 @@ def test_exif_focal_length_is_read():
     assert out.exif.get("FocalLengthIn35mmFilm") == 28.0
 
 
-@pytest.mark.parametrize("mode", ["RGB", "L"])
-def test_plain_jpeg_decodes_to_the_same_pixels_as_pil(mode):
+@pytest.mark.parametrize("decoder", ["simplejpeg", "opencv"])
+@pytest.mark.parametrize("mode, kw", [
+    pytest.param("RGB", {"subsampling": 2}, id="rgb-420"),
+    pytest.param("RGB", {"subsampling": 0}, id="rgb-444"),
+    pytest.param("RGB", {"subsampling": 2, "progressive": True}, id="rgb-progressive"),
+    pytest.param("L", {"subsampling": 0}, id="grey"),
+])
+def test_plain_jpeg_decodes_to_the_same_pixels_as_pil(mode, kw, decoder, monkeypatch):
+    import signscale.build.load as load
+
     rng = np.random.default_rng(1)
     src = Image.fromarray(rng.integers(0, 256, (64, 80, 3), dtype=np.uint8)).convert(mode)
-    data = _jpeg(src, quality=90, subsampling=2 if mode == "RGB" else 0)
+    data = _jpeg(src, quality=90, **kw)
+    if decoder == "simplejpeg":
+        assert load._simplejpeg_bgr(data) is not None  # the fast path is the one taken
+    else:  # the fallback, as where simplejpeg refuses the data or is missing
+        monkeypatch.setattr(load, "_simplejpeg_bgr", lambda data: None)
     pil = np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))[:, :, ::-1]
     assert np.array_equal(decode_image(data, "a.jpg").bgr, pil)
+
+
+def test_bundled_photo_decodes_to_the_same_pixels_by_every_path():
+    import signscale.build.load as load
+    from signscale.workspace import sample_images_dir
+
+    data = sorted((sample_images_dir() / "images").glob("*.jpg"))[0].read_bytes()
+    fast = decode_image(data, "s.jpg").bgr
+    pil = np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))[:, :, ::-1]
+    assert fast.shape == (720, 1280, 3) and np.array_equal(fast, pil)
+    assert np.array_equal(load._simplejpeg_bgr(data), pil)
 
 
 @pytest.mark.parametrize("keep", [0.5, 0.9, 0.99])
