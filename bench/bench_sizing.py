@@ -482,6 +482,31 @@ def fit_fallback_temperature(items, pc, dc, cfg: SizingConfig) -> tuple[float, d
     return best[1], seen
 
 
+#: Snap temperatures tried by :func:`fit_snap_temperature` (None: the record counts, no structure), in
+#: the order that wins a tie: no structure evidence first, then the weaker evidence.
+SNAP_TEMPERATURES = (None, 16.0, 8.0, 4.0, 2.0, 1.0, 0.5)
+
+
+def fit_snap_temperature(items, pc, dc, cfg: SizingConfig) -> tuple[float | None, dict]:
+    """The one of :data:`SNAP_TEMPERATURES` for detected boards whose ``ok`` signs (the snapped
+    ones) have the lowest interval score on ``items`` (:func:`interval_score`: it rewards the
+    right size with a narrow interval and punishes a miss, as for the fail-safe's temperature),
+    and per temperature tried that score and how many board widths and heights are within 8 %
+    (the detected p90 bar's tolerance). Ties go to the first in the list."""
+    seen: dict[str, dict] = {}
+    best = (math.inf, None)
+    for t in SNAP_TEMPERATURES:
+        rows, _ = run_ours(items, pc, dc, replace(cfg, snap_temperature_detected=t))
+        br = p90_breakdown(rows, 0.08)
+        score = interval_score(rows, status="ok")
+        seen["none" if t is None else f"{t:g}"] = {"within_8pct_w": br["w"]["within"], "within_8pct_h": br["h"]["within"],
+                                                   "sized": br["sized"],
+                                                   "ok_interval_score": None if score is None else round(score, 3)}
+        if score is not None and score < best[0]:
+            best = (score, t)
+    return best[1], seen
+
+
 def fit_detected(items, cfg: SizingConfig) -> dict:
     """The detector's noise models the engine uses for detected parts, fitted on (validation)
     items (``--fit-detected``; the values go into :class:`SizingConfig` by hand, with this
@@ -635,20 +660,25 @@ def main(argv: list[str] | None = None) -> int:
             ap.error("--calibrate-detected needs --detector MODELS")
         val = ensure_dataset(a.cache / f"val-{a.calib_seed}-{a.calib_n}", a.calib_n, a.calib_seed, a.workers)
         vitems = load_set(val, detector=a.detector)
-        _, zs = run_ours(vitems, pc, dc, SizingConfig())
+        snap, snaps = fit_snap_temperature(vitems, pc, dc, SizingConfig.default())
+        _, zs = run_ours(vitems, pc, dc, SizingConfig(snap_temperature_detected=snap))
         k = fit_calibration(zs)["ok"]
-        temp, temps = fit_fallback_temperature(vitems, pc, dc, replace(SizingConfig.default(), calibration_detected=k))
+        temp, temps = fit_fallback_temperature(vitems, pc, dc, replace(SizingConfig.default(), calibration_detected=k,
+                                                                       snap_temperature_detected=snap))
         doc = json.loads(calibration_path().read_text()) if calibration_path().is_file() else {}
         doc.update({"calibration_detected": k, "n_detected": len(zs.get("ok", [])),
+                    "snap_temperature_detected": snap, "snap_temperature_fit": snaps,
                     "fallback_temperature_detected": temp, "fallback_temperature_fit": temps,
                     "fitted_on_detected": (f"bench/bench_sizing.py --calibrate-detected: {len(vitems)} detected signs "
                                            f"of validation set seed {a.calib_seed} (n={a.calib_n}), detector "
                                            f"{a.detector}, the set's camera file (truth intrinsics and mount); "
                                            f"fallback temperature: the one of {list(TEMPERATURES)} with the lowest "
-                                           f"interval score (Winkler, alpha 0.1, log W and H) of the fallback signs")})
+                                           f"interval score (Winkler, alpha 0.1, log W and H) of the fallback signs; "
+                                           f"snap temperature: the one of {list(SNAP_TEMPERATURES)} with the lowest "
+                                           f"interval score of the snapped (ok) signs, fitted first")})
         schema.atomic_write_json(calibration_path(), doc)
         print(f"[bench] detected calibration: {k:.3f} from {len(zs.get('ok', []))} signs, fallback temperature "
-              f"{temp:g} ({temps})", file=sys.stderr)
+              f"{temp:g} ({temps}), snap temperature {snap} ({snaps})", file=sys.stderr)
     if a.fit_detected:
         if a.detector is None:
             ap.error("--fit-detected needs --detector MODELS")

@@ -238,3 +238,36 @@ def test_a_column_length_far_off_costs_a_record_little_more_than_a_fair_miss(des
         assert got[z] == pytest.approx(c * c * math.log1p(z * z / (c * c)), abs=2e-3)
     assert got[0.5] == pytest.approx(0.25, rel=0.02)  # near the record: as a Gaussian term
     assert got[20.0] < 60 < 20.0 ** 2  # far off: tens, not hundreds
+
+
+def test_standard_size_with_structure_evidence_takes_the_size_the_structure_fits(design_catalog):
+    """A width known to 40 % leaves 2800 / 3500 mm open; the structure's evidence for one size
+    (the log weights of :func:`_size_evidence`) decides it, and without any the counts do."""
+    from signscale.size.estimate import _standard_size
+    recs = _records(design_catalog, "general", 300.0)
+    sizes = {(float(r.board_width_mm), float(r.board_height_mm)) for r in recs}
+    assert {(2800.0, 2200.0), (3500.0, 2200.0)} <= sizes
+    measured, sigma = (math.log(3150.0), math.log(2200.0)), (0.4, 0.01)
+    for favoured, other in (((3500.0, 2200.0), (2800.0, 2200.0)), ((2800.0, 2200.0), (3500.0, 2200.0))):
+        ev = {s: -30.0 for s in sizes}
+        ev[favoured], ev[other] = 0.0, -6.0
+        out = _standard_size(measured, sigma, recs, ev)
+        assert out["record_mm"] == list(favoured) and out["posterior"] > 0.9
+    # no size with any evidence: the record counts, as without evidence
+    none = _standard_size(measured, sigma, recs, {s: -math.inf for s in sizes})
+    assert none == _standard_size(measured, sigma, recs)
+
+
+def test_size_evidence_sums_a_sizes_records_without_their_size_terms(design_catalog):
+    from signscale.size.estimate import _size_evidence
+    a, b, c = [r for r in design_catalog if r.road_class == "general"][:3]
+    same = (float(a.board_width_mm), float(a.board_height_mm))
+    b = replace(b, board_width_mm=a.board_width_mm, board_height_mm=a.board_height_mm)  # a's size too
+    c = replace(c, board_width_mm=a.board_width_mm + 700.0)
+    ranked = [(3.0, a, {"aspect": 1.0, "size_w": 1.5, "size_h": 0.5}),  # structure alone: 1.0
+              (5.0, b, {"column_length": 5.0}),
+              (9.0, c, {"size_w": 9.0})]  # structure alone: 0
+    for t in (1.0, 4.0):
+        ev = _size_evidence(ranked, t)
+        assert ev[same] == pytest.approx(math.log(math.exp(-1.0 / (2 * t)) + math.exp(-5.0 / (2 * t))))
+        assert ev[(float(c.board_width_mm), float(c.board_height_mm))] == pytest.approx(0.0)

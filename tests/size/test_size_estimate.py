@@ -223,3 +223,24 @@ def test_fallback_temperature_widens_the_match_spread_not_the_estimate(board_sou
         assert width(hot) > width(base)
     else:
         assert t == 1.0 and width(hot) == width(base)
+
+
+@pytest.mark.parametrize("board_source", ["detected", "annotated"])
+def test_snap_temperature_for_detected_boards_only(board_source, parts_catalog, design_catalog):
+    """The snap to the class's standard sizes weighs the sizes by the structure seen when a snap
+    temperature is set for detected boards (fitted on the detector's output); annotated boards
+    keep the record counts. A clean scene's board keeps its record's size either way."""
+    rec = rec_by_id(design_catalog, "cantilever_l-gen-04")
+    obs, truth = make_scene(rec)
+    obs.board.source = board_source
+    base = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=CFG)
+    snap = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=replace(CFG, snap_temperature_detected=1.0))
+    assert base.status == snap.status == "ok"
+    assert base.basis_detail["standard_size"]["prior"] == "record count"
+    prior = snap.basis_detail["standard_size"]["prior"]
+    if board_source == "detected":
+        assert prior.startswith("structure evidence") and "temperature 1" in prior
+    else:
+        assert prior == "record count" and snap.board_width.value == base.board_width.value
+    assert snap.board_width.value == pytest.approx(truth["W"], rel=0.01)
+    assert snap.board_height.value == pytest.approx(truth["H"], rel=0.01)

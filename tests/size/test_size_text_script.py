@@ -51,6 +51,11 @@ def test_detected_calibration_is_read_and_validated(tmp_path):
                                  "fallback_temperature_detected": bad}))
         with pytest.raises(ValueError, match="fallback_temperature_detected"):
             load_calibration(SizingConfig(), p)
+    p.write_text(json.dumps({"calibration_ok": 0.2, "calibration_fallback": 1.0, "snap_temperature_detected": 2}))
+    assert load_calibration(SizingConfig(), p).snap_temperature_detected == 2.0
+    p.write_text(json.dumps({"calibration_ok": 0.2, "calibration_fallback": 1.0, "snap_temperature_detected": -1}))
+    with pytest.raises(ValueError, match="snap_temperature_detected"):
+        load_calibration(SizingConfig(), p)
 
 
 @pytest.mark.parametrize("attrs, expected", [
@@ -65,9 +70,10 @@ def test_board_stage_box_resolution(attrs, expected):
     assert _crop_box_px(o) == expected
 
 
-@pytest.mark.parametrize("field", ["fallback_temperature", "fallback_temperature_detected"])
+@pytest.mark.parametrize("field", ["fallback_temperature", "fallback_temperature_detected", "snap_temperature",
+                                   "snap_temperature_detected"])
 @pytest.mark.parametrize("bad", [0, -1.0, float("inf"), "hot"])
-def test_a_fail_safe_temperature_must_be_positive(field, bad):
+def test_a_temperature_must_be_positive(field, bad):
     from signscale.size.config import SizingConfig
 
     with pytest.raises(ValueError, match=field):

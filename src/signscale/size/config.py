@@ -214,6 +214,14 @@ class SizingConfig:
         fallback_temperature_detected: ``fallback_temperature`` for signs whose board was
             *detected* (fitted on the shipped detector's output; ``None``: use
             ``fallback_temperature``).
+        snap_temperature: temperature T of the structure's evidence in the snap of a sized
+            board to its class's standard sizes (:func:`signscale.size.estimate._standard_size`):
+            each size's prior weight is the sum over its design records of exp(−s / 2T), s the
+            record's design-match score without its two size terms (the columns, arms, clearance
+            and aspect seen in the photo). ``None``: every record weighs 1 (the sizes weighted by
+            their number of records, the structure not used).
+        snap_temperature_detected: ``snap_temperature`` for signs whose board was *detected*
+            (fitted on the shipped detector's output; ``None``: use ``snap_temperature``).
         calibration_source: where the calibration factors came from.
         seed: RNG seed of the Monte Carlo (the engine is deterministic).
     """
@@ -270,12 +278,15 @@ class SizingConfig:
     calibration_detected: float | None = None
     fallback_temperature: float = 1.0
     fallback_temperature_detected: float | None = None
+    snap_temperature: float | None = None
+    snap_temperature_detected: float | None = None
     calibration_source: str = "uncalibrated"
     seed: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in ("fallback_temperature", "fallback_temperature_detected"):
+        for name in ("fallback_temperature", "fallback_temperature_detected", "snap_temperature",
+                     "snap_temperature_detected"):
             t = getattr(self, name)
             if t is not None and not (isinstance(t, (int, float)) and math.isfinite(t) and t > 0):
                 raise ValueError(f"SizingConfig.{name} must be a positive number, got {t!r}")
@@ -322,6 +333,7 @@ def load_calibration(cfg: SizingConfig, path: str | Path | None = None) -> Sizin
             raise ValueError(f"{p}: {name} must be within [0.05, 20], got {k}")
     k_det = _optional_number(doc, "calibration_detected", 0.05, 20, p)
     t_det = _optional_number(doc, "fallback_temperature_detected", 0.1, 1000, p)
+    snap_det = _optional_number(doc, "snap_temperature_detected", 0.1, 1000, p)
     return replace(cfg, calibration_ok=k_ok, calibration_fallback=k_fb, calibration_detected=k_det,
-                   fallback_temperature_detected=t_det,
+                   fallback_temperature_detected=t_det, snap_temperature_detected=snap_det,
                    calibration_source=f"{p.name}: {doc.get('fitted_on', 'fitted')}")

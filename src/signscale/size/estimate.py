@@ -29,7 +29,9 @@ Steps (see the package README section "Sizing" and the modules named):
    ``basis_detail.horizon`` say which. Columns are measured by back-projecting their
    image edges onto the board plane: diameter = silhouette px × the column's own depth / f.
 5. **Uncertainty**: Monte Carlo over board-corner and box-edge pixel noise, stroke noise, the
-   aspect and the catalog tolerances (uniform ±tol) for ``ok``; the spread of the design
+   aspect and the catalog tolerances (uniform ±tol) for ``ok``, then combined with the class's
+   standard sizes (:func:`_standard_size`; for detected boards each size weighed by how well its
+   design records fit the structure seen, ``SizingConfig.snap_temperature``); the spread of the design
    candidates within ``ambiguity_margin`` for ``fallback`` (weighted by their scores at the
    fitted temperature, ``SizingConfig.fallback_temperature``); both multiplied by the fitted
    calibration factor (:mod:`.config`) and turned into 90 % intervals (± 1.645 σ in log).
@@ -296,14 +298,31 @@ def _class_ambiguity(hyp_rows: list) -> dict[str, Any] | None:
             "sigma_log_h": float(math.sqrt(np.sum(w * dh ** 2) / w.sum()))}
 
 
+def _size_evidence(ranked: list[tuple[float, DesignRecord, dict]], temperature: float
+                   ) -> dict[tuple[float, float], float]:
+    """Per standard size (W, H mm), the log of its prior weight from the structure seen:
+    log Σ exp(−s / 2T) over the size's records in ``ranked`` (:func:`~.failsafe.rank_records`'
+    ``(score, record, terms)``), s the record's score without its size terms (what the
+    columns, arms, clearance and aspect say; the size is the snap's own measurement)."""
+    out: dict[tuple[float, float], float] = {}
+    for score, rec, terms in ranked:
+        key = (float(rec.board_width_mm), float(rec.board_height_mm))
+        v = -(score - terms.get("size_w", 0.0) - terms.get("size_h", 0.0)) / (2.0 * temperature)
+        out[key] = float(np.logaddexp(out[key], v)) if key in out else v
+    return out
+
+
 def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
-                   records: list[DesignRecord]) -> dict[str, Any] | None:
+                   records: list[DesignRecord], evidence: dict[tuple[float, float], float] | None = None
+                   ) -> dict[str, Any] | None:
     """The board size given the measurement and the chosen class's standard sizes (posterior).
 
     Boards are made in the design catalog's sizes, each within the records' slack s
     (:data:`~.failsafe.TERM_SLACK` ``size_w`` / ``size_h``, 2 %): the prior on (log W, log H)
     is a mixture with one component per distinct record size, weighted by its number of
-    records (every record equally likely). The measurement is Gaussian with its σ per axis
+    records (every record equally likely), or with ``evidence`` (:func:`_size_evidence`) by
+    how well its records fit the structure seen (log weights; a size without an entry gets
+    none). The measurement is Gaussian with its σ per axis
     (the Monte Carlo's, before calibration). The posterior is again a mixture: one component
     per size, weight n · N(measured; size, σ² + s²), mean the precision-weighted mean of the
     size and the measurement, σ² = (1/s² + 1/σ²)⁻¹. The board is the mean of the most probable
@@ -314,7 +333,8 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
 
     Returns:
         ``{"board_mm", "sigma_log", "record_mm", "posterior", "measured_mm", "n_sizes"}``
-        (``record_mm`` / ``posterior``: the most probable size and its weight).
+        (``record_mm`` / ``posterior``: the most probable size and its weight); the caller adds
+        ``prior`` (record counts or structure evidence).
     """
     if not records:
         return None
@@ -327,7 +347,10 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
         sizes[key] = sizes.get(key, 0) + 1
     keys = sorted(sizes)
     x = np.log(np.array(keys))  # (n, 2)
-    lw = np.log([sizes[kk] for kk in keys]) - 0.5 * np.sum((x - mu) ** 2 / (var + slack2) + np.log(var + slack2), axis=1)
+    lprior = np.array([evidence.get(kk, -np.inf) for kk in keys]) if evidence is not None else None
+    if lprior is None or not np.isfinite(lprior).any():  # no evidence for any size: the counts
+        lprior = np.log([sizes[kk] for kk in keys])
+    lw = lprior - 0.5 * np.sum((x - mu) ** 2 / (var + slack2) + np.log(var + slack2), axis=1)
     w = np.exp(lw - lw.max())
     w = w / w.sum()
     post_var = 1.0 / (1.0 / slack2 + 1.0 / var)
@@ -426,6 +449,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             cfg = replace(cfg, calibration_ok=cfg.calibration_detected)
         if cfg.fallback_temperature_detected is not None:
             cfg = replace(cfg, fallback_temperature=cfg.fallback_temperature_detected)
+        if cfg.snap_temperature_detected is not None:
+            cfg = replace(cfg, snap_temperature=cfg.snap_temperature_detected)
     cat = catalog_index(parts_catalog)
     design = list(design_catalog or [])
     intrinsics = camera is not None and camera.source != "default"
@@ -535,9 +560,13 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         k = cfg.calibration_ok
         cls_recs = [r for r in design if r.road_class == hyp.road_class
                     and abs(r.char_height_mm - hyp.char_height_mm) < 0.5]
-        std = _standard_size((fusion.log_w, fusion.log_h), (sw, sh), cls_recs)
+        evidence = (_size_evidence(hyp_rows[0][3], cfg.snap_temperature)
+                    if cfg.snap_temperature is not None and cls_recs else None)
+        std = _standard_size((fusion.log_w, fusion.log_h), (sw, sh), cls_recs, evidence)
         log_w, log_h = fusion.log_w, fusion.log_h
         if std is not None:
+            std["prior"] = ("record count" if evidence is None else
+                            f"structure evidence of the size's records, temperature {cfg.snap_temperature:g}")
             detail["standard_size"] = std
             log_w, log_h = math.log(std["board_mm"][0]), math.log(std["board_mm"][1])
             sw, sh = std["sigma_log"]
