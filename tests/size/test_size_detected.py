@@ -219,22 +219,26 @@ def test_class_ambiguity_weighs_every_other_character_height():
     assert _class_ambiguity([h300, same]) is None
 
 
-def test_a_column_length_far_off_costs_a_record_little_more_than_a_fair_miss(design_catalog):
-    """A detected column box cut short is an outlier its fitted σ does not cover: its term is
-    heavy-tailed (z² near the record, c² log(1 + z²/c²) beyond), so it cannot outweigh all
-    the other evidence, while a near miss costs as a Gaussian term would."""
-    from signscale.size.failsafe import ROBUST_TERMS, StructureObs, TERM_SLACK, score_record
+@pytest.mark.parametrize("term", ["column_length", "column_spacing", "column_diameter", "edge_to_column",
+                                  "arm_spacing", "aspect"])
+def test_a_structure_ratio_far_off_costs_a_record_little_more_than_a_fair_miss(term, design_catalog):
+    """A detected column box cut short, a lamp post boxed as a second column, a quad off the
+    board: outliers their fitted σ does not cover. Every structure ratio's term is heavy-tailed
+    (z² near the record, c² log(1 + z²/c²) beyond), so one of them cannot outweigh all the other
+    evidence, while a near miss costs as a Gaussian term would."""
+    from signscale.size.failsafe import ROBUST_TERMS, StructureObs, TERM_SLACK, _predicted, score_record
 
-    rec = _rec(design_catalog, "roadside-gen-02")
-    c = ROBUST_TERMS["column_length"]
-    pred = math.log(rec.column_length_mm / rec.board_height_mm)
-    sig = math.hypot(0.05, TERM_SLACK["column_length"])
+    rec = _rec(design_catalog, "gantry-gen-02" if term == "column_spacing" else
+               "cantilever_f-gen-01" if term == "arm_spacing" else "roadside-gen-02")
+    c = ROBUST_TERMS[term]
+    pred = math.log(_predicted(rec)[0][term])
+    sig = math.hypot(0.05, TERM_SLACK[term])
     got = {}
     for z in (0.5, 2.0, 7.0, 20.0):
         s = StructureObs()
-        s.ratios["column_length"] = (pred - z * sig, 0.05)
+        s.ratios[term] = (pred - z * sig, 0.05)
         _, terms = score_record(rec, s, size=None, colour=None, camera_height_m=None, config=CFG)
-        got[z] = terms["column_length"]
+        got[z] = terms[term]
         assert got[z] == pytest.approx(c * c * math.log1p(z * z / (c * c)), abs=2e-3)
     assert got[0.5] == pytest.approx(0.25, rel=0.02)  # near the record: as a Gaussian term
     assert got[20.0] < 60 < 20.0 ** 2  # far off: tens, not hundreds

@@ -23,7 +23,7 @@ maps them — this is the pinhole correction with each point's own depth, see
   record predicts ``(clearance − camera_height) / board_height`` with the camera height prior.
 
 **Score** of a design record: Σ over the available terms of z² = ((log measured − log record) / σ)²
-(for the terms of :data:`ROBUST_TERMS`, the column length, the heavy-tailed c² log(1 + z²/c²)),
+(for the terms of :data:`ROBUST_TERMS`, every structure ratio, the heavy-tailed c² log(1 + z²/c²)),
 σ = the measurement's σ ⊕ a per-term model slack (:data:`TERM_SLACK`), plus penalties when the
 record cannot carry what is seen (more columns or arms than the record has: 16 each) and when
 its road class contradicts the board colour (``colour_penalty`` × colour confidence). When a
@@ -54,11 +54,17 @@ TERM_SLACK: dict[str, float] = {"aspect": 0.02, "column_diameter": 0.10, "column
 COUNT_PENALTY = 16.0
 #: Terms scored with a heavy-tailed (Cauchy) likelihood instead of a Gaussian one: c² log(1 + z²/c²)
 #: for z = (measured − predicted) / σ, which is z² for small z and grows only logarithmically past
-#: about c σ. A detected column's box that stops short of the road (its foot hidden, or the box
-#: cut) is an outlier its fitted σ (0.05 in log) does not cover, and a Gaussian term let it pick
-#: a record of another size class. c chosen on the validation scenes (seed 6001: size class
-#: right 88.0 % quadratic, 89.0 / 90.1 / 90.1 / 89.5 / 89.0 % for c = 3 / 4 / 5 / 7 / 10).
-ROBUST_TERMS: dict[str, float] = {"column_length": 4.0}
+#: about c σ. Every structure ratio: a detected column's box that stops short of the road (its
+#: foot hidden, or the box cut) is an outlier its fitted σ (0.05 in log) does not cover, and so
+#: are a spacing between a post and a lamp post boxed as a column (4 "columns" on a roadside
+#: board: a column-spacing term of 220–900) and the aspect of a quad off the board; a Gaussian
+#: term let one of them pick a record of another size class. c chosen on the validation scenes
+#: (seed 6001), first for the column length alone (size class right 88.0 % quadratic, 89.0 /
+#: 90.1 / 90.1 / 89.5 / 89.0 % for c = 3 / 4 / 5 / 7 / 10), then with every ratio at one c (90.1 %
+#: with only the column length heavy-tailed; 90.1 / 91.6 / 91.1 / 90.1 % for c = 3 / 4 / 5 / 7).
+#: The elevation and the size terms stay Gaussian.
+ROBUST_TERMS: dict[str, float] = {k: 4.0 for k in ("aspect", "column_diameter", "column_length", "column_spacing",
+                                                  "arm_spacing", "edge_to_column")}
 
 
 @dataclass
