@@ -465,21 +465,34 @@ def interval_score(rows: list[dict], status: str = "fallback", alpha: float = 0.
     return float(np.mean(out)) if out else None
 
 
+def fit_temperature(items, pc, dc, cfg: SizingConfig, field: str, values, status: str, describe
+                    ) -> tuple[float | None, dict]:
+    """The one of ``values`` for ``cfg.<field>`` under which the ``status`` signs of ``items`` have
+    the lowest interval score (:func:`interval_score`: it rewards the right size with a narrow
+    interval and punishes a miss, so neither coverage nor narrowness alone wins), and per value
+    tried that score and ``describe(rows)``. Ties go to the first in ``values``; None when there
+    are no such signs (no value can then be told from another)."""
+    seen: dict[str, dict] = {}
+    best = (math.inf, None)
+    for v in values:
+        rows, _ = run_ours(items, pc, dc, replace(cfg, **{field: v}))
+        score = interval_score(rows, status=status)
+        if score is None:
+            return None, seen
+        seen["none" if v is None else f"{v:g}"] = {"interval_score": round(score, 3), **describe(rows)}
+        if score < best[0]:
+            best = (score, v)
+    return best[1], seen
+
+
 def fit_fallback_temperature(items, pc, dc, cfg: SizingConfig) -> tuple[float, dict]:
     """The one of :data:`TEMPERATURES` whose detected fail-safe intervals have the lowest
-    interval score (:func:`interval_score`) on ``items``, and per temperature tried its score
-    and coverage. The point estimates do not depend on the temperature."""
-    seen: dict[str, dict] = {}
-    best = (math.inf, 1.0)
-    for t in TEMPERATURES:
-        rows, _ = run_ours(items, pc, dc, replace(cfg, fallback_temperature_detected=t))
-        score = interval_score(rows)
-        if score is None:
-            return 1.0, seen
-        seen[f"{t:g}"] = {"interval_score": round(score, 3),
-                          "coverage": round(summarise(rows, "fit")["coverage90_fallback"], 3)}
-        best = min(best, (score, t))
-    return best[1], seen
+    interval score on ``items`` (:func:`fit_temperature`), and per temperature tried its score
+    and coverage; 1.0 without fail-safe signs. The point estimates do not depend on the
+    temperature."""
+    t, seen = fit_temperature(items, pc, dc, cfg, "fallback_temperature_detected", TEMPERATURES, "fallback",
+                              lambda rows: {"coverage": round(summarise(rows, "fit")["coverage90_fallback"], 3)})
+    return (1.0 if t is None else t), seen
 
 
 #: Snap temperatures tried by :func:`fit_snap_temperature` (None: the record counts, no structure), in
@@ -489,22 +502,13 @@ SNAP_TEMPERATURES = (None, 16.0, 8.0, 4.0, 2.0, 1.0, 0.5)
 
 def fit_snap_temperature(items, pc, dc, cfg: SizingConfig) -> tuple[float | None, dict]:
     """The one of :data:`SNAP_TEMPERATURES` for detected boards whose ``ok`` signs (the snapped
-    ones) have the lowest interval score on ``items`` (:func:`interval_score`: it rewards the
-    right size with a narrow interval and punishes a miss, as for the fail-safe's temperature),
-    and per temperature tried that score and how many board widths and heights are within 8 %
-    (the detected p90 bar's tolerance). Ties go to the first in the list."""
-    seen: dict[str, dict] = {}
-    best = (math.inf, None)
-    for t in SNAP_TEMPERATURES:
-        rows, _ = run_ours(items, pc, dc, replace(cfg, snap_temperature_detected=t))
+    ones) have the lowest interval score on ``items`` (:func:`fit_temperature`, as for the
+    fail-safe's temperature), and per temperature tried that score and how many board widths
+    and heights are within 8 % (the detected p90 bar's tolerance)."""
+    def within(rows):
         br = p90_breakdown(rows, 0.08)
-        score = interval_score(rows, status="ok")
-        seen["none" if t is None else f"{t:g}"] = {"within_8pct_w": br["w"]["within"], "within_8pct_h": br["h"]["within"],
-                                                   "sized": br["sized"],
-                                                   "ok_interval_score": None if score is None else round(score, 3)}
-        if score is not None and score < best[0]:
-            best = (score, t)
-    return best[1], seen
+        return {"within_8pct_w": br["w"]["within"], "within_8pct_h": br["h"]["within"], "sized": br["sized"]}
+    return fit_temperature(items, pc, dc, cfg, "snap_temperature_detected", SNAP_TEMPERATURES, "ok", within)
 
 
 def fit_detected(items, cfg: SizingConfig) -> dict:
