@@ -444,13 +444,12 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
     cfg = config or SizingConfig.default()
     if obs.board.source == "annotated":
         cfg = replace(cfg, corner_sigma_px=cfg.annotated_sigma_px)
-    else:  # detector output: its own fitted interval scale and fail-safe spread
-        if cfg.calibration_detected is not None:
-            cfg = replace(cfg, calibration_ok=cfg.calibration_detected)
-        if cfg.fallback_temperature_detected is not None:
-            cfg = replace(cfg, fallback_temperature=cfg.fallback_temperature_detected)
-        if cfg.snap_temperature_detected is not None:
-            cfg = replace(cfg, snap_temperature=cfg.snap_temperature_detected)
+    else:  # detector output: its own fitted interval scale, fail-safe spread and snap (one copy)
+        detected = {name: v for name, v in (("calibration_ok", cfg.calibration_detected),
+                                            ("fallback_temperature", cfg.fallback_temperature_detected),
+                                            ("snap_temperature", cfg.snap_temperature_detected)) if v is not None}
+        if detected:
+            cfg = replace(cfg, **detected)
     cat = catalog_index(parts_catalog)
     design = list(design_catalog or [])
     intrinsics = camera is not None and camera.source != "default"
