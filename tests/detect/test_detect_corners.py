@@ -27,8 +27,12 @@ def _board_to_image(quad: np.ndarray, bw: float, bh: float, pts: np.ndarray) -> 
     return cv2.perspectiveTransform(np.asarray(pts, np.float32).reshape(-1, 1, 2), m).reshape(-1, 2)
 
 
-def draw_scene(quad=TRUE, ground=BLUE, board=True, side=True, tree=False, building=True) -> np.ndarray:
+def draw_scene(quad=TRUE, ground=BLUE, board=True, side=True, tree=False, building=True,
+               arm_gap_px: float | None = None) -> np.ndarray:
     """A sky/building background and a guide board (rim, white border line, legend blocks).
+
+    ``arm_gap_px``: a dark grey arm (5 px thick) runs along the top edge, this far above it,
+    with sky in the gap, as a board hung below its arm.
 
     The board is drawn in its own frame (2000 × 1100 "mm") and mapped onto ``quad`` by the
     homography, on an 8× canvas that is area-averaged down to ``W × H``.
@@ -40,6 +44,11 @@ def draw_scene(quad=TRUE, ground=BLUE, board=True, side=True, tree=False, buildi
         _poly(img, np.array([[0, 150], [110, 150], [110, H], [0, H]]), (120, 128, 140))
         _poly(img, np.array([[400, 60], [W, 60], [W, H], [400, H]]), (90, 95, 105))
     q = np.asarray(quad, float)
+    if arm_gap_px is not None:
+        d = (q[1] - q[0]) / np.linalg.norm(q[1] - q[0])
+        up = np.array([d[1], -d[0]])  # the top edge's outward normal (board below it)
+        a, b = q[0] - 30 * d + arm_gap_px * up, q[1] + 30 * d + arm_gap_px * up
+        _poly(img, np.array([a, b, b + 5 * up, a + 5 * up]), (70, 66, 66))
     if board:
         if side:  # board thickness: a grey strip below and right of the front face
             off = np.array([3.0, 2.0])
@@ -102,6 +111,24 @@ def test_refines_perturbed_corners(build, max_median, max_worst, seed):
     assert np.median(e) <= max_median and e.max() <= max_worst, (e, _err(pred))
     assert np.allclose(res.shift_px, np.linalg.norm(res.quad - pred, axis=1))
     assert np.all(np.isfinite(res.residuals_px[[0, 1, 3]]))
+
+
+def test_arm_above_board_is_not_its_edge():
+    """A dark arm 8 px above the board, light sky in the gap: where the profiles' outer ends lie
+    on the arm, the sky unmixes as legend colour (front face), and without the ground-colour
+    test the top edge went onto the arm (as on the validation scenes, boards hung below their
+    arm): here on 2 of the 3 starts."""
+    img = draw_scene(arm_gap_px=8.0)
+    on_arm = 0
+    for seed in range(3):
+        pred = _perturb(TRUE, seed)
+        res = refine_board_quad(img, pred)
+        assert res.status == "refined", res.reason
+        e = _err(res.quad)
+        assert e.max() <= 0.6, (seed, e, _err(pred))
+        off = refine_board_quad(img, pred, config=RefineConfig(min_ground=0.0))
+        on_arm += off.status == "refined" and _err(off.quad)[:2].min() > 7.0
+    assert on_arm >= 1
 
 
 def test_coarse_keypoint_model_offsets():

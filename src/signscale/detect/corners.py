@@ -13,12 +13,19 @@ a few pixels off. :func:`refine_board_quad` moves them onto the board's edges in
    the quad, t > 0 inside). Each profile is projected onto the colour axis from its own outer
    end (background, ``t ≤ −search_px``) to the ground colour, which turns it into a 0 → 1
    "board fraction" that stays linear under anti-aliasing and blur. The board edge is the
-   OUTERMOST rise of that fraction from background (≤ 0.3) to board (≥ 0.7) inside the band;
+   OUTERMOST rise of that fraction from background (≤ 0.3) to board (≥ 0.7) inside the band
+   that reaches ground colour right after it (the outer rim: see below);
    its sub-pixel position is the crossing of the mid level between the local low and high.
    Outermost matters: going inward the profile also crosses the white border line, whose inner
    edge (white → ground) is another rise; the board's outer rim (ground colour, ≥ H/20 wide)
    always lies outside it. Sides of the board box (its thickness; grey metal) lie outside the
    front face, so the front-face edge — the annotated one — is the rise into ground colour.
+   A rise into a light colour that is not followed by ground colour within 2.5 px is not the
+   board: under an arm in front of a light sky, the profile's outer end is the dark arm, and
+   the sky in the gap between arm and board unmixes as legend colour (white); taking that rise
+   put the top edge on the arm's lower side (validation scenes: quads 2–20 % too tall). (An
+   arm that lies wholly inside the band, sky on both sides, is still taken for the board's
+   rim: against a light sky the dark arm unmixes as ground colour.)
 3. **Robust line per edge.** RANSAC over point pairs (1 px inlier tolerance), then total
    least squares on the inliers (twice). Occluders (trees, poles) and clutter only remove or
    corrupt some profiles; they become outliers. Profiles that would sample outside the image
@@ -85,6 +92,10 @@ class RefineConfig:
             a fraction of 0.5.
         unmix_ridge: ridge of the colour unmixing, relative to the ground–background
             contrast (see :func:`_unmix_weights`).
+        min_ground: (``subpixel="unmix"``) an edge point's rise must reach a ground-colour
+            fraction (the unmixing's ground weight alone) of at least this much within
+            ``ground_window_px`` after it; 0 turns the test off.
+        ground_window_px: see ``min_ground``.
         min_span_frac: the inliers must spread over at least this fraction of the stretch
             covered by all edge points (a line through one end only is likely turned).
         min_fitted_edges: fewer fitted edges keep the input quad (3: one occluded or clipped
@@ -119,6 +130,8 @@ class RefineConfig:
     second_pass_px: float | None = None
     subpixel: str = "unmix"
     clamp: bool = True
+    min_ground: float = 0.3
+    ground_window_px: float = 2.5
 
 
 @dataclass
@@ -400,8 +413,10 @@ def ground_colour(img: np.ndarray, quad: np.ndarray, inset: float
 # ---------------------------------------------------------------- edge points (all profiles at once)
 
 
-def _unmix_weights(c_out: np.ndarray, ground: np.ndarray, legend: np.ndarray, ridge: float) -> np.ndarray:
-    """Per profile, the ``(3,)`` weights ``z`` with front-face fraction ``= z · (c − c_out)``.
+def _unmix_weights(c_out: np.ndarray, ground: np.ndarray, legend: np.ndarray, ridge: float,
+                   with_ground: bool = False):
+    """Per profile, the ``(3,)`` weights ``z`` with front-face fraction ``= z · (c − c_out)``
+    (and, ``with_ground``, also the weights of the ground fraction ``b`` alone).
 
     Each colour ``c`` is unmixed as ``background + b·(ground − background) + w·(legend −
     background)`` by ridge-regularised least squares (per profile: ``c_out`` is that profile's
@@ -412,13 +427,14 @@ def _unmix_weights(c_out: np.ndarray, ground: np.ndarray, legend: np.ndarray, ri
     background (white board text under an overcast sky) cannot turn noise into front face.
 
     With ``M = [g − c_out, l − c_out]`` (3 × 2) and ``A = MᵀM + λI``, ``(b, w) = A⁻¹ Mᵀ (c − c_out)``,
-    so ``b + w = (M A⁻¹ 1) · (c − c_out)``: one 2 × 2 solve per profile, not per sample.
+    so ``b + w = (M A⁻¹ 1) · (c − c_out)``: one 2 × 2 solve per profile, not per sample; and
+    ``b = (M A⁻¹ e₁) · (c − c_out)``.
 
     Args:
         c_out: ``(P, 3)`` background colour per profile; ground, legend: ``(3,)``.
 
     Returns:
-        ``(P, 3)`` weights.
+        ``(P, 3)`` weights; with ``with_ground``, ``(front-face weights, ground weights)``.
     """
     g_col = ground[None, :] - c_out  # (P, 3)
     l_col = legend[None, :] - c_out
@@ -429,7 +445,10 @@ def _unmix_weights(c_out: np.ndarray, ground: np.ndarray, legend: np.ndarray, ri
     a12 = np.einsum("pc,pc->p", g_col, l_col)
     det = a11 * a22 - a12 * a12  # > 0: A is positive definite (λ ≥ 1)
     x1, x2 = (a22 - a12) / det, (a11 - a12) / det  # A⁻¹ (1, 1)
-    return g_col * x1[:, None] + l_col * x2[:, None]
+    z = g_col * x1[:, None] + l_col * x2[:, None]
+    if not with_ground:
+        return z
+    return z, g_col * (a22 / det)[:, None] - l_col * (a12 / det)[:, None]  # A⁻¹ e₁ = (a22, −a12) / det
 
 
 def _dot3(planes: np.ndarray, c: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -451,6 +470,13 @@ def _dot3(planes: np.ndarray, c: np.ndarray, z: np.ndarray) -> np.ndarray:
     t1 *= z[:, 1:2]
     t0 += t1
     return t0
+
+
+def _smooth3(a: np.ndarray) -> np.ndarray:
+    """``a`` ``(P, K)`` smoothed along each row by the kernel (1/4, 1/2, 1/4), its end samples kept."""
+    out = a.copy()
+    out[:, 1:-1] = 0.25 * a[:, :-2] + 0.5 * a[:, 1:-1] + 0.25 * a[:, 2:]
+    return out
 
 
 def _masked_median(vals: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -649,12 +675,15 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     u = ground[None, :] - c_out
     contrast = _row_norm(u)
     unmix = cfg.subpixel in ("unmix", "project")
-    if unmix:
+    ground_test = unmix and cfg.min_ground > 0
+    if ground_test:
+        z, z_ground = _unmix_weights(c_out, ground, legend, cfg.unmix_ridge, with_ground=True)
+        frac = _dot3(planes, c_out, z)
+    elif unmix:
         frac = _dot3(planes, c_out, _unmix_weights(c_out, ground, legend, cfg.unmix_ridge))
     else:
         frac = _dot3(planes, c_out, u) / np.maximum(contrast ** 2, 1e-9)[:, None]
-    sm = frac.copy()
-    sm[:, 1:-1] = 0.25 * frac[:, :-2] + 0.5 * frac[:, 1:-1] + 0.25 * frac[:, 2:]
+    sm = _smooth3(frac)
     win = int(round(2.5 / _STEP))
     # the band |t| ≤ S: slopes b0 … b1 − 1, never the first or last one (|t| ≥ S + 2 there)
     band = np.flatnonzero(np.abs(t[:-1]) <= S)
@@ -670,6 +699,9 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     lo, hi = _window(sm, win)
     hi_b = hi[:, b0:b1]
     rise = peak & (hi_b >= cfg.min_high) & (hi_b - lo[:, b0:b1] >= cfg.min_rise) & (contrast >= cfg.min_contrast)[:, None]
+    if ground_test:  # the rise must lead into ground colour (the outer rim), not only a light one
+        b_sm = _smooth3(_dot3(planes, c_out, z_ground))
+        rise &= _window(b_sm, int(round(cfg.ground_window_px / _STEP)))[1][:, b0:b1] >= cfg.min_ground
     found, k = _first(rise)
     keep = np.flatnonzero(found)
     if not len(keep):
