@@ -11,8 +11,10 @@ from signscale.geometry.homography import apply_homography, board_homography
 from signscale.size import estimate_sign
 from signscale.size.model import Observation, SignObservation
 
-#: A bundled sample whose detected quad stops about 9 px short of the board's right edge.
+#: A bundled sample; its detected quad, with the right edge moved 9 px inside the board (as the
+#: detector's quad was before its refinement's ground-colour test), stops short of the edge.
 SHORT_QUAD = "synth-2024-000007.jpg"
+SHORT_BY_PX = 9.0
 
 
 def test_requad_keeps_the_board_frame_parts_where_they_were_in_the_photo():
@@ -42,7 +44,9 @@ def short_quad_sign(shipped_models, sample_images):
     cam = read_camera_file(sample_images.parent / "cameras.csv").camera_for(SHORT_QUAD, img.width, img.height)
     obs = r["stages"].detect(img.bgr)
     assert len(obs) == 1
-    return obs[0], cam, r, img.bgr
+    short = np.asarray(obs[0].board.quad, float).copy()
+    short[[1, 2], 0] -= SHORT_BY_PX  # TR and BR: the right edge inside the board
+    return requad(obs[0], short), cam, r, img.bgr
 
 
 def test_a_quad_short_of_the_board_edge_is_refined_again_and_sized(short_quad_sign):

@@ -28,11 +28,11 @@ def _board_to_image(quad: np.ndarray, bw: float, bh: float, pts: np.ndarray) -> 
 
 
 def draw_scene(quad=TRUE, ground=BLUE, board=True, side=True, tree=False, building=True,
-               arm_gap_px: float | None = None) -> np.ndarray:
+               arm_gap_px: float | None = None, arm_px: float = 5.0) -> np.ndarray:
     """A sky/building background and a guide board (rim, white border line, legend blocks).
 
-    ``arm_gap_px``: a dark grey arm (5 px thick) runs along the top edge, this far above it,
-    with sky in the gap, as a board hung below its arm.
+    ``arm_gap_px``: a dark grey arm (``arm_px`` thick) runs along the top edge, this far above
+    it, with sky in the gap, as a board hung below its arm.
 
     The board is drawn in its own frame (2000 × 1100 "mm") and mapped onto ``quad`` by the
     homography, on an 8× canvas that is area-averaged down to ``W × H``.
@@ -48,7 +48,7 @@ def draw_scene(quad=TRUE, ground=BLUE, board=True, side=True, tree=False, buildi
         d = (q[1] - q[0]) / np.linalg.norm(q[1] - q[0])
         up = np.array([d[1], -d[0]])  # the top edge's outward normal (board below it)
         a, b = q[0] - 30 * d + arm_gap_px * up, q[1] + 30 * d + arm_gap_px * up
-        _poly(img, np.array([a, b, b + 5 * up, a + 5 * up]), (70, 66, 66))
+        _poly(img, np.array([a, b, b + arm_px * up, a + arm_px * up]), (70, 66, 66))
     if board:
         if side:  # board thickness: a grey strip below and right of the front face
             off = np.array([3.0, 2.0])
@@ -129,6 +129,24 @@ def test_arm_above_board_is_not_its_edge():
         off = refine_board_quad(img, pred, config=RefineConfig(min_ground=0.0))
         on_arm += off.status == "refined" and _err(off.quad)[:2].min() > 7.0
     assert on_arm >= 1
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_thick_arm_close_above_board(seed):
+    """A thick arm 4 px above the board: every profile's outer end is on the arm, so relative
+    to that background the sky in the gap and the board are both "front face" and the board's
+    edge is no rise of the front-face fraction at all; it is one of the ground fraction. Without
+    the ground-colour test the top edge lies on the arm; with it alone, the top edge has too few
+    points and keeps its predicted line; the rise of the ground fraction finds the edge."""
+    img = draw_scene(arm_gap_px=4.0, arm_px=14.0)
+    pred = _perturb(TRUE, seed)
+    res = refine_board_quad(img, pred)
+    assert res.status == "refined" and res.reason == "", res.reason
+    assert _err(res.quad).max() <= 0.6, _err(res.quad)
+    old = refine_board_quad(img, pred, config=RefineConfig(min_ground=0.0))
+    assert _err(old.quad)[:2].min() > 3.0  # on the arm's lower side
+    alone = refine_board_quad(img, pred, config=RefineConfig(ground_rise=False))
+    assert "predicted line kept for top" in alone.reason
 
 
 def test_coarse_keypoint_model_offsets():

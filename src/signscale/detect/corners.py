@@ -25,7 +25,10 @@ a few pixels off. :func:`refine_board_quad` moves them onto the board's edges in
    the sky in the gap between arm and board unmixes as legend colour (white); taking that rise
    put the top edge on the arm's lower side (validation scenes: quads 2–20 % too tall). (An
    arm that lies wholly inside the band, sky on both sides, is still taken for the board's
-   rim: against a light sky the dark arm unmixes as ground colour.)
+   rim: against a light sky the dark arm unmixes as ground colour; so is a gap shorter than
+   2.5 px.) Relative to an arm as background, the gap's sky and the board are both front face,
+   so the board's edge may be no rise of that fraction at all: a profile without an accepted
+   rise takes the outermost rise of the ground fraction alone.
 3. **Robust line per edge.** RANSAC over point pairs (1 px inlier tolerance), then total
    least squares on the inliers (twice). Occluders (trees, poles) and clutter only remove or
    corrupt some profiles; they become outliers. Profiles that would sample outside the image
@@ -96,6 +99,8 @@ class RefineConfig:
             fraction (the unmixing's ground weight alone) of at least this much within
             ``ground_window_px`` after it; 0 turns the test off.
         ground_window_px: see ``min_ground``.
+        ground_rise: on a profile without such a rise, take the outermost rise of the ground
+            fraction alone (same thresholds).
         min_span_frac: the inliers must spread over at least this fraction of the stretch
             covered by all edge points (a line through one end only is likely turned).
         min_fitted_edges: fewer fitted edges keep the input quad (3: one occluded or clipped
@@ -132,6 +137,7 @@ class RefineConfig:
     clamp: bool = True
     min_ground: float = 0.3
     ground_window_px: float = 2.5
+    ground_rise: bool = True
 
 
 @dataclass
@@ -472,6 +478,21 @@ def _dot3(planes: np.ndarray, c: np.ndarray, z: np.ndarray) -> np.ndarray:
     return t0
 
 
+def _rises(sm: np.ndarray, b0: int, b1: int, win: int, cfg: "RefineConfig", contrast: np.ndarray):
+    """Candidate rises of the smoothed fraction ``sm`` ``(P, K)`` at slopes ``b0 … b1 − 1``: a local
+    maximum of the slope whose low → high change within ``win`` samples is at least
+    ``cfg.min_rise`` and reaches ``cfg.min_high``, on a profile of enough contrast. Equal slopes
+    (a plateau, common on 8-bit colours) are each a maximum, whatever the rounding. Returns
+    ``(rise (P, b1 − b0), lo, hi)`` with ``lo, hi = _window(sm, win)``."""
+    df = sm[:, 1:] - sm[:, :-1]  # np.diff
+    mid_df = df[:, b0:b1]
+    peak = (mid_df > 0) & (mid_df >= df[:, b0 - 1:b1 - 1] - _TIE) & (mid_df >= df[:, b0 + 1:b1 + 1] - _TIE)
+    lo, hi = _window(sm, win)
+    hi_b = hi[:, b0:b1]
+    rise = peak & (hi_b >= cfg.min_high) & (hi_b - lo[:, b0:b1] >= cfg.min_rise) & (contrast >= cfg.min_contrast)[:, None]
+    return rise, lo, hi
+
+
 def _smooth3(a: np.ndarray) -> np.ndarray:
     """``a`` ``(P, K)`` smoothed along each row by the kernel (1/4, 1/2, 1/4), its end samples kept."""
     out = a.copy()
@@ -690,19 +711,17 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     if not len(band):
         return none_found
     b0, b1 = int(band[0]), int(band[-1]) + 1
-    # the outermost rise into the board (from background or a side face): a local maximum of
-    # the slope inside the band whose low → high change within ±2.5 px is large enough; equal
-    # slopes (a plateau, common on 8-bit colours) are each a maximum, whatever the rounding
-    df = sm[:, 1:] - sm[:, :-1]  # np.diff
-    mid_df = df[:, b0:b1]
-    peak = (mid_df > 0) & (mid_df >= df[:, b0 - 1:b1 - 1] - _TIE) & (mid_df >= df[:, b0 + 1:b1 + 1] - _TIE)
-    lo, hi = _window(sm, win)
-    hi_b = hi[:, b0:b1]
-    rise = peak & (hi_b >= cfg.min_high) & (hi_b - lo[:, b0:b1] >= cfg.min_rise) & (contrast >= cfg.min_contrast)[:, None]
+    # the outermost rise into the board (from background or a side face)
+    rise, lo, hi = _rises(sm, b0, b1, win, cfg, contrast)
     if ground_test:  # the rise must lead into ground colour (the outer rim), not only a light one
         b_sm = _smooth3(_dot3(planes, c_out, z_ground))
         rise &= _window(b_sm, int(round(cfg.ground_window_px / _STEP)))[1][:, b0:b1] >= cfg.min_ground
     found, k = _first(rise)
+    if ground_test and cfg.ground_rise and not found.all():
+        # no such rise: the outermost rise of the ground fraction alone (the outer end of the
+        # profile on an arm, a light gap before the board: both "front face" against the arm)
+        fb, kb = _first(_rises(b_sm, b0, b1, win, cfg, contrast)[0])
+        k, found = np.where(found, k, kb), found | fb
     keep = np.flatnonzero(found)
     if not len(keep):
         return none_found
