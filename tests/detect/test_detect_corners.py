@@ -321,3 +321,38 @@ def test_detect_sign_parts_applies_refinement(refine, scene, expect):
         assert ("refine_status" in attrs) == refine
         if refine:
             assert attrs["refine_status"] == "kept" and attrs["refine_reason"]
+
+
+#: A board seen under strong perspective: its sides sheared by 70 px over its width.
+SHEARED = np.array([[150.4, 60.2], [340.7, 130.6], [335.1, 250.3], [145.6, 171.8]])
+
+
+def test_sheared_board_refines_from_its_colour_region():
+    """Keypoints as bad as the shipped pose model's under strong perspective (the box's corners,
+    tens of px off a sheared board's): neither the box nor the keypoints refine (a corner would
+    move too far), the colour region's quad does, and the pipeline says it started there."""
+    from signscale.detect.corners import region_quad
+    from signscale.detect.onnx import TwoStageConfig, detect_sign_parts
+
+    img = draw_scene(quad=SHEARED)
+    box_corners = np.array([[SHEARED[:, 0].min(), SHEARED[:, 1].min()], [SHEARED[:, 0].max(), SHEARED[:, 1].min()],
+                            [SHEARED[:, 0].max(), SHEARED[:, 1].max()], [SHEARED[:, 0].min(), SHEARED[:, 1].max()]])
+    assert _err(box_corners, SHEARED).max() > 70
+    assert refine_board_quad(img, box_corners).status == "kept"
+    start = region_quad(img, np.r_[box_corners.min(0), box_corners.max(0)])
+    assert start is not None and _err(start, SHEARED).max() < 4.0, start
+    signs = detect_sign_parts(img, _SceneStub(box_corners), None, TwoStageConfig())
+    attrs = signs[0].board.attributes
+    assert attrs["quad_source"] == "refined" and attrs["refine_start"] == "region"
+    assert _err(signs[0].board.quad, SHEARED).max() < 1.0, _err(signs[0].board.quad, SHEARED)
+    np.testing.assert_allclose(attrs["quad_predicted"], start)
+
+
+def test_region_quad_needs_a_board():
+    from signscale.detect.corners import region_quad
+
+    img = draw_scene(board=False)
+    box = np.r_[TRUE.min(0), TRUE.max(0)]
+    q = region_quad(img, box)
+    assert q is None or refine_board_quad(img, q).status == "kept"
+    assert region_quad(img, [10, 10, 12, 12]) is None  # a box too small to search

@@ -969,3 +969,75 @@ def refine_board_quad(image_bgr: np.ndarray, quad, *, search_px: float | None = 
     g = tuple(float(v) for v in ground[0])
     return RefineResult(new, "refined", reason, q0.copy(), shift, np.array([e.rms_px for e in edges], float),
                         edges, g, S, passes)
+
+
+# ---------------------------------------------------------------- a start from the board's colour region
+
+#: :func:`region_quad`: the search window reaches this fraction of the box's size beyond it.
+REGION_MARGIN = 0.25
+
+
+def region_quad(image_bgr: np.ndarray, box) -> np.ndarray | None:
+    """A start for :func:`refine_board_quad` from the board's colour region, for a board whose
+    predicted corners are too far off to refine (strong perspective: the pose model's keypoints
+    then lie up to tens of px from a sheared board's corners, while its box still covers it).
+
+    1. The ground colour: :func:`ground_colour` in the middle of the box (its central half in
+       each direction: on the board even where the predicted corners are far off).
+    2. Around ``box`` (``x1, y1, x2, y2``, widened by :data:`REGION_MARGIN` of its size each
+       side), the pixels whose colour lies within ``τ`` of the ground colour, ``τ`` half the
+       median distance of the window's border pixels from it (clipped to 20–80 BGR units): what
+       is as far from the background as from the board's own colour is not board.
+    3. A closing (a square of 8 % of the box's shorter side) fills the legend; the connected
+       region with most pixels inside the box (at least 30 % of the box) is the board.
+    4. Its convex hull, simplified (Douglas–Peucker, tolerance 1–10 % of its perimeter) until it
+       has 4 vertices: the quad, in canonical order. ``None`` when it never has exactly 4 (a
+       board cut by an occluder into a shape of more sides is left to the other starts).
+
+    The result is only a start: the caller refines it (and keeps it only when that refines).
+    """
+    img = _as_image(image_bgr)
+    h, w = img.shape[:2]
+    x1, y1, x2, y2 = (float(v) for v in box)
+    bw, bh = x2 - x1, y2 - y1
+    if not (bw > 4 and bh > 4):
+        return None
+    X0, Y0 = int(max(0.0, x1 - REGION_MARGIN * bw)), int(max(0.0, y1 - REGION_MARGIN * bh))
+    X1, Y1 = int(min(w, x2 + REGION_MARGIN * bw + 1)), int(min(h, y2 + REGION_MARGIN * bh + 1))
+    if X1 - X0 < 8 or Y1 - Y0 < 8:
+        return None
+    mid = np.array([[x1 + bw / 4, y1 + bh / 4], [x2 - bw / 4, y1 + bh / 4], [x2 - bw / 4, y2 - bh / 4],
+                    [x1 + bw / 4, y2 - bh / 4]])
+    colours = ground_colour(img, mid, 0.0)
+    if colours is None:
+        return None
+    win = img[Y0:Y1, X0:X1].astype(np.float32)
+    d = np.linalg.norm(win - colours[0].astype(np.float32)[None, None, :], axis=2)
+    border = np.concatenate([d[0], d[-1], d[1:-1, 0], d[1:-1, -1]])
+    tau = float(np.clip(0.5 * np.median(border), 20.0, 80.0))
+    k = max(3, int(0.08 * min(bw, bh)) | 1)
+    mask = cv2.morphologyEx((d < tau).astype(np.uint8), cv2.MORPH_CLOSE,
+                            cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)))
+    n, labels, _, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return None
+    inside = labels[max(0, int(y1) - Y0):max(0, int(y2) - Y0), max(0, int(x1) - X0):max(0, int(x2) - X0)]
+    counts = np.bincount(inside.ravel(), minlength=n)
+    counts[0] = 0
+    best = int(counts.argmax())
+    if counts[best] < 0.3 * bw * bh:
+        return None
+    contours, _ = cv2.findContours((labels == best).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    hull = cv2.convexHull(max(contours, key=cv2.contourArea))
+    perimeter = cv2.arcLength(hull, True)
+    for eps in np.linspace(0.01, 0.1, 19):
+        poly = cv2.approxPolyDP(hull, float(eps) * perimeter, True)
+        if len(poly) < 4:
+            return None
+        if len(poly) == 4:
+            # pixel (c, r) of the window covers [c, c + 1): its centre is c + 0.5 (annotation frame)
+            try:
+                return order_corners(poly.reshape(4, 2).astype(float) + np.array([X0 + 0.5, Y0 + 0.5]))
+            except QuadError:
+                return None
+    return None

@@ -380,8 +380,9 @@ def board_quad(det: Detection) -> tuple[np.ndarray, str]:
 
 
 def _refined_board_quad(image: np.ndarray, quad: np.ndarray, source: str, det: Detection):
-    """Refine the board corners, from the box corners first and from the keypoints only when
-    the refinement from the box is rejected.
+    """Refine the board corners, from the box corners first, from the keypoints only when
+    the refinement from the box is rejected, and from the board's colour region
+    (:func:`signscale.detect.corners.region_quad`) only when both are.
 
     The shipped pose head places keypoints several pixels off while its box is tight; a start
     far from the board (such as the box of a board under strong perspective) is rejected by the
@@ -390,21 +391,30 @@ def _refined_board_quad(image: np.ndarray, quad: np.ndarray, source: str, det: D
     boards: 60 scenes seed 7000, 400 scenes seed 7100, the training set's 60 test scenes):
     median / p90 corner error 1.56 / 17.0 px with 1.2 refinements per board, against
     1.70 / 18.1 px with 2 when both starts were refined and the smaller mean edge residual
-    won (the two residuals are alike, and the smaller did not pick the better start). When no
-    start refines, the predicted quad stays.
+    won (the two residuals are alike, and the smaller did not pick the better start). Under
+    strong perspective the keypoints too can lie tens of px off a sheared board's corners; the
+    colour region's quad is then the third start (README, section Sizing, **Corners from the
+    colour region**). When no start refines, the predicted quad stays.
 
     Returns:
-        ``(quad, source, refine_result)`` with source ``refined`` (from either start) or the
-        unrefined ``source``; when nothing refines, the result of the predicted quad's start.
+        ``(quad, source, refine_result, start)``: source ``refined`` (from any start) or the
+        unrefined ``source``; ``start`` the start that refined (``box`` / ``keypoints`` /
+        ``region``, ``None`` when none did); when nothing refines, the result of the
+        predicted quad's start.
     """
-    from .corners import refine_board_quad
+    from .corners import refine_board_quad, region_quad
 
-    starts = [det.box_quad(), quad] if source == "keypoints" else [quad]
-    for q in starts:
+    starts = [("box", det.box_quad()), ("keypoints", quad)] if source == "keypoints" else [(source, quad)]
+    for name, q in starts:
         res = refine_board_quad(image, q)
         if res.status == "refined":
-            return res.quad, "refined", res
-    return quad, source, res
+            return res.quad, "refined", res, name
+    region = region_quad(image, det.box)
+    if region is not None:
+        again = refine_board_quad(image, region)
+        if again.status == "refined":
+            return again.quad, "refined", again, "region"
+    return quad, source, res, None
 
 
 def board_aspect(quad: np.ndarray) -> float:
@@ -521,7 +531,8 @@ def detect_sign_parts(image: np.ndarray, scene_det: Detector, board_det: Detecto
         normalised u, v of the board). Attributes carry ``box`` (image px xyxy),
         ``quad_source`` (``keypoints`` | ``box`` | ``refined``), ``kpt_conf`` and ``crop_size``
         (W, H); with ``config.refine_corners`` also ``refine_status``, ``refine_reason``,
-        ``corner_shift_px``, ``edge_rms_px`` and, when refined, ``quad_predicted``.
+        ``corner_shift_px``, ``edge_rms_px`` and, when refined, ``refine_start`` (``box`` |
+        ``keypoints`` | ``region``) and ``quad_predicted`` (that start's quad).
     """
     cfg = config or TwoStageConfig()
     h, w = image.shape[:2]
@@ -536,9 +547,11 @@ def detect_sign_parts(image: np.ndarray, scene_det: Detector, board_det: Detecto
         quad, source = board_quad(b)
         attrs: dict[str, Any] = {"box": [float(v) for v in b.box], "quad_source": source}
         if cfg.refine_corners:
-            quad, source, ref = _refined_board_quad(image, quad, source, b)
+            quad, source, ref, start = _refined_board_quad(image, quad, source, b)
             attrs.update(ref.attributes())
             attrs["quad_source"] = source
+            if start is not None:
+                attrs["refine_start"] = start
             if ref.status == "refined":
                 attrs["quad_predicted"] = [[float(x), float(y)] for x, y in ref.input_quad]
         if b.kpt_conf is not None:
