@@ -41,6 +41,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO / "src"), str(REPO)]
 
+from bench.machine import describe  # noqa: E402
+
 
 def make_images(src: Path, dst: Path, n: int) -> Path:
     dst.mkdir(parents=True, exist_ok=True)
@@ -261,7 +263,7 @@ def main() -> None:
 
     cv2.setNumThreads(1)  # one thread per core, as in the build's worker processes
     tmp = Path(tempfile.mkdtemp(prefix="bench-build-"))
-    res: dict = {"workers": a.workers, "cpu_count": os.cpu_count()}
+    res: dict = {"workers": a.workers, "cpu_count": os.cpu_count(), "machine": describe()}
     try:
         imgs = make_images(a.samples, tmp / "tp", a.throughput_n)
         res.update(throughput_n=a.throughput_n, **throughput_rounds(imgs, tmp, a.models, a.workers, a.rounds, a.executor))

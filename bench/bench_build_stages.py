@@ -27,6 +27,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO / "src"), str(REPO)]
 
+from bench.machine import describe  # noqa: E402
+
 #: Calls of the sizing engine into modules timed on their own (those present are wrapped).
 ENGINE_CALLS = ("measure_references", "board_quad_check", "board_colour", "fuse")
 
@@ -108,7 +110,7 @@ def main() -> None:
     rows.update(engine_calls)
     rows.update(best)
     extra = sum(rows.values())
-    res = {"images": len(files), "signs_per_pass": n_signs, "passes": a.passes,
+    res = {"machine": describe(), "images": len(files), "signs_per_pass": n_signs, "passes": a.passes,
            "load_avg_1min": round(os.getloadavg()[0], 1), "raw_detector_cpu_ms": round(1000 * raw, 2),
            "stages_cpu_ms": {k: round(1000 * v, 2) for k, v in rows.items()},
            "all_but_inference_cpu_ms": round(1000 * extra, 2), "all_but_inference_x_raw": round(extra / raw, 3)}
