@@ -522,16 +522,22 @@ def fit_detected(items, cfg: SizingConfig) -> dict:
     * ``side_ratio_sigma``: q90 of |log(mean side ratio / true aspect)| over those quads / 1.645;
     * ``column_box_width`` / ``column_box_length``: median of log(box / truth) of the detected
       column boxes (width through each column's own depth, length in board heights), and their
-      robust σ (1.4826 MAD).
+      robust σ (1.4826 MAD);
+    * ``aspect_mixture``: the engine's aspect of those quads (the homography's combined with the
+      mean side ratio, as :func:`signscale.size.estimate.estimate_sign` computes it) against the
+      truth, log(aspect / true aspect), fitted as a zero-mean two-component Gaussian mixture
+      (:func:`fit_aspect_mixture`) → ``aspect_core_sigma``, ``aspect_outlier_sigma``,
+      ``aspect_outlier_rate``.
     """
     from dataclasses import replace as _replace
 
     from signscale.geometry.rectify import BoardGeometryError, rectify_board
+    from signscale.size.estimate import _with_side_ratio
     from signscale.size.failsafe import measure_structure
     from signscale.size.references import board_colour, board_quad_check
     grid = (1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 3.0)
     zs = {g: [] for g in grid}
-    dia, length, corner, side = [], [], [], []
+    dia, length, corner, side, aspect = [], [], [], [], []
     for s, tr, img in items:
         cam = camera_of(tr)
         size = (s.image_width, s.image_height)
@@ -545,6 +551,7 @@ def fit_detected(items, cfg: SizingConfig) -> dict:
         corner.append(np.abs(s.board.quad - np.asarray(tr["board_quad"]).reshape(4, 2)).ravel())
         sides = np.linalg.norm(s.board.quad - np.roll(s.board.quad, -1, axis=0), axis=1)
         side.append(abs(math.log((sides[0] + sides[2]) / (sides[1] + sides[3])) - true_aspect))
+        aspect.append(math.log(_with_side_ratio(plane, cfg)[0].aspect) - true_aspect)
         for g in grid:
             pg = rectify_board(s.board.quad, cam, size, corner_sigma_px=g, seed=cfg.seed)
             zs[g].append(abs(math.log(pg.aspect) - true_aspect) / max(pg.aspect_sigma, 1e-9))
@@ -568,7 +575,29 @@ def fit_detected(items, cfg: SizingConfig) -> dict:
             "corner_error_px_per_axis": {"median": round(float(np.median(corner)), 2),
                                          "q90": round(float(np.quantile(corner, 0.9)), 2)},
             "n_boards": len(zs[grid[0]]), "column_box_width": model(dia), "column_box_length": model(length),
-            "side_ratio_sigma": round(float(np.quantile(side, 0.9)) / Z90, 3) if side else None}
+            "side_ratio_sigma": round(float(np.quantile(side, 0.9)) / Z90, 3) if side else None,
+            "aspect_mixture": fit_aspect_mixture(aspect) if len(aspect) >= 10 else None}
+
+
+def fit_aspect_mixture(errors, iters: int = 500) -> dict:
+    """Zero-mean two-component Gaussian mixture of ``errors`` (log aspect errors) by EM:
+    ``{"aspect_core_sigma", "aspect_outlier_sigma", "aspect_outlier_rate", "n", "abs_quantiles"}``
+    (started at σ 0.04 / 0.3, weight 0.2; the core is the narrower component)."""
+    e = np.asarray(errors, dtype=float)
+    s1, s2, eps = 0.04, 0.3, 0.2
+    for _ in range(iters):
+        p1 = (1.0 - eps) * np.exp(-0.5 * (e / s1) ** 2) / s1
+        p2 = eps * np.exp(-0.5 * (e / s2) ** 2) / s2
+        r2 = p2 / np.maximum(p1 + p2, 1e-300)
+        r1 = 1.0 - r2
+        s1 = math.sqrt(float(np.sum(r1 * e ** 2) / max(np.sum(r1), 1e-12)))
+        s2 = math.sqrt(float(np.sum(r2 * e ** 2) / max(np.sum(r2), 1e-12)))
+        eps = float(np.mean(r2))
+    if s1 > s2:
+        s1, s2, eps = s2, s1, 1.0 - eps
+    q = np.quantile(np.abs(e), [0.5, 0.75, 0.9, 0.95])
+    return {"aspect_core_sigma": round(s1, 3), "aspect_outlier_sigma": round(s2, 3), "aspect_outlier_rate": round(eps, 3),
+            "n": int(len(e)), "abs_quantiles": {k: round(float(v), 3) for k, v in zip(("q50", "q75", "q90", "q95"), q)}}
 
 
 def pct(x) -> str:

@@ -168,6 +168,46 @@ def test_standard_size_of_a_poorly_known_width_keeps_its_spread(design_catalog):
     assert out["sigma_log"][0] > 0.05 and out["posterior"] < 0.9
 
 
+def _two_sizes(design):
+    recs = [r for r in _records(design, "general", 300.0)
+            if (r.board_width_mm, r.board_height_mm) in ((2800.0, 2200.0), (3500.0, 2400.0))]
+    assert {(r.board_width_mm, r.board_height_mm) for r in recs} == {(2800.0, 2200.0), (3500.0, 2400.0)}
+    return recs
+
+
+def test_standard_size_weighs_the_aspect_by_the_correlation(design_catalog):
+    from signscale.size.estimate import _standard_size
+    recs = _two_sizes(design_catalog)
+    # 3150 x 2200 mm, both axes known to 10 %: per axis 2800 x 2200 is nearer (12 % in W) than
+    # 3500 x 2400 (10 % in W and 9 % in H), but the aspect 1.43 is that of 3500 x 2400 (1.46;
+    # 2800 x 2200: 1.27). When the scale error moves both axes together (rho 0.95), the
+    # aspect decides; with independent axes it does not.
+    m, s = (math.log(3150.0), math.log(2200.0)), (0.10, 0.10)
+    assert _standard_size(m, s, recs)["record_mm"] == [2800.0, 2200.0]
+    assert _standard_size(m, s, recs, rho=0.95)["record_mm"] == [3500.0, 2400.0]
+
+
+def test_standard_size_of_a_mixture(design_catalog):
+    from signscale.size.estimate import _standard_size
+    recs = _two_sizes(design_catalog)
+    m, s = (math.log(3150.0), math.log(2200.0)), (0.10, 0.10)
+    one = _standard_size(m, s, recs, rho=0.95)
+    # two equal halves of one measurement are that measurement
+    same = _standard_size(m, s, recs, rho=0.95, mixture=[(0.5, m, s, 0.95), (0.5, m, s, 0.95)])
+    assert same["record_mm"] == one["record_mm"] and same["posterior"] == one["posterior"]
+    assert same["board_mm"] == pytest.approx(one["board_mm"], rel=1e-9)
+    assert same["sigma_log"] == pytest.approx(one["sigma_log"], rel=1e-9)
+    # an aspect that is right (rho 0.95) with weight 0.8, or off (independent axes, 0.2): the
+    # right aspect's size wins, with a posterior below the right aspect's alone (the other
+    # component, the width alone, barely tells the two sizes apart)
+    mix = _standard_size(m, s, recs, rho=0.95, mixture=[(0.8, m, s, 0.95), (0.2, m, (0.1, 0.3), 0.0)])
+    assert mix["record_mm"] == [3500.0, 2400.0]
+    assert 0.5 < mix["posterior"] < one["posterior"]
+    # the mixture decides the size; the board within it is the fused measurement's posterior
+    assert mix["board_mm"] == pytest.approx(one["board_mm"], rel=1e-9)
+    assert mix["sigma_log"][0] >= one["sigma_log"][0]  # the less decisive choice, the wider
+
+
 def test_standard_size_without_records_is_none():
     from signscale.size.estimate import _standard_size
     assert _standard_size((8.0, 7.7), (0.05, 0.05), []) is None

@@ -222,6 +222,15 @@ class SizingConfig:
             their number of records, the structure not used).
         snap_temperature_detected: ``snap_temperature`` for signs whose board was *detected*
             (fitted on the shipped detector's output; ``None``: use ``snap_temperature``).
+        snap_correlated: the snap compares the standard sizes with the measurement under its
+            full 2 × 2 covariance (the correlation of log W and log H from the Monte Carlo),
+            so a size whose aspect the quad contradicts is far from it; ``False``: the per-axis
+            σ alone (independent axes, as before).
+        aspect_core_sigma, aspect_outlier_sigma, aspect_outlier_rate: the quad's aspect in the
+            snap of a detected board is right to ``aspect_core_sigma`` (log) or, with
+            probability ``aspect_outlier_rate``, off by ``aspect_outlier_sigma``
+            (:func:`signscale.size.estimate._aspect_mixture`); ``aspect_core_sigma=None``: one
+            Gaussian with the plane's σ.
         calibration_source: where the calibration factors came from.
         seed: RNG seed of the Monte Carlo (the engine is deterministic).
     """
@@ -280,6 +289,13 @@ class SizingConfig:
     fallback_temperature_detected: float | None = None
     snap_temperature: float | None = None
     snap_temperature_detected: float | None = None
+    snap_correlated: bool = True
+    # fitted by bench/bench_sizing.py --fit-detected on the validation scenes (seed 6001, 200 scenes;
+    # 171 detected quads that pass the quad check): a zero-mean two-component Gaussian mixture of
+    # log(engine aspect / true aspect), EM (bench/results/detected/fit_detected.json, "aspect_mixture")
+    aspect_core_sigma: float | None = 0.045
+    aspect_outlier_sigma: float = 0.348
+    aspect_outlier_rate: float = 0.202
     calibration_source: str = "uncalibrated"
     seed: int = 0
     extra: dict[str, Any] = field(default_factory=dict)

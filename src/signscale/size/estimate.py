@@ -68,7 +68,7 @@ from ..geometry.quad import quad_sides
 from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
 from .config import REFERENCE_PRIORITY, Z90, SizingConfig, pitch_prior, with_horizon
 from .failsafe import TERM_SLACK, measure_structure, rank_records, rounded_terms, support_limits
-from .fusion import Fusion, Hypothesis, catalog_index, fuse, npmax, npmedian, npmin, wls_system
+from .fusion import Fusion, Hypothesis, catalog_index, fuse, npmax, npmedian, npmin, solve_wls, wls_system
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
 from .references import Measurement, board_colour, board_quad_check, box_extent, measure_references
 
@@ -174,28 +174,33 @@ def _wls_map(groups: list[dict[str, Any]], sigma_a: float) -> np.ndarray:
 
 
 def _mc_sizes(fusion: Fusion, meas: list[Measurement], plane: BoardPlane, pert, config: SizingConfig,
-              rng: np.random.Generator) -> np.ndarray:
+              rng: np.random.Generator, aspect_sigmas: tuple[float, ...] | None = None
+              ) -> np.ndarray | list[np.ndarray]:
     """Monte-Carlo (log W, log H) draws for a fusion with a fixed inlier set.
 
     Draw j re-measures every box reference (its box edges moved by pixel noise) through the
     j-th perturbed board homography, adds measurement noise to the other references, a uniform
     draw within its catalog tolerance to each group and noise to the aspect, and re-fits. The
     random numbers come from ``rng`` in that order, draw by draw; the geometry and the re-fits
-    of all draws are computed at once.
+    of all draws are computed at once. ``aspect_sigmas``: the draws again for each of these
+    aspect σ instead of the plane's (the same random numbers, the aspect's noise scaled and the
+    fit weighted by each σ; a list of arrays, one per σ).
     """
     _, hs = pert
     inl = set(fusion.inliers)
     ms = list({(m.part_id, m.dimension): m for m in meas if m.part_id in inl}.values())
     groups = fusion.groups
     n = len(hs)
+    sigmas = (plane.aspect_sigma,) if aspect_sigmas is None else tuple(aspect_sigmas)
+    none = [np.zeros((0, 2)) for _ in sigmas]
     if n == 0:
-        return np.zeros((0, 2))
+        return none[0] if aspect_sigmas is None else none
     box = np.zeros((n, len(ms), 4, 2))
     noise = np.zeros((n, len(ms)))
     is_box = [m.uv is not None for m in ms]
     sd = np.array([m.detail.get("box_sigma_px", config.box_sigma_px) if b else m.sigma for m, b in zip(ms, is_box)])
     tol = np.array([g["s_tol"] * math.sqrt(3.0) for g in groups])
-    if (sd < 0).any() or plane.aspect_sigma < 0:
+    if (sd < 0).any() or min(sigmas) < 0:
         raise ValueError("scale < 0")  # as rng.normal
     # the generator's standard draws in the order of the per-draw calls rng.normal(0, s, …),
     # rng.uniform(-t, t); numpy computes those as 0 + s·z and -t + (t - -t)·u, done below at once.
@@ -224,11 +229,10 @@ def _mc_sizes(fusion: Fusion, meas: list[Measurement], plane: BoardPlane, pert, 
     if len(nk):
         noise[:, nk] = 0.0 + sd[nk][None, :] * zr[:, start[nk]]
     uni = -tol + (tol - -tol) * zu
-    asp = 0.0 + plane.aspect_sigma * za
     try:
-        wls = _wls_map(groups, plane.aspect_sigma)
+        wls = [_wls_map(groups, sa) for sa in sigmas]
     except (ValueError, np.linalg.LinAlgError):
-        return np.zeros((0, 2))
+        return none[0] if aspect_sigmas is None else none
     inv = np.swapaxes(np.linalg.inv(hs), 1, 2)
     for k, m in enumerate(ms):
         if m.uv is None:
@@ -248,8 +252,8 @@ def _mc_sizes(fusion: Fusion, meas: list[Measurement], plane: BoardPlane, pert, 
     count = member.sum(axis=1)
     mean = np.where(member[None], noise[:, None, :], 0.0).sum(axis=2) / np.maximum(count, 1)  # (n, G)
     y = np.array([g["y"] for g in groups])[None, :] + mean + uni
-    obs = np.column_stack([y, math.log(plane.aspect) + asp])
-    return obs @ wls.T
+    out = [np.column_stack([y, math.log(plane.aspect) + (0.0 + sa * za)]) @ m.T for sa, m in zip(sigmas, wls)]
+    return out[0] if aspect_sigmas is None else out
 
 
 def _snap_pipe(d_mm: float, sigma: float, prior_mm: float | None) -> tuple[float, dict[str, Any]]:
@@ -312,9 +316,72 @@ def _size_evidence(ranked: list[tuple[float, DesignRecord, dict]], temperature: 
     return out
 
 
+def _cov2(sigma: tuple[float, float], rho: float) -> np.ndarray:
+    """2 × 2 covariance of per-axis σ ``sigma`` (floored at 1e-6) and correlation ``rho``
+    (clipped to ±0.99; 0 when not finite)."""
+    sd = np.sqrt(np.maximum(np.array(sigma, dtype=float) ** 2, 1e-12))
+    r = min(max(float(rho), -0.99), 0.99) if math.isfinite(rho) else 0.0
+    return np.array([[sd[0] ** 2, r * sd[0] * sd[1]], [r * sd[0] * sd[1], sd[1] ** 2]])
+
+
+def _mixture_sigmas(plane: BoardPlane, config: SizingConfig) -> tuple[float, float] | None:
+    """The aspect σ of the two components of :func:`_aspect_mixture`, or None when it is off
+    (``aspect_core_sigma`` None, a rate outside (0, 1)) or the plane's aspect is already known
+    better than the core σ."""
+    sc, st, eps = config.aspect_core_sigma, config.aspect_outlier_sigma, config.aspect_outlier_rate
+    if not (sc and st and 0.0 < eps < 1.0) or plane.aspect_sigma <= sc:
+        return None
+    return sc, st
+
+
+def _aspect_mixture(fusion: Fusion, plane: BoardPlane, config: SizingConfig, draws: list[np.ndarray]
+                    ) -> list[tuple[float, tuple[float, float], tuple[float, float], float]] | None:
+    """The fused board as a two-component mixture over the quad's aspect: right to
+    ``config.aspect_core_sigma`` (weight 1 − ``aspect_outlier_rate``) or off by
+    ``aspect_outlier_sigma`` (a quad on an arm, part of the board, a sheared board).
+
+    Detected quads have heavy-tailed aspect errors (validation scenes: |log error| median 3.9 %,
+    p90 24 %, p95 50 %); one Gaussian σ (the plane's, ≈ 12 %) trusts a good aspect too little
+    and a bad one too much. Each component re-fits the same references with its aspect σ (the
+    joint WLS of the fusion); ``draws``: the Monte Carlo's draws under each component's aspect σ
+    (:func:`_mc_sizes` with ``aspect_sigmas``), for the per-axis σ and the correlation. None
+    when :func:`_mixture_sigmas` is, or a component's fit fails.
+    """
+    sigmas = _mixture_sigmas(plane, config)
+    if sigmas is None:
+        return None
+    eps = config.aspect_outlier_rate
+    out = []
+    for weight, sig_a, d in zip((1.0 - eps, eps), sigmas, draws):
+        try:
+            lw, lh, cov, chi2, dof = solve_wls(fusion.groups, math.log(plane.aspect), sig_a)
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+        if dof > 0 and chi2 / dof > 1.0:
+            cov = cov * (chi2 / dof)
+        sw = max(float(np.std(d[:, 0])) if len(d) > 3 else 0.0, math.sqrt(max(cov[0, 0], 0.0)))
+        sh = max(float(np.std(d[:, 1])) if len(d) > 3 else 0.0, math.sqrt(max(cov[1, 1], 0.0)))
+        out.append((weight, (lw, lh), (sw, sh), _correlation(d, cov)))
+    return out
+
+
+def _correlation(draws: np.ndarray, cov: np.ndarray) -> float:
+    """Correlation of the fused (log W, log H): of the Monte-Carlo draws (more than 3 and both
+    axes varying), else of the fusion's covariance; 0 where neither has one."""
+    for c in ((np.cov(draws.T) if len(draws) > 3 else None), cov):
+        if c is None:
+            continue
+        c = np.asarray(c, dtype=float)
+        den = math.sqrt(max(float(c[0, 0]), 0.0) * max(float(c[1, 1]), 0.0))
+        if den > 0 and math.isfinite(den):
+            return float(c[0, 1]) / den
+    return 0.0
+
+
 def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
-                   records: list[DesignRecord], evidence: dict[tuple[float, float], float] | None = None
-                   ) -> dict[str, Any] | None:
+                   records: list[DesignRecord], evidence: dict[tuple[float, float], float] | None = None,
+                   rho: float = 0.0, mixture: list[tuple[float, tuple[float, float], tuple[float, float], float]]
+                   | None = None) -> dict[str, Any] | None:
     """The board size given the measurement and the chosen class's standard sizes (posterior).
 
     Boards are made in the design catalog's sizes, each within the records' slack s
@@ -322,11 +389,21 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     is a mixture with one component per distinct record size, weighted by its number of
     records (every record equally likely), or with ``evidence`` (:func:`_size_evidence`) by
     how well its records fit the structure seen (log weights; a size without an entry gets
-    none). The measurement is Gaussian with its σ per axis
-    (the Monte Carlo's, before calibration). The posterior is again a mixture: one component
-    per size, weight n · N(measured; size, σ² + s²), mean the precision-weighted mean of the
-    size and the measurement, σ² = (1/s² + 1/σ²)⁻¹. The board is the mean of the most probable
-    component, its σ² that component's plus the components' weighted spread about it. A board
+    none). The measurement is Gaussian with its σ per axis (the Monte Carlo's, before
+    calibration) and the correlation ``rho`` of its two axes: references that fix the board's
+    scale move log W and log H together, the quad's aspect fixes their difference far better
+    (text lines alone: ρ ≈ 0.9), so a size of the wrong aspect is as far from the measurement
+    as its aspect error says, not as its per-axis distances do. The posterior is again a
+    mixture: one component per size, weight n · N(measured; size, Σ + S) (Σ the measurement's
+    2 × 2 covariance, S = diag(s²)), mean P (S⁻¹ size + Σ⁻¹ measured) with P = (S⁻¹ + Σ⁻¹)⁻¹.
+    The board is the mean of the most probable component, its σ² that component's (the
+    diagonal of P) plus the components' weighted spread about it. ``mixture``: the likelihood
+    of each size from a mixture instead, ``[(weight, measured, sigma, rho), …]`` (the quad's
+    aspect is either about right or far off, :func:`_aspect_mixture`): the weighted sum of the
+    components' (with their normalisation). It decides which size the board is; the board
+    within that size stays the posterior of ``measured`` (a core component trusting the aspect
+    to a few % would pull the board off its standard size by about a quarter of the quad's
+    aspect error). A board
     measured much more precisely than 2 % keeps its measured size (an exact non-standard board
     stays non-standard); one measured to several % (detected parts) takes the size of the
     record it matches. None without records.
@@ -338,8 +415,6 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     """
     if not records:
         return None
-    mu = np.array(measured, dtype=float)
-    var = np.maximum(np.array(sigma, dtype=float) ** 2, 1e-12)
     slack2 = np.array([TERM_SLACK["size_w"], TERM_SLACK["size_h"]]) ** 2
     sizes: dict[tuple[float, float], int] = {}
     for r in records:
@@ -350,14 +425,24 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     lprior = np.array([evidence.get(kk, -np.inf) for kk in keys]) if evidence is not None else None
     if lprior is None or not np.isfinite(lprior).any():  # no evidence for any size: the counts
         lprior = np.log([sizes[kk] for kk in keys])
-    lw = lprior - 0.5 * np.sum((x - mu) ** 2 / (var + slack2) + np.log(var + slack2), axis=1)
+    s_inv = np.diag(1.0 / slack2)
+    ll = []  # per measurement component: the log likelihood of each size
+    for weight, m_c, sig_c, rho_c in (mixture or [(1.0, measured, sigma, rho)]):
+        c = _cov2(sig_c, rho_c) + np.diag(slack2)
+        d = x - np.array(m_c, dtype=float)
+        ll.append(math.log(weight) - 0.5 * np.einsum("ni,ij,nj->n", d, np.linalg.inv(c), d)
+                  - 0.5 * math.log(np.linalg.det(c)))
+    lw = lprior + np.logaddexp.reduce(np.array(ll), axis=0)
     w = np.exp(lw - lw.max())
     w = w / w.sum()
-    post_var = 1.0 / (1.0 / slack2 + 1.0 / var)
-    means = post_var * (x / slack2 + mu / var)  # (n, 2) posterior mean of each component
+    # within each size: the posterior of the measurement as fused (one Gaussian)
+    mu = np.array(measured, dtype=float)
+    m_inv = np.linalg.inv(_cov2(sigma, rho))
+    post = np.linalg.inv(s_inv + m_inv)
+    means = (x @ s_inv.T + (m_inv @ mu)[None, :]) @ post.T  # (n, 2) posterior mean of each size
     b = int(np.argmax(w))
     spread = np.sum(w[:, None] * (means - means[b]) ** 2, axis=0)
-    sig = np.sqrt(post_var + spread)
+    sig = np.sqrt(np.diag(post) + spread)
     return {"board_mm": [float(v) for v in np.exp(means[b])], "sigma_log": [float(v) for v in sig],
             "record_mm": list(keys[b]), "posterior": _r(float(w[b]), 3),
             "measured_mm": [_r(math.exp(mu[0]), 1), _r(math.exp(mu[1]), 1)], "n_sizes": len(keys)}
@@ -553,19 +638,31 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
     if status == "ok":
         assert fusion is not None
         hyp = fusion.hypothesis
-        draws = _mc_sizes(fusion, meas, plane, pert, cfg, np.random.default_rng(cfg.seed + 1))
+        cls_recs = [r for r in design if r.road_class == hyp.road_class
+                    and abs(r.char_height_mm - hyp.char_height_mm) < 0.5]
+        # the aspect mixture is fitted to detected quads; annotated corners keep one Gaussian
+        mix_sig = (_mixture_sigmas(plane, cfg)
+                   if cls_recs and cfg.snap_correlated and obs.board.source != "annotated" else None)
+        draws = _mc_sizes(fusion, meas, plane, pert, cfg, np.random.default_rng(cfg.seed + 1),
+                          None if mix_sig is None else (plane.aspect_sigma, *mix_sig))
+        if mix_sig is not None:
+            draws, mix_draws = draws[0], draws[1:]
         sw = max(float(np.std(draws[:, 0])) if len(draws) > 3 else 0.0, fusion.sigma_w)
         sh = max(float(np.std(draws[:, 1])) if len(draws) > 3 else 0.0, fusion.sigma_h)
         k = cfg.calibration_ok
-        cls_recs = [r for r in design if r.road_class == hyp.road_class
-                    and abs(r.char_height_mm - hyp.char_height_mm) < 0.5]
         evidence = (_size_evidence(hyp_rows[0][3], cfg.snap_temperature)
                     if cfg.snap_temperature is not None and cls_recs else None)
-        std = _standard_size((fusion.log_w, fusion.log_h), (sw, sh), cls_recs, evidence)
+        rho = _correlation(draws, fusion.cov) if cfg.snap_correlated else 0.0
+        mix = _aspect_mixture(fusion, plane, cfg, mix_draws) if mix_sig is not None else None
+        std = _standard_size((fusion.log_w, fusion.log_h), (sw, sh), cls_recs, evidence, rho, mix)
         log_w, log_h = fusion.log_w, fusion.log_h
         if std is not None:
             std["prior"] = ("record count" if evidence is None else
                             f"structure evidence of the size's records, temperature {cfg.snap_temperature:g}")
+            std["correlation"] = _r(rho, 3)
+            if mix is not None:  # the measurement as the aspect mixture: (weight, aspect σ, correlation)
+                std["aspect_mixture"] = [{"weight": _r(wt, 3), "aspect_sigma_log": _r(sa), "correlation": _r(rc, 3)}
+                                         for (wt, _, _, rc), sa in zip(mix, mix_sig)]
             detail["standard_size"] = std
             log_w, log_h = math.log(std["board_mm"][0]), math.log(std["board_mm"][1])
             sw, sh = std["sigma_log"]
