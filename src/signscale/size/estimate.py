@@ -340,8 +340,8 @@ def _aspect_mixture(fusion: Fusion, plane: BoardPlane, config: SizingConfig, dra
     ``config.aspect_core_sigma`` (weight 1 − ``aspect_outlier_rate``) or off by
     ``aspect_outlier_sigma`` (a quad on an arm, part of the board, a sheared board).
 
-    Detected quads have heavy-tailed aspect errors (validation scenes: |log error| median 3.9 %,
-    p90 24 %, p95 50 %); one Gaussian σ (the plane's, ≈ 12 %) trusts a good aspect too little
+    Detected quads have heavy-tailed aspect errors (the 171 validation quads of the fit:
+    |log error| median 3.2 %, p90 21 %, p95 38 %); one Gaussian σ (the plane's, ≈ 12 %) trusts a good aspect too little
     and a bad one too much. Each component re-fits the same references with its aspect σ (the
     joint WLS of the fusion); ``draws``: the Monte Carlo's draws under each component's aspect σ
     (:func:`_mc_sizes` with ``aspect_sigmas``), for the per-axis σ and the correlation. None
@@ -391,8 +391,8 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     how well its records fit the structure seen (log weights; a size without an entry gets
     none). The measurement is Gaussian with its σ per axis (the Monte Carlo's, before
     calibration) and the correlation ``rho`` of its two axes: references that fix the board's
-    scale move log W and log H together, the quad's aspect fixes their difference far better
-    (text lines alone: ρ ≈ 0.9), so a size of the wrong aspect is as far from the measurement
+    scale move log W and log H together, the quad's aspect fixes their difference better
+    (ρ 0.3–0.85 on the detected validation signs looked at), so a size of the wrong aspect is as far from the measurement
     as its aspect error says, not as its per-axis distances do. The posterior is again a
     mixture: one component per size, weight n · N(measured; size, Σ + S) (Σ the measurement's
     2 × 2 covariance, S = diag(s²)), mean P (S⁻¹ size + Σ⁻¹ measured) with P = (S⁻¹ + Σ⁻¹)⁻¹.
