@@ -40,7 +40,11 @@ What it does, in one run:
 4. prints a markdown table and writes it to ``bench/results/sizing.md`` (plus
    ``bench/results/sizing.json`` with every number), with what lies beyond the p90 bar's
    tolerance for the first method (:func:`p90_breakdown`: a wrong size class, a board quad
-   that misses part of the board, a right class off for another reason).
+   that misses part of the board, a right class off for another reason; across those, the cut
+   boards, :func:`quad_inset`).
+
+``--set FIELD=JSON`` (repeatable) overrides a :class:`~signscale.size.SizingConfig` field for
+the test-set runs, for A/B comparisons (``--set cut_censor=true``).
 
 ``--detections FILE`` (hook for the detected-parts bar, needs trained detectors): a
 ``detections`` table (schema ``detections``) of the test images is used instead of the
@@ -325,6 +329,28 @@ def quad_extent(quad, truth_quad) -> dict:
 #: How close an error must follow its quad's extent error to be put down to the quad (relative).
 EXTENT_MATCH = 0.05
 
+#: A quad edge lying more than this fraction of the board inside the true board (:func:`quad_inset`)
+#: counts as a cut board: on the validation scenes, every one looked at (12) was a board partly
+#: hidden by a tree or a pole in front, whose detected quad stops at the occluder.
+INSET_TOL = 0.08
+
+
+def quad_inset(quad, truth_quad) -> float | None:
+    """How far the (sized) quad's edge that lies deepest inside the true board lies inside
+    it, as a fraction of the board (its u or v in the truth board's frame; 0 for a quad on the
+    board, negative when every edge lies outside). None when the truth quad is degenerate."""
+    from signscale.geometry.homography import apply_homography, board_homography
+
+    try:
+        to_uv = np.linalg.inv(board_homography(np.asarray(truth_quad, dtype=float).reshape(4, 2)))
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    uv = apply_homography(to_uv, np.asarray(quad, dtype=float).reshape(4, 2))  # TL, TR, BR, BL
+    insets = (0.5 * (uv[0, 1] + uv[1, 1]), 1.0 - 0.5 * (uv[1, 0] + uv[2, 0]),
+              1.0 - 0.5 * (uv[2, 1] + uv[3, 1]), 0.5 * (uv[0, 0] + uv[3, 0]))
+    out = float(max(insets))
+    return out if math.isfinite(out) else None
+
 
 def p90_breakdown(rows: list[dict], tol: float) -> dict:
     """Per axis, how many sized signs are within ``tol`` and what the others are: a wrong size
@@ -332,14 +358,20 @@ def p90_breakdown(rows: list[dict], tol: float) -> dict:
     extent error), or a right class off for another reason (the fused size, its snap to the
     class's standard sizes)."""
     ok = [r for r in rows if r.get("w") is not None]
-    out: dict = {"tolerance": tol, "sized": len(ok)}
+    cut = [(r.get("q_inset") or 0.0) > INSET_TOL for r in ok]
+    out: dict = {"tolerance": tol, "sized": len(ok), "cut_boards": int(sum(cut)), "inset_tolerance": INSET_TOL}
     for ax, est, true in (("w", "w", "tw"), ("h", "h", "th")):
-        c = {"within": 0, "wrong_class": 0, "quad_extent": 0, "right_class_other": 0}
-        for r in ok:
+        # cross-cutting: how many of those beyond tol, and of those within, are cut boards
+        c = {"within": 0, "wrong_class": 0, "quad_extent": 0, "right_class_other": 0,
+             "beyond_cut": 0, "within_uncut": 0}
+        for r, is_cut in zip(ok, cut):
             e = r[est] / r[true]
             q = r.get("q" + ax)
+            if abs(e - 1) > tol and is_cut:
+                c["beyond_cut"] += 1
             if abs(e - 1) <= tol:
                 c["within"] += 1
+                c["within_uncut"] += not is_cut
             elif r.get("class_ok") is False:
                 c["wrong_class"] += 1
             elif q is not None and abs(q - 1) > tol and abs(e / q - 1) < EXTENT_MATCH:
@@ -387,8 +419,10 @@ def run_ours(items, pc, dc, cfg, *, intrinsics=True, corrupt_seed=None, mount=Tr
         obs = corrupt(s, rng) if rng is not None else s
         cam = camera_of(tr, mount) if intrinsics else None
         e = estimate_detected_sign(obs, cam, pc, dc, img, camera_height_m=1.5, config=cfg)
+        # the quad the sign was sized on (a refused quad refined again differs from the detector's)
+        sized_quad = next((p.quad for p in e.parts if p.part == "board" and p.quad is not None), s.board.quad)
         r = {"status": e.status, "tw": tr["board_width_m"], "th": tr["board_height_m"],
-             **quad_extent(s.board.quad, tr["board_quad"])}
+             **quad_extent(s.board.quad, tr["board_quad"]), "q_inset": quad_inset(sized_quad, tr["board_quad"])}
         if e.board_width is not None:
             r["w"], r["h"] = e.board_width.value, e.board_height.value
             r["w_lo"], r["w_hi"], r["h_lo"], r["h_hi"] = (e.board_width.lo, e.board_width.hi,
@@ -635,12 +669,20 @@ def markdown(results: list[dict], meta: dict) -> str:
     if b and b["sized"]:
         lines += ["", f"## Beyond {b['tolerance'] * 100:g} %, the p90 bar ({results[0]['method']}, "
                   f"{b['sized']} sized signs)", "",
-                  "| axis | within | wrong size class | quad misses part of the board (or more) | right class, other |",
-                  "|---|---|---|---|---|"]
+                  "| axis | within | wrong size class | quad misses part of the board (or more) | right class, other "
+                  f"| of those beyond: a cut board (quad edge > {b['inset_tolerance']:.0%} inside) |",
+                  "|---|---|---|---|---|---|"]
         for ax, label in (("w", "width"), ("h", "height")):
             c = b[ax]
             lines.append(f"| {label} | {c['within']} ({c['within'] / b['sized']:.1%}) | {c['wrong_class']} | "
-                         f"{c['quad_extent']} | {c['right_class_other']} |")
+                         f"{c['quad_extent']} | {c['right_class_other']} | {c['beyond_cut']} |")
+        n_uncut = b["sized"] - b["cut_boards"]
+        if b["cut_boards"] and n_uncut:
+            lines += ["", f"{b['cut_boards']} of the {b['sized']} sized signs are cut boards (a detected quad edge more "
+                      f"than {b['inset_tolerance']:.0%} of the board inside the true board; on the validation scenes, boards "
+                      f"partly hidden by a tree or a pole in front, `INSET_TOL`); "
+                      f"of the other {n_uncut}, {b['w']['within_uncut'] / n_uncut:.1%} of the widths and "
+                      f"{b['h']['within_uncut'] / n_uncut:.1%} of the heights are within {b['tolerance'] * 100:g} %."]
     lines += ["", "## Bars", ""]
     for b in meta["bars"]:
         lines.append(f"- {'PASS' if b['pass'] else 'FAIL'}: {b['bar']} — {b['value']}")
@@ -668,6 +710,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="fit the camera-pitch prior of each mount on the validation set's true camera poses "
                          "(printed and written to <results>/fit_pitch.json; SizingConfig holds the values)")
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=JSON",
+                    help="override a SizingConfig field for the test-set runs (A/B), e.g. --set cut_margin=null")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     pc, dc = load_parts_catalog(), load_design_catalog()
@@ -729,6 +773,8 @@ def main(argv: list[str] | None = None) -> int:
         a.results.mkdir(parents=True, exist_ok=True)
         schema.atomic_write_json(a.results / "fit_pitch.json", fit)
     cfg = SizingConfig.default()
+    if a.set:
+        cfg = replace(cfg, **{k: json.loads(v) for k, v in (kv.split("=", 1) for kv in a.set)})
     match: dict = {}
     items = load_set(test, a.detections, a.detector, match)
     ours, _ = run_ours(items, pc, dc, cfg)
