@@ -168,6 +168,23 @@ class SizingConfig:
             the strip just outside it is board ground. Chosen on the shipped detector's quads of
             the validation scenes (seed 6001): 0.4 / 0.3 refuse 47 of the 76 quads off by more
             than 10 % of the board's side and 4 of the 105 within 5 % (0.3 / 0.5: 37 and 2).
+        cut_margin: a quad edge that a legend part's box (arrow, route shield, text line) of
+            confidence ≥ ``cut_min_confidence`` reaches within this many board heights of is
+            cut by an occluder in front (:mod:`signscale.size.extent`; recorded in
+            ``basis_detail.board_cut``); ``None`` turns the test off. On the validation scenes
+            (seed 6001, the 197 sized detected signs, their sized quads) 0.01 and 0.5 flag 9
+            signs: 7 of the 17 edges lying more than 8 % of the board inside the true board and
+            1 of the 674 within 2 % of its edge (at confidence 0.25, the board stage's
+            threshold, its false arrows on the board's rim flagged 7 more signs).
+        cut_censor: treat the board dimension across a cut edge as a lower bound: the design
+            match's size term and the snap to the standard sizes under the censored likelihood
+            (:func:`signscale.size.failsafe.censored_nll`), the ratios to that dimension not
+            scored, the pose from the visible part. Off by default: measured neutral (README,
+            section Sizing, **Boards cut by an occluder**). ``cut_max_hidden``: the most of the
+            board an occluder may hide across a cut edge (the cut validation boards: up to
+            46 %). ``cut_false_rate``: the weight of "the flagged edge is the board's own" in
+            that likelihood (2 of the 9 flagged validation signs have no edge more than 1 % inside
+            the true board).
         n_monte_carlo: draws of the corner/box/catalog Monte Carlo.
         reject_floor: smallest log-residual at which a reference is rejected (≈ 5 %).
         reject_nsigma: a reference is rejected when its residual from the consensus exceeds
@@ -260,6 +277,11 @@ class SizingConfig:
     quad_check: bool = True
     quad_min_inside: float = 0.4
     quad_max_outside: float = 0.3
+    cut_margin: float | None = 0.01
+    cut_censor: bool = False
+    cut_min_confidence: float = 0.5
+    cut_max_hidden: float = 0.5
+    cut_false_rate: float = 0.2
     n_monte_carlo: int = 48
     reject_floor: float = 0.05
     reject_nsigma: float = 3.0

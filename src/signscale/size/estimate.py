@@ -67,7 +67,9 @@ from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
 from ..geometry.quad import quad_sides
 from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
 from .config import REFERENCE_PRIORITY, Z90, SizingConfig, pitch_prior, with_horizon
-from .failsafe import TERM_SLACK, measure_structure, rank_records, rounded_terms, support_limits
+from .extent import censored_axes, cut_edges
+from .failsafe import (TERM_SLACK, censor_structure, censored_nll, censored_residual, measure_structure, rank_records,
+                       rounded_terms, support_limits)
 from .fusion import Fusion, Hypothesis, catalog_index, fuse, npmax, npmedian, npmin, solve_wls, wls_system
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
 from .references import Measurement, board_colour, board_quad_check, box_extent, measure_references
@@ -381,7 +383,8 @@ def _correlation(draws: np.ndarray, cov: np.ndarray) -> float:
 def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
                    records: list[DesignRecord], evidence: dict[tuple[float, float], float] | None = None,
                    rho: float = 0.0, mixture: list[tuple[float, tuple[float, float], tuple[float, float], float]]
-                   | None = None) -> dict[str, Any] | None:
+                   | None = None, censored: dict[str, float] | None = None, false_rate: float = 0.2
+                   ) -> dict[str, Any] | None:
     """The board size given the measurement and the chosen class's standard sizes (posterior).
 
     Boards are made in the design catalog's sizes, each within the records' slack s
@@ -408,6 +411,16 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     stays non-standard); one measured to several % (detected parts) takes the size of the
     record it matches. None without records.
 
+    ``censored``: one board dimension (``width`` / ``height``) of which the measurement is only a
+    lower bound (a quad edge cut by an occluder, :mod:`signscale.size.extent`), with the most
+    (log) the board may exceed it. A size's likelihood is then the other axis' Gaussian times
+    the censored likelihood on this one (:func:`~.failsafe.censored_nll`, the flag false with
+    probability ``false_rate``; the measurement's σ ⊕ the slack); ``mixture`` and ``rho`` are
+    not used. The censored axis' σ (``censored.sigma_log``: the slack and the sizes' weighted
+    spread) is what the caller reports uncalibrated: which size the hidden board is, is not a
+    measurement error. Within the chosen size
+    the censored dimension is the size's own (σ the slack), the other the posterior as above.
+
     Returns:
         ``{"board_mm", "sigma_log", "record_mm", "posterior", "measured_mm", "n_sizes"}``
         (``record_mm`` / ``posterior``: the most probable size and its weight); the caller adds
@@ -426,6 +439,8 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     if lprior is None or not np.isfinite(lprior).any():  # no evidence for any size: the counts
         lprior = np.log([sizes[kk] for kk in keys])
     s_inv = np.diag(1.0 / slack2)
+    if censored:
+        return _standard_size_censored(measured, sigma, keys, x, lprior, slack2, censored, false_rate)
     ll = []  # per measurement component: the log likelihood of each size
     for weight, m_c, sig_c, rho_c in (mixture or [(1.0, measured, sigma, rho)]):
         c = _cov2(sig_c, rho_c) + np.diag(slack2)
@@ -446,6 +461,46 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     return {"board_mm": [float(v) for v in np.exp(means[b])], "sigma_log": [float(v) for v in sig],
             "record_mm": list(keys[b]), "posterior": _r(float(w[b]), 3),
             "measured_mm": [_r(math.exp(mu[0]), 1), _r(math.exp(mu[1]), 1)], "n_sizes": len(keys)}
+
+
+def _standard_size_censored(measured, sigma, keys, x: np.ndarray, lprior: np.ndarray, slack2: np.ndarray,
+                            censored: dict[str, float], false_rate: float) -> dict[str, Any] | None:
+    """:func:`_standard_size` with one axis censored (its ``censored`` case); None when both are."""
+    cen = [i for i, a in enumerate(("width", "height")) if a in censored]
+    if len(cen) != 1:
+        return None
+    i, j = cen[0], 1 - cen[0]
+    excess = float(censored[("width", "height")[i]])
+    mu = np.array(measured, dtype=float)
+    v = np.maximum(np.array(sigma, dtype=float) ** 2, 1e-12) + slack2
+    d_j = x[:, j] - mu[j]
+    # the censored axis: measured − size (log), under the cut edge's likelihood (censored_nll)
+    nll_i = np.array([censored_nll(float(mu[i] - xi), math.sqrt(v[i]), excess, false_rate) for xi in x[:, i]])
+    lw = lprior - 0.5 * d_j ** 2 / v[j] - 0.5 * nll_i
+    w = np.exp(lw - lw.max())
+    w = w / w.sum()
+    b = int(np.argmax(w))
+    m2 = max(float(sigma[j]) ** 2, 1e-12)
+    means = x.copy()  # the censored axis: the size's own; the other: the posterior with the measurement
+    means[:, j] = (x[:, j] / slack2[j] + mu[j] / m2) / (1.0 / slack2[j] + 1.0 / m2)
+    post = np.array([slack2[0], slack2[1]])
+    post[j] = 1.0 / (1.0 / slack2[j] + 1.0 / m2)
+    spread = np.sum(w[:, None] * (means - means[b]) ** 2, axis=0)
+    sig = np.sqrt(post + spread)
+    axis = ("width", "height")[i]
+    # the censored axis' 90 % interval: from the lower bound (less its error) to the 95th
+    # percentile of the sizes' weights (plus the slack)
+    order = np.argsort(x[:, i])
+    cum = np.cumsum(w[order])
+    top = float(x[order[min(int(np.searchsorted(cum, 0.95)), len(order) - 1)], i])
+    lo_mm = math.exp(min(mu[i] - Z90 * math.sqrt(max(float(sigma[i]) ** 2, 1e-12)), means[b, i]))
+    hi_mm = math.exp(max(top, means[b, i]) + Z90 * math.sqrt(slack2[i]))
+    return {"board_mm": [float(t) for t in np.exp(means[b])], "sigma_log": [float(t) for t in sig],
+            "record_mm": list(keys[b]), "posterior": _r(float(w[b]), 3),
+            "measured_mm": [_r(math.exp(mu[0]), 1), _r(math.exp(mu[1]), 1)], "n_sizes": len(keys),
+            "censored": {"axis": axis, "lower_bound_mm": _r(math.exp(mu[i]), 1),
+                         "max_excess_log": _r(excess), "sigma_log": float(sig[i]),
+                         "interval_mm": [_r(lo_mm, 1), _r(hi_mm, 1)]}}
 
 
 def _with_side_ratio(plane: BoardPlane, config: SizingConfig) -> tuple[BoardPlane, dict[str, Any] | None]:
@@ -577,11 +632,21 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
     if struct.elevation is not None:
         detail["structure_ratios"]["elevation"] = {"value": _r(struct.elevation), "sigma": _r(struct.elevation_sigma)}
         detail["pitch"] = struct.pitch
+    # an edge of the quad that cuts the legend is an occluder's, not the board's (recorded); with
+    # cfg.cut_censor the dimension across it is a lower bound: its size terms and the snap under
+    # the censored likelihood, its ratios not scored
+    cut = cut_edges(obs.parts, plane, cfg.cut_margin, cfg.cut_min_confidence) if cfg.cut_margin is not None else {}
+    censored = censored_axes(cut) if cfg.cut_censor else frozenset()
+    if cut:
+        detail["board_cut"] = {"edges": cut, "censored": sorted(censored)}
+    if censored:
+        struct = censor_structure(struct, censored)
     if struct.notes:
         detail["structure_notes"] = struct.notes
     cam_h = camera_height_m if intrinsics else None
     # terms unrounded: only the chosen record's are reported (rounded there)
-    score_kw = {"colour": colour, "camera_height_m": cam_h, "config": cfg, "round_terms": False}
+    score_kw = {"colour": colour, "camera_height_m": cam_h, "config": cfg, "round_terms": False,
+                "censored": {axis: -math.log(1.0 - cfg.cut_max_hidden) for axis in censored} or None}
 
     # ---- hypotheses
     hyp_rows = []
@@ -625,11 +690,15 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         else:
             cls_recs = [r for r in design if r.road_class == fusion.hypothesis.road_class
                         and abs(r.char_height_mm - fusion.hypothesis.char_height_mm) < 0.5]
-            near = min((max(abs(fusion.log_w - math.log(r.board_width_mm)), abs(fusion.log_h - math.log(r.board_height_mm))), r.design_id)
-                       for r in cls_recs) if cls_recs else None
+            cens = score_kw["censored"] or {}
+            near = min((max(abs(censored_residual(fusion.log_w - math.log(r.board_width_mm), cens.get("width"))),
+                            abs(censored_residual(fusion.log_h - math.log(r.board_height_mm), cens.get("height")))),
+                        r.design_id) for r in cls_recs) if cls_recs else None
             detail["nearest_standard_size"] = ({"design_id": near[1], "max_log_deviation": _r(near[0])} if near else None)
             if near is None or near[0] > cfg.design_tolerance:
                 status, reason = "fallback", "non_standard_size"
+            elif len(censored) > 1:  # cut across both dimensions: only a record can give the size
+                status, reason = "fallback", "board_cut"
     if status == "fallback" and not design and fusion is not None:
         status, reason = "ok", f"{reason}; no design catalog to fall back on"
     detail["status_reason"] = reason or "references_consistent"
@@ -642,7 +711,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
                     and abs(r.char_height_mm - hyp.char_height_mm) < 0.5]
         # the aspect mixture is fitted to detected quads; annotated corners keep one Gaussian
         mix_sig = (_mixture_sigmas(plane, cfg)
-                   if cls_recs and cfg.snap_correlated and obs.board.source != "annotated" else None)
+                   if cls_recs and cfg.snap_correlated and obs.board.source != "annotated" and not censored else None)
         draws = _mc_sizes(fusion, meas, plane, pert, cfg, np.random.default_rng(cfg.seed + 1),
                           None if mix_sig is None else (plane.aspect_sigma, *mix_sig))
         if mix_sig is not None:
@@ -654,7 +723,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
                     if cfg.snap_temperature is not None and cls_recs else None)
         rho = _correlation(draws, fusion.cov) if cfg.snap_correlated else 0.0
         mix = _aspect_mixture(fusion, plane, cfg, mix_draws) if mix_sig is not None else None
-        std = _standard_size((fusion.log_w, fusion.log_h), (sw, sh), cls_recs, evidence, rho, mix)
+        std = _standard_size((fusion.log_w, fusion.log_h), (sw, sh), cls_recs, evidence, rho, mix,
+                             censored=score_kw["censored"], false_rate=cfg.cut_false_rate)
         log_w, log_h = fusion.log_w, fusion.log_h
         if std is not None:
             std["prior"] = ("record count" if evidence is None else
@@ -671,8 +741,15 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             sw, sh = math.hypot(sw, amb["sigma_log_w"]), math.hypot(sh, amb["sigma_log_h"])
             detail["size_class"]["ambiguity"] = amb
         W, H = math.exp(log_w) / 1000.0, math.exp(log_h) / 1000.0
-        est.board_width, est.board_height = _interval(W, k * sw), _interval(H, k * sh)
         sig_w, sig_h = k * sw, k * sh
+        est.board_width, est.board_height = _interval(W, sig_w), _interval(H, sig_h)
+        cs = (std or {}).get("censored")
+        if cs:  # which standard size a cut board is: from the visible size to the sizes it may be
+            lo, hi = (v / 1000.0 for v in cs["interval_mm"])
+            if cs["axis"] == "width":
+                est.board_width, sig_w = Interval(W, lo, hi), max(sig_w, cs["sigma_log"])
+            else:
+                est.board_height, sig_h = Interval(H, lo, hi), max(sig_h, cs["sigma_log"])
         est.road_class, est.size_class, est.char_height_mm = hyp.road_class, hyp.size_class, hyp.char_height_mm
         kinds = [p for p in REFERENCE_PRIORITY if any(r["part"] == p and r["status"] == "used" for r in fusion.references)]
         est.basis = "parts:" + "+".join(kinds)
@@ -739,10 +816,18 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
 
     # ---- perspective: pose, distance, clearance
     W_m, H_m = est.board_width.value, est.board_height.value
+    # what the quad spans (metric): the board, or where an edge is cut, its visible part
+    Wq, Hq = W_m, H_m
+    if censored and len(censored) == 1:
+        if "width" in censored:
+            Wq = H_m * plane.aspect
+        else:
+            Hq = W_m / plane.aspect
+        detail["board_cut"]["quad_mm"] = [_r(1000.0 * Wq, 1), _r(1000.0 * Hq, 1)]
     pose = None
     if intrinsics:
         try:
-            pose = board_pose(plane.quad_px, W_m, H_m, camera)
+            pose = board_pose(plane.quad_px, Wq, Hq, camera)
         except PoseError as e:
             detail["pose_error"] = str(e)
     if pose is not None:
@@ -781,7 +866,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             continue
         du, dv = box_extent(np.asarray(uv, dtype=float))
         q_px = plane.uv_to_px(uv) if o.frame == "board" else np.asarray(o.quad, dtype=float)
-        dims = {"width": _interval(du * W_m, rel_w), "height": _interval(dv * H_m, rel_h)}
+        dims = {"width": _interval(du * Wq, rel_w), "height": _interval(dv * Hq, rel_h)}
         est.parts.append(PartEstimate(o.part_id or f"{obs.sign_id}-{o.part}-{i}", o.part,
                                       "annotated" if o.source == "annotated" else "detected",
                                       o.confidence, q_px, dims))
@@ -795,14 +880,14 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             depth = float(np.mean(pc[:, 2]))
             d_m = float(np.linalg.norm(mid_r - mid_l)) * depth / camera.fx / c["width_fraction"]
         else:
-            d_m = c["du"] * W_m
+            d_m = c["du"] * Wq
         s_d = math.hypot(c["sigma_d"], rel_w, 0.05)
         snapped, sd = _snap_pipe(d_m * 1000.0, s_d, rec.column_diameter_mm if rec else None)
         sd["depth_m"] = _r(depth, 3)
         col_detail.append({"part_id": c["part_id"], **sd})
         dims = {"diameter": _interval(snapped / 1000.0, cfg.calibration_ok * 0.06)}
         if c["full_length"]:
-            dims["length"] = _interval(c["dv"] * H_m, math.hypot(c["sigma_l"], rel_h))
+            dims["length"] = _interval(c["dv"] * Hq, math.hypot(c["sigma_l"], rel_h))
         elif rec:
             dims["length"] = _interval(rec.column_length_m, rel_h)
         obs_c = next(o for o in obs.parts if o.part_id == c["part_id"])
@@ -812,8 +897,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         detail["columns"] = col_detail
     for a in struct.arms:
         obs_a = next(o for o in obs.parts if o.part_id == a["part_id"])
-        dims = {"length": _interval(a["du"] * W_m, rel_w)}
-        th = a["dv"] * H_m * 1000.0
+        dims = {"length": _interval(a["du"] * Wq, rel_w)}
+        th = a["dv"] * Hq * 1000.0
         if th > 0:
             snapped, _ = _snap_pipe(th, math.hypot(math.sqrt(2) * cfg.box_sigma_px / max(a["thickness_px"], 0.5), rel_h),
                                     rec.arm_diameter_mm if rec and rec.arm_diameter_mm else None)

@@ -34,7 +34,7 @@ size prior is given (the references' fused board, or their robust centre in the 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -84,6 +84,26 @@ class StructureObs:
     elevation_sigma: float | None = None
     pitch: dict[str, Any] | None = None  # the pitch the elevation used (source, degrees, σ)
     notes: list[str] = field(default_factory=list)
+
+
+#: The ratio terms measured against each board dimension: not scored when that dimension is
+#: censored (a board edge cut by an occluder, :mod:`signscale.size.extent`).
+RATIOS_OF = {"width": ("aspect", "column_diameter", "column_spacing", "edge_to_column"),
+             "height": ("aspect", "column_length", "arm_spacing")}
+
+
+def censor_structure(s: StructureObs, censored) -> StructureObs:
+    """``s`` without the ratios to a censored board dimension (:data:`RATIOS_OF`); with the
+    height censored also without the elevation (the board's bottom edge in board heights)."""
+    drop = {k for axis in censored for k in RATIOS_OF.get(axis, ())}
+    if not drop and "height" not in censored:
+        return s
+    out = replace(s, ratios={k: v for k, v in s.ratios.items() if k not in drop},
+                  notes=s.notes + [f"not scored, the board's {' and '.join(sorted(censored))} being a lower bound "
+                                   f"(a cut edge): {', '.join(sorted(k for k in s.ratios if k in drop)) or 'no ratio'}"])
+    if "height" in censored and s.elevation is not None:
+        out = replace(out, elevation=None, elevation_sigma=None)
+    return out
 
 
 def _edges_uv(plane: BoardPlane, quad_px: np.ndarray) -> dict[str, Any]:
@@ -326,8 +346,8 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
 
 
 def score_record(rec: DesignRecord, s: StructureObs, *, size: tuple[float, float, float, float] | None,
-                 colour: dict[str, Any] | None, camera_height_m: float | None, config: SizingConfig
-                 ) -> tuple[float, dict[str, float]]:
+                 colour: dict[str, Any] | None, camera_height_m: float | None, config: SizingConfig,
+                 censored: dict[str, float] | None = None) -> tuple[float, dict[str, float]]:
     """Score of one design record (lower is better) and its terms (see module doc).
 
     Args:
@@ -337,8 +357,12 @@ def score_record(rec: DesignRecord, s: StructureObs, *, size: tuple[float, float
         colour: :func:`signscale.size.references.board_colour` result or None.
         camera_height_m: camera height prior for the elevation term (None disables it).
         config: settings.
+        censored: board dimensions (``width`` / ``height``) of which ``size`` is only a lower
+            bound (a board edge cut by an occluder, :mod:`signscale.size.extent`), each with the
+            most the board may exceed it (log): a record between the bound and that much more
+            scores 0 on that size term, one outside by its distance from the range.
     """
-    return _score(rec, s, _term_sigmas(s, size), size, colour, camera_height_m, config)
+    return _score(rec, s, _term_sigmas(s, size), size, colour, camera_height_m, config, censored=censored)
 
 
 def _term_sigmas(s: StructureObs, size: tuple[float, float, float, float] | None) -> dict[str, float]:
@@ -382,7 +406,8 @@ def _log(logs: dict[str, float], key: str, value: float) -> float:
 
 
 def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, colour, camera_height_m,
-           config: SizingConfig, round_terms: bool = True) -> tuple[float, dict[str, float]]:
+           config: SizingConfig, round_terms: bool = True, censored: dict[str, float] | None = None
+           ) -> tuple[float, dict[str, float]]:
     """:func:`score_record` with the term σ of :func:`_term_sigmas` (``round_terms`` False:
     the terms as computed, for :func:`rounded_terms` later)."""
     W, H = rec.board_width_mm, rec.board_height_mm
@@ -404,8 +429,13 @@ def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, c
         terms["elevation"] = ((s.elevation - e_pred) / sig) ** 2
     if size is not None:
         lw, lh, _, _ = size
-        terms["size_w"] = ((lw - _log(logs, " W", W)) / sigmas["size_w"]) ** 2
-        terms["size_h"] = ((lh - _log(logs, " H", H)) / sigmas["size_h"]) ** 2
+        rw, rh = lw - _log(logs, " W", W), lh - _log(logs, " H", H)
+        cw, ch = (censored or {}).get("width"), (censored or {}).get("height")
+        # a lower bound (a cut edge): the censored likelihood, else Gaussian
+        terms["size_w"] = (rw / sigmas["size_w"]) ** 2 if cw is None else \
+            censored_nll(rw, sigmas["size_w"], cw, config.cut_false_rate)
+        terms["size_h"] = (rh / sigmas["size_h"]) ** 2 if ch is None else \
+            censored_nll(rh, sigmas["size_h"], ch, config.cut_false_rate)
     if s.n_columns > rec.column_count:
         terms["column_count"] = COUNT_PENALTY
     if s.n_arms > rec.arm_count:
@@ -415,6 +445,36 @@ def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, c
     return float(sum(terms.values())), rounded_terms(terms) if round_terms else terms
 
 
+def censored_residual(r: float, excess: float | None) -> float:
+    """Residual ``r`` (log measured − log record) of a measurement that is a lower bound of
+    the true size, which exceeds it by at most ``excess`` (log): 0 inside, else the distance
+    from that range; ``r`` itself when not censored (``excess`` None)."""
+    if excess is None or r > 0:
+        return r
+    return min(r + excess, 0.0)
+
+
+def censored_nll(r: float, sigma: float, excess: float, false_rate: float) -> float:
+    """−2 log likelihood, on the scale of a Gaussian term z², of the log residual ``r`` (measured
+    − record) of a board dimension measured across a cut edge (:mod:`signscale.size.extent`).
+
+    Two cases: the flag is false (probability ``false_rate``) and the measurement is the size,
+    Gaussian with ``sigma``; or the board goes on behind the occluder by up to ``excess`` (log),
+    any amount alike: r uniform on [−excess, 0] with Gaussian tails of ``sigma`` either side.
+    The likelihood, scaled so that ``false_rate`` 1 gives z² exactly, is
+    π e^(−z²/2) + (1 − π) k e^(−d²/2σ²), k = √(2π)σ / (excess + √(2π)σ), d the distance of r
+    from the range. A record at the visible size scores a little better than a larger one
+    within the range; a smaller one is penalised as without the cut.
+    """
+    sig = max(float(sigma), 1e-9)
+    z2 = (r / sig) ** 2
+    d = censored_residual(r, excess)
+    root = math.sqrt(2.0 * math.pi) * sig
+    k = root / (excess + root)
+    lik = false_rate * math.exp(-0.5 * z2) + (1.0 - false_rate) * k * math.exp(-0.5 * (d / sig) ** 2)
+    return -2.0 * math.log(lik) if lik > 0 else z2
+
+
 def rounded_terms(terms: dict[str, float]) -> dict[str, float]:
     """A record's score terms as :func:`score_record` reports them: rounded to 3 decimals."""
     return {k: round(v, 3) for k, v in terms.items()}
@@ -422,16 +482,18 @@ def rounded_terms(terms: dict[str, float]) -> dict[str, float]:
 
 def rank_records(records: list[DesignRecord], s: StructureObs, *, size: tuple[float, float, float, float] | None,
                  colour: dict[str, Any] | None, camera_height_m: float | None, config: SizingConfig,
-                 round_terms: bool = True) -> list[tuple[float, DesignRecord, dict]]:
+                 round_terms: bool = True, censored: dict[str, float] | None = None
+                 ) -> list[tuple[float, DesignRecord, dict]]:
     """All records scored and sorted best first (ties broken by design id for determinism).
 
     ``round_terms`` False: each record's terms unrounded (the scores are the same); a caller
     that reports only a few records' terms rounds those with :func:`rounded_terms`.
+    ``censored``: as for :func:`score_record`.
     """
     sigmas = _term_sigmas(s, size)  # :func:`score_record` of each, the term σ worked out once
     out = []
     for r in records:
-        sc, t = _score(r, s, sigmas, size, colour, camera_height_m, config, round_terms)
+        sc, t = _score(r, s, sigmas, size, colour, camera_height_m, config, round_terms, censored)
         out.append((sc, r, t))
     out.sort(key=lambda x: (x[0], x[1].design_id))
     return out
