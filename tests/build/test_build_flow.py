@@ -68,6 +68,15 @@ def test_build_outputs_follow_the_contract(clean_run, images):
     assert {p["sign_id"] for p in parts} == {s["sign_id"] for s in signs}
 
 
+def test_report_counts_the_boards_cut_by_an_occluder(clean_run):
+    """Sample 000000's board is hidden on the right by a pillar: its sign carries board_cut, and
+    the run report counts such signs."""
+    signs = pq.read_table(clean_run / "signs.parquet").to_pylist()
+    cut = [s for s in signs if "board_cut" in json.loads(s["basis_detail"])]
+    assert any(s["image"] == "synth-2024-000000.jpg" for s in cut)
+    assert json.loads((clean_run / "report.json").read_text())["signs_board_cut"] == len(cut) < len(signs)
+
+
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_sigkill_then_resume_equals_clean_run(seed, clean_run, images, prefect_api_url, tmp_path):
     out = tmp_path / "killed"

@@ -483,6 +483,23 @@ def write_signals_xml(run: RunDir) -> None:
     schema.atomic_write_text(run.signals_xml, "<signals>\n" + body + ("\n" if body else "") + "</signals>\n")
 
 
+#: How a sign's ``basis_detail`` (sorted-keys JSON) holds the cut edges of its board quad.
+_BOARD_CUT_KEY = '"board_cut": '
+
+
+def count_board_cut(run: RunDir) -> int:
+    """Signs whose board quad has an edge cut by an occluder (``basis_detail.board_cut``,
+    :mod:`signscale.size.extent`): their board may be larger than its quad. Read in record
+    batches, so a table of millions of signs is never held whole."""
+    import pyarrow.compute as pc
+
+    n = 0
+    for batch in pq.ParquetFile(run.signs).iter_batches(columns=["basis_detail"], batch_size=16384):
+        col = batch.column(0)
+        n += int(pc.sum(pc.match_substring(col, _BOARD_CUT_KEY)).as_py() or 0)
+    return n
+
+
 def build_report(run: RunDir, plan: Plan, counts: dict[str, int], seconds: float,
                  processed: int, stage_seconds: dict[str, float]) -> dict:
     fails = pq.read_table(run.failures, columns=["stage", "error"]).to_pylist()
@@ -498,7 +515,8 @@ def build_report(run: RunDir, plan: Plan, counts: dict[str, int], seconds: float
         "changed_settings": len(plan.changed),
         "changed_settings_kept": len(plan.changed) if plan.keep_changed else 0,
         "signs": counts.get("signs", 0), "parts": counts.get("parts", 0), "failures": counts.get("failures", 0),
-        "failures_by_stage": by_stage, "signs_by_status": status, "seconds": round(seconds, 3),
+        "failures_by_stage": by_stage, "signs_by_status": status, "signs_board_cut": count_board_cut(run),
+        "seconds": round(seconds, 3),
         "images_per_s": round(processed / seconds, 3) if seconds > 0 and processed else None,
         "stage_seconds": {k: round(v, 3) for k, v in stage_seconds.items()},
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
