@@ -418,8 +418,8 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     probability ``false_rate``; the measurement's σ ⊕ the slack); ``mixture`` and ``rho`` are
     not used. The censored axis' σ (``censored.sigma_log``: the slack and the sizes' weighted
     spread) is what the caller reports uncalibrated: which size the hidden board is, is not a
-    measurement error. Within the chosen size
-    the censored dimension is the size's own (σ the slack), the other the posterior as above.
+    measurement error. Within the chosen size the censored dimension is the size's own (σ the
+    slack), the other the posterior as above.
 
     Returns:
         ``{"board_mm", "sigma_log", "record_mm", "posterior", "measured_mm", "n_sizes"}``
@@ -742,6 +742,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
             detail["size_class"]["ambiguity"] = amb
         W, H = math.exp(log_w) / 1000.0, math.exp(log_h) / 1000.0
         sig_w, sig_h = k * sw, k * sh
+        sig_quad = (sig_w, sig_h)  # what the quad's own measurements carry (parts, columns, arms)
         est.board_width, est.board_height = _interval(W, sig_w), _interval(H, sig_h)
         cs = (std or {}).get("censored")
         if cs:  # which standard size a cut board is: from the visible size to the sizes it may be
@@ -798,6 +799,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         sh = math.sqrt(float(np.sum(wts * lhh ** 2) / np.sum(wts)) + 0.02 ** 2)
         k = cfg.calibration_fallback
         sig_w, sig_h = k * sw, k * sh
+        sig_quad = (sig_w, sig_h)
         W, H = rec.board_width_m, rec.board_height_m
         est.board_width, est.board_height = _interval(W, sig_w), _interval(H, sig_h)
         est.road_class, est.char_height_mm = rec.road_class, rec.char_height_mm
@@ -853,7 +855,7 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
                           else f"{src} combined with the board's tilt (basis_detail.pitch)")})
 
     # ---- parts
-    rel_w, rel_h = sig_w, sig_h
+    rel_w, rel_h = sig_quad
     src = "annotated" if obs.board.source == "annotated" else "detected"
     est.parts.append(PartEstimate(obs.board.part_id or f"{obs.sign_id}-board", "board", src, obs.board.confidence,
                                   plane.quad_px.copy(), {"width": est.board_width, "height": est.board_height}))
