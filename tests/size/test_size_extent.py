@@ -133,5 +133,8 @@ def test_engine_records_a_cut_board_and_censors_it_when_asked(parts_catalog, des
     q = on.basis_detail["board_cut"]["quad_mm"]
     assert q[0] == pytest.approx(1000.0 * visible, rel=0.03)  # the pose and parts use the visible part
     assert on.distance is not None and on.distance.value == pytest.approx(truth["distance"], rel=0.03)
+    # a part measured on the visible quad keeps the measurement's interval, not the hidden board's spread
+    text = next(p for p in on.parts if p.part == "text_line")
+    assert text.dims["width"].hi / text.dims["width"].value < 1.1 < on.board_width.hi / on.board_width.value
     full = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=replace(base, cut_censor=True))
     assert "board_cut" not in full.basis_detail  # the whole board: its legend is off every edge
