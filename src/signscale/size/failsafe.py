@@ -359,8 +359,8 @@ def score_record(rec: DesignRecord, s: StructureObs, *, size: tuple[float, float
         config: settings.
         censored: board dimensions (``width`` / ``height``) of which ``size`` is only a lower
             bound (a board edge cut by an occluder, :mod:`signscale.size.extent`), each with the
-            most the board may exceed it (log): a record between the bound and that much more
-            scores 0 on that size term, one outside by its distance from the range.
+            most the board may exceed it (log): that size term is :func:`censored_nll` (a record
+            anywhere from the bound to that much more fits about alike, a smaller one as usual).
     """
     return _score(rec, s, _term_sigmas(s, size), size, colour, camera_height_m, config, censored=censored)
 
@@ -471,8 +471,11 @@ def censored_nll(r: float, sigma: float, excess: float, false_rate: float) -> fl
     d = censored_residual(r, excess)
     root = math.sqrt(2.0 * math.pi) * sig
     k = root / (excess + root)
-    lik = false_rate * math.exp(-0.5 * z2) + (1.0 - false_rate) * k * math.exp(-0.5 * (d / sig) ** 2)
-    return -2.0 * math.log(lik) if lik > 0 else z2
+    # in logs, so that far residuals do not underflow (log 0 = −inf drops a component)
+    with np.errstate(divide="ignore"):
+        a = float(np.log(false_rate)) - 0.5 * z2
+        b = float(np.log((1.0 - false_rate) * k)) - 0.5 * (d / sig) ** 2
+    return -2.0 * float(np.logaddexp(a, b))
 
 
 def rounded_terms(terms: dict[str, float]) -> dict[str, float]:
