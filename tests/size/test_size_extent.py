@@ -64,6 +64,8 @@ def test_censored_likelihood():
     # the flag surely right: flat over the range, Gaussian outside it
     assert censored_nll(-0.1, sig, excess, 0.0) == pytest.approx(censored_nll(-0.5, sig, excess, 0.0))
     assert censored_nll(0.06, sig, excess, 0.0) - censored_nll(0.0, sig, excess, 0.0) == pytest.approx(4.0)
+    # far outside: finite and growing (computed in logs, no underflow)
+    assert math.isfinite(censored_nll(-50.0, sig, excess, 0.2)) and censored_nll(-50.0, sig, excess, 0.2) > far
 
 
 def test_censoring_drops_the_ratios_to_the_censored_dimension():
