@@ -128,6 +128,15 @@ def test_engine_records_a_cut_board_and_censors_it_when_asked(parts_catalog, des
     visible = keep * truth["W"]
     # not censored: sized from the visible part (here as a smaller class's board), the truth far outside
     assert off.board_width.hi < 0.8 * truth["W"]
+    # recorded only, its interval still reaches twice the visible width (cut_widen) where it fell short
+    narrow = _cut_right(obs, 0.8)
+    w0 = estimate_sign(narrow, CAM, parts_catalog, design_catalog, config=replace(base, cut_widen=False))
+    w1 = estimate_sign(narrow, CAM, parts_catalog, design_catalog, config=base)
+    assert w1.board_width.value == w0.board_width.value and w1.board_width.lo == w0.board_width.lo
+    assert w0.board_width.hi < 1.5 * w0.board_width.value
+    up = w1.basis_detail["board_cut"]["interval_up_to_m"]
+    assert w1.board_width.hi == pytest.approx(up, abs=1e-3) and up == pytest.approx(2 * 0.8 * truth["W"], rel=0.05)
+    assert w1.confidence < w0.confidence
     # censored: a standard board at least as wide as the visible part, the interval up to the truth
     assert on.board_width.value >= 0.98 * visible and on.board_width.hi >= truth["W"]
     assert on.basis_detail["standard_size"]["censored"]["axis"] == "width"

@@ -176,6 +176,9 @@ class SizingConfig:
             signs: 7 of the 17 edges lying more than 8 % of the board inside the true board and
             1 of the 674 within 2 % of its edge (at confidence 0.25, the board stage's
             threshold, its false arrows on the board's rim flagged 7 more signs).
+        cut_widen: without ``cut_censor``, a board with one dimension across cut edges keeps its
+            size, and that dimension's interval reaches the largest board its quad may be the
+            visible part of (``cut_max_hidden`` hidden; ``basis_detail.board_cut.interval_up_to_m``).
         cut_censor: treat the board dimension across a cut edge as a lower bound: the design
             match's size term and the snap to the standard sizes under the censored likelihood
             (:func:`signscale.size.failsafe.censored_nll`), the ratios to that dimension not
@@ -279,6 +282,7 @@ class SizingConfig:
     quad_max_outside: float = 0.3
     cut_margin: float | None = 0.01
     cut_censor: bool = False
+    cut_widen: bool = True
     cut_min_confidence: float = 0.5
     cut_max_hidden: float = 0.5
     cut_false_rate: float = 0.2

@@ -812,6 +812,22 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
                             "n_within_margin": len(cands)}
         detail["uncertainty"] = {"method": "design_match_spread", "sigma_log_w": _r(sw), "sigma_log_h": _r(sh),
                                  "calibration": k, "temperature": _r(temp)}
+    flagged = censored_axes(cut)
+    if cfg.cut_widen and len(flagged) == 1 and not censored:
+        # a cut edge recorded, not censored: the size stands, its interval reaches the largest
+        # board the quad's visible part may belong to (a visible part of 1 − cut_max_hidden)
+        if "width" in flagged:
+            top = est.board_height.value * plane.aspect / (1.0 - cfg.cut_max_hidden)
+            if top > est.board_width.hi:
+                est.board_width = Interval(est.board_width.value, est.board_width.lo, top)
+                sig_w = max(sig_w, math.log(top / est.board_width.value) / Z90)  # the confidence below
+                detail["board_cut"]["interval_up_to_m"] = _r(top, 3)
+        else:
+            top = est.board_width.value / plane.aspect / (1.0 - cfg.cut_max_hidden)
+            if top > est.board_height.hi:
+                est.board_height = Interval(est.board_height.value, est.board_height.lo, top)
+                sig_h = max(sig_h, math.log(top / est.board_height.value) / Z90)
+                detail["board_cut"]["interval_up_to_m"] = _r(top, 3)
     est.design = rec
     est.structure_type = rec.structure_type if rec else None
     est.confidence = _r(math.exp(-Z90 * max(sig_w, sig_h)), 4)
