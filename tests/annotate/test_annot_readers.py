@@ -232,3 +232,17 @@ def test_labelstudio_reader_raises_its_documented_error_on_a_bad_task_structure(
     """Found by the reliability property test: these raised TypeError from the reader itself."""
     with pytest.raises(AnnotationFileError, match="not a list"):
         labelstudio.loads(text, "doc")
+
+
+@pytest.mark.parametrize("size", ["Infinity", "-Infinity", "NaN", "\"wide\""])
+def test_native_image_size_that_is_no_integer_is_a_documented_error(size):
+    """JSON Infinity as a width (found by the property test): an issue in the lenient reader,
+    NativeFormatError in the strict one, never an OverflowError."""
+    from signscale.annotate import native
+
+    text = ('{"format": "signscale-native", "version": 1, "images": [{"image": "a.jpg", "width": %s, '
+            '"height": 240, "parts": []}, {"image": "b.jpg", "width": 320, "height": 240, "parts": []}]}' % size)
+    res = native.loads_result(text)
+    assert [i.error for i in res.issues] == ["missing_size"] and [im.image for im in res.annotations.images] == ["b.jpg"]
+    with pytest.raises(native.NativeFormatError, match="width/height must be integers"):
+        native.loads(text)

@@ -147,7 +147,7 @@ def loads(text: str, name: str = "<native>") -> AnnotationSet:
             raise NativeFormatError(f"{where}: needs an \"image\" field")
         try:
             w, h = int(im.get("width", 0)), int(im.get("height", 0))
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):  # OverflowError: an infinite size (JSON Infinity)
             raise NativeFormatError(f"{where}: width/height must be integers") from None
         parts_raw = im.get("parts", [])
         if not isinstance(parts_raw, list):
@@ -220,7 +220,7 @@ def loads_result(text: str, name: str = "<native>") -> "ReadResult":
         img = im["image"]
         try:
             w, h = int(im.get("width") or 0), int(im.get("height") or 0)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):  # OverflowError: an infinite size (JSON Infinity)
             res.issues.append(Issue(name, img, None, "missing_size", f"{where}: width/height must be integers"))
             continue
         parts_raw = im.get("parts", [])
