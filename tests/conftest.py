@@ -35,6 +35,15 @@ os.environ.update({
 })
 tempfile.tempdir = None  # re-read TMPDIR
 
+# Property tests draw the same examples on every run (a run that passes here passes in CI);
+# SIGNSCALE_HYPOTHESIS_RANDOM=1 draws fresh ones, for hunting (3,000 documents per reader were
+# drawn that way in session 13). Loaded before the test modules build their settings.
+from hypothesis import settings as _hyp_settings  # noqa: E402
+
+_hyp_settings.register_profile("signscale-fixed", derandomize=True, database=None)
+_hyp_settings.register_profile("signscale-random")
+_hyp_settings.load_profile("signscale-random" if os.environ.get("SIGNSCALE_HYPOTHESIS_RANDOM") else "signscale-fixed")
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 
