@@ -487,17 +487,20 @@ def write_signals_xml(run: RunDir) -> None:
 _BOARD_CUT_KEY = '"board_cut": '
 
 
-def count_board_cut(run: RunDir) -> int:
-    """Signs whose board quad has an edge cut by an occluder (``basis_detail.board_cut``,
-    :mod:`signscale.size.extent`): their board may be larger than its quad. Read in record
-    batches, so a table of millions of signs is never held whole."""
+def sign_counts(run: RunDir) -> tuple[dict[str, int], int]:
+    """The signs table's counts for the report, in one pass over its record batches (a table of
+    millions of signs is never held whole): signs per status, in order of first appearance, and
+    the signs whose board quad has an edge cut by an occluder (``basis_detail.board_cut``,
+    :mod:`signscale.size.extent`: their board may be larger than its quad)."""
     import pyarrow.compute as pc
 
-    n = 0
-    for batch in pq.ParquetFile(run.signs).iter_batches(columns=["basis_detail"], batch_size=16384):
-        col = batch.column(0)
-        n += int(pc.sum(pc.match_substring(col, _BOARD_CUT_KEY)).as_py() or 0)
-    return n
+    status: dict[str, int] = {}
+    n_cut = 0
+    for batch in pq.ParquetFile(run.signs).iter_batches(columns=["status", "basis_detail"], batch_size=16384):
+        for s in batch.column(0).to_pylist():
+            status[s] = status.get(s, 0) + 1
+        n_cut += int(pc.sum(pc.match_substring(batch.column(1), _BOARD_CUT_KEY)).as_py() or 0)
+    return status, n_cut
 
 
 def build_report(run: RunDir, plan: Plan, counts: dict[str, int], seconds: float,
@@ -506,16 +509,13 @@ def build_report(run: RunDir, plan: Plan, counts: dict[str, int], seconds: float
     by_stage: dict[str, int] = {}
     for f in fails:
         by_stage[f["stage"]] = by_stage.get(f["stage"], 0) + 1
-    signs = pq.read_table(run.signs, columns=["status"]).column("status").to_pylist()
-    status: dict[str, int] = {}
-    for s in signs:
-        status[s] = status.get(s, 0) + 1
+    status, n_cut = sign_counts(run)
     return {
         "images": len(plan.items), "processed": processed, "skipped": len(plan.items) - len(plan.pending),
         "changed_settings": len(plan.changed),
         "changed_settings_kept": len(plan.changed) if plan.keep_changed else 0,
         "signs": counts.get("signs", 0), "parts": counts.get("parts", 0), "failures": counts.get("failures", 0),
-        "failures_by_stage": by_stage, "signs_by_status": status, "signs_board_cut": count_board_cut(run),
+        "failures_by_stage": by_stage, "signs_by_status": status, "signs_board_cut": n_cut,
         "seconds": round(seconds, 3),
         "images_per_s": round(processed / seconds, 3) if seconds > 0 and processed else None,
         "stage_seconds": {k: round(v, 3) for k, v in stage_seconds.items()},

@@ -472,7 +472,8 @@ def _standard_size_censored(measured, sigma, keys, x: np.ndarray, lprior: np.nda
     i, j = cen[0], 1 - cen[0]
     excess = float(censored[("width", "height")[i]])
     mu = np.array(measured, dtype=float)
-    v = np.maximum(np.array(sigma, dtype=float) ** 2, 1e-12) + slack2
+    m2 = np.maximum(np.array(sigma, dtype=float) ** 2, 1e-12)  # the measurement's variance per axis
+    v = m2 + slack2
     d_j = x[:, j] - mu[j]
     # the censored axis: measured − size (log), under the cut edge's likelihood (censored_nll)
     nll_i = np.array([censored_nll(float(mu[i] - xi), math.sqrt(v[i]), excess, false_rate) for xi in x[:, i]])
@@ -480,11 +481,10 @@ def _standard_size_censored(measured, sigma, keys, x: np.ndarray, lprior: np.nda
     w = np.exp(lw - lw.max())
     w = w / w.sum()
     b = int(np.argmax(w))
-    m2 = max(float(sigma[j]) ** 2, 1e-12)
     means = x.copy()  # the censored axis: the size's own; the other: the posterior with the measurement
-    means[:, j] = (x[:, j] / slack2[j] + mu[j] / m2) / (1.0 / slack2[j] + 1.0 / m2)
-    post = np.array([slack2[0], slack2[1]])
-    post[j] = 1.0 / (1.0 / slack2[j] + 1.0 / m2)
+    means[:, j] = (x[:, j] / slack2[j] + mu[j] / m2[j]) / (1.0 / slack2[j] + 1.0 / m2[j])
+    post = slack2.copy()
+    post[j] = 1.0 / (1.0 / slack2[j] + 1.0 / m2[j])
     spread = np.sum(w[:, None] * (means - means[b]) ** 2, axis=0)
     sig = np.sqrt(post + spread)
     axis = ("width", "height")[i]
@@ -493,7 +493,7 @@ def _standard_size_censored(measured, sigma, keys, x: np.ndarray, lprior: np.nda
     order = np.argsort(x[:, i])
     cum = np.cumsum(w[order])
     top = float(x[order[min(int(np.searchsorted(cum, 0.95)), len(order) - 1)], i])
-    lo_mm = math.exp(min(mu[i] - Z90 * math.sqrt(max(float(sigma[i]) ** 2, 1e-12)), means[b, i]))
+    lo_mm = math.exp(min(mu[i] - Z90 * math.sqrt(m2[i]), means[b, i]))
     hi_mm = math.exp(max(top, means[b, i]) + Z90 * math.sqrt(slack2[i]))
     return {"board_mm": [float(t) for t in np.exp(means[b])], "sigma_log": [float(t) for t in sig],
             "record_mm": list(keys[b]), "posterior": _r(float(w[b]), 3),
