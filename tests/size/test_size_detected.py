@@ -33,6 +33,29 @@ def _as_detected_box(o: Observation, width_factor: float, length_factor: float) 
     return Observation("column", q, "image", 0.9, "detected", o.part_id)
 
 
+def _detected_column_scene(design, did):
+    """(record, rectified board, support limits, its column as a detector's box) of an exact
+    scene of design ``did`` without references."""
+    from signscale.size.failsafe import support_limits
+
+    rec = _rec(design, did)
+    obs, _ = make_scene(rec, refs=())
+    col = next(p for p in obs.parts if p.part == "column")
+    plane = rectify_board(obs.board.quad, CAM, (CAM.width, CAM.height), corner_sigma_px=0.3)
+    return rec, plane, support_limits(design), _as_detected_box(col, CFG.column_box_width, CFG.column_box_length)
+
+
+def _clutter_beside(real: Observation, shift_widths: float, width_factor: float, part_id: str = "post",
+                    confidence: float = 0.9) -> Observation:
+    """A post boxed as a column beside ``real``: moved by ``shift_widths`` of its box widths,
+    widened about its axis by ``width_factor``, as long."""
+    q = real.quad.copy()
+    q[:, 0] += shift_widths * (q[1, 0] - q[0, 0])
+    cx = q[:, 0].mean()
+    q[:, 0] = cx + (q[:, 0] - cx) * width_factor
+    return Observation("column", q, "image", confidence, "detected", part_id)
+
+
 @pytest.mark.parametrize("did", ["roadside-gen-01", "cantilever_l-gen-04"])
 def test_detected_column_box_is_debiased(did, design_catalog):
     rec = _rec(design_catalog, did)
@@ -62,17 +85,8 @@ def test_a_detected_column_no_design_could_have_is_left_out(design_catalog):
     relative to the board, than any design's column) is not measured nor counted; the real one is."""
     from signscale.size.failsafe import support_limits
 
-    rec = _rec(design_catalog, "roadside-gen-01")
-    obs, _ = make_scene(rec, refs=())
-    col = next(p for p in obs.parts if p.part == "column")
-    plane = rectify_board(obs.board.quad, CAM, (CAM.width, CAM.height), corner_sigma_px=0.3)
-    limits = support_limits(design_catalog)
-    real = _as_detected_box(col, CFG.column_box_width, CFG.column_box_length)
-    q = real.quad.copy()
-    q[:, 0] += 3.0 * (q[1, 0] - q[0, 0])  # beside it: a post 4 x as wide, as tall
-    cx = q[:, 0].mean()
-    q[:, 0] = cx + (q[:, 0] - cx) * 4.0
-    wide = Observation("column", q, "image", 0.95, "detected", "post")
+    rec, plane, limits, real = _detected_column_scene(design_catalog, "roadside-gen-01")
+    wide = _clutter_beside(real, 3.0, 4.0, confidence=0.95)  # beside it: a post 4 x as wide, as tall
     alone = measure_structure([real], plane, (CAM.width, CAM.height), True, CFG, limits=limits)
     both = measure_structure([real, wide], plane, (CAM.width, CAM.height), True, CFG, limits=limits)
     assert [c["part_id"] for c in both.columns] == [real.part_id] and both.n_columns == 1
@@ -86,6 +100,83 @@ def test_a_detected_column_no_design_could_have_is_left_out(design_catalog):
     ann = replace(wide, source="annotated")
     assert measure_structure([ann], plane, (CAM.width, CAM.height), True, CFG, limits=limits).n_columns == 1
     assert support_limits([]) is None
+
+
+def test_a_record_of_fewer_columns_than_seen_is_scored_on_those_that_fit_it(design_catalog):
+    """A one-column roadside board with a second post boxed beside it (within any design's
+    limits, so measured): a one-column record is scored on the column that fits it, as if the
+    post were not there (plus the count penalty), and says which; a two-column record on both."""
+    from signscale.size.failsafe import COUNT_PENALTY, COLUMN_TERMS, score_record, scored_columns
+
+    rec, plane, limits, real = _detected_column_scene(design_catalog, "roadside-gen-05")
+    post = _clutter_beside(real, 6.0, 1.8)
+    kw = {"size": None, "colour": None, "camera_height_m": None, "config": CFG}
+    alone = measure_structure([real], plane, (CAM.width, CAM.height), True, CFG, limits=limits)
+    for order in ([real, post], [post, real]):
+        both = measure_structure(order, plane, (CAM.width, CAM.height), True, CFG, limits=limits)
+        assert both.n_columns == 2 and sorted(both.column_subsets) == [1]
+        # over both, the wider post sets the diameter and the pair a spacing this record lacks
+        assert both.ratios["column_diameter"][0] > alone.ratios["column_diameter"][0] + 0.3
+        _, t_alone = score_record(rec, alone, **kw)
+        _, t_both = score_record(rec, both, **kw)
+        assert {k: t_both[k] for k in COLUMN_TERMS if k in t_both} == {k: t_alone[k] for k in COLUMN_TERMS
+                                                                        if k in t_alone}
+        assert t_both["column_count"] == COUNT_PENALTY
+        assert scored_columns(rec, both) == [real.part_id]
+        two = _rec(design_catalog, "roadside-gen-08")
+        assert scored_columns(two, both) is None and scored_columns(rec, alone) is None
+    # without the subsets (as before them) the post's diameter costs the record
+    both.column_subsets = {}
+    _, t_all = score_record(rec, both, **kw)
+    assert sum(t_all[k] for k in COLUMN_TERMS if k in t_all) > sum(t_alone[k] for k in COLUMN_TERMS if k in t_alone) + 2.0
+
+
+def test_a_column_subset_does_not_win_by_measuring_less(design_catalog):
+    """A subset without a term another subset measures (its column not seen to the road) pays
+    UNMEASURED_TERM for it: a fitting full-length column beats it, one far off loses to it."""
+    from signscale.size.failsafe import (UNMEASURED_TERM, StructureObs, _predicted, score_record,
+                                         scored_columns)
+
+    rec = _rec(design_catalog, "roadside-gen-02")
+    pred = _predicted(rec)[0]
+    d, ln = math.log(pred["column_diameter"]), math.log(pred["column_length"])
+    for z_len, want in ((0.5, "full"), (4.0, "cut")):
+        s = StructureObs(n_columns=2)
+        s.column_subsets = {1: [(("full",), {"column_diameter": (d, 0.05), "column_length": (ln + z_len * 0.05, 0.04)}),
+                                (("cut",), {"column_diameter": (d, 0.05)})]}
+        _, terms = score_record(rec, s, size=None, colour=None, camera_height_m=None, config=CFG)
+        assert scored_columns(rec, s) == [want]
+        if want == "cut":
+            assert terms["column_length"] == UNMEASURED_TERM
+
+
+def test_a_censored_dimension_drops_its_ratios_from_the_column_subsets_too():
+    from signscale.size.failsafe import StructureObs, censor_structure
+
+    s = StructureObs(n_columns=2, ratios={"column_diameter": (-3.0, 0.1), "column_length": (1.0, 0.05)})
+    s.column_subsets = {1: [(("a",), {"column_diameter": (-3.0, 0.1), "column_length": (1.0, 0.05)}),
+                            (("b",), {"column_diameter": (-2.5, 0.1)})]}
+    out = censor_structure(s, {"width"})
+    assert out.column_subsets == {1: [(("a",), {"column_length": (1.0, 0.05)}), (("b",), {})]}
+    assert s.column_subsets[1][1][1] == {"column_diameter": (-2.5, 0.1)}  # the input is left as it was
+
+
+def test_the_sign_takes_its_column_from_those_its_record_was_scored_on(parts_catalog, design_catalog):
+    """End to end: a roadside board with a post boxed beside its column. The basis names the
+    columns the matched record was scored on, and the sign's column diameter is theirs."""
+    from signscale.size import estimate_sign
+
+    rec = _rec(design_catalog, "roadside-gen-05")
+    obs, _ = make_scene(rec, refs=("route_shield", "text_line"))
+    col = next(p for p in obs.parts if p.part == "column")
+    real = _as_detected_box(col, CFG.column_box_width, CFG.column_box_length)
+    post = _clutter_beside(real, -6.0, 1.8)
+    obs = replace(obs, parts=[p for p in obs.parts if p.part != "column"] + [post, real])
+    est = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=CFG)
+    assert est.status == "ok" and est.design_id == rec.design_id
+    assert est.basis_detail["design"]["columns_scored"] == [real.part_id]
+    assert est.column_diameter.value == pytest.approx(rec.column_diameter_m, rel=0.01)
+    assert {p.part_id for p in est.parts if p.part == "column"} == {real.part_id, post.part_id}
 
 
 def _line(pid: str, dv: float, dim: str, source: str = "relative_height") -> Measurement:

@@ -69,7 +69,7 @@ from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homogra
 from .config import REFERENCE_PRIORITY, Z90, SizingConfig, pitch_prior, with_horizon
 from .extent import censored_axes, cut_edges
 from .failsafe import (TERM_SLACK, censor_structure, censored_nll, censored_residual, measure_structure, rank_records,
-                       rounded_terms, support_limits)
+                       rounded_terms, scored_columns, support_limits)
 from .fusion import Fusion, Hypothesis, catalog_index, fuse, npmax, npmedian, npmin, solve_wls, wls_system
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
 from .references import Measurement, board_colour, board_quad_check, box_extent, measure_references
@@ -812,6 +812,11 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
                             "n_within_margin": len(cands)}
         detail["uncertainty"] = {"method": "design_match_spread", "sigma_log_w": _r(sw), "sigma_log_h": _r(sh),
                                  "calibration": k, "temperature": _r(temp)}
+    # a record of fewer columns than were seen was scored on those that fit it best: they come
+    # first among the sign's columns (the others are left as detected, unscored)
+    scored = scored_columns(rec, struct) if rec is not None else None
+    if scored is not None and "design" in detail:
+        detail["design"]["columns_scored"] = scored
     flagged = censored_axes(cut)
     if cfg.cut_widen and len(flagged) == 1 and not censored:
         # a cut edge recorded, not censored: the size stands, its interval reaches the largest
@@ -938,6 +943,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
                 dims["length"] = _interval(rec.arm_length_mm / 1000.0, max(rel_w, 0.02))
             est.parts.append(PartEstimate(f"{obs.sign_id}-arm-design-{j}", "arm", "design", None, None, dims))
     cols = [p for p in est.parts if p.part == "column"]
+    if scored:
+        cols.sort(key=lambda p: p.part_id not in scored)
     if cols:
         est.column_diameter = cols[0].dims.get("diameter")
         est.column_height = cols[0].dims.get("length")

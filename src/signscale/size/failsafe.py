@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from itertools import combinations
 from typing import Any
 
 import numpy as np
@@ -66,13 +67,23 @@ COUNT_PENALTY = 16.0
 ROBUST_TERMS: dict[str, float] = {k: 4.0 for k in ("aspect", "column_diameter", "column_length", "column_spacing",
                                                   "arm_spacing", "edge_to_column")}
 
+#: The ratio terms measured on the columns (:func:`column_ratios`).
+COLUMN_TERMS = ("column_diameter", "column_length", "edge_to_column", "column_spacing")
+#: Up to this many columns seen, a record of fewer columns is scored on the subset of them
+#: that fits it best (:attr:`StructureObs.column_subsets`); beyond, on all of them.
+MAX_SUBSET_COLUMNS = 6
+
 
 @dataclass
 class StructureObs:
     """Scale-free structure measurements of one sign (see module doc).
 
     ``ratios`` maps a term name to ``(log value, σ)``; ``columns`` / ``arms`` hold the measured
-    part geometry in board units for the metric part estimates.
+    part geometry in board units for the metric part estimates. ``column_subsets`` maps a
+    column count k below the number of columns seen to the column terms of each k-subset of
+    them, as (the columns' part ids, :func:`column_ratios`) in the order of
+    :func:`itertools.combinations`: a record of k columns is scored on the subset that fits it
+    best (:func:`score_record`, :func:`scored_columns`).
     """
 
     ratios: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -84,6 +95,8 @@ class StructureObs:
     elevation_sigma: float | None = None
     pitch: dict[str, Any] | None = None  # the pitch the elevation used (source, degrees, σ)
     notes: list[str] = field(default_factory=list)
+    column_subsets: dict[int, list[tuple[tuple[str, ...], dict[str, tuple[float, float]]]]] = field(
+        default_factory=dict)
 
 
 #: The ratio terms measured against each board dimension: not scored when that dimension is
@@ -99,6 +112,8 @@ def censor_structure(s: StructureObs, censored) -> StructureObs:
     if not drop and "height" not in censored:
         return s
     out = replace(s, ratios={k: v for k, v in s.ratios.items() if k not in drop},
+                  column_subsets={n: [(ids, {k: v for k, v in sub.items() if k not in drop}) for ids, sub in subs]
+                                  for n, subs in s.column_subsets.items()},
                   notes=s.notes + [f"not scored, the board's {' and '.join(sorted(censored))} being a lower bound "
                                    f"(a cut edge): {', '.join(sorted(k for k in s.ratios if k in drop)) or 'no ratio'}"])
     if "height" in censored and s.elevation is not None:
@@ -231,6 +246,35 @@ def support_limits(records: list[DesignRecord]) -> tuple[float, float] | None:
             SUPPORT_DIAMETER_MARGIN * max(r.column_diameter_mm / r.board_width_mm for r in records))
 
 
+def column_ratios(columns: list[dict[str, Any]], aspect: float) -> dict[str, tuple[float, float]]:
+    """The column terms (``column_diameter``, ``column_length``, ``edge_to_column``,
+    ``column_spacing``: (log value, σ)) of the measured columns ``columns``
+    (:attr:`StructureObs.columns`): the diameter and the edge distance from the column best
+    measured across, the length from the best measured full-length one, the spacing between
+    the outermost two."""
+    out: dict[str, tuple[float, float]] = {}
+    if not columns:
+        return out
+    c0 = min(columns, key=lambda c: c["sigma_d"])
+    dr = c0.get("diameter_units", c0["du"] * aspect) / aspect
+    if dr > 0 and math.isfinite(dr):
+        out["column_diameter"] = (math.log(dr), c0["sigma_d"])
+    full = [c for c in columns if c["full_length"] and c["dv"] > 0]
+    if full:
+        c1 = min(full, key=lambda c: c["sigma_l"])
+        out["column_length"] = (math.log(c1["dv"]), c1["sigma_l"])
+    cu = c0["cu"]
+    edge = -cu if cu < 0 else (cu - 1.0 if cu > 1 else min(cu, 1 - cu))
+    if edge > 0.02:
+        out["edge_to_column"] = (math.log(edge), 0.1)
+    if len(columns) >= 2:
+        us = sorted(c["cu"] for c in columns)
+        sp = us[-1] - us[0]
+        if sp > 0:
+            out["column_spacing"] = (math.log(sp), 0.03)
+    return out
+
+
 def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: tuple[int, int],
                       intrinsics: bool, config: SizingConfig, perturbed_h: np.ndarray | None = None,
                       pitch: PitchPrior | None = None, limits: tuple[float, float] | None = None) -> StructureObs:
@@ -282,7 +326,7 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
             continue
         s.columns.append({"part_id": c.part_id, "du": du, "dv": dv, "cu": e["cu"],
                           "width_px": float(width_px), "length_px": float(length_px), "width_fraction": wf,
-                          "full_length": inside and not occluded, "quad": q,
+                          "full_length": inside and not occluded, "quad": q, "annotated": c.source == "annotated",
                           "sigma_d": math.hypot(_px_sigma(width_px, sig_px), ws),
                           "sigma_l": math.hypot(_px_sigma(length_px, sig_px), ls)})
     s.n_columns = len(s.columns)
@@ -297,24 +341,15 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
             depth = float(np.mean(pc[:, 2]))
             c["diameter_units"] = (float(np.linalg.norm(mids[1] - mids[0])) * depth / plane.camera.fx
                                    / c["width_fraction"] if depth > 0 else float("nan"))
-    if s.columns:
-        c0 = min(s.columns, key=lambda c: c["sigma_d"])
-        dr = c0.get("diameter_units", c0["du"] * plane.aspect) / plane.aspect
-        if dr > 0 and math.isfinite(dr):
-            s.ratios["column_diameter"] = (math.log(dr), c0["sigma_d"])
-        full = [c for c in s.columns if c["full_length"] and c["dv"] > 0]
-        if full:
-            c1 = min(full, key=lambda c: c["sigma_l"])
-            s.ratios["column_length"] = (math.log(c1["dv"]), c1["sigma_l"])
-        cu = c0["cu"]
-        edge = -cu if cu < 0 else (cu - 1.0 if cu > 1 else min(cu, 1 - cu))
-        if edge > 0.02:
-            s.ratios["edge_to_column"] = (math.log(edge), 0.1)
-        if len(s.columns) >= 2:
-            us = sorted(c["cu"] for c in s.columns)
-            sp = us[-1] - us[0]
-            if sp > 0:
-                s.ratios["column_spacing"] = (math.log(sp), 0.03)
+    s.ratios.update(column_ratios(s.columns, plane.aspect))
+    if 1 < len(s.columns) <= MAX_SUBSET_COLUMNS:
+        # a record with k < n columns explains k of the n seen, the rest being clutter (a lamp
+        # post, a tree trunk, another sign's support boxed as a column): each k-subset's ratios;
+        # an annotated column is the sign's, so every subset keeps it
+        n_ann = sum(c["annotated"] for c in s.columns)
+        for k in range(max(1, n_ann), min(len(s.columns), 3)):
+            s.column_subsets[k] = [(tuple(c["part_id"] for c in sub), column_ratios(list(sub), plane.aspect))
+                                   for sub in combinations(s.columns, k) if sum(c["annotated"] for c in sub) == n_ann]
     for a in arms:
         q = np.asarray(a.quad, dtype=float)
         e = _edges_uv(plane, q)
@@ -413,8 +448,9 @@ def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, c
     W, H = rec.board_width_mm, rec.board_height_mm
     pred, logs = _predicted(rec)
     terms: dict[str, float] = {}
+    subsets = s.column_subsets.get(rec.column_count) if s.n_columns > rec.column_count else None
     for k, (lv, _) in s.ratios.items():
-        if k not in pred:
+        if k not in pred or (subsets and k in COLUMN_TERMS):
             continue
         lp = logs.get(k)  # _log, inline (the loop runs for every record of every hypothesis)
         if lp is None:
@@ -422,6 +458,8 @@ def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, c
         z2 = ((lv - lp) / sigmas[k]) ** 2
         c = ROBUST_TERMS.get(k)
         terms[k] = z2 if c is None else c * c * math.log1p(z2 / (c * c))
+    if subsets:  # the record's columns are the subset of those seen that fits it best
+        terms.update(_best_subset(subsets, pred, logs)[1])
     if s.elevation is not None and camera_height_m is not None:
         e_pred = (rec.clearance_mm / 1000.0 - camera_height_m) / (H / 1000.0)
         sig = math.sqrt(s.elevation_sigma ** 2 + (config.camera_height_sigma_m / (H / 1000.0)) ** 2
@@ -443,6 +481,51 @@ def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, c
     if colour and colour.get("road_class") and colour["road_class"] != rec.road_class:
         terms["colour"] = config.colour_penalty * float(colour.get("confidence", 0.0))
     return float(sum(terms.values())), rounded_terms(terms) if round_terms else terms
+
+
+#: What a column term a subset does not measure (its column not seen to the road, say) costs
+#: when another subset measures it: the expected z² of a measurement that fits, so that a
+#: subset does not win by measuring less.
+UNMEASURED_TERM = 1.0
+
+
+def _best_subset(subsets: list[tuple[tuple[str, ...], dict[str, tuple[float, float]]]], pred: dict[str, float],
+                 logs: dict[str, float]) -> tuple[tuple[str, ...], dict[str, float]]:
+    """(part ids, column terms) of the subset of the columns seen
+    (:attr:`StructureObs.column_subsets`) that fits a record best (lowest sum), against its
+    predicted ratios ``pred`` (as the ratio terms of :func:`_score`); a term some subsets
+    measure and this one does not counts :data:`UNMEASURED_TERM`. The first of equal subsets
+    wins."""
+    best: tuple[tuple[str, ...], dict[str, float]] = ((), {})
+    best_sum = math.inf
+    keys = [k for k in COLUMN_TERMS if k in pred and any(k in sub for _, sub in subsets)]
+    for ids, sub in subsets:
+        out: dict[str, float] = {}
+        for k in keys:
+            got = sub.get(k)
+            if got is None:
+                out[k] = UNMEASURED_TERM
+                continue
+            lp = logs.get(k)
+            if lp is None:
+                lp = logs[k] = math.log(pred[k])
+            z2 = ((got[0] - lp) / math.hypot(got[1], TERM_SLACK[k])) ** 2
+            c = ROBUST_TERMS[k]
+            out[k] = c * c * math.log1p(z2 / (c * c))
+        total = sum(out.values())
+        if total < best_sum:
+            best, best_sum = (ids, out), total
+    return best
+
+
+def scored_columns(rec: DesignRecord, s: StructureObs) -> list[str] | None:
+    """The part ids of the columns ``rec`` was scored on when it carries fewer columns than were
+    seen (the subset that fits it best, :func:`score_record`); None when it was scored on all."""
+    subsets = s.column_subsets.get(rec.column_count) if s.n_columns > rec.column_count else None
+    if not subsets:
+        return None
+    pred, logs = _predicted(rec)
+    return list(_best_subset(subsets, pred, logs)[0])
 
 
 def censored_residual(r: float, excess: float | None) -> float:
