@@ -46,13 +46,16 @@ def _detected_column_scene(design, did):
 
 
 def _clutter_beside(real: Observation, shift_widths: float, width_factor: float, part_id: str = "post",
-                    confidence: float = 0.9) -> Observation:
+                    confidence: float = 0.9, length_factor: float = 1.0) -> Observation:
     """A post boxed as a column beside ``real``: moved by ``shift_widths`` of its box widths,
-    widened about its axis by ``width_factor``, as long."""
+    widened about its axis by ``width_factor``, ``length_factor`` as long (its foot where
+    ``real``'s is)."""
     q = real.quad.copy()
     q[:, 0] += shift_widths * (q[1, 0] - q[0, 0])
     cx = q[:, 0].mean()
     q[:, 0] = cx + (q[:, 0] - cx) * width_factor
+    foot = q[2:, 1].mean()
+    q[:, 1] = foot + (q[:, 1] - foot) * length_factor
     return Observation("column", q, "image", confidence, "detected", part_id)
 
 
@@ -150,6 +153,28 @@ def test_a_column_subset_does_not_win_by_measuring_less(design_catalog):
             assert terms["column_length"] == UNMEASURED_TERM
 
 
+def test_column_subsets_keep_every_annotated_column_and_go_up_to_two(design_catalog):
+    """Subsets of 1 and 2 of 3 detected columns; an annotated column is in every subset (it is
+    the sign's own), so with one annotated no single column but it is tried; none beyond
+    MAX_SUBSET_COLUMNS columns seen."""
+    from signscale.size.failsafe import MAX_SUBSET_COLUMNS
+
+    _, plane, limits, real = _detected_column_scene(design_catalog, "roadside-gen-05")
+    a, b = _clutter_beside(real, 6.0, 1.2, "a"), _clutter_beside(real, -6.0, 1.2, "b")
+    s = measure_structure([real, a, b], plane, (CAM.width, CAM.height), True, CFG, limits=limits)
+    assert {k: [ids for ids, _ in v] for k, v in s.column_subsets.items()} == {
+        1: [(real.part_id,), ("a",), ("b",)], 2: [(real.part_id, "a"), (real.part_id, "b"), ("a", "b")]}
+    ann = replace(real, source="annotated")
+    s = measure_structure([ann, a, b], plane, (CAM.width, CAM.height), True, CFG, limits=limits)
+    assert {k: [ids for ids, _ in v] for k, v in s.column_subsets.items()} == {
+        1: [(real.part_id,)], 2: [(real.part_id, "a"), (real.part_id, "b")]}
+    assert measure_structure([ann, replace(a, source="annotated")], plane, (CAM.width, CAM.height), True, CFG,
+                             limits=limits).column_subsets == {}
+    many = [_clutter_beside(real, 2.5 * i, 1.0, f"p{i}") for i in range(MAX_SUBSET_COLUMNS + 1)]
+    s = measure_structure(many, plane, (CAM.width, CAM.height), True, CFG)
+    assert s.n_columns == MAX_SUBSET_COLUMNS + 1 and s.column_subsets == {}
+
+
 def test_a_censored_dimension_drops_its_ratios_from_the_column_subsets_too():
     from signscale.size.failsafe import StructureObs, censor_structure
 
@@ -170,12 +195,14 @@ def test_the_sign_takes_its_column_from_those_its_record_was_scored_on(parts_cat
     obs, _ = make_scene(rec, refs=("route_shield", "text_line"))
     col = next(p for p in obs.parts if p.part == "column")
     real = _as_detected_box(col, CFG.column_box_width, CFG.column_box_length)
-    post = _clutter_beside(real, -6.0, 1.8)
+    post = _clutter_beside(real, -6.0, 1.8, length_factor=1.4)  # a taller, wider post, listed first
     obs = replace(obs, parts=[p for p in obs.parts if p.part != "column"] + [post, real])
     est = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=CFG)
     assert est.status == "ok" and est.design_id == rec.design_id
     assert est.basis_detail["design"]["columns_scored"] == [real.part_id]
     assert est.column_diameter.value == pytest.approx(rec.column_diameter_m, rel=0.01)
+    # the length is measured (the column reaches the road): the real column's, not the post's
+    assert est.column_height.value == pytest.approx(rec.column_length_m, rel=0.05)
     assert {p.part_id for p in est.parts if p.part == "column"} == {real.part_id, post.part_id}
 
 

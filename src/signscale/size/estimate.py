@@ -812,8 +812,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
                             "n_within_margin": len(cands)}
         detail["uncertainty"] = {"method": "design_match_spread", "sigma_log_w": _r(sw), "sigma_log_h": _r(sh),
                                  "calibration": k, "temperature": _r(temp)}
-    # a record of fewer columns than were seen was scored on those that fit it best: they come
-    # first among the sign's columns (the others are left as detected, unscored)
+    # a record of fewer columns than were seen was scored on those that fit it best: the sign's
+    # column dimensions come from them (every detected column stays among its parts)
     scored = scored_columns(rec, struct) if rec is not None else None
     if scored is not None and "design" in detail:
         detail["design"]["columns_scored"] = scored

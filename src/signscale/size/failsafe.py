@@ -25,8 +25,9 @@ maps them — this is the pinhole correction with each point's own depth, see
 **Score** of a design record: Σ over the available terms of z² = ((log measured − log record) / σ)²
 (for the terms of :data:`ROBUST_TERMS`, every structure ratio, the heavy-tailed c² log(1 + z²/c²)),
 σ = the measurement's σ ⊕ a per-term model slack (:data:`TERM_SLACK`), plus penalties when the
-record cannot carry what is seen (more columns or arms than the record has: 16 each) and when
-its road class contradicts the board colour (``colour_penalty`` × colour confidence). When a
+record cannot carry what is seen (more columns or arms than the record has: 16 each; a record
+with fewer columns than were detected is scored on the subset of them that fits it best,
+:attr:`StructureObs.column_subsets`) and when its road class contradicts the board colour (``colour_penalty`` × colour confidence). When a
 size prior is given (the references' fused board, or their robust centre in the fail-safe),
 ``size_w``/``size_h`` terms compare it to the record's board.
 """
@@ -58,7 +59,9 @@ COUNT_PENALTY = 16.0
 #: about c σ. Every structure ratio: a detected column's box that stops short of the road (its
 #: foot hidden, or the box cut) is an outlier its fitted σ (0.05 in log) does not cover, and so
 #: are a spacing between a post and a lamp post boxed as a column (4 "columns" on a roadside
-#: board: a column-spacing term of 220–900) and the aspect of a quad off the board; a Gaussian
+#: board: a column-spacing term of 220–900; since session 14 a record of fewer columns is also
+#: scored on the subset that fits it, :attr:`StructureObs.column_subsets`) and the aspect of a
+#: quad off the board; a Gaussian
 #: term let one of them pick a record of another size class. c chosen on the validation scenes
 #: (seed 6001), first for the column length alone (size class right 88.0 % quadratic, 89.0 /
 #: 90.1 / 90.1 / 89.5 / 89.0 % for c = 3 / 4 / 5 / 7 / 10), then with every ratio at one c (90.1 %
@@ -72,6 +75,9 @@ COLUMN_TERMS = ("column_diameter", "column_length", "edge_to_column", "column_sp
 #: Up to this many columns seen, a record of fewer columns is scored on the subset of them
 #: that fits it best (:attr:`StructureObs.column_subsets`); beyond, on all of them.
 MAX_SUBSET_COLUMNS = 6
+#: The most columns a design record carries (the catalog's records have one or two): the
+#: largest subset size worked out.
+MAX_RECORD_COLUMNS = 2
 
 
 @dataclass
@@ -83,7 +89,10 @@ class StructureObs:
     column count k below the number of columns seen to the column terms of each k-subset of
     them, as (the columns' part ids, :func:`column_ratios`) in the order of
     :func:`itertools.combinations`: a record of k columns is scored on the subset that fits it
-    best (:func:`score_record`, :func:`scored_columns`).
+    best (:func:`score_record`, :func:`scored_columns`). Only for 2 to
+    :data:`MAX_SUBSET_COLUMNS` columns seen, k up to :data:`MAX_RECORD_COLUMNS` and no smaller
+    than the number of annotated columns (each subset keeps them); a record of a k without
+    subsets is scored on all the columns. ``ratios`` keeps the column terms over all of them.
     """
 
     ratios: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -347,7 +356,7 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
         # post, a tree trunk, another sign's support boxed as a column): each k-subset's ratios;
         # an annotated column is the sign's, so every subset keeps it
         n_ann = sum(c["annotated"] for c in s.columns)
-        for k in range(max(1, n_ann), min(len(s.columns), 3)):
+        for k in range(max(1, n_ann), min(len(s.columns) - 1, MAX_RECORD_COLUMNS) + 1):
             s.column_subsets[k] = [(tuple(c["part_id"] for c in sub), column_ratios(list(sub), plane.aspect))
                                    for sub in combinations(s.columns, k) if sum(c["annotated"] for c in sub) == n_ann]
     for a in arms:
@@ -448,7 +457,7 @@ def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, c
     W, H = rec.board_width_mm, rec.board_height_mm
     pred, logs = _predicted(rec)
     terms: dict[str, float] = {}
-    subsets = s.column_subsets.get(rec.column_count) if s.n_columns > rec.column_count else None
+    subsets = _subsets_for(rec, s)
     for k, (lv, _) in s.ratios.items():
         if k not in pred or (subsets and k in COLUMN_TERMS):
             continue
@@ -518,10 +527,16 @@ def _best_subset(subsets: list[tuple[tuple[str, ...], dict[str, tuple[float, flo
     return best
 
 
+def _subsets_for(rec: DesignRecord, s: StructureObs):
+    """The column subsets ``rec`` is scored on (:attr:`StructureObs.column_subsets` of its
+    column count, when it carries fewer columns than were seen), or None: all the columns."""
+    return s.column_subsets.get(rec.column_count) if s.n_columns > rec.column_count else None
+
+
 def scored_columns(rec: DesignRecord, s: StructureObs) -> list[str] | None:
     """The part ids of the columns ``rec`` was scored on when it carries fewer columns than were
     seen (the subset that fits it best, :func:`score_record`); None when it was scored on all."""
-    subsets = s.column_subsets.get(rec.column_count) if s.n_columns > rec.column_count else None
+    subsets = _subsets_for(rec, s)
     if not subsets:
         return None
     pred, logs = _predicted(rec)
