@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from signscale import schema
 
 
@@ -55,3 +57,20 @@ def test_the_sweep_can_be_limited_to_named_targets(tmp_path):
     assert [p.name for p in schema.remove_stale_temporaries(tmp_path, ["a.json"])] == [f".a.json.{dead}.q.tmp"]
     assert [p.name for p in tmp_path.iterdir()] == [f".b.json.{dead}.q.tmp"]
     assert schema.remove_stale_temporaries(tmp_path / "missing") == []
+
+
+def test_chunks_are_written_in_order_and_a_failing_source_leaves_the_old_file(tmp_path):
+    """:func:`schema.atomic_write_chunks` (the streamed signals file): the chunks in order, and
+    when the source of the chunks fails midway the previous file stays and no temporary is left."""
+    path = tmp_path / "s.xml"
+    schema.atomic_write_chunks(path, iter(["<a>\n", "é1\n", "2\n", "</a>\n"]))
+    assert path.read_text(encoding="utf-8") == "<a>\né1\n2\n</a>\n"
+
+    def broken():
+        yield "<b>\n"
+        raise OSError("the source went away")
+
+    with pytest.raises(OSError, match="went away"):
+        schema.atomic_write_chunks(path, broken())
+    assert path.read_text(encoding="utf-8") == "<a>\né1\n2\n</a>\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["s.xml"]

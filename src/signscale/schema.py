@@ -20,6 +20,7 @@ killed writer from a live writer's file (:func:`remove_stale_temporaries`).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -438,19 +439,27 @@ def remove_stale_temporaries(folder: str | os.PathLike, names: Iterable[str] | N
     return sorted(removed)
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    path = Path(path)
+@contextlib.contextmanager
+def _atomic_file(path: Path, mode: str, **kw):
+    """An open temporary file beside ``path`` that replaces it (fsynced) when the block ends
+    without an error, and is removed when it raises."""
     fd, tmp = _atomic_target(path)
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+        with os.fdopen(fd, mode, **kw) as fh:
+            yield fh
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
+    path = Path(path)
+    with _atomic_file(path, "wb") as fh:
+        fh.write(data)
     return path
 
 
@@ -470,6 +479,16 @@ def atomic_copy(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_chunks(path: str | os.PathLike, chunks: Iterable[str]) -> Path:
+    """Write the text ``chunks`` (UTF-8), one after another, to ``path`` via a temporary file
+    beside it and a rename: a file larger than memory is never held whole."""
+    path = Path(path)
+    with _atomic_file(path, "w", encoding="utf-8", newline="") as fh:
+        for chunk in chunks:
+            fh.write(chunk)
+    return path
 
 
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:

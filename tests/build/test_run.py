@@ -307,3 +307,29 @@ def test_compaction_row_groups_do_not_change_the_rows_or_their_order(images, tmp
         assert one.read().to_pylist() == many.read().to_pylist(), name
         assert one.num_row_groups <= 1
     assert pq.ParquetFile(tmp_path / "many" / "signs.parquet").num_row_groups > 1
+
+
+def test_the_end_of_run_reads_go_batch_by_batch_with_the_same_results(tmp_path, monkeypatch):
+    """The signals file and the report's counts read the compacted tables in record batches of
+    READ_BATCH_ROWS (a run's size must not set the build process's memory): with batches of 2
+    rows, the file is the one-shot join and the counts are those of the whole tables."""
+    import pyarrow as pa
+
+    run = RunDir(tmp_path / "out")
+    run.root.mkdir(parents=True)
+    xml = ['<signal id="a"/>', "", '<signal id="b"/>', '<signal id="c"/>', "", '<signal id="d"/>', '<signal id="e"/>']
+    pq.write_table(pa.table({"xml": xml}), run.signals)
+    status = ["ok", "fallback", "ok", "failed", "ok"]
+    detail = ['{"board_cut": {"edges": {}}}', "{}", "{}", '{"board_cut": {}}', '{"x": 1}']
+    pq.write_table(pa.table({"status": status, "basis_detail": detail}), run.signs)
+    pq.write_table(pa.table({"stage": ["load", "size", "load"]}), run.failures)
+    monkeypatch.setattr(br, "READ_BATCH_ROWS", 2)
+    br.write_signals_xml(run)
+    body = "\n".join(x for x in xml if x)
+    assert run.signals_xml.read_text() == "<signals>\n" + body + "\n</signals>\n"
+    assert br.sign_counts(run) == ({"ok": 3, "fallback": 1, "failed": 1}, 2)
+    rep = br.build_report(run, br.Plan(items=[], pending=[]), {}, 1.0, 0, {})
+    assert rep["failures_by_stage"] == {"load": 2, "size": 1} and rep["signs_board_cut"] == 2
+    pq.write_table(pa.table({"xml": pa.array([], pa.string())}), run.signals)
+    br.write_signals_xml(run)
+    assert run.signals_xml.read_text() == "<signals>\n</signals>\n"

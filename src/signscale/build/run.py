@@ -477,10 +477,22 @@ def prune_assets(run: RunDir) -> int:
     return n
 
 
+#: Rows per record batch where the build process reads a compacted table whole (the report's
+#: counts, the signals file): its memory stays bounded by a batch, not by the run's size.
+READ_BATCH_ROWS = 1024
+
+
 def write_signals_xml(run: RunDir) -> None:
-    t = pq.read_table(run.signals, columns=["xml"])
-    body = "\n".join(x for x in t.column("xml").to_pylist() if x)
-    schema.atomic_write_text(run.signals_xml, "<signals>\n" + body + ("\n" if body else "") + "</signals>\n")
+    """``signals.xodr.xml``: every sign's OpenDRIVE ``<signal>`` record of ``signals.parquet`` in
+    one ``<signals>`` element, streamed batch by batch (atomic)."""
+    def chunks():
+        yield "<signals>\n"
+        for batch in pq.ParquetFile(run.signals).iter_batches(columns=["xml"], batch_size=READ_BATCH_ROWS):
+            xs = [x for x in batch.column(0).to_pylist() if x]
+            if xs:
+                yield "\n".join(xs) + "\n"
+        yield "</signals>\n"
+    schema.atomic_write_chunks(run.signals_xml, chunks())
 
 
 #: How a sign's ``basis_detail`` (sorted-keys JSON) holds the cut edges of its board quad.
@@ -496,7 +508,8 @@ def sign_counts(run: RunDir) -> tuple[dict[str, int], int]:
 
     status: dict[str, int] = {}
     n_cut = 0
-    for batch in pq.ParquetFile(run.signs).iter_batches(columns=["status", "basis_detail"], batch_size=16384):
+    for batch in pq.ParquetFile(run.signs).iter_batches(columns=["status", "basis_detail"],
+                                                        batch_size=READ_BATCH_ROWS):
         for s in batch.column(0).to_pylist():
             status[s] = status.get(s, 0) + 1
         n_cut += int(pc.sum(pc.match_substring(batch.column(1), _BOARD_CUT_KEY)).as_py() or 0)
@@ -505,10 +518,10 @@ def sign_counts(run: RunDir) -> tuple[dict[str, int], int]:
 
 def build_report(run: RunDir, plan: Plan, counts: dict[str, int], seconds: float,
                  processed: int, stage_seconds: dict[str, float]) -> dict:
-    fails = pq.read_table(run.failures, columns=["stage", "error"]).to_pylist()
     by_stage: dict[str, int] = {}
-    for f in fails:
-        by_stage[f["stage"]] = by_stage.get(f["stage"], 0) + 1
+    for batch in pq.ParquetFile(run.failures).iter_batches(columns=["stage"], batch_size=READ_BATCH_ROWS):
+        for stage in batch.column(0).to_pylist():
+            by_stage[stage] = by_stage.get(stage, 0) + 1
     status, n_cut = sign_counts(run)
     return {
         "images": len(plan.items), "processed": processed, "skipped": len(plan.items) - len(plan.pending),
