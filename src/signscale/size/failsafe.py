@@ -27,9 +27,10 @@ maps them — this is the pinhole correction with each point's own depth, see
 σ = the measurement's σ ⊕ a per-term model slack (:data:`TERM_SLACK`), plus penalties when the
 record cannot carry what is seen (more columns or arms than the record has: 16 each; a record
 with fewer columns than were detected is scored on the subset of them that fits it best,
-:attr:`StructureObs.column_subsets`) and when its road class contradicts the board colour (``colour_penalty`` × colour confidence). When a
-size prior is given (the references' fused board, or their robust centre in the fail-safe),
-``size_w``/``size_h`` terms compare it to the record's board.
+:attr:`StructureObs.column_subsets`) and when its road class contradicts the board colour
+(``colour_penalty`` × colour confidence). When a size prior is given (the references' fused
+board, or their robust centre in the fail-safe), ``size_w``/``size_h`` terms compare it to the
+record's board.
 """
 
 from __future__ import annotations
