@@ -326,6 +326,62 @@ def test_standard_size_of_a_mixture(design_catalog):
     assert mix["sigma_log"][0] >= one["sigma_log"][0]  # the less decisive choice, the wider
 
 
+def test_tolerance_point_between_two_equally_likely_sizes():
+    import numpy as np
+
+    from signscale.size.estimate import _tolerance_point
+    m = np.log([2200.0, 2400.0])  # 9 % apart: one estimate can be within 8 % of both
+    x, p_x, p_b = _tolerance_point(m, 0.02, np.array([0.5, 0.5]), 1, 0.08, 0.05)
+    assert 0.5 < p_b < 0.7 and p_x > 0.95  # (σ 2 %: some of 2200 lies within 8 % of 2400)
+    assert abs(math.exp(x) / 2200.0 - 1) < 0.08 and abs(math.exp(x) / 2400.0 - 1) < 0.08
+    assert 2250.0 < math.exp(x) < 2350.0  # about halfway
+    # the more probable size pulls the point towards it, and it stays within 8 % of that size
+    x2, _, _ = _tolerance_point(m, 0.02, np.array([0.3, 0.7]), 1, 0.08, 0.05)
+    assert math.exp(x) < math.exp(x2) and abs(math.exp(x2) / 2400.0 - 1) <= 0.08
+
+
+def test_tolerance_point_keeps_a_clear_or_an_unreachable_size():
+    import numpy as np
+
+    from signscale.size.estimate import _tolerance_point
+    # one size clearly more probable: leaving it would gain less than the 0.05 asked
+    m = np.log([2200.0, 2400.0])
+    x, p_x, p_b = _tolerance_point(m, 0.02, np.array([0.02, 0.98]), 1, 0.08, 0.05)
+    assert x == m[1] and p_x == p_b
+    # two sizes 25 % apart cannot share one estimate within 8 %: the most probable one stays
+    m = np.log([2800.0, 3500.0])
+    x, _, _ = _tolerance_point(m, 0.02, np.array([0.45, 0.55]), 1, 0.08, 0.05)
+    assert x == m[1]
+
+
+def test_standard_size_between_two_heights(design_catalog):
+    from signscale.size.estimate import _standard_size
+    recs = [r for r in _records(design_catalog, "general", 300.0) if r.board_width_mm == 2800.0]
+    assert {r.board_height_mm for r in recs} == {2200.0, 2400.0}
+    # measured 2800 x 2300 mm to 5 %: the width is 2800 mm, the height either of two sizes
+    m, s = (math.log(2800.0), math.log(2300.0)), (0.05, 0.05)
+    snapped = _standard_size(m, s, recs)
+    assert snapped["board_mm"][1] in (pytest.approx(2200.0, rel=0.02), pytest.approx(2400.0, rel=0.02))
+    out = _standard_size(m, s, recs, tolerance=0.08, tolerance_gain=0.05)
+    assert out["record_mm"] == snapped["record_mm"]  # the most probable size is still named
+    assert out["board_mm"][0] == snapped["board_mm"][0]  # the width was not in doubt
+    h = out["board_mm"][1]
+    assert abs(h / 2200.0 - 1) < 0.08 and abs(h / 2400.0 - 1) < 0.08
+    between = out["between_sizes"]
+    assert set(between) == {"tolerance", "height"} and between["height"]["p_within"] > 0.9
+    assert between["height"]["p_within"] - between["height"]["p_within_standard"] > 0.05
+    # σ about the value between the sizes: narrower than about either size
+    assert out["sigma_log"][1] < snapped["sigma_log"][1]
+
+
+def test_snap_tolerance_is_checked():
+    with pytest.raises(ValueError, match="snap_tolerance"):
+        SizingConfig(snap_tolerance=0.0)
+    with pytest.raises(ValueError, match="snap_tolerance_gain"):
+        SizingConfig(snap_tolerance_gain=-0.1)
+    assert SizingConfig(snap_tolerance=None).snap_tolerance is None
+
+
 def test_standard_size_without_records_is_none():
     from signscale.size.estimate import _standard_size
     assert _standard_size((8.0, 7.7), (0.05, 0.05), []) is None

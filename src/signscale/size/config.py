@@ -246,6 +246,18 @@ class SizingConfig:
             full 2 × 2 covariance (the correlation of log W and log H from the Monte Carlo),
             so a size whose aspect the quad contradicts is far from it; ``False``: the per-axis
             σ alone (independent axes, as before).
+        snap_tolerance: the relative accuracy the point estimate of a *detected* board is
+            chosen for (the issue's 8 %): where the snap's posterior (or the fail-safe's
+            candidate records) puts real weight on two neighbouring standard sizes, each axis
+            takes the value most probably within this of the true size, at most this far from
+            the most probable size, instead of that size itself
+            (:func:`signscale.size.estimate._tolerance_point`;
+            ``basis_detail.standard_size.between_sizes`` / ``basis_detail.between_sizes``).
+            ``None``: the most probable size. Annotated boards always keep it: their snap's
+            σ is the raw Monte Carlo's, about 16× what they are off (``calibration_ok``), so
+            its weights between two sizes are not probabilities.
+        snap_tolerance_gain: the least gain in that probability for which a board leaves its
+            most probable size (below it, the standard size stays).
         aspect_core_sigma, aspect_outlier_sigma, aspect_outlier_rate: the quad's aspect in the
             snap of a detected board is right to ``aspect_core_sigma`` (log) or, with
             probability ``aspect_outlier_rate``, off by ``aspect_outlier_sigma``
@@ -316,6 +328,9 @@ class SizingConfig:
     snap_temperature: float | None = None
     snap_temperature_detected: float | None = None
     snap_correlated: bool = True
+    # chosen on the validation scenes (seed 6001, 200 scenes; README, Between two standard sizes)
+    snap_tolerance: float | None = 0.08
+    snap_tolerance_gain: float = 0.05
     # fitted by bench/bench_sizing.py --fit-detected on the validation scenes (seed 6001, 200 scenes;
     # 171 detected quads that pass the quad check): a zero-mean two-component Gaussian mixture of
     # log(engine aspect / true aspect), EM (bench/results/detected/fit_detected.json, "aspect_mixture")
@@ -327,6 +342,11 @@ class SizingConfig:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if self.snap_tolerance is not None and not (isinstance(self.snap_tolerance, (int, float))
+                                                    and 0.0 < self.snap_tolerance < 0.5):
+            raise ValueError(f"SizingConfig.snap_tolerance must be None or within (0, 0.5), got {self.snap_tolerance!r}")
+        if not (isinstance(self.snap_tolerance_gain, (int, float)) and 0.0 <= self.snap_tolerance_gain <= 1.0):
+            raise ValueError(f"SizingConfig.snap_tolerance_gain must be within [0, 1], got {self.snap_tolerance_gain!r}")
         for name in ("fallback_temperature", "fallback_temperature_detected", "snap_temperature",
                      "snap_temperature_detected"):
             t = getattr(self, name)

@@ -380,11 +380,62 @@ def _correlation(draws: np.ndarray, cov: np.ndarray) -> float:
     return 0.0
 
 
+def _tolerance_point(m: np.ndarray, s: float, w: np.ndarray, b: int, tol: float, gain: float
+                     ) -> tuple[float, float, float]:
+    """On one axis of the snap's posterior (components of log mean ``m``, σ ``s``, weights
+    ``w``, the most probable ``b``): the log size most likely within ``tol`` (relative) of the
+    true size, and its probability and that of ``m[b]``. ``m[b]`` stays unless the best point
+    gains more than ``gain`` in that probability (a board between two standard sizes).
+
+    The truth t is within ``tol`` of an estimate x when x / (1 + tol) ≤ t ≤ x / (1 − tol): the
+    probability of that is Σ w_k [Φ((x − log(1 − tol) − m_k) / s) − Φ((x − log(1 + tol) − m_k) / s)]."""
+    from scipy.special import ndtr
+
+    lo_off, hi_off = math.log1p(tol), -math.log1p(-tol)
+    s = max(float(s), 1e-6)
+
+    def p_within(x: np.ndarray) -> np.ndarray:
+        z = x[:, None] - m[None, :]
+        return (ndtr((z + hi_off) / s) - ndtr((z - lo_off) / s)) @ w
+
+    # only points within ``tol`` of m[b] itself: the board stays that size, between it and a neighbour
+    grid = np.linspace(float(m[b]) - hi_off, float(m[b]) + lo_off, 161)
+    pg = p_within(grid)
+    best = float(pg.max())
+    top = np.flatnonzero(pg >= best - 1e-9)
+    x = float(grid[top[len(top) // 2]])  # the middle of a flat top
+    p_b = float(p_within(np.array([m[b]]))[0])
+    if best - p_b <= gain:
+        return float(m[b]), p_b, p_b
+    return x, best, p_b
+
+
+#: Log σ of a board about its design record's size in the fail-safe (the records' slack).
+RECORD_SLACK = 0.02
+
+
+def _between_records(lw: np.ndarray, lh: np.ndarray, weights: np.ndarray, rec: DesignRecord, tol: float,
+                     gain: float) -> tuple[tuple[float, float], dict[str, Any]]:
+    """The fail-safe's :func:`_tolerance_point`: ``lw`` / ``lh`` the candidate records' log
+    sizes relative to the best one ``rec`` (the first), ``weights`` theirs. Returns the log
+    shift of the board from ``rec`` per axis and, per axis moved, its ``board_mm``,
+    ``p_within`` and ``p_within_record``."""
+    w = weights / weights.sum()
+    shifts, between = [], {}
+    for axis, d, size_mm in (("width", lw, rec.board_width_mm), ("height", lh, rec.board_height_mm)):
+        x, p_x, p_b = _tolerance_point(d, RECORD_SLACK, w, 0, tol, gain)
+        shifts.append(x)
+        if x != 0.0:
+            between[axis] = {"board_mm": _r(size_mm * math.exp(x), 1), "p_within": _r(p_x, 3),
+                             "p_within_record": _r(p_b, 3)}
+    return (shifts[0], shifts[1]), between
+
+
 def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
                    records: list[DesignRecord], evidence: dict[tuple[float, float], float] | None = None,
                    rho: float = 0.0, mixture: list[tuple[float, tuple[float, float], tuple[float, float], float]]
-                   | None = None, censored: dict[str, float] | None = None, false_rate: float = 0.2
-                   ) -> dict[str, Any] | None:
+                   | None = None, censored: dict[str, float] | None = None, false_rate: float = 0.2,
+                   tolerance: float | None = None, tolerance_gain: float = 0.05) -> dict[str, Any] | None:
     """The board size given the measurement and the chosen class's standard sizes (posterior).
 
     Boards are made in the design catalog's sizes, each within the records' slack s
@@ -421,10 +472,19 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     measurement error. Within the chosen size the censored dimension is the size's own (σ the
     slack), the other the posterior as above.
 
+    ``tolerance``: on each axis the board may leave the most probable size for the value most
+    probably within ``tolerance`` of the true size (:func:`_tolerance_point`, at most
+    ``tolerance`` from that size, when it gains more than ``tolerance_gain``): a board whose
+    posterior is split between two neighbouring sizes (2800 × 2200 or 2800 × 2400 mm) is given
+    between them, within ``tolerance`` of either, rather than as the one of them that is wrong
+    by 9 % almost as often as it is right. Its σ is then the spread about that value.
+
     Returns:
         ``{"board_mm", "sigma_log", "record_mm", "posterior", "measured_mm", "n_sizes"}``
-        (``record_mm`` / ``posterior``: the most probable size and its weight); the caller adds
-        ``prior`` (record counts or structure evidence).
+        (``record_mm`` / ``posterior``: the most probable size and its weight), and
+        ``between_sizes`` (per axis moved: ``board_mm``, ``p_within`` and
+        ``p_within_standard``, the probabilities of being within the tolerance) when an axis
+        left its standard size; the caller adds ``prior`` (record counts or structure evidence).
     """
     if not records:
         return None
@@ -456,11 +516,23 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     post = np.linalg.inv(s_inv + m_inv)
     means = (x @ s_inv.T + (m_inv @ mu)[None, :]) @ post.T  # (n, 2) posterior mean of each size
     b = int(np.argmax(w))
-    spread = np.sum(w[:, None] * (means - means[b]) ** 2, axis=0)
+    centre = means[b].copy()
+    between = {}
+    if tolerance is not None:
+        for a, axis in enumerate(("width", "height")):
+            x, p_x, p_b = _tolerance_point(means[:, a], math.sqrt(post[a, a]), w, b, tolerance, tolerance_gain)
+            if x != centre[a]:
+                between[axis] = {"board_mm": _r(math.exp(x), 1), "p_within": _r(p_x, 3),
+                                 "p_within_standard": _r(p_b, 3)}
+                centre[a] = x
+    spread = np.sum(w[:, None] * (means - centre) ** 2, axis=0)
     sig = np.sqrt(np.diag(post) + spread)
-    return {"board_mm": [float(v) for v in np.exp(means[b])], "sigma_log": [float(v) for v in sig],
-            "record_mm": list(keys[b]), "posterior": _r(float(w[b]), 3),
-            "measured_mm": [_r(math.exp(mu[0]), 1), _r(math.exp(mu[1]), 1)], "n_sizes": len(keys)}
+    out = {"board_mm": [float(v) for v in np.exp(centre)], "sigma_log": [float(v) for v in sig],
+           "record_mm": list(keys[b]), "posterior": _r(float(w[b]), 3),
+           "measured_mm": [_r(math.exp(mu[0]), 1), _r(math.exp(mu[1]), 1)], "n_sizes": len(keys)}
+    if between:
+        out["between_sizes"] = {"tolerance": tolerance, **between}
+    return out
 
 
 def _standard_size_censored(measured, sigma, keys, x: np.ndarray, lprior: np.ndarray, slack2: np.ndarray,
@@ -583,7 +655,9 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         raise ValueError(f"horizon must be a Horizon, None or {FIND_HORIZON!r}, got {horizon!r}")
     cfg = config or SizingConfig.default()
     if obs.board.source == "annotated":
-        cfg = replace(cfg, corner_sigma_px=cfg.annotated_sigma_px)
+        # annotated corners: the snap's σ is the raw Monte Carlo's, k_ok ≈ 0.06 of what it says,
+        # so its weights between sizes are no probabilities to trade against (snap_tolerance)
+        cfg = replace(cfg, corner_sigma_px=cfg.annotated_sigma_px, snap_tolerance=None)
     else:  # detector output: its own fitted interval scale, fail-safe spread and snap (one copy)
         detected = {name: v for name, v in (("calibration_ok", cfg.calibration_detected),
                                             ("fallback_temperature", cfg.fallback_temperature_detected),
@@ -724,7 +798,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         rho = _correlation(draws, fusion.cov) if cfg.snap_correlated else 0.0
         mix = _aspect_mixture(fusion, plane, cfg, mix_draws) if mix_sig is not None else None
         std = _standard_size((fusion.log_w, fusion.log_h), (sw, sh), cls_recs, evidence, rho, mix,
-                             censored=score_kw["censored"], false_rate=cfg.cut_false_rate)
+                             censored=score_kw["censored"], false_rate=cfg.cut_false_rate,
+                             tolerance=cfg.snap_tolerance, tolerance_gain=cfg.snap_tolerance_gain)
         log_w, log_h = fusion.log_w, fusion.log_h
         if std is not None:
             std["prior"] = ("record count" if evidence is None else
@@ -795,12 +870,17 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         wts = np.array([math.exp(-0.5 * (s - best_s) / temp) for s, _ in cands])
         lw = np.array([math.log(r.board_width_mm / rec.board_width_mm) for _, r in cands])
         lhh = np.array([math.log(r.board_height_mm / rec.board_height_mm) for _, r in cands])
-        sw = math.sqrt(float(np.sum(wts * lw ** 2) / np.sum(wts)) + 0.02 ** 2)
-        sh = math.sqrt(float(np.sum(wts * lhh ** 2) / np.sum(wts)) + 0.02 ** 2)
+        W, H = rec.board_width_m, rec.board_height_m
+        if cfg.snap_tolerance is not None and len(cands) > 1:
+            (xw, xh), between = _between_records(lw, lhh, wts, rec, cfg.snap_tolerance, cfg.snap_tolerance_gain)
+            lw, lhh, W, H = lw - xw, lhh - xh, W * math.exp(xw), H * math.exp(xh)
+            if between:
+                detail["between_sizes"] = {"tolerance": cfg.snap_tolerance, **between}
+        sw = math.sqrt(float(np.sum(wts * lw ** 2) / np.sum(wts)) + RECORD_SLACK ** 2)
+        sh = math.sqrt(float(np.sum(wts * lhh ** 2) / np.sum(wts)) + RECORD_SLACK ** 2)
         k = cfg.calibration_fallback
         sig_w, sig_h = k * sw, k * sh
         sig_quad = (sig_w, sig_h)
-        W, H = rec.board_width_m, rec.board_height_m
         est.board_width, est.board_height = _interval(W, sig_w), _interval(H, sig_h)
         est.road_class, est.char_height_mm = rec.road_class, rec.char_height_mm
         est.size_class = f"H{int(round(rec.char_height_mm))}"
