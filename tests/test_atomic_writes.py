@@ -74,3 +74,61 @@ def test_chunks_are_written_in_order_and_a_failing_source_leaves_the_old_file(tm
         schema.atomic_write_chunks(path, broken())
     assert path.read_text(encoding="utf-8") == "<a>\né1\n2\n</a>\n"
     assert [p.name for p in tmp_path.iterdir()] == ["s.xml"]
+
+
+def _synced(monkeypatch, syncfs):
+    """Record what atomic_write_files makes durable, and how: ('syncfs', fd's file) / ('fsync', ...)."""
+    calls = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (calls.append(("fsync", os.readlink(f"/proc/self/fd/{fd}"))),
+                                                 real_fsync(fd))[1])
+    schema._syncfs.cache_clear()
+    if syncfs == "missing":
+        monkeypatch.setattr(schema, "_syncfs", lambda: None)
+    elif syncfs == "failing":
+        monkeypatch.setattr(schema, "_syncfs", lambda: (lambda fd: (calls.append(("syncfs", None)), -1)[1]))
+    else:
+        real = schema._syncfs()
+        if real is None:
+            pytest.skip("no syncfs on this system")
+        monkeypatch.setattr(schema, "_syncfs", lambda: (lambda fd: (calls.append(("syncfs", None)), real(fd))[1]))
+    return calls
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc")
+@pytest.mark.parametrize("syncfs", ["available", "missing", "failing"])
+def test_many_files_are_written_whole_and_synced_before_any_rename(tmp_path, monkeypatch, syncfs):
+    (tmp_path / "old.glb").write_bytes(b"old")
+    calls = _synced(monkeypatch, syncfs)
+    real = os.replace
+    renamed = []
+    monkeypatch.setattr(os, "replace", lambda a, b: (renamed.append((len(calls), os.path.basename(b))), real(a, b)))
+    items = [(tmp_path / "assets" / f"s{i}.glb", bytes([i]) * 1000) for i in range(5)] + [(tmp_path / "old.glb", b"new")]
+    out = schema.atomic_write_files(items)
+    assert out == [p for p, _ in items]
+    for p, data in items:
+        assert p.read_bytes() == data
+    assert sorted(p.name for p in (tmp_path / "assets").iterdir()) == [f"s{i}.glb" for i in range(5)]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["assets", "old.glb"]  # no temporaries left
+    # every sync happened before the first rename: one syncfs for the one filesystem, or an
+    # fsync of each temporary (no syncfs, or it failed)
+    assert {n for n, _ in renamed} == {len(calls)}
+    if syncfs == "available":
+        assert calls == [("syncfs", None)]
+    else:
+        fsynced = [p for kind, p in calls if kind == "fsync"]
+        assert len(fsynced) == len(items) and all(os.path.basename(p).endswith(".tmp") for p in fsynced)
+
+
+def test_a_failing_write_of_many_leaves_no_temporary_and_replaces_nothing(tmp_path, monkeypatch):
+    (tmp_path / "old.glb").write_bytes(b"old")
+    (tmp_path / "blocker").write_text("a file where a folder would go")
+
+    def items():
+        yield tmp_path / "old.glb", b"new"
+        yield tmp_path / "blocker" / "x.glb", b"x"  # its folder cannot be made
+
+    with pytest.raises(OSError):
+        schema.atomic_write_files(items())
+    assert (tmp_path / "old.glb").read_bytes() == b"old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["blocker", "old.glb"]

@@ -21,6 +21,7 @@ killed writer from a live writer's file (:func:`remove_stale_temporaries`).
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import re
@@ -461,6 +462,78 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     with _atomic_file(path, "wb") as fh:
         fh.write(data)
     return path
+
+
+def atomic_write_files(items: Iterable[tuple[str | os.PathLike, bytes]]) -> list[Path]:
+    """Write each ``(path, data)`` as :func:`atomic_write_bytes` does (a temporary beside it,
+    then a rename), all of them made durable by one sync of their filesystem(s) before the
+    first rename instead of one fsync per file: a batch of the build's assets costs one
+    system call where 64 fsyncs cost about 0.15 ms of CPU each (README, Bulk build).
+
+    Where ``syncfs`` is not available (not Linux), each temporary is fsynced. When anything
+    fails, the temporaries not yet renamed are removed and the error is raised; files renamed
+    before it stay (each is whole).
+    """
+    staged: list[tuple[str, Path]] = []
+    try:
+        for path, data in items:
+            path = Path(path)
+            fd, tmp = _atomic_target(path)
+            staged.append((tmp, path))
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+        _sync_files([tmp for tmp, _ in staged])
+        done = []
+        for tmp, path in staged:
+            os.replace(tmp, path)
+            done.append(path)
+        return done
+    except BaseException:
+        for tmp, _ in staged:
+            Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@functools.lru_cache(maxsize=1)
+def _syncfs():
+    """libc's ``syncfs(fd)`` through ctypes, or None where it is not available."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        fn = libc.syncfs
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes, fn.restype = [ctypes.c_int], ctypes.c_int
+    return fn
+
+
+def _sync_files(paths: list[str]) -> None:
+    """Make the data of the closed files ``paths`` durable: one ``syncfs`` per filesystem they
+    lie on, else (no ``syncfs``, or it fails) one fsync per file."""
+    if not paths:
+        return
+    fn = _syncfs()
+    if fn is not None:
+        devices: dict[int, str] = {}
+        for p in paths:
+            devices.setdefault(os.stat(p).st_dev, p)
+        ok = True
+        for p in devices.values():
+            fd = os.open(p, os.O_RDONLY)
+            try:
+                ok = fn(fd) == 0 and ok
+            finally:
+                os.close(fd)
+        if ok:
+            return
+    for p in paths:
+        fd = os.open(p, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def atomic_copy(src: str | os.PathLike, dst: str | os.PathLike) -> Path:

@@ -329,9 +329,7 @@ def _rows_with_key(results: list[ImageResult], attr: str) -> list[dict]:
 
 def commit_batch(run: RunDir, br: BatchResult) -> None:
     """Write a batch's assets and part files, then its commit record (atomic, in that order)."""
-    for r in br.results:
-        for rel, glb in r.assets.items():
-            schema.atomic_write_bytes(run.root / rel, glb)
+    schema.atomic_write_files((run.root / rel, glb) for r in br.results for rel, glb in r.assets.items())
     for name in TABLES:
         rows = _rows_with_key(br.results, name)
         table = schema.to_table(rows, name) if rows else _empty_with_key(name)
