@@ -244,3 +244,52 @@ def test_snap_temperature_for_detected_boards_only(board_source, parts_catalog, 
         assert prior == "record count" and snap.board_width.value == base.board_width.value
     assert snap.board_width.value == pytest.approx(truth["W"], rel=0.01)
     assert snap.board_height.value == pytest.approx(truth["H"], rel=0.01)
+
+
+@pytest.mark.parametrize("board_source", ["detected", "annotated"])
+def test_a_detected_board_between_two_heights_is_given_between_them(board_source, parts_catalog, design_catalog):
+    """A 2800 x 2200 mm board whose references read 6 % tall: the snap's posterior is split
+    between the heights 2200 and 2400 mm, and a detected board takes the height most probably
+    within 8 % of the truth (within 8 % of both); an annotated one keeps the standard size."""
+    rec = rec_by_id(design_catalog, "cantilever_l-gen-05")
+    assert (rec.board_width_mm, rec.board_height_mm, rec.road_class) == (2800.0, 2200.0, "general")
+    obs, _ = make_scene(rec)
+    for o in obs.parts:
+        if o.part in ("text_line", "route_shield"):  # each reference shorter on the board: a taller board
+            q = np.asarray(o.quad, float)
+            q[:, 1] = q[:, 1].min() + (q[:, 1] - q[:, 1].min()) / 1.06
+            o.quad = q
+    obs.board.source = board_source
+    e = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=CFG)
+    snapped = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=replace(CFG, snap_tolerance=None))
+    assert e.status == snapped.status == "ok"
+    std = e.basis_detail["standard_size"]
+    h = e.board_height.value * 1000.0
+    if board_source == "detected":
+        assert set(std["between_sizes"]) == {"tolerance", "height"}
+        assert abs(h / 2200.0 - 1) < 0.08 and abs(h / 2400.0 - 1) < 0.08
+        assert std["between_sizes"]["height"]["board_mm"] == pytest.approx(h, abs=0.1)
+        assert e.board_height.lo < snapped.board_height.value < e.board_height.hi
+    else:
+        assert "between_sizes" not in std and e.board_height.value == snapped.board_height.value
+    assert e.board_width.value == snapped.board_width.value  # the width was not in doubt
+    assert std["record_mm"] == snapped.basis_detail["standard_size"]["record_mm"]
+
+
+def test_a_fail_safe_board_between_two_records_heights(parts_catalog, design_catalog):
+    """No reference: the fail-safe matches the structure, and records of the heights 2200 and
+    2400 mm fit about alike; a detected board's height is then between them (within 8 % of
+    both), its record still the best one."""
+    rec = rec_by_id(design_catalog, "cantilever_l-gen-05")
+    obs, _ = make_scene(rec, refs=())
+    obs.board.source = "detected"
+    e = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=CFG)
+    plain = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=replace(CFG, snap_tolerance=None))
+    assert e.status == plain.status == "fallback" and e.design.design_id == plain.design.design_id
+    assert (plain.board_width.value, plain.board_height.value) == (e.design.board_width_m, e.design.board_height_m)
+    between = e.basis_detail["between_sizes"]
+    assert set(between) == {"tolerance", "height"} and "between_sizes" not in plain.basis_detail
+    h = e.board_height.value * 1000.0
+    assert abs(h / 2200.0 - 1) < 0.08 and abs(h / 2400.0 - 1) < 0.08
+    assert between["height"]["p_within"] > between["height"]["p_within_record"] + 0.05
+    assert e.board_width.value == plain.board_width.value
