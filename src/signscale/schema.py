@@ -470,10 +470,12 @@ def atomic_write_files(items: Iterable[tuple[str | os.PathLike, bytes]]) -> list
     first rename instead of one fsync per file: a batch of the build's assets costs one
     system call where 64 fsyncs cost about 0.15 ms of CPU each (README, Bulk build).
 
-    Where ``syncfs`` is not available (not Linux), each temporary is fsynced. When anything
-    fails, the temporaries not yet renamed are removed and the error is raised; files renamed
-    before it stay (each is whole).
+    Where ``syncfs`` is not to be relied on (:func:`_syncfs`), each temporary is fsynced
+    through its own handle, as :func:`atomic_write_bytes` does; where a ``syncfs`` call fails,
+    every temporary is fsynced after it. When anything fails, the temporaries not yet renamed
+    are removed and the error is raised; files renamed before it stay (each is whole).
     """
+    syncfs = _syncfs()
     staged: list[tuple[str, Path]] = []
     try:
         for path, data in items:
@@ -482,7 +484,11 @@ def atomic_write_files(items: Iterable[tuple[str | os.PathLike, bytes]]) -> list
             staged.append((tmp, path))
             with os.fdopen(fd, "wb") as fh:
                 fh.write(data)
-        _sync_files([tmp for tmp, _ in staged])
+                if syncfs is None:
+                    fh.flush()
+                    os.fsync(fh.fileno())
+        if syncfs is not None:
+            _sync_files([tmp for tmp, _ in staged], syncfs)
         done = []
         for tmp, path in staged:
             os.replace(tmp, path)
@@ -496,38 +502,46 @@ def atomic_write_files(items: Iterable[tuple[str | os.PathLike, bytes]]) -> list
 
 @functools.lru_cache(maxsize=1)
 def _syncfs():
-    """libc's ``syncfs(fd)`` through ctypes, or None where it is not available."""
+    """libc's ``syncfs(fd)`` through ctypes, or None where it is missing or not to be relied on:
+    other systems than Linux, and Linux before 5.8, whose ``syncfs`` returns 0 even when the
+    writeback failed (an fsync reports it)."""
     import ctypes
     import ctypes.util
+    import sys
 
+    if not sys.platform.startswith("linux"):
+        return None
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
-        fn = libc.syncfs
-    except (OSError, AttributeError):
+        major, minor = (int(v) for v in re.match(r"(\d+)\.(\d+)", os.uname().release).groups())
+    except (AttributeError, ValueError):
+        return None
+    if (major, minor) < (5, 8):
+        return None
+    try:
+        fn = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True).syncfs
+    except Exception:  # no libc by that name, or no syncfs in it
         return None
     fn.argtypes, fn.restype = [ctypes.c_int], ctypes.c_int
     return fn
 
 
-def _sync_files(paths: list[str]) -> None:
+def _sync_files(paths: list[str], syncfs) -> None:
     """Make the data of the closed files ``paths`` durable: one ``syncfs`` per filesystem they
-    lie on, else (no ``syncfs``, or it fails) one fsync per file."""
+    lie on, else (a call failed) one fsync per file."""
     if not paths:
         return
-    fn = _syncfs()
-    if fn is not None:
-        devices: dict[int, str] = {}
-        for p in paths:
-            devices.setdefault(os.stat(p).st_dev, p)
-        ok = True
-        for p in devices.values():
-            fd = os.open(p, os.O_RDONLY)
-            try:
-                ok = fn(fd) == 0 and ok
-            finally:
-                os.close(fd)
-        if ok:
-            return
+    devices: dict[int, str] = {}
+    for p in paths:
+        devices.setdefault(os.stat(p).st_dev, p)
+    ok = True
+    for p in devices.values():
+        fd = os.open(p, os.O_RDONLY)
+        try:
+            ok = syncfs(fd) == 0 and ok
+        finally:
+            os.close(fd)
+    if ok:
+        return
     for p in paths:
         fd = os.open(p, os.O_RDONLY)
         try:

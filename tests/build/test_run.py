@@ -333,3 +333,34 @@ def test_the_end_of_run_reads_go_batch_by_batch_with_the_same_results(tmp_path, 
     pq.write_table(pa.table({"xml": pa.array([], pa.string())}), run.signals)
     br.write_signals_xml(run)
     assert run.signals_xml.read_text() == "<signals>\n</signals>\n"
+
+
+def test_a_batch_commit_syncs_its_assets_at_once(images, tmp_path, monkeypatch):
+    """A batch's GLBs are made durable by one filesystem sync, not one fsync each: the commit's
+    fsyncs are those of its part files and commit record, however many assets it has."""
+    import os
+
+    from signscale import schema
+
+    if schema._syncfs() is None:
+        pytest.skip("no syncfs to rely on here")
+    monkeypatch.setattr(br, "process_image", fake_process)
+    run = RunDir(tmp_path / "out")
+    ctx = BuildContext(run=run, models_dir=run.root, cameras=CameraTable())
+    syncs, fsyncs = [], []
+    real_sync, real_fsync = schema._sync_files, os.fsync
+    monkeypatch.setattr(schema, "_sync_files", lambda paths, fn: (syncs.append(len(paths)), real_sync(paths, fn))[1])
+    monkeypatch.setattr(os, "fsync", lambda fd: (fsyncs.append(fd), real_fsync(fd))[1])
+    with br.BuildLock(run):
+        plan = br.plan_build(str(images), run)
+        per_batch = []
+        for batch in plan.batches(4):
+            result = br.process_batch(batch, ctx)
+            n_assets = sum(len(r.assets) for r in result.results)
+            del syncs[:], fsyncs[:]
+            br.commit_batch(run, result)
+            per_batch.append((n_assets, list(syncs), len(fsyncs)))
+    assert any(n > 1 for n, _, _ in per_batch)
+    for n, s, f in per_batch:
+        assert s == [n]  # one sync of all the batch's assets
+        assert f == len(br.TABLES) + 1  # the part files and the commit record

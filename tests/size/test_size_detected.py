@@ -354,6 +354,33 @@ def test_tolerance_point_keeps_a_clear_or_an_unreachable_size():
     assert x == m[1]
 
 
+def test_tolerance_point_stays_within_the_tolerance_of_the_most_probable_size():
+    import numpy as np
+
+    from signscale.size.estimate import _tolerance_point
+    # 0.4 on 1000 mm, 0.6 on two sizes 25-28 % larger: one estimate near them would be within
+    # 8 % of the truth more often (0.6), but it would be another size than the most probable
+    # one; within 8 % of 1000 mm nothing gains, so 1000 mm stays
+    m = np.log([1000.0, 1250.0, 1280.0])
+    x, p_x, p_b = _tolerance_point(m, 0.01, np.array([0.4, 0.3, 0.3]), 0, 0.08, 0.05)
+    assert x == m[0] and p_x == pytest.approx(0.4, abs=0.01)
+
+
+def test_tolerance_point_takes_the_middle_of_a_flat_top():
+    import numpy as np
+
+    from signscale.size.estimate import _tolerance_point
+    # two sizes 11 % apart, known exactly: every estimate from 0.92 × 2450 to 1.08 × 2200 mm is
+    # within 8 % of both (probability 1); the middle of that range is taken, not an end of it
+    m = np.log([2200.0, 2450.0])
+    x, p_x, _ = _tolerance_point(m, 1e-4, np.array([0.5, 0.5]), 0, 0.08, 0.05)
+    lo, hi = 0.92 * 2450.0, 2200.0 * 1.08
+    assert p_x == pytest.approx(1.0) and math.exp(x) == pytest.approx(math.sqrt(lo * hi), rel=0.003)
+    # no probabilities (a NaN σ or weight): the most probable size stays
+    assert _tolerance_point(m, float("nan"), np.array([0.5, 0.5]), 1, 0.08, 0.05)[0] == m[1]
+    assert _tolerance_point(m, 0.02, np.array([np.nan, 1.0]), 1, 0.08, 0.05)[0] == m[1]
+
+
 def test_standard_size_between_two_heights(design_catalog):
     from signscale.size.estimate import _standard_size
     recs = [r for r in _records(design_catalog, "general", 300.0) if r.board_width_mm == 2800.0]

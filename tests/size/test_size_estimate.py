@@ -276,6 +276,20 @@ def test_a_detected_board_between_two_heights_is_given_between_them(board_source
     assert std["record_mm"] == snapped.basis_detail["standard_size"]["record_mm"]
 
 
+@pytest.mark.parametrize("board_source", ["detected", "annotated"])
+def test_the_snap_tolerance_reaches_the_snap_of_detected_boards_only(board_source, parts_catalog, design_catalog,
+                                                                      monkeypatch):
+    from signscale.size import estimate as engine
+
+    seen = []
+    real = engine._standard_size
+    monkeypatch.setattr(engine, "_standard_size", lambda *a, **kw: (seen.append(kw.get("tolerance")), real(*a, **kw))[1])
+    obs, _ = make_scene(rec_by_id(design_catalog, "cantilever_l-gen-05"))
+    obs.board.source = board_source
+    estimate_sign(obs, CAM, parts_catalog, design_catalog, config=replace(CFG, snap_tolerance=0.07))
+    assert seen == ([0.07] if board_source == "detected" else [None])
+
+
 def test_a_fail_safe_board_between_two_records_heights(parts_catalog, design_catalog):
     """No reference: the fail-safe matches the structure, and records of the heights 2200 and
     2400 mm fit about alike; a detected board's height is then between them (within 8 % of
@@ -293,3 +307,8 @@ def test_a_fail_safe_board_between_two_records_heights(parts_catalog, design_cat
     assert abs(h / 2200.0 - 1) < 0.08 and abs(h / 2400.0 - 1) < 0.08
     assert between["height"]["p_within"] > between["height"]["p_within_record"] + 0.05
     assert e.board_width.value == plain.board_width.value
+    # its interval is the candidates' spread about the value between them: narrower than about
+    # the record, and still holding the record's height
+    ratio = lambda iv: iv.hi / iv.lo  # noqa: E731
+    assert ratio(e.board_height) < ratio(plain.board_height)
+    assert e.board_height.lo < e.design.board_height_m < e.board_height.hi

@@ -391,6 +391,8 @@ def _tolerance_point(m: np.ndarray, s: float, w: np.ndarray, b: int, tol: float,
     probability of that is Σ w_k [Φ((x − log(1 − tol) − m_k) / s) − Φ((x − log(1 + tol) − m_k) / s)]."""
     from scipy.special import ndtr
 
+    if not (math.isfinite(s) and np.all(np.isfinite(m)) and np.all(np.isfinite(w))):
+        return float(m[b]), math.nan, math.nan  # no probabilities to trade: the size stays
     lo_off, hi_off = math.log1p(tol), -math.log1p(-tol)
     s = max(float(s), 1e-6)
 
@@ -477,7 +479,8 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     ``tolerance`` from that size, when it gains more than ``tolerance_gain``): a board whose
     posterior is split between two neighbouring sizes (2800 × 2200 or 2800 × 2400 mm) is given
     between them, within ``tolerance`` of either, rather than as the one of them that is wrong
-    by 9 % almost as often as it is right. Its σ is then the spread about that value.
+    by 9 % almost as often as it is right. Its σ is then the spread about that value. The
+    ``censored`` case keeps the most probable size (its censored axis is no Gaussian).
 
     Returns:
         ``{"board_mm", "sigma_log", "record_mm", "posterior", "measured_mm", "n_sizes"}``
@@ -886,7 +889,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         est.size_class = f"H{int(round(rec.char_height_mm))}"
         est.basis = f"design:{rec.design_id}"
         detail["design"] = {"design_id": rec.design_id, "score": _r(best_s, 3), "terms": rounded_terms(terms),
-                            "role": "fail-safe: dimensions taken from the record",
+                            "role": "fail-safe: dimensions taken from the record (or between it and a neighbouring "
+                                    "record's, basis_detail.between_sizes)",
                             "candidates": [{"design_id": r.design_id, "score": _r(s, 3),
                                             "board_mm": [r.board_width_mm, r.board_height_mm]} for s, r, _ in ranked[:5]],
                             "n_within_margin": len(cands)}
