@@ -416,21 +416,19 @@ def _tolerance_point(m: np.ndarray, s: float, w: np.ndarray, b: int, tol: float,
 RECORD_SLACK = 0.02
 
 
-def _between_records(lw: np.ndarray, lh: np.ndarray, weights: np.ndarray, rec: DesignRecord, tol: float,
-                     gain: float) -> tuple[tuple[float, float], dict[str, Any]]:
-    """The fail-safe's :func:`_tolerance_point`: ``lw`` / ``lh`` the candidate records' log
-    sizes relative to the best one ``rec`` (the first), ``weights`` theirs. Returns the log
-    shift of the board from ``rec`` per axis and, per axis moved, its ``board_mm``,
-    ``p_within`` and ``p_within_record``."""
-    w = weights / weights.sum()
-    shifts, between = [], {}
-    for axis, d, size_mm in (("width", lw, rec.board_width_mm), ("height", lh, rec.board_height_mm)):
-        x, p_x, p_b = _tolerance_point(d, RECORD_SLACK, w, 0, tol, gain)
-        shifts.append(x)
-        if x != 0.0:
-            between[axis] = {"board_mm": _r(size_mm * math.exp(x), 1), "p_within": _r(p_x, 3),
-                             "p_within_record": _r(p_b, 3)}
-    return (shifts[0], shifts[1]), between
+def _between_sizes(axes: list[tuple[str, np.ndarray, float, float]], w: np.ndarray, b: int, tol: float,
+                   gain: float, standard: str) -> tuple[list[float], dict[str, Any]]:
+    """:func:`_tolerance_point` on each of ``axes``, ``(axis, m, s, base)``: log sizes ``m``
+    (relative to ``base``, the log mm they are measured from) with σ ``s``, weights ``w``, the
+    most probable ``b``. Returns the point per axis (as ``m``) and, per axis that left ``m[b]``,
+    its ``board_mm``, ``p_within`` and, as ``standard``, the probability at ``m[b]``."""
+    xs, between = [], {}
+    for axis, m, s, base in axes:
+        x, p_x, p_b = _tolerance_point(m, s, w, b, tol, gain)
+        xs.append(x)
+        if x != m[b]:
+            between[axis] = {"board_mm": _r(math.exp(base + x), 1), "p_within": _r(p_x, 3), standard: _r(p_b, 3)}
+    return xs, between
 
 
 def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
@@ -519,15 +517,12 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     post = np.linalg.inv(s_inv + m_inv)
     means = (x @ s_inv.T + (m_inv @ mu)[None, :]) @ post.T  # (n, 2) posterior mean of each size
     b = int(np.argmax(w))
-    centre = means[b].copy()
-    between = {}
+    centre, between = means[b], {}
     if tolerance is not None:
-        for a, axis in enumerate(("width", "height")):
-            x, p_x, p_b = _tolerance_point(means[:, a], math.sqrt(post[a, a]), w, b, tolerance, tolerance_gain)
-            if x != centre[a]:
-                between[axis] = {"board_mm": _r(math.exp(x), 1), "p_within": _r(p_x, 3),
-                                 "p_within_standard": _r(p_b, 3)}
-                centre[a] = x
+        xs, between = _between_sizes([(axis, means[:, a], math.sqrt(post[a, a]), 0.0)
+                                      for a, axis in enumerate(("width", "height"))],
+                                     w, b, tolerance, tolerance_gain, "p_within_standard")
+        centre = np.array(xs)
     spread = np.sum(w[:, None] * (means - centre) ** 2, axis=0)
     sig = np.sqrt(np.diag(post) + spread)
     out = {"board_mm": [float(v) for v in np.exp(centre)], "sigma_log": [float(v) for v in sig],
@@ -875,7 +870,10 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         lhh = np.array([math.log(r.board_height_mm / rec.board_height_mm) for _, r in cands])
         W, H = rec.board_width_m, rec.board_height_m
         if cfg.snap_tolerance is not None and len(cands) > 1:
-            (xw, xh), between = _between_records(lw, lhh, wts, rec, cfg.snap_tolerance, cfg.snap_tolerance_gain)
+            (xw, xh), between = _between_sizes(
+                [("width", lw, RECORD_SLACK, math.log(rec.board_width_mm)),
+                 ("height", lhh, RECORD_SLACK, math.log(rec.board_height_mm))],
+                wts / wts.sum(), 0, cfg.snap_tolerance, cfg.snap_tolerance_gain, "p_within_record")
             lw, lhh, W, H = lw - xw, lhh - xh, W * math.exp(xw), H * math.exp(xh)
             if between:
                 detail["between_sizes"] = {"tolerance": cfg.snap_tolerance, **between}
