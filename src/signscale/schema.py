@@ -467,8 +467,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
 def atomic_write_files(items: Iterable[tuple[str | os.PathLike, bytes]]) -> list[Path]:
     """Write each ``(path, data)`` as :func:`atomic_write_bytes` does (a temporary beside it,
     then a rename), all of them made durable by one sync of their filesystem(s) before the
-    first rename instead of one fsync per file: a batch of the build's assets costs one
-    system call where 64 fsyncs cost about 0.15 ms of CPU each (README, Bulk build).
+    first rename instead of one fsync per file (a batch of the build's assets: one system call
+    instead of 64 fsyncs; README, Bulk build, for what it saved).
 
     Where ``syncfs`` is not to be relied on (:func:`_syncfs`), each temporary is fsynced
     through its own handle, as :func:`atomic_write_bytes` does; where a ``syncfs`` call fails,
