@@ -38,6 +38,25 @@ def test_elevation_with_the_true_pitch_is_exact_and_its_sigma_follows_the_prior(
     assert 0.7 * dist_h * math.radians(2.3) < s3 and d3["board_tilt_weight"] > 0  # annotated corners: the tilt helps
 
 
+def test_a_board_tilt_far_from_the_prior_is_not_combined(design_catalog):
+    """A board tilt many σ from the prior (a wrong quad with a tight corner-noise spread) is
+    left out, as a false horizon is; within the gate it is combined as before."""
+    rec = _rec(design_catalog, "cantilever_l-gen-01")
+    obs, _ = make_scene(rec, distance=30.0, pitch=-4.0, with_column=False)
+    plane = rectify_board(obs.board.quad, CAM, (CAM.width, CAM.height))
+    _, hs = perturbed_homographies(plane.quad_px, 0.3, 48, 0)
+    far = PitchPrior(-40.0, 6.0, 0.0, "handheld_prior")  # the tilt says 4° (σ ≈ 9°): over 4 σ away
+    e_all, _, d_all = elevation_with_pitch(plane.H, hs, CAM.K, far)
+    assert d_all["board_tilt_weight"] > 0.1 and d_all["pitch_deg"] > -40.0 + 5.0  # ungated: pulled to the tilt
+    e, _, d = elevation_with_pitch(plane.H, hs, CAM.K, far, max_z=3.0)
+    assert d["board_tilt_used"] is False and d["board_tilt_weight"] == 0.0 and d["board_tilt_z"] > 3.0
+    assert d["pitch_deg"] == -40.0 and "σ from the handheld_prior" in d["board_tilt_reason"]
+    e_prior, _, _ = elevation_with_pitch(plane.H, np.zeros((0, 3, 3)), CAM.K, far)  # no tilt at all
+    assert e == e_prior and e != e_all
+    near = PitchPrior(5.0, 2.0, 0.0, "vehicle_prior")  # within the gate: combined, as without it
+    assert elevation_with_pitch(plane.H, hs, CAM.K, near, max_z=3.0) == elevation_with_pitch(plane.H, hs, CAM.K, near)
+
+
 def _ambiguous(design_catalog):
     """A general cantilever board seen by a dash camera pitched 2.25° up from 25 m, its quad
     *detected* (corner σ 1.75 px: the board's own tilt barely tells the pitch) and one text

@@ -216,6 +216,8 @@ class SizingConfig:
             gives none; its roll σ is the mount's (``handheld`` for an ``unknown`` mount).
         pitch_min_board_sigma_deg: floor of the board-tilt pitch estimate's 1-σ (its corner-noise
             Monte-Carlo spread) when it is combined with a pitch prior.
+        pitch_board_max_z: a board tilt further than this many combined σ from the pitch prior
+            (the mount's, with the horizon) is not used (``None``: always combined).
         horizon: with intrinsics and the photo, take the camera's pitch also from the horizon
             (the road's vanishing point, :mod:`signscale.geometry.horizon`; :func:`with_horizon`).
         horizon_max_z: a horizon further than this many combined σ from the mount's pitch prior
@@ -316,6 +318,7 @@ class SizingConfig:
     handheld_roll_sigma_deg: float = 2.39
     measured_pitch_sigma_deg: float = 1.0
     pitch_min_board_sigma_deg: float = 0.5
+    pitch_board_max_z: float | None = 3.0
     horizon: bool = True
     horizon_max_z: float = 3.0
     max_view_angle_deg: float = 80.0

@@ -168,14 +168,19 @@ def elevation_ratios(hs: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 def elevation_with_pitch(h: np.ndarray, hs: np.ndarray, K: np.ndarray, prior: PitchPrior,
-                         min_board_sigma_deg: float = 0.5) -> tuple[float, float, dict[str, Any]] | None:
+                         min_board_sigma_deg: float = 0.5, max_z: float | None = None
+                         ) -> tuple[float, float, dict[str, Any]] | None:
     """The board bottom's height above the camera (board heights) with gravity from a pitch prior.
 
     The camera's up direction, with pitch θ (above the horizon) and no roll, is
     (0, −cos θ, sin θ) in the camera frame (x right, y down, z forward). θ is the
     inverse-variance combination of the prior and the board's tilt (the pitch at which the
     board's vertical axis is plumb; its σ is the spread over the corner-noise homographies
-    ``hs``, at least ``min_board_sigma_deg``). The elevation's σ adds in quadrature: the pitch's
+    ``hs``, at least ``min_board_sigma_deg``), unless the two disagree by more than ``max_z``
+    combined σ: the tilt is then taken for a false one (the corners of a small or badly detected
+    quad, whose Monte-Carlo spread does not cover their error) and the prior is kept, as
+    :func:`signscale.size.config.with_horizon` does with a false horizon. The elevation's σ adds
+    in quadrature: the pitch's
     (∂e/∂θ · σ_θ), the roll's (|x| · σ_roll) and the corner noise's (spread of the elevation
     over ``hs`` at the same θ).
 
@@ -197,10 +202,17 @@ def elevation_with_pitch(h: np.ndarray, hs: np.ndarray, K: np.ndarray, prior: Pi
     detail: dict[str, Any] = {"source": prior.source, "prior_deg": round(th0, 3), "prior_sigma_deg": round(s0, 3)}
     if math.isfinite(tilt[0]) and len(tb) > 3:
         sb = max(float(np.std(tb)), min_board_sigma_deg)
-        w0, wb = 1.0 / s0 ** 2, 1.0 / sb ** 2
-        th, sth = (w0 * th0 + wb * float(tilt[0])) / (w0 + wb), 1.0 / math.sqrt(w0 + wb)
+        z = abs(float(tilt[0]) - th0) / math.hypot(s0, sb)
         detail.update({"board_tilt_deg": round(float(tilt[0]), 3), "board_tilt_sigma_deg": round(sb, 3),
-                       "board_tilt_weight": round(wb / (w0 + wb), 3)})
+                       "board_tilt_z": round(z, 2)})
+        if max_z is not None and z > max_z:
+            th, sth = th0, s0
+            detail.update({"board_tilt_weight": 0.0, "board_tilt_used": False,
+                           "board_tilt_reason": f"{z:.1f} σ from the {prior.source}"})
+        else:
+            w0, wb = 1.0 / s0 ** 2, 1.0 / sb ** 2
+            th, sth = (w0 * th0 + wb * float(tilt[0])) / (w0 + wb), 1.0 / math.sqrt(w0 + wb)
+            detail["board_tilt_weight"] = round(wb / (w0 + wb), 3)
     else:
         th, sth = th0, s0
     t = math.radians(th)
@@ -376,7 +388,8 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
     if intrinsics and plane.camera is not None:
         hs = np.zeros((0, 3, 3)) if perturbed_h is None else np.asarray(perturbed_h, dtype=float).reshape(-1, 3, 3)
         if pitch is not None:
-            got = elevation_with_pitch(plane.H, hs, plane.camera.K, pitch, config.pitch_min_board_sigma_deg)
+            got = elevation_with_pitch(plane.H, hs, plane.camera.K, pitch, config.pitch_min_board_sigma_deg,
+                                       config.pitch_board_max_z)
             if got is not None:
                 s.elevation, s.elevation_sigma, s.pitch = got
         else:
