@@ -12,7 +12,7 @@ from conftest import CAM, make_scene
 from signscale.geometry.rectify import perturbed_homographies, rectify_board
 from signscale.size import SizingConfig, estimate_sign
 from signscale.size.config import PitchPrior
-from signscale.size.failsafe import elevation_with_pitch
+from signscale.size.failsafe import elevation_with_pitch, plumb_edge_elevations
 from signscale.size.model import Observation
 
 
@@ -36,6 +36,30 @@ def test_elevation_with_the_true_pitch_is_exact_and_its_sigma_follows_the_prior(
     assert abs((e - e2) - dist_h * math.radians(2.0)) < 0.1 * dist_h * math.radians(2.0)
     _, s3, d3 = elevation_with_pitch(plane.H, hs, CAM.K, PitchPrior(4.0, 2.3, 0.9, "vehicle_prior"))
     assert 0.7 * dist_h * math.radians(2.3) < s3 and d3["board_tilt_weight"] > 0  # annotated corners: the tilt helps
+
+
+def test_plumb_edge_elevation_is_exact_at_any_pose_and_barely_moved_by_a_sheared_quad(design_catalog):
+    """Each vertical edge of the quad is a plumb line: its corners' elevation angles give the
+    board bottom's height in board heights whatever the yaw, lateral offset or distance; corners
+    moved sideways (the shear a detected quad often has) move it by thousandths."""
+    rec = _rec(design_catalog, "cantilever_l-gen-01")
+    true_e = (rec.clearance_m - 1.5) / rec.board_height_m
+    t = math.radians(4.0)
+    for yaw, lateral, distance in ((0.0, 0.0, 30.0), (25.0, -6.0, 20.0), (-30.0, 5.0, 45.0), (40.0, -3.0, 15.0)):
+        obs, _ = make_scene(rec, distance=distance, lateral=lateral, yaw=yaw, pitch=-4.0, with_column=False)
+        q = np.asarray(obs.board.quad, dtype=float)
+        ms = np.linalg.solve(CAM.K, rectify_board(q, CAM, (CAM.width, CAM.height)).H)[None]
+        e, x = plumb_edge_elevations(ms, t)
+        assert abs(e[0] - true_e) < 1e-9
+        assert abs(x - lateral / rec.board_height_m) < 1e-6  # the bottom centre's lateral offset
+        sheared = q.copy()
+        sheared[0, 0] += 3.0
+        sheared[2, 0] -= 3.0
+        ms2 = np.linalg.solve(CAM.K, rectify_board(sheared, CAM, (CAM.width, CAM.height)).H)[None]
+        assert abs(plumb_edge_elevations(ms2, t)[0][0] - true_e) < 0.01
+    # under a camera turned upside down (pitch 180°) the top is below the bottom: no elevation
+    flipped = np.linalg.solve(CAM.K, rectify_board(q, CAM, (CAM.width, CAM.height)).H)[None]
+    assert np.isnan(plumb_edge_elevations(flipped, math.pi)[0][0])
 
 
 def test_a_board_tilt_far_from_the_prior_is_not_combined(design_catalog):

@@ -173,7 +173,8 @@ def elevation_with_pitch(h: np.ndarray, hs: np.ndarray, K: np.ndarray, prior: Pi
     """The board bottom's height above the camera (board heights) with gravity from a pitch prior.
 
     The camera's up direction, with pitch θ (above the horizon) and no roll, is
-    (0, −cos θ, sin θ) in the camera frame (x right, y down, z forward). θ is the
+    (0, −cos θ, sin θ) in the camera frame (x right, y down, z forward); the elevation is that of
+    the quad's two vertical edges, each a plumb line (:func:`plumb_edge_elevations`). θ is the
     inverse-variance combination of the prior and the board's tilt (the pitch at which the
     board's vertical axis is plumb; its σ is the spread over the corner-noise homographies
     ``hs``, at least ``min_board_sigma_deg``), unless the two disagree by more than ``max_z``
@@ -192,10 +193,9 @@ def elevation_with_pitch(h: np.ndarray, hs: np.ndarray, K: np.ndarray, prior: Pi
     lam = np.linalg.norm(ms[:, :, 1], axis=1)
     lam = np.where(lam > 0, lam, np.nan)
     lam = np.where(ms[:, 2, 2] / lam < 0, -lam, lam)
-    p = (ms[:, :, 2] + 0.5 * ms[:, :, 0] + ms[:, :, 1]) / lam[:, None]
-    if not np.all(np.isfinite(p[0])):
-        return None
     g = ms[:, :, 1] / lam[:, None]
+    if not np.all(np.isfinite(g[0])):
+        return None
     tilt = np.degrees(np.arcsin(np.clip(-g[:, 2] / np.linalg.norm(g, axis=1), -1.0, 1.0)))
     tb = tilt[1:][np.isfinite(tilt[1:])]
     th0, s0 = prior.pitch_deg, prior.sigma_deg
@@ -216,16 +216,54 @@ def elevation_with_pitch(h: np.ndarray, hs: np.ndarray, K: np.ndarray, prior: Pi
     else:
         th, sth = th0, s0
     t = math.radians(th)
-    up = np.array([0.0, -math.cos(t), math.sin(t)])
-    e = float(p[0] @ up)
-    de = float(p[0] @ np.array([0.0, math.sin(t), math.cos(t)]))
-    ee = p[1:] @ up
-    ee = ee[np.isfinite(ee)]
+    es, x_lat = plumb_edge_elevations(ms, t)
+    if not math.isfinite(es[0]):
+        return None
+    e = float(es[0])
+    dt = math.radians(0.01)  # ∂e/∂θ, numerically
+    de = (float(plumb_edge_elevations(ms[:1], t + dt)[0][0]) - e) / dt
+    ee = es[1:][np.isfinite(es[1:])]
     s_mc = float(np.std(ee)) if len(ee) > 3 else 0.0
-    sig = math.sqrt((de * math.radians(sth)) ** 2 + (abs(float(p[0, 0])) * math.radians(prior.roll_sigma_deg)) ** 2
+    sig = math.sqrt((de * math.radians(sth)) ** 2 + (abs(x_lat) * math.radians(prior.roll_sigma_deg)) ** 2
                     + s_mc ** 2)
     detail.update({"pitch_deg": round(th, 3), "pitch_sigma_deg": round(sth, 3)})
     return e, sig, detail
+
+
+#: The board corners in the homographies' board frame (TL, TR, BR, BL; columns).
+_UNIT_CORNERS = np.array([[0.0, 1.0, 1.0, 0.0], [0.0, 0.0, 1.0, 1.0], [1.0, 1.0, 1.0, 1.0]])
+
+
+def plumb_edge_elevations(ms: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, float]:
+    """The board bottom's height above the camera in board heights from its two vertical edges,
+    each a plumb line, for a camera of pitch ``pitch_rad`` and no roll; ``ms`` are K⁻¹H of
+    ``(n, 3, 3)`` board homographies (their corners are the quad's).
+
+    A corner's ray r makes the elevation angle α with the horizontal, tan α = (r·up) / |r
+    without its up component|. The top and bottom corner of one edge lie on one vertical line at
+    one horizontal distance D, so their heights are D tan α_top and D tan α_bottom, the board's
+    height is D (tan α_top − tan α_bottom) and the bottom's elevation in board heights is
+    tan α_bottom / (tan α_top − tan α_bottom), whatever the board's yaw, distance or size. The
+    estimate is the mean of the two edges'. It uses the corners' image positions alone, not the
+    plane the homography implies, which a noisy quad tilts (a detected quad's rectangle
+    constraint puts its errors into the elevation).
+
+    Returns:
+        ``(elevations (n,), lateral offset of the first quad's bottom centre in board heights)``;
+        NaN where an edge's top is not above its bottom.
+    """
+    up = np.array([0.0, -math.cos(pitch_rad), math.sin(pitch_rad)])
+    r = ms @ _UNIT_CORNERS  # (n, 3, 4): the corners' rays up to scale
+    r = r / r[:, 2:3, :]  # K's last row is (0, 0, 1): the third component is the image point's scale
+    hu = np.einsum("c,ncj->nj", up, r)
+    horiz = np.linalg.norm(r - hu[:, None, :] * up[:, None], axis=1)
+    ta = hu / horiz
+    span_l, span_r = ta[:, 0] - ta[:, 3], ta[:, 1] - ta[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e = 0.5 * (ta[:, 3] / span_l + ta[:, 2] / span_r)
+        e = np.where((span_l > 0) & (span_r > 0), e, np.nan)
+        lat = 0.5 * (r[0, 0, 3] / horiz[0, 3] / span_l[0] + r[0, 0, 2] / horiz[0, 2] / span_r[0])
+    return e, float(lat)
 
 
 def plane_pose_units(plane: BoardPlane) -> tuple[np.ndarray, np.ndarray]:
