@@ -12,7 +12,8 @@ from conftest import CAM, make_scene
 from signscale.geometry.rectify import perturbed_homographies, rectify_board
 from signscale.size import SizingConfig, estimate_sign
 from signscale.size.config import PitchPrior
-from signscale.size.failsafe import elevation_with_pitch, plumb_edge_elevations
+from signscale.geometry.homography import apply_homography
+from signscale.size.failsafe import elevation_with_pitch, plumb_column_length, plumb_edge_elevations
 from signscale.size.model import Observation
 
 
@@ -60,6 +61,36 @@ def test_plumb_edge_elevation_is_exact_at_any_pose_and_barely_moved_by_a_sheared
     # under a camera turned upside down (pitch 180°) the top is below the bottom: no elevation
     flipped = np.linalg.solve(CAM.K, rectify_board(q, CAM, (CAM.width, CAM.height)).H)[None]
     assert np.isnan(plumb_edge_elevations(flipped, math.pi)[0][0])
+
+
+def test_plumb_column_length_is_exact_and_not_shortened_by_a_keystoned_quad(design_catalog):
+    """A column's length from plumb lines is exact at any pose; a quad whose top corners are
+    2 px in (a keystone: the plane the homography implies leans back) leaves it within 0.5 %,
+    while the homography's v, extrapolated three or more board heights down to the road,
+    shortens the column by 3–25 %."""
+    t = math.radians(4.0)
+    for did in ("cantilever_l-gen-01", "roadside-gen-05", "gantry-gen-02"):
+        rec = _rec(design_catalog, did)
+        true_l = rec.column_length_m / rec.board_height_m
+        for yaw, lateral, distance in ((0.0, -3.0, 30.0), (25.0, -6.0, 20.0), (-30.0, 5.0, 45.0)):
+            obs, _ = make_scene(rec, distance=distance, lateral=lateral, yaw=yaw, pitch=-4.0)
+            col = np.asarray(next(p for p in obs.parts if p.part == "column").quad, dtype=float)
+            for keystone in (0.0, 2.0):
+                q = np.asarray(obs.board.quad, dtype=float).copy()
+                q[0, 0] += keystone
+                q[1, 0] -= keystone
+                plane = rectify_board(q, CAM, (CAM.width, CAM.height))
+                u_top = float(apply_homography(plane.H_inv, (0.5 * (col[0] + col[1]))[None])[0, 0])
+                got = plumb_column_length(plane.quad_px, col, CAM.K, t, u_top)
+                uv = apply_homography(plane.H_inv, col)
+                extrapolated = 0.5 * (abs(uv[3, 1] - uv[0, 1]) + abs(uv[2, 1] - uv[1, 1]))
+                if keystone == 0.0:
+                    assert abs(got / true_l - 1) < 1e-4 and abs(extrapolated / true_l - 1) < 1e-3  # the silhouette's ends
+                else:
+                    assert abs(got / true_l - 1) < 0.005
+                    assert extrapolated / true_l - 1 < -0.03
+    # a column whose top is not above its foot under the pitch has no length
+    assert plumb_column_length(plane.quad_px, col[[3, 2, 1, 0]], CAM.K, t, u_top) is None
 
 
 def test_a_board_tilt_far_from_the_prior_is_not_combined(design_catalog):

@@ -7,13 +7,18 @@ maps them — this is the pinhole correction with each point's own depth, see
 
 * ``aspect`` — board W/H (from :mod:`signscale.geometry.rectify`);
 * ``column_diameter`` — column diameter : board width (Δu of the column's silhouette);
-* ``column_length`` — column length : board height (Δv from the column's foot on the road to
-  its top; only when the column is not occluded and lies wholly inside the image);
+* ``column_length`` — column length : board height (from the column's foot on the road to its
+  top; only when the column is not occluded and lies wholly inside the image). With a camera
+  pitch, along plumb lines (:func:`plumb_column_length`: the column and the board's vertical
+  edges, each vertical); otherwise Δv in the board plane, which extrapolates the homography
+  three or more board heights below the quad;
 * ``column_spacing`` — centre distance of two columns/legs : board width;
 * ``arm_spacing`` — vertical distance of two arms/beams : board height;
 * ``edge_to_column`` — column centre → nearest board edge : board width;
 * ``elevation`` (intrinsics only) — height of the board's bottom edge above the camera :
-  board height, from the homography decomposition with K. Gravity comes from the camera
+  board height, from the quad's two vertical edges as plumb lines
+  (:func:`plumb_edge_elevations`; without a pitch prior, from the homography decomposition
+  with K). Gravity comes from the camera
   pitch: without a pitch prior (camera mount ``unknown``, no measured pitch) it is the board's
   vertical axis (the pitch estimated from the board's own tilt, poorly observable on a small
   quad); with a prior (:func:`signscale.size.config.pitch_prior`: the camera file's measured
@@ -266,6 +271,35 @@ def plumb_edge_elevations(ms: np.ndarray, pitch_rad: float) -> tuple[np.ndarray,
     return e, float(lat)
 
 
+def plumb_column_length(board_quad: np.ndarray, column_quad: np.ndarray, K: np.ndarray, pitch_rad: float,
+                        u_column: float) -> float | None:
+    """A column's length in board heights from plumb lines: the column and the board's two
+    vertical edges are vertical, so each one's height is its forward horizontal depth z times
+    the difference of tan α' = (r·up) / (r·forward) between its top and bottom (r a corner's
+    ray, up and forward the camera's, for pitch ``pitch_rad`` and no roll). The board's edges
+    give z / H at its left and right edge; along the board's width z is affine in the board's
+    u, so the column, at ``u_column`` (its top, where the homography is near the quad), has
+    z_c / H = z_left / H + u (z_right − z_left) / H, and its length z_c / H · (tan α'_top −
+    tan α'_bottom) board heights. Unlike the homography's v extrapolated to the road, three or
+    more board heights below the quad, it does not carry the quad's perspective error down the
+    column. None when a depth or a length comes out not positive."""
+    up = np.array([0.0, -math.cos(pitch_rad), math.sin(pitch_rad)])
+    fwd = np.array([0.0, math.sin(pitch_rad), math.cos(pitch_rad)])
+    b = np.asarray(board_quad, dtype=float).reshape(4, 2)
+    c = np.asarray(column_quad, dtype=float).reshape(4, 2)
+    pts = np.vstack([b, 0.5 * (c[0] + c[1]), 0.5 * (c[3] + c[2])])
+    r = np.linalg.solve(K, np.c_[pts, np.ones(len(pts))].T)
+    rf = fwd @ r
+    if np.any(rf <= 0):
+        return None
+    ta = (up @ r) / rf
+    span_l, span_r, span_c = ta[0] - ta[3], ta[1] - ta[2], ta[4] - ta[5]
+    if span_l <= 0 or span_r <= 0 or span_c <= 0:
+        return None
+    z = 1.0 / span_l + float(u_column) * (1.0 / span_r - 1.0 / span_l)
+    return float(z * span_c) if z > 0 else None
+
+
 def plane_pose_units(plane: BoardPlane) -> tuple[np.ndarray, np.ndarray]:
     """Board pose (rvec, tvec) in board-height units from the homography and the plane's camera.
 
@@ -355,6 +389,23 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
     """
     s = StructureObs()
     s.ratios["aspect"] = (math.log(plane.aspect), plane.aspect_sigma)
+    pitch_rad = None  # the pitch the elevation used, for the columns' plumb lengths
+    if intrinsics and plane.camera is not None:
+        hs = np.zeros((0, 3, 3)) if perturbed_h is None else np.asarray(perturbed_h, dtype=float).reshape(-1, 3, 3)
+        if pitch is not None:
+            got = elevation_with_pitch(plane.H, hs, plane.camera.K, pitch, config.pitch_min_board_sigma_deg,
+                                       config.pitch_board_max_z)
+            if got is not None:
+                s.elevation, s.elevation_sigma, s.pitch = got
+                pitch_rad = math.radians(got[2]["pitch_deg"])
+        else:
+            e0 = elevation_ratio(plane.H, plane.camera.K, plane.aspect)
+            if e0 is not None:
+                es = elevation_ratios(hs, plane.camera.K)
+                es = es[np.isfinite(es)]
+                sig = float(np.std(es)) if len(es) > 3 else 0.3
+                s.elevation, s.elevation_sigma = e0, sig
+                s.pitch = {"source": "board_tilt"}
     w_img, h_img = image_size
     cols = [p for p in parts if p.part == "column" and p.frame == "image"]
     arms = [p for p in parts if p.part == "arm" and p.frame == "image"]
@@ -378,7 +429,13 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
             bool(c.attributes.get("occluded", False)) and c.source != "annotated")
         inside = (q[:, 0].min() > 1 and q[:, 1].min() > 1 and q[:, 0].max() < w_img - 1
                   and q[:, 1].max() < h_img - 1)
-        du, dv = e["du"] / wf, e["dv"] / lf
+        dv = e["dv"]
+        if pitch_rad is not None:  # with a pitch, the length along plumb lines (no extrapolation)
+            u_top = float(apply_homography(plane.H_inv, (0.5 * (q[0] + q[1]))[None])[0, 0])
+            plumb = plumb_column_length(plane.quad_px, q, plane.camera.K, pitch_rad, u_top) \
+                if math.isfinite(u_top) else None
+            dv = dv if plumb is None else plumb
+        du, dv = e["du"] / wf, dv / lf
         if limits is not None and c.source != "annotated" and (dv > limits[0] or du > limits[1]):
             s.notes.append(f"column {c.part_id}: {dv:.2f} board heights long, {du:.3f} board "
                            f"widths wide, beyond any design's ({limits[0]:.2f} / {limits[1]:.3f} with margins): "
@@ -423,21 +480,6 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
         sp = vs[-1] - vs[0]
         if sp > 0:
             s.ratios["arm_spacing"] = (math.log(sp), 0.04)
-    if intrinsics and plane.camera is not None:
-        hs = np.zeros((0, 3, 3)) if perturbed_h is None else np.asarray(perturbed_h, dtype=float).reshape(-1, 3, 3)
-        if pitch is not None:
-            got = elevation_with_pitch(plane.H, hs, plane.camera.K, pitch, config.pitch_min_board_sigma_deg,
-                                       config.pitch_board_max_z)
-            if got is not None:
-                s.elevation, s.elevation_sigma, s.pitch = got
-        else:
-            e0 = elevation_ratio(plane.H, plane.camera.K, plane.aspect)
-            if e0 is not None:
-                es = elevation_ratios(hs, plane.camera.K)
-                es = es[np.isfinite(es)]
-                sig = float(np.std(es)) if len(es) > 3 else 0.3
-                s.elevation, s.elevation_sigma = e0, sig
-                s.pitch = {"source": "board_tilt"}
     return s
 
 
