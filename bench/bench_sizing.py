@@ -555,8 +555,9 @@ def fit_detected(items, cfg: SizingConfig) -> dict:
       so a Gaussian σ is fitted to the aspect, which is what it is used for);
     * ``side_ratio_sigma``: q90 of |log(mean side ratio / true aspect)| over those quads / 1.645;
     * ``column_box_width`` / ``column_box_length``: median of log(box / truth) of the detected
-      column boxes (width through each column's own depth, length in board heights), and their
-      robust σ (1.4826 MAD);
+      column boxes (width through each column's own depth, length in board heights, measured as
+      the engine measures them: with the camera file's pitch prior and the photo's horizon, so
+      along plumb lines), and their robust σ (1.4826 MAD);
     * ``aspect_mixture``: the engine's aspect of those quads (the homography's combined with the
       mean side ratio, as :func:`signscale.size.estimate.estimate_sign` computes it) against the
       truth, log(aspect / true aspect), fitted as a zero-mean two-component Gaussian mixture
@@ -566,7 +567,8 @@ def fit_detected(items, cfg: SizingConfig) -> dict:
     from dataclasses import replace as _replace
 
     from signscale.geometry.rectify import BoardGeometryError, rectify_board
-    from signscale.size.estimate import _with_side_ratio
+    from signscale.size.config import pitch_prior, with_horizon
+    from signscale.size.estimate import _with_side_ratio, photo_horizon
     from signscale.size.failsafe import measure_structure
     from signscale.size.references import board_colour, board_quad_check
     grid = (1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 3.0)
@@ -589,7 +591,12 @@ def fit_detected(items, cfg: SizingConfig) -> dict:
         for g in grid:
             pg = rectify_board(s.board.quad, cam, size, corner_sigma_px=g, seed=cfg.seed)
             zs[g].append(abs(math.log(pg.aspect) - true_aspect) / max(pg.aspect_sigma, 1e-9))
-        st = measure_structure(s.parts, plane, size, True, _replace(cfg, column_box_width=1.0, column_box_length=1.0))
+        prior = pitch_prior(cam, cfg)
+        hz = photo_horizon(img, cam, cfg)
+        if hz is not None:
+            prior = with_horizon(prior, hz, cam, cfg)[0]
+        st = measure_structure(s.parts, plane, size, True, _replace(cfg, column_box_width=1.0, column_box_length=1.0),
+                               pitch=prior)
         for c in st.columns:
             d = c.get("diameter_units", c["du"] * plane.aspect)
             if d > 0 and math.isfinite(d):

@@ -288,8 +288,9 @@ class SizingConfig:
     # the column box model refitted for the structure model structure-20261213T003444-d97dc4
     column_box_width: float = 1.612
     column_box_width_sigma: float = 0.297
-    column_box_length: float = 0.979
-    column_box_length_sigma: float = 0.049
+    # the length refitted for its measurement along plumb lines (session 18; 0.979 / 0.049 before)
+    column_box_length: float = 0.977
+    column_box_length_sigma: float = 0.044
     side_ratio_sigma: float = 0.13
     quad_check: bool = True
     quad_min_inside: float = 0.4
