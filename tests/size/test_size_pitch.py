@@ -7,6 +7,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from conftest import CAM, make_scene
 from signscale.geometry.rectify import perturbed_homographies, rectify_board
@@ -200,3 +201,28 @@ def test_the_photo_horizon_gives_the_pitch_an_unknown_mount_lacks(parts_catalog,
             assert "horizon must be" in str(e)
         else:
             raise AssertionError("a bad horizon argument was accepted")
+
+
+def test_measure_structure_takes_elevation_and_column_length_along_plumb_lines(design_catalog):
+    """With a pitch prior, :func:`measure_structure` measures the elevation and the column
+    length on plumb lines: a keystoned quad (top corners 2 px in) leaves both near the truth;
+    without a prior the column length is the homography's, which that keystone shortens."""
+    from signscale.size.failsafe import measure_structure
+
+    rec = _rec(design_catalog, "cantilever_l-gen-01")
+    obs, _ = make_scene(rec, distance=30.0, lateral=-3.0, yaw=25.0, pitch=-4.0)
+    col = next(p for p in obs.parts if p.part == "column")
+    q = np.asarray(obs.board.quad, dtype=float).copy()
+    q[0, 0] += 2.0
+    q[1, 0] -= 2.0
+    plane = rectify_board(q, CAM, (CAM.width, CAM.height))
+    _, hs = perturbed_homographies(plane.quad_px, 0.3, 48, 0)
+    cfg = SizingConfig.default()
+    known = PitchPrior(4.0, 0.01, 0.0, "camera_pitch")
+    s = measure_structure([col], plane, (CAM.width, CAM.height), True, cfg, hs, known)
+    true_l = rec.column_length_m / rec.board_height_m
+    true_e = (rec.clearance_m - 1.5) / rec.board_height_m
+    assert math.exp(s.ratios["column_length"][0]) == pytest.approx(true_l, rel=0.005)
+    assert s.elevation == pytest.approx(true_e, abs=0.02)
+    no_prior = measure_structure([col], plane, (CAM.width, CAM.height), True, cfg, hs, None)
+    assert math.exp(no_prior.ratios["column_length"][0]) < 0.97 * true_l
