@@ -28,11 +28,11 @@ def _board_to_image(quad: np.ndarray, bw: float, bh: float, pts: np.ndarray) -> 
 
 
 def draw_scene(quad=TRUE, ground=BLUE, board=True, side=True, tree=False, building=True,
-               arm_gap_px: float | None = None, arm_px: float = 5.0) -> np.ndarray:
+               arm_gap_px: float | None = None, arm_px: float = 5.0, arm_colour=(70, 66, 66)) -> np.ndarray:
     """A sky/building background and a guide board (rim, white border line, legend blocks).
 
     ``arm_gap_px``: a dark grey arm (``arm_px`` thick) runs along the top edge, this far above
-    it, with sky in the gap, as a board hung below its arm.
+    it, with sky in the gap, as a board hung below its arm (``arm_colour`` BGR).
 
     The board is drawn in its own frame (2000 × 1100 "mm") and mapped onto ``quad`` by the
     homography, on an 8× canvas that is area-averaged down to ``W × H``.
@@ -48,7 +48,7 @@ def draw_scene(quad=TRUE, ground=BLUE, board=True, side=True, tree=False, buildi
         d = (q[1] - q[0]) / np.linalg.norm(q[1] - q[0])
         up = np.array([d[1], -d[0]])  # the top edge's outward normal (board below it)
         a, b = q[0] - 30 * d + arm_gap_px * up, q[1] + 30 * d + arm_gap_px * up
-        _poly(img, np.array([a, b, b + arm_px * up, a + arm_px * up]), (70, 66, 66))
+        _poly(img, np.array([a, b, b + arm_px * up, a + arm_px * up]), arm_colour)
     if board:
         if side:  # board thickness: a grey strip below and right of the front face
             off = np.array([3.0, 2.0])
@@ -356,3 +356,102 @@ def test_region_quad_needs_a_board():
     q = region_quad(img, box)
     assert q is None or refine_board_quad(img, q).status == "kept"
     assert region_quad(img, [10, 10, 12, 12]) is None  # a box too small to search
+
+
+# ---------------------------------------------------------------- a board hung below its arm
+
+#: A galvanised arm's grey, as the scenes render it (colour distance from the blue ground 0.5 of
+#: the ground–legend distance; the dark grey of ``draw_scene``'s default arm is 0.34).
+ARM_GREY = (150, 150, 150)
+#: A board seen level (its top edge horizontal), as the boards hung below an arm in the scenes.
+LEVEL = np.array([[140.3, 98.4], [351.8, 98.4], [347.2, 221.7], [136.9, 212.4]])
+
+
+def _top_on_arm(gap: float, arm_px: float) -> np.ndarray:
+    """LEVEL with its top edge moved up by ``gap + arm_px`` along the left and right edges: the
+    quad the refinement gives when it takes the arm's top for the board's rim."""
+    q = LEVEL.copy()
+    for top, bottom in ((0, 3), (1, 2)):
+        d = (q[top] - q[bottom]) / np.linalg.norm(q[top] - q[bottom])
+        q[top] = LEVEL[top] + (gap + arm_px) * d / abs(d[1])
+    return q
+
+
+def _arm_box(gap: float, arm_px: float, loose: float = 1.0) -> list[float]:
+    d = (LEVEL[1] - LEVEL[0]) / np.linalg.norm(LEVEL[1] - LEVEL[0])
+    up = np.array([d[1], -d[0]])
+    a, b = LEVEL[0] - 30 * d + gap * up, LEVEL[1] + 30 * d + gap * up
+    pts = np.array([a, b, b + arm_px * up, a + arm_px * up])
+    return [*(pts.min(0) - loose), *(pts.max(0) + loose)]
+
+
+@pytest.mark.parametrize("gap,arm_px", [(2.0, 5.0), (3.0, 7.0), (1.5, 4.0)])
+def test_top_below_arm_moves_the_top_edge_onto_the_board(gap, arm_px):
+    """A quad whose top edge lies on the arm's top (the refinement's known miss) comes back to
+    the board's top edge, within a pixel, its bottom corners unchanged."""
+    from signscale.detect.corners import top_below_arm
+
+    img = draw_scene(LEVEL, arm_gap_px=gap, arm_px=arm_px, arm_colour=ARM_GREY)
+    on_arm = _top_on_arm(gap, arm_px)
+    assert _err(on_arm, LEVEL)[:2].min() > 5.0
+    got = top_below_arm(img, on_arm, [_arm_box(gap, arm_px)])
+    assert got is not None
+    quad, detail = got
+    assert _err(quad, LEVEL)[:2].max() <= 1.0, _err(quad, LEVEL)
+    assert np.allclose(quad[2:], on_arm[2:])
+    assert detail["shift_px"] == pytest.approx(gap + arm_px, abs=1.0)
+    assert detail["level_above"] >= 0.45 and detail["profiles"] >= 8
+
+
+def test_top_below_arm_leaves_a_right_quad():
+    """The quad's top edge already on the board, or an arm box the quad's top does not reach
+    into, or no arm: nothing changes."""
+    from signscale.detect.corners import top_below_arm
+
+    img = draw_scene(LEVEL, arm_gap_px=2.0, arm_px=5.0, arm_colour=ARM_GREY)
+    assert top_below_arm(img, LEVEL, [_arm_box(2.0, 5.0)]) is None
+    assert top_below_arm(img, _top_on_arm(2.0, 5.0), []) is None
+    assert top_below_arm(img, _top_on_arm(2.0, 5.0), [[0.0, 0.0, 30.0, 10.0]]) is None  # not over the board
+    # a dark arm, close to the blue ground in colour, is not told from the board's rim: the quad stays
+    dark = draw_scene(LEVEL, arm_gap_px=2.0, arm_px=5.0)
+    assert top_below_arm(dark, _top_on_arm(2.0, 5.0), [_arm_box(2.0, 5.0)]) is None
+
+
+def test_top_below_arm_not_for_a_board_in_front_of_its_arm():
+    """A board drawn over its arm (the arm behind its top rows): the arm's box reaches into the
+    board, but the rows above the box's bottom are board colour (its rim), so the top edge
+    stays; and a tall box (an arm's loose box, not a pipe seen from the side) is not used."""
+    from signscale.detect.corners import top_below_arm
+
+    img = draw_scene(LEVEL, arm_gap_px=-6.0, arm_px=5.0, arm_colour=ARM_GREY)  # the arm hidden behind the board's top
+    assert top_below_arm(img, LEVEL, [_arm_box(-6.0, 5.0)]) is None
+    img = draw_scene(LEVEL, arm_gap_px=2.0, arm_px=5.0, arm_colour=ARM_GREY)
+    tall = _arm_box(2.0, 5.0)
+    tall[1] -= 55.0  # 62 px: over 0.4 board heights
+    assert top_below_arm(img, _top_on_arm(2.0, 5.0), [tall]) is None
+
+
+def test_detect_sign_parts_moves_a_top_edge_off_the_arm(monkeypatch):
+    """The two-stage detection applies :func:`top_below_arm` with the sign's arm boxes (here the
+    scene model's, no structure model) after the refinement, and records it; with ``arm_top``
+    off, or without the refinement, the quad stays on the arm. The refinement is made to keep
+    its input (as on the scenes where it took the arm for the rim: here it finds the board)."""
+    from dataclasses import replace
+
+    import signscale.detect.corners as corners
+    from signscale.detect.onnx import Detection, TwoStageConfig, detect_sign_parts
+
+    real = corners.refine_board_quad
+    monkeypatch.setattr(corners, "refine_board_quad", lambda image, q, **kw: real(np.zeros_like(image), q, **kw))
+    img = draw_scene(LEVEL, arm_gap_px=2.0, arm_px=5.0, arm_colour=ARM_GREY)
+    on_arm = _top_on_arm(2.0, 5.0)
+    stub = _SceneStub(on_arm)
+    stub.dets.append(Detection("arm", 2, 0.8, np.array(_arm_box(2.0, 5.0)), None, None))
+    board = detect_sign_parts(img, stub, None, TwoStageConfig())[0].board
+    assert board.attributes["refine_status"] == "kept"
+    assert board.attributes["top_below_arm"]["shift_px"] == pytest.approx(7.0, abs=1.0)
+    assert _err(board.quad, LEVEL)[:2].max() <= 1.0, _err(board.quad, LEVEL)
+    assert np.allclose(board.attributes["quad_before_arm"], on_arm)
+    for cfg in (TwoStageConfig(arm_top=False), TwoStageConfig(refine_corners=False)):
+        other = detect_sign_parts(img, stub, None, cfg)[0].board
+        assert "top_below_arm" not in other.attributes and np.allclose(other.quad, on_arm)

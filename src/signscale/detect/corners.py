@@ -26,7 +26,8 @@ a few pixels off. :func:`refine_board_quad` moves them onto the board's edges in
    put the top edge on the arm's lower side (validation scenes: quads 2–20 % too tall). (An
    arm that lies wholly inside the band, sky on both sides, is still taken for the board's
    rim: against a light sky the dark arm unmixes as ground colour; so is a gap shorter than
-   2.5 px.) Relative to an arm as background, the gap's sky and the board are both front face,
+   2.5 px. Where the structure detector boxed that arm, :func:`top_below_arm` moves the top
+   edge down onto the board afterwards.) Relative to an arm as background, the gap's sky and the board are both front face,
    so the board's edge may be no rise of that fraction at all: a profile without an accepted
    rise takes the outermost rise of the ground fraction alone.
 3. **Robust line per edge.** RANSAC over point pairs (1 px inlier tolerance), then total
@@ -1041,3 +1042,141 @@ def region_quad(image_bgr: np.ndarray, box) -> np.ndarray | None:
             except QuadError:
                 return None
     return None
+
+
+# ---------------------------------------------------------------- a board hung below its arm
+
+#: :func:`top_below_arm`: an arm box qualifies when it spans at least this fraction of the
+#: board's width, is at most :data:`ARM_MAX_HEIGHT` board heights (or :data:`ARM_MAX_HEIGHT_PX`)
+#: tall — a pipe seen from the side (boxed 0.3–0.4 board heights tall on small boards), not the
+#: loose box of an arm behind the board (0.44 on the one seen, a night scene) — its top is
+#: above the quad's top edge, and its bottom lies :data:`ARM_MIN_DEPTH_PX` px to
+#: :data:`ARM_MAX_DEPTH` board heights below that edge.
+ARM_MIN_OVERLAP = 0.5
+ARM_MAX_HEIGHT = 0.4
+ARM_MAX_HEIGHT_PX = 8.0
+ARM_MIN_DEPTH_PX = 3.0
+ARM_MAX_DEPTH = 0.3
+#: The board found below the arm must start at most this many px above the arm box's bottom
+#: (a board that starts higher is in front of the arm, whose box then reaches into it), and
+#: the ground and legend colours must differ by at least :data:`ARM_MIN_CONTRAST` (BGR units).
+ARM_BOX_SLACK_PX = 1.0
+ARM_MIN_CONTRAST = 30.0
+#: Colour distances from the board's ground colour, in units of the ground–legend distance:
+#: the quad's rows above the arm box's bottom are not board when their median is at least
+#: :data:`ARM_NOT_BOARD` (measured: an arm or the sky 0.45–1.1 there, the board's own rim and
+#: border under 0.3 when the quad's top edge is right); the board starts after a profile's last
+#: sample at or above :data:`ARM_BOARD_LEVEL`.
+ARM_NOT_BOARD = 0.45
+ARM_BOARD_LEVEL = 0.3
+#: Profiles along the top edge (its middle 70 %) and the least that must find the board's start.
+ARM_PROFILES = 25
+ARM_MIN_PROFILES = 8
+
+
+def top_below_arm(image_bgr: np.ndarray, quad, arm_boxes) -> tuple[np.ndarray, dict] | None:
+    """A board quad whose top edge was put on the arm the board hangs from, moved down to the
+    board's top edge; ``None`` when the quad's top is not on an arm.
+
+    The refinement's known miss (module doc, step 2): an arm that lies wholly inside the search
+    band, sky on both sides, unmixes as ground colour and is taken for the board's rim, so the
+    quad's top edge lands on the arm's top, 2–10 px above the board (validation and test
+    scenes: quads 8–30 % too tall, which shifts every ratio to the board height and the
+    aspect). The structure detector boxes that arm; with its box:
+
+    1. The arm qualifies (:data:`ARM_MIN_OVERLAP`, :data:`ARM_MAX_HEIGHT`,
+       :data:`ARM_MIN_DEPTH_PX`, :data:`ARM_MAX_DEPTH`): it spans the board, its box reaches
+       above the quad's top edge and ends a few px below it (the lowest such arm is used).
+    2. The board's ground colour (:func:`ground_colour`, inset below the arm). Profiles run
+       down the board from the top edge (:data:`ARM_PROFILES`, along the left and right edges'
+       direction, bilinear, 0.5 px steps) to 4 px below the arm box's bottom; each sample is
+       its colour distance from the ground colour over the ground–legend distance.
+    3. The quad's rows above the arm box's bottom must not be board (median
+       ≥ :data:`ARM_NOT_BOARD`; ground and legend at least :data:`ARM_MIN_CONTRAST` apart):
+       otherwise the top edge is the board's (a board in front of its arm, or a loose arm box)
+       and nothing changes.
+    4. On each profile the board starts after its last sample at or above
+       :data:`ARM_BOARD_LEVEL`: the edge is where the profile falls through the middle between
+       that last high (the arm or the gap's sky) and the board below. The median over at least
+       :data:`ARM_MIN_PROFILES` profiles is the shift; a board that starts more than
+       :data:`ARM_BOX_SLACK_PX` above the arm box's bottom is not below the arm (nothing
+       changes). The top edge moves down by the shift, parallel, and its corners are
+       re-intersected with the left and right edges.
+
+    Args:
+        image_bgr: the photo (as :func:`refine_board_quad`).
+        quad: the board quad (TL, TR, BR, BL, image px).
+        arm_boxes: the arms' boxes (``x1, y1, x2, y2``, image px) near the board.
+
+    Returns:
+        ``(quad, detail)`` (``detail``: the arm box's depth below the old top edge, the shift
+        and the median colour distance above the arm's bottom, px / units) or ``None``.
+    """
+    img = _as_image(image_bgr)
+    q = order_corners(np.asarray(quad, dtype=float))
+    h_px = 0.5 * (float(np.hypot(*(q[3] - q[0]))) + float(np.hypot(*(q[2] - q[1]))))
+    x0, x1 = float(q[:, 0].min()), float(q[:, 0].max())
+    if not (h_px > 0 and x1 > x0):
+        return None
+    arm = None
+    for b in arm_boxes:
+        ax0, ay0, ax1, ay1 = (float(v) for v in b)
+        overlap = (min(x1, ax1) - max(x0, ax0)) / (x1 - x0)
+        xm = 0.5 * (max(x0, ax0) + min(x1, ax1))  # the top edge's height where the arm is
+        f = (xm - q[0, 0]) / (q[1, 0] - q[0, 0]) if q[1, 0] != q[0, 0] else 0.5
+        y_top = q[0, 1] + f * (q[1, 1] - q[0, 1])
+        depth = ay1 - y_top
+        if (overlap >= ARM_MIN_OVERLAP and ay1 - ay0 <= max(ARM_MAX_HEIGHT * h_px, ARM_MAX_HEIGHT_PX) and ay0 <= y_top
+                and ARM_MIN_DEPTH_PX <= depth <= ARM_MAX_DEPTH * h_px and (arm is None or depth > arm)):
+            arm = depth
+    if arm is None:
+        return None
+    colours = ground_colour(img, q, arm + 2.0)
+    if colours is None:
+        return None
+    ground, legend = colours
+    unit = float(np.linalg.norm(ground - legend))
+    if unit < ARM_MIN_CONTRAST:
+        return None
+    s = np.linspace(0.15, 0.85, ARM_PROFILES)[:, None]
+    top, bottom = q[0] + s * (q[1] - q[0]), q[3] + s * (q[2] - q[3])
+    down = (bottom - top) / np.hypot(*(bottom - top).T)[:, None]
+    t = np.arange(0.5, arm + 4.0 + 1e-9, _STEP)
+    pts = top[:, None, :] + t[None, :, None] * down[:, None, :]  # (profiles, samples, xy)
+    # pixel (c, r) has its centre at (c + 0.5, r + 0.5): remap samples at x − 0.5, y − 0.5
+    mx, my = (pts[..., 0] - 0.5).astype(np.float32), (pts[..., 1] - 0.5).astype(np.float32)
+    cols = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    d = np.linalg.norm(cols - ground, axis=2) / unit
+    above = t <= arm - _STEP
+    if not above.any():
+        return None
+    level_above = float(np.median(d[:, above]))
+    if level_above < ARM_NOT_BOARD:
+        return None
+    starts = []
+    for row in d:
+        high = np.flatnonzero(row >= ARM_BOARD_LEVEL)
+        if len(high) == 0 or high[-1] >= len(row) - 2:
+            continue  # no arm on this profile, or no board after it
+        k = int(high[-1])
+        j = max(0, k - 3) + int(np.argmax(row[max(0, k - 3):k + 1]))  # the arm's or the gap's last high
+        mid = 0.5 * (row[j] + float(np.median(row[k + 1:])))
+        m = j + int(np.flatnonzero(row[j:] < mid)[0])
+        frac = (row[m - 1] - mid) / max(row[m - 1] - row[m], 1e-9)
+        starts.append(t[m - 1] + frac * (t[m] - t[m - 1]))
+    if len(starts) < ARM_MIN_PROFILES:
+        return None
+    shift = float(np.median(starts))
+    if shift < arm - ARM_BOX_SLACK_PX:
+        return None
+    off = down.mean(axis=0) * shift
+    lines = quad_lines(q)  # top, right, bottom, left
+    lines[0, 2] = float(lines[0, :2] @ (q[0] + off))  # the top edge, moved down (parallel)
+    tl, tr = intersect(lines[0], lines[3]), intersect(lines[0], lines[1])
+    if tl is None or tr is None:
+        return None
+    new = np.array([tl, tr, q[2], q[3]], dtype=float)
+    if not (is_simple_quad(new) and is_convex_quad(new)):
+        return None
+    return new, {"arm_depth_px": round(arm, 2), "shift_px": round(shift, 2), "level_above": round(level_above, 3),
+                 "profiles": len(starts)}

@@ -470,6 +470,11 @@ class TwoStageConfig:
             board's ``quad_source`` is ``refined`` and its attributes carry
             ``corner_shift_px`` (per corner) and ``edge_rms_px`` (per edge); when it is
             rejected the predicted quad stays and ``refine_reason`` says why.
+        arm_top: with ``refine_corners``, a board whose quad's top edge lies on an arm above
+            it (one of the sign's arm boxes) gets its top edge moved down onto the board
+            (:func:`signscale.detect.corners.top_below_arm`); its attributes then carry
+            ``top_below_arm`` (the shift and its evidence) and ``quad_before_arm`` (the quad
+            before the move). It runs before the board stage, which reads the moved quad.
     """
 
     scene_conf: float = 0.25
@@ -480,6 +485,7 @@ class TwoStageConfig:
     crop_long_side: int | None = None
     sign_id_prefix: str = "sign"
     refine_corners: bool = True
+    arm_top: bool = True
 
 
 def structure_supports(image: np.ndarray, board_boxes: Sequence[np.ndarray], structure_det: Detector,
@@ -572,6 +578,17 @@ def detect_sign_parts(image: np.ndarray, scene_det: Detector, board_det: Detecto
         counters[j][d.part] = n + 1
         signs[j].parts.append(Observation(d.part, d.box_quad(), "image", d.confidence, "detected",
                                           f"{signs[j].sign_id}-{d.part}-{n}", {"box": [float(v) for v in d.box]}))
+    if cfg.refine_corners and cfg.arm_top:
+        from .corners import top_below_arm
+
+        for s in signs:
+            arms = [p.attributes["box"] for p in s.parts if p.part == "arm"]
+            got = top_below_arm(image, s.board.quad, arms) if arms else None
+            if got is not None:
+                s.board.attributes["quad_before_arm"] = [[float(x), float(y)] for x, y in s.board.quad]
+                s.board.attributes["top_below_arm"] = {k: float(v) if k != "profiles" else int(v)
+                                                       for k, v in got[1].items()}
+                s.board.quad = got[0]
     if board_det is None:
         return signs
     long_side = int(cfg.crop_long_side or max(board_det.imgsz))
