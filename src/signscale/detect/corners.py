@@ -1058,9 +1058,10 @@ ARM_MAX_HEIGHT_PX = 8.0
 ARM_MIN_DEPTH_PX = 3.0
 ARM_MAX_DEPTH = 0.3
 #: The board found below the arm must start at most this many px above the arm box's bottom
-#: (a board that starts higher is in front of the arm, whose box then reaches into it), and
+#: (a board that starts higher is in front of the arm, whose box then reaches into it: on the
+#: scenes 0.5–1.5 px higher, against 0.0–2.5 px lower where the top edge was on the arm), and
 #: the ground and legend colours must differ by at least :data:`ARM_MIN_CONTRAST` (BGR units).
-ARM_BOX_SLACK_PX = 1.0
+ARM_BOX_SLACK_PX = 0.25
 ARM_MIN_CONTRAST = 30.0
 #: Colour distances from the board's ground colour, in units of the ground–legend distance:
 #: the quad's rows above the arm box's bottom are not board when their median is at least
