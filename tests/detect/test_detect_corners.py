@@ -455,3 +455,15 @@ def test_detect_sign_parts_moves_a_top_edge_off_the_arm(monkeypatch):
     for cfg in (TwoStageConfig(arm_top=False), TwoStageConfig(refine_corners=False)):
         other = detect_sign_parts(img, stub, None, cfg)[0].board
         assert "top_below_arm" not in other.attributes and np.allclose(other.quad, on_arm)
+
+
+def test_top_below_arm_degenerate_quads():
+    """Quads that are no board (collapsed, not finite, wrong shape) give None, not an error."""
+    from signscale.detect.corners import top_below_arm
+
+    img = draw_scene(LEVEL, arm_gap_px=2.0, arm_px=5.0, arm_colour=ARM_GREY)
+    box = [_arm_box(2.0, 5.0)]
+    assert top_below_arm(img, np.zeros((4, 2)), box) is None
+    assert top_below_arm(img, np.full((4, 2), np.nan), box) is None
+    assert top_below_arm(img, np.zeros((3, 2)), box) is None
+    assert top_below_arm(img, [[10, 10], [20, 10], [30, 10], [40, 10]], box) is None

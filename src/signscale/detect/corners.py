@@ -1111,10 +1111,17 @@ def top_below_arm(image_bgr: np.ndarray, quad, arm_boxes) -> tuple[np.ndarray, d
 
     Returns:
         ``(quad, detail)`` (``detail``: the arm box's depth below the old top edge, the shift
-        and the median colour distance above the arm's bottom, px / units) or ``None``.
+        and the median colour distance above the arm's bottom, px / units) or ``None`` (also
+        for a quad that is not 4 finite points or is degenerate).
     """
     img = _as_image(image_bgr)
-    q = order_corners(np.asarray(quad, dtype=float))
+    q = np.asarray(quad, dtype=float)
+    if q.shape != (4, 2) or not np.all(np.isfinite(q)):
+        return None
+    try:
+        q = order_corners(q)
+    except QuadError:  # a degenerate quad: nothing to move
+        return None
     h_px = 0.5 * (float(np.hypot(*(q[3] - q[0]))) + float(np.hypot(*(q[2] - q[1]))))
     x0, x1 = float(q[:, 0].min()), float(q[:, 0].max())
     if not (h_px > 0 and x1 > x0):
