@@ -436,8 +436,6 @@ def test_detect_sign_parts_moves_a_top_edge_off_the_arm(monkeypatch):
     scene model's, no structure model) after the refinement, and records it; with ``arm_top``
     off, or without the refinement, the quad stays on the arm. The refinement is made to keep
     its input (as on the scenes where it took the arm for the rim: here it finds the board)."""
-    from dataclasses import replace
-
     import signscale.detect.corners as corners
     from signscale.detect.onnx import Detection, TwoStageConfig, detect_sign_parts
 
