@@ -81,6 +81,24 @@ def test_no_clear_vanishing_point_gives_none(case):
     assert estimate_horizon(img, CAM) is None
 
 
+LEFT_LINES = [(-5.25, 1.5), (-1.75, 1.5), (-7.0, 1.3), (-9.0, -2.0), (-9.0, -6.0)]
+
+
+def test_one_line_on_the_far_side_is_enough_when_the_lines_fan_out():
+    """A street seen from near its left edge: five lines fanning out on the left, one on the
+    right (``horizon.LOPSIDED_MIN_SIDE``); found, at the right pitch. With the right line but
+    fewer directions on the left it is not (one object's edges may meet that way)."""
+    import signscale.geometry.horizon as horizon
+
+    img = road_photo(3.0, lines=LEFT_LINES + [(1.75, 1.5)])
+    hz = estimate_horizon(img, CAM)
+    assert hz is not None and min(hz.detail["sides"]) == 1
+    assert hz.detail["directions"] >= horizon.LOPSIDED_MIN_DIRECTIONS
+    assert hz.pitch_deg == pytest.approx(3.0, abs=0.3)
+    few = road_photo(3.0, lines=[(-5.25, 1.5), (-9.0, -2.0), (-9.0, -6.0), (1.75, 1.5)])
+    assert estimate_horizon(few, CAM) is None
+
+
 def _hz(pitch, sigma=0.4, x=640.0):
     return Horizon(pitch, sigma, (x, 360.0), 12, 0.6, {"inliers": 12})
 

@@ -20,7 +20,8 @@ The vanishing point is found as the point most line segments point at (pure nump
 It is accepted only when the inliers are many (:data:`MIN_INLIERS`), come from both sides of the
 vanishing point (lines converging from the left and from the right, as a road's two edges and
 the facades on both sides do: a point that lines from one side only point at is more often
-where one object's edges happen to meet, so it is not taken, at the cost of some true ones), fan out in at least :data:`MIN_DIRECTIONS` directions
+where one object's edges happen to meet, so it is not taken, at the cost of some true ones; a
+single line on one side is enough when the inliers fan out widely, :data:`LOPSIDED_MIN_SIDE`), fan out in at least :data:`MIN_DIRECTIONS` directions
 (the sides of one object, e.g. a warning triangle meeting at its apex, are two), hold a good part
 of the oblique segments' length, and the point lies within half a photo width of the photo and a
 plausible pitch range; otherwise there is no horizon estimate (``None``) and the sizing keeps the camera's
@@ -47,6 +48,14 @@ ANGLE_TOL_DEG = 1.5
 MIN_INLIERS = 6
 MIN_SUPPORT = 0.25
 MIN_DIRECTIONS = 4
+#: Inlier segments each side of the vanishing point needs (midpoints left and right of it), or
+#: :data:`LOPSIDED_MIN_SIDE` on one side when the inliers fan out in at least
+#: :data:`LOPSIDED_MIN_DIRECTIONS` directions (a road and facades seen from near one edge of
+#: the street, whose far side shows a single line: on the validation scenes 6 more handheld and
+#: 7 more vehicle photos get a horizon, with the same errors, ``bench/bench_horizon.py``).
+MIN_SIDE = 2
+LOPSIDED_MIN_SIDE = 1
+LOPSIDED_MIN_DIRECTIONS = 5
 MIN_DIRECTION_GAP_DEG = 4.0
 MAX_PITCH_DEG = 35.0
 N_CANDIDATES = 60
@@ -187,7 +196,8 @@ def estimate_horizon(image: np.ndarray, camera: Camera) -> Horizon | None:
     n_dir = 1 + int(np.sum(np.diff(ang) > MIN_DIRECTION_GAP_DEG)) if len(ang) else 0
     detail = {"segments": int(len(seg)), "inliers": n_in, "support": round(support, 3), "sides": list(sides),
               "directions": n_dir, "vp_px": [round(float(v[0]), 1), round(float(v[1]), 1)]}
-    if (n_in < MIN_INLIERS or support < MIN_SUPPORT or min(sides) < 2 or n_dir < MIN_DIRECTIONS
+    two_sided = min(sides) >= MIN_SIDE or (min(sides) >= LOPSIDED_MIN_SIDE and n_dir >= LOPSIDED_MIN_DIRECTIONS)
+    if (n_in < MIN_INLIERS or support < MIN_SUPPORT or not two_sided or n_dir < MIN_DIRECTIONS
             or not plausible(v)):
         return None
     # the point's y uncertainty: residual distances of the inlier lines, length-weighted
