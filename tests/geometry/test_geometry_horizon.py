@@ -149,3 +149,58 @@ def test_odd_images_give_none_or_a_horizon_never_an_error(shape, dtype):
         img[::7] = np.nan
         img[1::7] = np.inf
     assert estimate_horizon(img, CAM) is None
+
+
+def plumb_photo(pitch_deg: float, roll_deg: float = 0.0, cam: Camera = CAM, n: int = 14) -> np.ndarray:
+    """A grey photo of vertical edges only (building corners, poles: 3 to 20 m up, 8 to 40 m
+    ahead, spread across the view), seen by a camera pitched up by ``pitch_deg`` and rolled by
+    ``roll_deg``: no road lines, so only the verticals give the pitch."""
+    p, r = math.radians(pitch_deg), math.radians(roll_deg)
+    rx = np.array([[1, 0, 0], [0, math.cos(p), math.sin(p)], [0, -math.sin(p), math.cos(p)]])
+    rz = np.array([[math.cos(r), -math.sin(r), 0], [math.sin(r), math.cos(r), 0], [0, 0, 1]])
+    rvec = cv2.Rodrigues(rz @ rx)[0]
+    img = np.full((cam.height, cam.width, 3), 120, np.uint8)
+    rng = np.random.default_rng(3)
+    img = np.clip(img + rng.normal(0, 5, img.shape), 0, 255).astype(np.uint8)
+    for k in range(n):
+        z = 8.0 + 32.0 * k / (n - 1)
+        x = (-1) ** k * (2.0 + 0.35 * z * (k % 5) / 4)
+        pts = np.array([[x, 1.5, z], [x, 1.5 - 20.0, z]])  # from the road (camera 1.5 m up) to 20 m up
+        px, _ = cv2.projectPoints(pts, rvec, np.zeros(3), cam.K, None)
+        cv2.line(img, *[tuple(int(round(v * 16)) for v in q) for q in px.reshape(-1, 2)], (230, 230, 230), 3,
+                 cv2.LINE_AA, shift=4)
+    return img
+
+
+@pytest.mark.parametrize("pitch,roll", [(12.0, 0.0), (20.0, 4.0), (3.0, -3.0), (0.0, 0.0)])  # level: a point at infinity
+def test_pitch_from_the_verticals_whatever_the_roll(pitch, roll):
+    """Plumb lines alone give the pitch (and the roll): the photo's verticals meet in the image of
+    the world's up direction; ``vp_px`` is on the principal column (no roll share)."""
+    hz = estimate_horizon(plumb_photo(pitch, roll), CAM)
+    assert hz is not None and hz.detail["source"] == "verticals"
+    assert hz.pitch_deg == pytest.approx(pitch, abs=0.3)
+    assert hz.detail["roll_deg"] == pytest.approx(roll, abs=0.5)
+    assert hz.vp_px[0] == CAM.cx
+    assert hz.sigma_deg == pytest.approx(horizon_module().VERTICAL_MODEL_SIGMA_DEG)
+
+
+def horizon_module():
+    import signscale.geometry.horizon as horizon
+
+    return horizon
+
+
+def test_road_and_verticals_combined_or_the_verticals_rejected():
+    """Both found and agreeing: combined by inverse variance (σ below either); far apart (a road
+    photo under verticals drawn for another pitch): the road's pitch is kept and the verticals'
+    rejection recorded."""
+    road, plumb = road_photo(10.0), plumb_photo(10.0)
+    both = estimate_horizon(np.maximum(road, plumb), CAM)
+    only_road = estimate_horizon(road, CAM)
+    assert both.detail["source"] == "road+verticals"
+    assert both.pitch_deg == pytest.approx(10.0, abs=0.3)
+    assert both.sigma_deg < min(only_road.sigma_deg, horizon_module().VERTICAL_MODEL_SIGMA_DEG)
+    clash = estimate_horizon(np.maximum(road, plumb_photo(22.0)), CAM)
+    assert clash.detail["source"] == "road" and "verticals_rejected" in clash.detail
+    assert clash.pitch_deg == pytest.approx(only_road.pitch_deg, abs=0.05)
+    assert only_road.detail["source"] == "road"

@@ -1,4 +1,5 @@
-"""The camera's pitch from the horizon: the vanishing point of the road's direction.
+"""The camera's pitch from the photo: the vanishing point of the road's direction (the horizon)
+and that of the verticals (:func:`vertical_pitch`), combined in :func:`estimate_horizon`.
 
 A level road's edges, lane markings, kerbs and the facades along it are parallel horizontal
 lines: in the photo they meet in one vanishing point, which lies on the horizon. With the
@@ -27,12 +28,19 @@ of the oblique segments' length, and the point lies within half a photo width of
 plausible pitch range; otherwise there is no horizon estimate (``None``) and the sizing keeps the camera's
 pitch prior. Close-ups of signs against a wall (most of the real street photos in
 ``../shared/real-street``) show no road and give none.
+
+4. The verticals (:func:`vertical_pitch`): building edges, poles and columns are plumb, and meet
+   in the image of the world's up direction, whose ray gives the pitch whatever the roll. It
+   needs no road, so it holds where the road's point is refused (a phone pitched up at a sign,
+   a street seen from one side), and on the validation scenes it is found on 193 of the 200
+   photos (the road's on 160). :func:`estimate_horizon` combines the two by inverse variance
+   when both are found and agree (:data:`VERTICAL_MAX_Z`), else keeps the road's.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import cv2
@@ -124,14 +132,44 @@ def _pointing(seg: np.ndarray, vp: np.ndarray) -> np.ndarray:
 
 
 def estimate_horizon(image: np.ndarray, camera: Camera) -> Horizon | None:
-    """The camera's pitch from the road's vanishing point (module doc), or None when the photo
-    does not show one clearly.
+    """The camera's pitch from the photo (module doc): the road's vanishing point and the
+    verticals' (:func:`road_horizon`, :func:`vertical_pitch`, one line detection for both),
+    combined by inverse variance when both are found and agree within
+    :data:`VERTICAL_MAX_Z` combined σ (else the road's is kept, as before the verticals); the
+    verticals' alone where the road shows none. ``detail["source"]``: ``road``, ``verticals``
+    or ``road+verticals``. None when neither is found.
 
     Args:
         image: the photo, H×W×3 BGR (or grey H×W, or H×W×1), uint8 or another numeric type
             (stretched to 0–255 for the line detector).
         camera: its intrinsics (``fy``, ``cy`` in the photo's pixels).
     """
+    seg = _photo_segments(image)
+    if seg is None:
+        return None
+    w = int(np.asarray(image).shape[1])
+    road, vert = road_horizon(seg, w, camera), vertical_pitch(seg, camera)
+    if road is None and vert is None:
+        return None
+    if vert is None:
+        return replace(road, detail={**road.detail, "source": "road"})
+    if road is None:
+        return vert
+    comb = math.hypot(road.sigma_deg, vert.sigma_deg)
+    both = {**road.detail, "source": "road+verticals", "road_pitch_deg": round(road.pitch_deg, 3),
+            "road_sigma_deg": round(road.sigma_deg, 3), "verticals": vert.detail}
+    if abs(road.pitch_deg - vert.pitch_deg) > VERTICAL_MAX_Z * comb:
+        both["source"] = "road"
+        both["verticals_rejected"] = f"{abs(road.pitch_deg - vert.pitch_deg) / comb:.1f} σ from the road's"
+        return replace(road, detail=both)
+    w0, w1 = road.sigma_deg ** -2, vert.sigma_deg ** -2
+    return replace(road, pitch_deg=(w0 * road.pitch_deg + w1 * vert.pitch_deg) / (w0 + w1),
+                   sigma_deg=(w0 + w1) ** -0.5, detail=both)
+
+
+def _photo_segments(image: np.ndarray) -> np.ndarray | None:
+    """The photo's line segments (LSD at :data:`WORK_WIDTH`, in photo pixels), or None when it
+    is no image or the line detector cannot take it."""
     gray = _grey_u8(image)
     if gray is None:
         return None
@@ -141,9 +179,14 @@ def estimate_horizon(image: np.ndarray, camera: Camera) -> Horizon | None:
         if s < 1.0:
             gray = cv2.resize(gray, (max(1, int(round(w * s))), max(1, int(round(h * s)))),
                               interpolation=cv2.INTER_AREA)
-        seg = (_segments(gray) + 0.5) / s - 0.5  # pixel centres of the working image in the photo
+        return (_segments(gray) + 0.5) / s - 0.5  # pixel centres of the working image in the photo
     except cv2.error:  # a photo the line detector cannot take: no horizon, the prior stays
         return None
+
+
+def road_horizon(seg: np.ndarray, w: int, camera: Camera) -> Horizon | None:
+    """The pitch from the road's vanishing point (module doc, steps 1–3) of the photo's segments
+    ``seg`` (:func:`_photo_segments`; ``w`` the photo's width), or None."""
     if len(seg) < MIN_INLIERS:
         return None
     d = seg[:, 2:] - seg[:, :2]
@@ -214,3 +257,79 @@ def estimate_horizon(image: np.ndarray, camera: Camera) -> Horizon | None:
     dpitch = math.degrees(sig_y * camera.fy / (camera.fy ** 2 + (v[1] - camera.cy) ** 2))
     detail["fit_sigma_deg"] = round(dpitch, 3)
     return Horizon(pitch, math.hypot(dpitch, MODEL_SIGMA_DEG), (float(v[0]), float(v[1])), n_in, support, detail)
+
+
+# ---------------------------------------------------------------- the pitch from the verticals
+
+#: :func:`vertical_pitch`: segments within this angle of the photo's vertical, at least
+#: :data:`VERTICAL_MIN_LENGTH_FRACTION` of the photo's height long, are plumb-line candidates
+#: (building edges, poles, columns, window jambs); the vanishing point is refitted on those
+#: within :data:`VERTICAL_INLIER_DEG` of pointing at it, of which there must be
+#: :data:`VERTICAL_MIN_INLIERS` holding :data:`VERTICAL_MIN_SUPPORT` of the candidates' length.
+VERTICAL_MAX_TILT_DEG = 12.0
+VERTICAL_MIN_LENGTH_FRACTION = 0.04
+VERTICAL_INLIER_DEG = 1.0
+VERTICAL_MIN_INLIERS = 8
+VERTICAL_MIN_SUPPORT = 0.5
+#: 1-σ (degrees) of the verticals' pitch: lines not quite plumb, the fit. Chosen by the sizing
+#: on the validation scenes (detected parts: widths / heights within 8 % 176 / 185 of 197 at
+#: 0.3°, 177 / 185 at 0.6° and 1.0°); their errors (``bench/bench_horizon.py``) have a median of
+#: 0.07° and a 90th percentile of 0.3°, with a few lines not plumb up to 3.6° off.
+VERTICAL_MODEL_SIGMA_DEG = 0.6
+#: The road's and the verticals' pitch further apart than this many combined σ: the verticals
+#: are not taken (something slanted, or the road's point false; the road's is kept as before).
+VERTICAL_MAX_Z = 3.0
+
+
+def vertical_pitch(seg: np.ndarray, camera: Camera) -> Horizon | None:
+    """The camera's pitch from the vanishing point of the photo's vertical lines, or None.
+
+    Plumb lines (building edges, poles, columns) meet in one point, the image of the world's up
+    direction: with the camera's intrinsics its ray ``r = K⁻¹ (x, y, 1)`` (or the direction, for
+    a point at infinity, as with a level camera) is the up vector in the camera frame, whose
+    component along the optical axis is the sine of the pitch, whatever the roll (the roll is
+    its sideways component, ``detail["roll_deg"]``). Fitted as the homogeneous point nearest to
+    the candidates' lines (length-weighted, SVD, so a point at infinity is no special case), then
+    refitted on the inliers, three times. The returned :class:`Horizon` has ``vp_px`` at the
+    horizon's row on the principal column (no roll share: the pitch does not assume a level
+    roll, :func:`signscale.size.config.with_horizon`) and ``detail["source"] = "verticals"``.
+    """
+    if len(seg) < VERTICAL_MIN_INLIERS:
+        return None
+    d = seg[:, 2:] - seg[:, :2]
+    length = np.hypot(d[:, 0], d[:, 1])
+    tilt = np.degrees(np.arctan2(np.abs(d[:, 0]), np.abs(d[:, 1])))
+    keep = (tilt <= VERTICAL_MAX_TILT_DEG) & (length >= VERTICAL_MIN_LENGTH_FRACTION * camera.height)
+    seg, d, length = seg[keep], d[keep], length[keep]
+    if len(seg) < VERTICAL_MIN_INLIERS:
+        return None
+    lines = _lines(seg)
+    unit = d / length[:, None]
+    tol = math.radians(VERTICAL_INLIER_DEG)
+    wts = length.copy()
+    x = None
+    inl = np.ones(len(seg), bool)
+    for _ in range(4):
+        _, _, vt = np.linalg.svd(lines * wts[:, None], full_matrices=False)
+        x = vt[-1]
+        if abs(x[2]) > 1e-9 * np.linalg.norm(x[:2]):
+            err = _pointing(seg, x[:2] / x[2])
+        else:  # a point at infinity: the lines' common direction
+            err = np.arccos(np.clip(np.abs(unit @ (np.array([-x[1], x[0]]) / np.linalg.norm(x[:2]))), 0.0, 1.0))
+        inl = err < tol
+        if inl.sum() < VERTICAL_MIN_INLIERS:
+            return None
+        wts = length * inl
+    support = float(length[inl].sum() / length.sum())
+    r = np.linalg.solve(camera.K, x)
+    r = r / np.linalg.norm(r)
+    if r[1] > 0:  # up: towards the top of the photo (y down)
+        r = -r
+    pitch = math.degrees(math.asin(float(np.clip(r[2], -1.0, 1.0))))
+    roll = math.degrees(math.atan2(float(r[0]), float(-r[1])))
+    detail = {"source": "verticals", "segments": int(len(seg)), "inliers": int(inl.sum()),
+              "support": round(support, 3), "roll_deg": round(roll, 3)}
+    if support < VERTICAL_MIN_SUPPORT or abs(pitch) > MAX_PITCH_DEG:
+        return None
+    row = camera.cy + camera.fy * math.tan(math.radians(pitch))
+    return Horizon(pitch, VERTICAL_MODEL_SIGMA_DEG, (float(camera.cx), float(row)), int(inl.sum()), support, detail)
