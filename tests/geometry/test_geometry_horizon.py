@@ -204,3 +204,16 @@ def test_road_and_verticals_combined_or_the_verticals_rejected():
     assert clash.detail["source"] == "road" and "verticals_rejected" in clash.detail
     assert clash.pitch_deg == pytest.approx(only_road.pitch_deg, abs=0.05)
     assert only_road.detail["source"] == "road"
+
+
+def test_verticals_exactly_parallel_meet_at_infinity():
+    """Exactly vertical segments (a level camera): their point is at infinity, (0, 1, 0); the
+    pitch is 0 and the roll 0, not a failure."""
+    from signscale.geometry.horizon import vertical_pitch
+
+    xs = np.linspace(100.0, 1180.0, 12)
+    seg = np.c_[xs, np.full(12, 100.0), xs, np.full(12, 600.0)]
+    hz = vertical_pitch(seg, CAM)
+    assert hz is not None
+    assert hz.pitch_deg == pytest.approx(0.0, abs=1e-6) and hz.detail["roll_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert hz.detail["inliers"] == 12

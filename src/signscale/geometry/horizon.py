@@ -314,8 +314,8 @@ def vertical_pitch(seg: np.ndarray, camera: Camera) -> Horizon | None:
         x = vt[-1]
         if abs(x[2]) > 1e-9 * np.linalg.norm(x[:2]):
             err = _pointing(seg, x[:2] / x[2])
-        else:  # a point at infinity: the lines' common direction
-            err = np.arccos(np.clip(np.abs(unit @ (np.array([-x[1], x[0]]) / np.linalg.norm(x[:2]))), 0.0, 1.0))
+        else:  # a point at infinity (x, y, 0): the lines' common direction is (x, y)
+            err = np.arccos(np.clip(np.abs(unit @ (x[:2] / np.linalg.norm(x[:2]))), 0.0, 1.0))
         inl = err < tol
         if inl.sum() < VERTICAL_MIN_INLIERS:
             return None
