@@ -179,7 +179,8 @@ def test_pitch_from_the_verticals_whatever_the_roll(pitch, roll):
     hz = estimate_horizon(plumb_photo(pitch, roll), CAM)
     assert hz is not None and hz.detail["source"] == "verticals"
     assert hz.pitch_deg == pytest.approx(pitch, abs=0.3)
-    assert hz.detail["roll_deg"] == pytest.approx(roll, abs=0.5)
+    # the camera turned by +roll about its axis: the world's up leans the other way in the photo
+    assert hz.detail["roll_deg"] == pytest.approx(-roll, abs=0.5)
     assert hz.vp_px[0] == CAM.cx
     assert hz.sigma_deg == pytest.approx(horizon_module().VERTICAL_MODEL_SIGMA_DEG)
 
