@@ -290,8 +290,9 @@ def vertical_pitch(seg: np.ndarray, camera: Camera) -> Horizon | None:
     component along the optical axis is the sine of the pitch, whatever the roll (the roll is
     its sideways component, ``detail["roll_deg"]``, positive when the world's up leans to the
     photo's left, as ``bench/bench_sizing.true_pitch_roll`` counts it; on the validation scenes
-    within 0.06° of the truth (median), 0.2° (p90); recorded, not used by the sizing yet). Fitted as the homogeneous point nearest to
-    the candidates' lines (length-weighted, SVD, so a point at infinity is no special case), then
+    within 0.06° of the truth (median), 0.2° (p90); recorded: the sizing takes the roll as 0, the
+    measured one was tried there and not kept, docs/sizing.md). Fitted as the homogeneous point
+    nearest to the candidates' lines (length-weighted, SVD, so a point at infinity is no special case), then
     refitted on the inliers, three times. The returned :class:`Horizon` has ``vp_px`` at the
     horizon's row on the principal column (no roll share: the pitch does not assume a level
     roll, :func:`signscale.size.config.with_horizon`) and ``detail["source"] = "verticals"``.
