@@ -567,8 +567,7 @@ def fit_detected(items, cfg: SizingConfig) -> dict:
     from dataclasses import replace as _replace
 
     from signscale.geometry.rectify import BoardGeometryError, rectify_board
-    from signscale.size.config import pitch_prior, with_horizon
-    from signscale.size.estimate import _with_side_ratio, photo_horizon
+    from signscale.size.estimate import _with_side_ratio, sizing_pitch_prior
     from signscale.size.failsafe import measure_structure
     from signscale.size.references import board_colour, board_quad_check
     grid = (1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 3.0)
@@ -591,10 +590,7 @@ def fit_detected(items, cfg: SizingConfig) -> dict:
         for g in grid:
             pg = rectify_board(s.board.quad, cam, size, corner_sigma_px=g, seed=cfg.seed)
             zs[g].append(abs(math.log(pg.aspect) - true_aspect) / max(pg.aspect_sigma, 1e-9))
-        prior = pitch_prior(cam, cfg)
-        hz = photo_horizon(img, cam, cfg)
-        if hz is not None:
-            prior = with_horizon(prior, hz, cam, cfg)[0]
+        prior = sizing_pitch_prior(cam, img, cfg)[0]  # as the engine measures with
         st = measure_structure(s.parts, plane, size, True, _replace(cfg, column_box_width=1.0, column_box_length=1.0),
                                pitch=prior)
         for c in st.columns:

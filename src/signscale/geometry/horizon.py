@@ -310,8 +310,6 @@ def vertical_pitch(seg: np.ndarray, camera: Camera) -> Horizon | None:
     unit = d / length[:, None]
     tol = math.radians(VERTICAL_INLIER_DEG)
     wts = length.copy()
-    x = None
-    inl = np.ones(len(seg), bool)
     for _ in range(4):
         _, _, vt = np.linalg.svd(lines * wts[:, None], full_matrices=False)
         x = vt[-1]

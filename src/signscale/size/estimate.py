@@ -66,7 +66,7 @@ from ..geometry.horizon import Horizon, estimate_horizon
 from ..geometry.pnp import PoseError, backproject_to_plane, board_pose
 from ..geometry.quad import quad_sides
 from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homographies, rectify_board
-from .config import REFERENCE_PRIORITY, Z90, SizingConfig, pitch_prior, with_horizon
+from .config import REFERENCE_PRIORITY, Z90, PitchPrior, SizingConfig, pitch_prior, with_horizon
 from .extent import censored_axes, cut_edges
 from .failsafe import (TERM_SLACK, censor_structure, censored_nll, censored_residual, measure_structure, rank_records,
                        rounded_terms, scored_columns, support_limits)
@@ -620,6 +620,20 @@ def photo_horizon(image: np.ndarray | None, camera: Camera | None, config: Sizin
     return estimate_horizon(image, camera) if _horizon_used(camera, image, cfg) else None
 
 
+def sizing_pitch_prior(camera: Camera | None, image: np.ndarray | None, config: SizingConfig,
+                       horizon: Horizon | None | str = FIND_HORIZON) -> tuple[PitchPrior | None, dict | None]:
+    """The pitch prior the sizing measures the structure with: the camera file's
+    (:func:`~.config.pitch_prior`) combined with the photo's horizon where one is used
+    (:func:`_horizon_used`, :func:`~.config.with_horizon`; ``horizon`` as :func:`estimate_sign`
+    takes it, found here by default), and what was done with the horizon (``basis_detail.horizon``;
+    None when none is used)."""
+    prior = pitch_prior(camera, config)
+    if not _horizon_used(camera, image, config):
+        return prior, None
+    hz = estimate_horizon(image, camera) if isinstance(horizon, str) else horizon
+    return with_horizon(prior, hz, camera, config)
+
+
 def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, design_catalog: list[DesignRecord],
                   image: np.ndarray | None = None, *, camera_height_m: float = 1.5,
                   config: SizingConfig | None = None, horizon: Horizon | None | str = FIND_HORIZON) -> SignEstimate:
@@ -692,10 +706,9 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         if qc["verdict"] == "off_edges":
             return _failed(obs, "board_quad_off_edges", qc["reason"], detail)
     meas, skipped = measure_references(obs.parts, plane, image, cfg)
-    prior = pitch_prior(camera, cfg) if intrinsics else None
-    if _horizon_used(camera, image, cfg):
-        hz = estimate_horizon(image, camera) if isinstance(horizon, str) else horizon
-        prior, detail["horizon"] = with_horizon(prior, hz, camera, cfg)
+    prior, hz_detail = sizing_pitch_prior(camera, image, cfg, horizon) if intrinsics else (None, None)
+    if hz_detail is not None:
+        detail["horizon"] = hz_detail
     struct = measure_structure(obs.parts, plane, (obs.image_width, obs.image_height), intrinsics, cfg,
                                pert[1], prior, support_limits(design))
     detail["skipped_references"] = skipped

@@ -239,6 +239,13 @@ def elevation_with_pitch(h: np.ndarray, hs: np.ndarray, K: np.ndarray, prior: Pi
 _UNIT_CORNERS = np.array([[0.0, 1.0, 1.0, 0.0], [0.0, 0.0, 1.0, 1.0], [1.0, 1.0, 1.0, 1.0]])
 
 
+def _up_forward(pitch_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """The world's up and the horizontal forward direction in the camera frame (x right, y down,
+    z forward) for pitch ``pitch_rad`` and no roll: (0, −cos θ, sin θ) and (0, sin θ, cos θ)."""
+    return (np.array([0.0, -math.cos(pitch_rad), math.sin(pitch_rad)]),
+            np.array([0.0, math.sin(pitch_rad), math.cos(pitch_rad)]))
+
+
 def plumb_edge_elevations(ms: np.ndarray, pitch_rad: float) -> tuple[np.ndarray, float]:
     """The board bottom's height above the camera in board heights from its two vertical edges,
     each a plumb line, for a camera of pitch ``pitch_rad`` and no roll; ``ms`` are K⁻¹H of
@@ -257,7 +264,7 @@ def plumb_edge_elevations(ms: np.ndarray, pitch_rad: float) -> tuple[np.ndarray,
         ``(elevations (n,), lateral offset of the first quad's bottom centre in board heights)``;
         NaN where an edge's top is not above its bottom.
     """
-    up = np.array([0.0, -math.cos(pitch_rad), math.sin(pitch_rad)])
+    up = _up_forward(pitch_rad)[0]
     r = ms @ _UNIT_CORNERS  # (n, 3, 4): the corners' rays up to scale
     r = r / r[:, 2:3, :]  # K's last row is (0, 0, 1): the third component is the image point's scale
     hu = np.einsum("c,ncj->nj", up, r)
@@ -283,8 +290,7 @@ def plumb_column_length(board_quad: np.ndarray, column_quad: np.ndarray, K: np.n
     tan α'_bottom) board heights. Unlike the homography's v extrapolated to the road, three or
     more board heights below the quad, it does not carry the quad's perspective error down the
     column. None when a depth or a length comes out not positive."""
-    up = np.array([0.0, -math.cos(pitch_rad), math.sin(pitch_rad)])
-    fwd = np.array([0.0, math.sin(pitch_rad), math.cos(pitch_rad)])
+    up, fwd = _up_forward(pitch_rad)
     b = np.asarray(board_quad, dtype=float).reshape(4, 2)
     c = np.asarray(column_quad, dtype=float).reshape(4, 2)
     pts = np.vstack([b, 0.5 * (c[0] + c[1]), 0.5 * (c[3] + c[2])])
