@@ -516,3 +516,45 @@ def test_size_evidence_sums_a_sizes_records_without_their_size_terms(design_cata
         ev = _size_evidence(ranked, t)
         assert ev[same] == pytest.approx(math.log(math.exp(-1.0 / (2 * t)) + math.exp(-5.0 / (2 * t))))
         assert ev[(float(c.board_width_mm), float(c.board_height_mm))] == pytest.approx(0.0)
+
+
+def _arm_box(plane, v: float, part_id: str) -> Observation:
+    """An arm's box in the photo: a thin band across the board's left half at board height ``v``."""
+    from signscale.geometry.homography import apply_homography
+
+    uv = [[-0.3, v - 0.01], [0.5, v - 0.01], [0.5, v + 0.01], [-0.3, v + 0.01]]
+    return Observation("arm", apply_homography(plane.H, uv), "image", 0.5, "detected", part_id)
+
+
+def test_a_record_of_fewer_arms_than_seen_is_scored_on_the_arms_that_fit_it(design_catalog):
+    """An F cantilever's two arms and a third box below the board (another sign's arm): a
+    two-arm record is scored on the pair whose spacing fits it, as if the third were not there
+    (plus the count penalty); without the subsets the outermost pair's spacing costs it. A
+    censored height drops the spacing, subsets too."""
+    from signscale.size.failsafe import COUNT_PENALTY, censor_structure, score_record
+
+    rec, plane, limits, _ = _detected_column_scene(design_catalog, "cantilever_f-gen-06")
+    sp = rec.arm_spacing_mm / rec.board_height_mm
+    arms = [_arm_box(plane, 0.2, "upper"), _arm_box(plane, 0.2 + sp, "lower")]
+    clutter = _arm_box(plane, 1.15, "below")
+    kw = {"size": None, "colour": None, "camera_height_m": None, "config": CFG}
+    size = (CAM.width, CAM.height)
+    two = measure_structure(arms, plane, size, True, CFG, limits=limits)
+    assert two.ratios["arm_spacing"][0] == pytest.approx(math.log(sp), abs=1e-6) and two.arm_spacings == {}
+    for order in (arms + [clutter], [clutter] + arms):
+        three = measure_structure(order, plane, size, True, CFG, limits=limits)
+        assert three.n_arms == 3 and three.ratios["arm_spacing"][0] == pytest.approx(math.log(0.95), abs=1e-6)
+        assert sorted(three.arm_spacings) == [2] and len(three.arm_spacings[2]) == 3
+        _, t_two = score_record(rec, two, **kw)
+        _, t_three = score_record(rec, three, **kw)
+        assert t_three["arm_spacing"] == t_two["arm_spacing"] < 0.01
+        assert t_three["arm_count"] == COUNT_PENALTY and "arm_count" not in t_two
+    three.arm_spacings = {}
+    assert score_record(rec, three, **kw)[1]["arm_spacing"] > 5.0
+    # a one-arm L record has no spacing to score, with or without subsets
+    l_rec = _rec(design_catalog, "cantilever_l-gen-03")
+    assert "arm_spacing" not in score_record(l_rec, measure_structure(arms + [clutter], plane, size, True, CFG,
+                                                                      limits=limits), **kw)[1]
+    cut = censor_structure(measure_structure(arms + [clutter], plane, size, True, CFG, limits=limits), {"height"})
+    assert "arm_spacing" not in cut.ratios and cut.arm_spacings == {}
+    assert "arm_spacing" not in score_record(rec, cut, **kw)[1]

@@ -32,7 +32,8 @@ maps them — this is the pinhole correction with each point's own depth, see
 σ = the measurement's σ ⊕ a per-term model slack (:data:`TERM_SLACK`), plus penalties when the
 record cannot carry what is seen (more columns or arms than the record has: 16 each; a record
 with fewer columns than were detected is scored on the subset of them that fits it best,
-:attr:`StructureObs.column_subsets`) and when its road class contradicts the board colour
+:attr:`StructureObs.column_subsets`, one of two or more arms with fewer than were detected on the
+arms whose spacing fits it best, :attr:`StructureObs.arm_spacings`) and when its road class contradicts the board colour
 (``colour_penalty`` × colour confidence). When a size prior is given (the references' fused
 board, or their robust centre in the fail-safe), ``size_w``/``size_h`` terms compare it to the
 record's board.
@@ -84,6 +85,12 @@ MAX_SUBSET_COLUMNS = 6
 #: The most columns a design record carries (the catalog's records have one or two): the
 #: largest subset size worked out.
 MAX_RECORD_COLUMNS = 2
+#: Up to this many arms seen, a record of fewer arms (two or more) is scored on those whose
+#: spacing fits it best (:attr:`StructureObs.arm_spacings`); beyond, on all of them.
+MAX_SUBSET_ARMS = 6
+#: The most arms a design record carries (the catalog's F cantilevers and gantries have two):
+#: the largest subset size worked out.
+MAX_RECORD_ARMS = 2
 
 
 @dataclass
@@ -99,6 +106,11 @@ class StructureObs:
     :data:`MAX_SUBSET_COLUMNS` columns seen, k up to :data:`MAX_RECORD_COLUMNS` and no smaller
     than the number of annotated columns (each subset keeps them); a record of a k without
     subsets is scored on all the columns. ``ratios`` keeps the column terms over all of them.
+    ``arm_spacings`` likewise maps an arm count k (2 ≤ k below the number of arms seen, up to
+    :data:`MAX_RECORD_ARMS`, for at most :data:`MAX_SUBSET_ARMS` arms seen) to the log arm
+    spacing of each k-subset of the arms: a record of k arms is scored on the spacing
+    that fits it best, the other arms being clutter (another sign's arm, one arm boxed twice);
+    ``ratios['arm_spacing']`` is that of all of them.
     """
 
     ratios: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -112,6 +124,7 @@ class StructureObs:
     notes: list[str] = field(default_factory=list)
     column_subsets: dict[int, list[tuple[tuple[str, ...], dict[str, tuple[float, float]]]]] = field(
         default_factory=dict)
+    arm_spacings: dict[int, list[float]] = field(default_factory=dict)
 
 
 #: The ratio terms measured against each board dimension: not scored when that dimension is
@@ -129,6 +142,7 @@ def censor_structure(s: StructureObs, censored) -> StructureObs:
     out = replace(s, ratios={k: v for k, v in s.ratios.items() if k not in drop},
                   column_subsets={n: [(ids, {k: v for k, v in sub.items() if k not in drop}) for ids, sub in subs]
                                   for n, subs in s.column_subsets.items()},
+                  arm_spacings={} if "arm_spacing" in drop else s.arm_spacings,
                   notes=s.notes + [f"not scored, the board's {' and '.join(sorted(censored))} being a lower bound "
                                    f"(a cut edge): {', '.join(sorted(k for k in s.ratios if k in drop)) or 'no ratio'}"])
     if "height" in censored and s.elevation is not None:
@@ -486,6 +500,10 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
         sp = vs[-1] - vs[0]
         if sp > 0:
             s.ratios["arm_spacing"] = (math.log(sp), 0.04)
+            if len(vs) <= MAX_SUBSET_ARMS:  # a record of k arms explains k of those seen
+                for k in range(2, min(len(vs) - 1, MAX_RECORD_ARMS) + 1):
+                    sps = [sub[-1] - sub[0] for sub in combinations(vs, k)]
+                    s.arm_spacings[k] = [math.log(x) for x in sps if x > 0]
     return s
 
 
@@ -564,6 +582,8 @@ def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, c
         lp = logs.get(k)  # _log, inline (the loop runs for every record of every hypothesis)
         if lp is None:
             lp = logs[k] = math.log(pred[k])
+        if k == "arm_spacing" and s.n_arms > rec.arm_count and s.arm_spacings.get(rec.arm_count):
+            lv = min(s.arm_spacings[rec.arm_count], key=lambda x: abs(x - lp))  # the arms that fit it best
         z2 = ((lv - lp) / sigmas[k]) ** 2
         c = ROBUST_TERMS.get(k)
         terms[k] = z2 if c is None else c * c * math.log1p(z2 / (c * c))
