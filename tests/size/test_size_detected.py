@@ -558,3 +558,49 @@ def test_a_record_of_fewer_arms_than_seen_is_scored_on_the_arms_that_fit_it(desi
     cut = censor_structure(measure_structure(arms + [clutter], plane, size, True, CFG, limits=limits), {"height"})
     assert "arm_spacing" not in cut.ratios and cut.arm_spacings == {}
     assert "arm_spacing" not in score_record(rec, cut, **kw)[1]
+
+
+def test_the_record_prior_gives_each_structure_type_one_share(design_catalog):
+    """Weights N / (T · n_type): they average 1 over the catalog, every type's records together
+    weigh the same, a type of fewer records weighs more per record; 'record' has no terms; the
+    term enters a record's score; an unknown mode is refused, in the config too."""
+    from signscale.size.failsafe import StructureObs, record_prior_terms, score_record
+
+    terms = record_prior_terms(design_catalog, "structure_type")
+    w = {did: math.exp(-0.5 * t) for did, t in terms.items()}
+    assert sum(w.values()) == pytest.approx(len(design_catalog))
+    by_type: dict[str, float] = {}
+    for r in design_catalog:
+        by_type[r.structure_type] = by_type.get(r.structure_type, 0.0) + w[r.design_id]
+    assert len(by_type) == 4 and max(by_type.values()) == pytest.approx(min(by_type.values()))
+    n = {t: sum(r.structure_type == t for r in design_catalog) for t in by_type}
+    few, many = min(n, key=n.get), max(n, key=n.get)
+    rec_few = next(r for r in design_catalog if r.structure_type == few)
+    rec_many = next(r for r in design_catalog if r.structure_type == many)
+    assert terms[rec_few.design_id] < terms[rec_many.design_id]
+    assert record_prior_terms(design_catalog, "record") is None and record_prior_terms([], "structure_type") is None
+    kw = {"size": None, "colour": None, "camera_height_m": None, "config": CFG}
+    s = StructureObs()
+    plain, t0 = score_record(rec_few, s, **kw)
+    with_prior, t1 = score_record(rec_few, s, prior=terms, **kw)
+    assert "record_prior" not in t0 and with_prior == pytest.approx(plain + terms[rec_few.design_id])
+    with pytest.raises(ValueError, match="record prior"):
+        record_prior_terms(design_catalog, "uniform")
+    with pytest.raises(ValueError, match="record_prior"):
+        SizingConfig(record_prior="uniform")
+
+
+def test_the_standard_size_prior_sums_the_records_weights(design_catalog):
+    """Without structure evidence the snap weighs each standard size by its records' prior
+    weights: a size listed by two records of one heavily listed type loses to one record of a
+    sparsely listed type when the prior says so, and wins on counts alone."""
+    from signscale.size.estimate import _standard_size
+
+    recs = [_rec(design_catalog, "gantry-gen-02"), _rec(design_catalog, "gantry-gen-03")]
+    a = replace(recs[0], design_id="a1", board_width_mm=3000.0, board_height_mm=2000.0)
+    b = replace(recs[1], design_id="a2", board_width_mm=3000.0, board_height_mm=2000.0)
+    c = replace(recs[0], design_id="c", board_width_mm=3300.0, board_height_mm=2200.0)
+    m, s = (math.log(math.sqrt(3000 * 3300)), math.log(math.sqrt(2000 * 2200))), (0.05, 0.05)
+    assert _standard_size(m, s, [a, b, c])["record_mm"] == [3000.0, 2000.0]
+    prior = {"a1": 2.0, "a2": 2.0, "c": -2.0}  # weights e^-1, e^-1, e^1
+    assert _standard_size(m, s, [a, b, c], prior=prior)["record_mm"] == [3300.0, 2200.0]

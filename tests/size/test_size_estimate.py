@@ -79,9 +79,11 @@ def test_no_reference_falls_back_to_design_match(parts_catalog, design_catalog):
     assert est.board_height.value == pytest.approx(truth["H"], rel=0.02)
     assert len(est.basis_detail["design"]["candidates"]) >= 2
     json.dumps(est.basis_detail)
-    # the two arms were not observed: they are filled in from the record
+    # the arms were not observed: they are filled in from the record (an F or an L cantilever of
+    # this board and column: without arms seen, the record prior decides between them)
     arms = [p for p in est.parts if p.part == "arm"]
-    assert len(arms) == 2 and all(p.source == "design" and p.quad is None for p in arms)
+    assert est.design.structure_type in ("cantilever_f", "cantilever_l")
+    assert len(arms) == est.design.arm_count >= 1 and all(p.source == "design" and p.quad is None for p in arms)
 
 
 def test_single_reference_is_noted(parts_catalog, design_catalog):
@@ -236,12 +238,14 @@ def test_snap_temperature_for_detected_boards_only(board_source, parts_catalog, 
     base = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=CFG)
     snap = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=replace(CFG, snap_temperature_detected=1.0))
     assert base.status == snap.status == "ok"
-    assert base.basis_detail["standard_size"]["prior"] == "record count"
+    assert base.basis_detail["standard_size"]["prior"] == "record prior weights"
     prior = snap.basis_detail["standard_size"]["prior"]
     if board_source == "detected":
         assert prior.startswith("structure evidence") and "temperature 1" in prior
     else:
-        assert prior == "record count" and snap.board_width.value == base.board_width.value
+        assert prior == "record prior weights" and snap.board_width.value == base.board_width.value
+    flat = estimate_sign(obs, CAM, parts_catalog, design_catalog, config=replace(CFG, record_prior="record"))
+    assert flat.basis_detail["standard_size"]["prior"] == "record count"
     assert snap.board_width.value == pytest.approx(truth["W"], rel=0.01)
     assert snap.board_height.value == pytest.approx(truth["H"], rel=0.01)
 

@@ -24,6 +24,10 @@ Z90 = 1.6448536269514722
 REFERENCE_PRIORITY: tuple[str, ...] = ("route_shield", "text_line", "arrow")
 
 
+#: The values of :attr:`SizingConfig.record_prior`.
+RECORD_PRIORS = ("structure_type", "record")
+
+
 @dataclass(frozen=True)
 class InkModel:
     """How tall a text line's ink, measured in the photo, is relative to its nominal height.
@@ -199,6 +203,12 @@ class SizingConfig:
         ambiguity_margin: design candidates whose score is within this of the best define
             the fail-safe's match spread (interval).
         colour_penalty: hypothesis-score penalty for a road class contradicting the board colour.
+        record_prior: the prior over the design records in every score that weighs records
+            against each other (the size class's evidence, the snap's size prior, the
+            fail-safe's match; :func:`signscale.size.failsafe.record_prior_terms`):
+            ``"structure_type"`` every structure type equally likely and its records equally
+            likely within it, so a type is not made likelier by the number of variants the
+            catalog lists of it; ``"record"`` every record equally likely.
         camera_height_sigma_m: 1-σ of the camera-height prior.
         clearance_prior_sigma_m: smallest 1-σ of a design record's clearance as the prior of a
             measured clearance (:func:`signscale.size.estimate._clearance`; the catalog's
@@ -308,6 +318,7 @@ class SizingConfig:
     design_tolerance: float = 0.12
     ambiguity_margin: float = 2.0
     colour_penalty: float = 25.0
+    record_prior: str = "structure_type"
     camera_height_sigma_m: float = 0.15
     clearance_prior_sigma_m: float = 0.25
     # fitted by bench/bench_sizing.py --fit-pitch on the validation scenes (seed 6001, 200 scenes)
@@ -351,6 +362,8 @@ class SizingConfig:
             raise ValueError(f"SizingConfig.snap_tolerance must be None or within (0, 0.5), got {self.snap_tolerance!r}")
         if not (isinstance(self.snap_tolerance_gain, (int, float)) and 0.0 <= self.snap_tolerance_gain <= 1.0):
             raise ValueError(f"SizingConfig.snap_tolerance_gain must be within [0, 1], got {self.snap_tolerance_gain!r}")
+        if self.record_prior not in RECORD_PRIORS:
+            raise ValueError(f"SizingConfig.record_prior must be one of {RECORD_PRIORS}, got {self.record_prior!r}")
         for name in ("fallback_temperature", "fallback_temperature_detected", "snap_temperature",
                      "snap_temperature_detected"):
             t = getattr(self, name)

@@ -69,7 +69,7 @@ from ..geometry.rectify import BoardGeometryError, BoardPlane, perturbed_homogra
 from .config import REFERENCE_PRIORITY, Z90, PitchPrior, SizingConfig, pitch_prior, with_horizon
 from .extent import censored_axes, cut_edges
 from .failsafe import (TERM_SLACK, censor_structure, censored_nll, censored_residual, measure_structure, rank_records,
-                       rounded_terms, scored_columns, support_limits)
+                       record_prior_terms, rounded_terms, scored_columns, support_limits)
 from .fusion import Fusion, Hypothesis, catalog_index, fuse, npmax, npmedian, npmin, solve_wls, wls_system
 from .model import Interval, PartEstimate, SignEstimate, SignObservation
 from .references import Measurement, board_colour, board_quad_check, box_extent, measure_references
@@ -272,9 +272,10 @@ def _snap_pipe(d_mm: float, sigma: float, prior_mm: float | None) -> tuple[float
 def _design_evidence(ranked: list) -> float:
     """A hypothesis's design-catalog score: −2 log Σ exp(−s/2) over its records' scores s.
 
-    Every design record is taken as equally likely a priori, so a size class is as likely as
-    the sum of its records' likelihoods: the best record's score, less 2 log(number of records
-    that fit about as well). 0 without records.
+    A size class is as likely as the sum of its records' prior-weighted likelihoods (the
+    scores hold the records' ``record_prior`` terms, :attr:`SizingConfig.record_prior`: each
+    structure type equally likely by default): the best record's score, less 2 log(the weight
+    of the records that fit about as well). 0 without records.
     """
     if not ranked:
         return 0.0
@@ -435,13 +436,16 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
                    records: list[DesignRecord], evidence: dict[tuple[float, float], float] | None = None,
                    rho: float = 0.0, mixture: list[tuple[float, tuple[float, float], tuple[float, float], float]]
                    | None = None, censored: dict[str, float] | None = None, false_rate: float = 0.2,
-                   tolerance: float | None = None, tolerance_gain: float = 0.05) -> dict[str, Any] | None:
+                   tolerance: float | None = None, tolerance_gain: float = 0.05,
+                   prior: dict[str, float] | None = None) -> dict[str, Any] | None:
     """The board size given the measurement and the chosen class's standard sizes (posterior).
 
     Boards are made in the design catalog's sizes, each within the records' slack s
     (:data:`~.failsafe.TERM_SLACK` ``size_w`` / ``size_h``, 2 %): the prior on (log W, log H)
     is a mixture with one component per distinct record size, weighted by its number of
-    records (every record equally likely), or with ``evidence`` (:func:`_size_evidence`) by
+    records (every record equally likely; with ``prior``, the records' prior terms of
+    :func:`~.failsafe.record_prior_terms`, by the sum of their weights), or with ``evidence``
+    (:func:`_size_evidence`) by
     how well its records fit the structure seen (log weights; a size without an entry gets
     none). The measurement is Gaussian with its σ per axis (the Monte Carlo's, before
     calibration) and the correlation ``rho`` of its two axes: references that fix the board's
@@ -490,10 +494,10 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
     if not records:
         return None
     slack2 = np.array([TERM_SLACK["size_w"], TERM_SLACK["size_h"]]) ** 2
-    sizes: dict[tuple[float, float], int] = {}
+    sizes: dict[tuple[float, float], float] = {}
     for r in records:
         key = (float(r.board_width_mm), float(r.board_height_mm))
-        sizes[key] = sizes.get(key, 0) + 1
+        sizes[key] = sizes.get(key, 0) + (math.exp(-0.5 * prior.get(r.design_id, 0.0)) if prior else 1)
     keys = sorted(sizes)
     x = np.log(np.array(keys))  # (n, 2)
     lprior = np.array([evidence.get(kk, -np.inf) for kk in keys]) if evidence is not None else None
@@ -731,7 +735,8 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
     cam_h = camera_height_m if intrinsics else None
     # terms unrounded: only the chosen record's are reported (rounded there)
     score_kw = {"colour": colour, "camera_height_m": cam_h, "config": cfg, "round_terms": False,
-                "censored": {axis: -math.log(1.0 - cfg.cut_max_hidden) for axis in censored} or None}
+                "censored": {axis: -math.log(1.0 - cfg.cut_max_hidden) for axis in censored} or None,
+                "prior": record_prior_terms(design, cfg.record_prior)}
 
     # ---- hypotheses
     hyp_rows = []
@@ -810,10 +815,12 @@ def estimate_sign(obs: SignObservation, camera: Camera | None, parts_catalog, de
         mix = _aspect_mixture(fusion, plane, cfg, mix_draws) if mix_sig is not None else None
         std = _standard_size((fusion.log_w, fusion.log_h), (sw, sh), cls_recs, evidence, rho, mix,
                              censored=score_kw["censored"], false_rate=cfg.cut_false_rate,
-                             tolerance=cfg.snap_tolerance, tolerance_gain=cfg.snap_tolerance_gain)
+                             tolerance=cfg.snap_tolerance, tolerance_gain=cfg.snap_tolerance_gain,
+                             prior=score_kw["prior"])
         log_w, log_h = fusion.log_w, fusion.log_h
         if std is not None:
-            std["prior"] = ("record count" if evidence is None else
+            std["prior"] = (("record count" if score_kw["prior"] is None else "record prior weights")
+                            if evidence is None else
                             f"structure evidence of the size's records, temperature {cfg.snap_temperature:g}")
             std["correlation"] = _r(rho, 3)
             if mix is not None:  # the measurement as the aspect mixture: (weight, aspect σ, correlation)

@@ -34,7 +34,9 @@ record cannot carry what is seen (more columns or arms than the record has: 16 e
 with fewer columns than were detected is scored on the subset of them that fits it best,
 :attr:`StructureObs.column_subsets`, one of two or more arms with fewer than were detected on the
 arms whose spacing fits it best, :attr:`StructureObs.arm_spacings`) and when its road class contradicts the board colour
-(``colour_penalty`` × colour confidence). When a size prior is given (the references' fused
+(``colour_penalty`` × colour confidence), plus the record's prior as a term
+(``record_prior`` = −2 log w, :func:`record_prior_terms`: each structure type equally likely,
+:attr:`SizingConfig.record_prior`). When a size prior is given (the references' fused
 board, or their robust centre in the fail-safe), ``size_w``/``size_h`` terms compare it to the
 record's board.
 """
@@ -509,7 +511,8 @@ def measure_structure(parts: list[Observation], plane: BoardPlane, image_size: t
 
 def score_record(rec: DesignRecord, s: StructureObs, *, size: tuple[float, float, float, float] | None,
                  colour: dict[str, Any] | None, camera_height_m: float | None, config: SizingConfig,
-                 censored: dict[str, float] | None = None) -> tuple[float, dict[str, float]]:
+                 censored: dict[str, float] | None = None, prior: dict[str, float] | None = None
+                 ) -> tuple[float, dict[str, float]]:
     """Score of one design record (lower is better) and its terms (see module doc).
 
     Args:
@@ -523,8 +526,27 @@ def score_record(rec: DesignRecord, s: StructureObs, *, size: tuple[float, float
             bound (a board edge cut by an occluder, :mod:`signscale.size.extent`), each with the
             most the board may exceed it (log): that size term is :func:`censored_nll` (a record
             anywhere from the bound to that much more fits about alike, a smaller one as usual).
+        prior: the records' prior terms (:func:`record_prior_terms`): the record's is its
+            ``record_prior`` term; None or a record without one: no prior term.
     """
-    return _score(rec, s, _term_sigmas(s, size), size, colour, camera_height_m, config, censored=censored)
+    return _score(rec, s, _term_sigmas(s, size), size, colour, camera_height_m, config, censored=censored,
+                  prior=prior)
+
+
+def record_prior_terms(records: list[DesignRecord], mode: str) -> dict[str, float] | None:
+    """Per design id, −2 log of the record's prior weight (a score term, :func:`score_record`),
+    the weights averaging 1 over ``records`` (the whole catalog): ``mode`` ``"structure_type"``
+    (:attr:`SizingConfig.record_prior`) gives each structure type the same share and splits it
+    evenly between its records, w = N / (T · n_type) for N records of T types, n_type of the
+    record's; ``"record"`` every record the same weight: None (no prior terms)."""
+    if mode == "record" or not records:
+        return None
+    if mode != "structure_type":
+        raise ValueError(f"record prior must be 'structure_type' or 'record', got {mode!r}")
+    n_type: dict[str, int] = {}
+    for r in records:
+        n_type[r.structure_type] = n_type.get(r.structure_type, 0) + 1
+    return {r.design_id: -2.0 * math.log(len(records) / (len(n_type) * n_type[r.structure_type])) for r in records}
 
 
 def _term_sigmas(s: StructureObs, size: tuple[float, float, float, float] | None) -> dict[str, float]:
@@ -568,8 +590,8 @@ def _log(logs: dict[str, float], key: str, value: float) -> float:
 
 
 def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, colour, camera_height_m,
-           config: SizingConfig, round_terms: bool = True, censored: dict[str, float] | None = None
-           ) -> tuple[float, dict[str, float]]:
+           config: SizingConfig, round_terms: bool = True, censored: dict[str, float] | None = None,
+           prior: dict[str, float] | None = None) -> tuple[float, dict[str, float]]:
     """:func:`score_record` with the term σ of :func:`_term_sigmas` (``round_terms`` False:
     the terms as computed, for :func:`rounded_terms` later)."""
     W, H = rec.board_width_mm, rec.board_height_mm
@@ -609,6 +631,8 @@ def _score(rec: DesignRecord, s: StructureObs, sigmas: dict[str, float], size, c
         terms["arm_count"] = COUNT_PENALTY
     if colour and colour.get("road_class") and colour["road_class"] != rec.road_class:
         terms["colour"] = config.colour_penalty * float(colour.get("confidence", 0.0))
+    if prior and prior.get(rec.design_id):
+        terms["record_prior"] = prior[rec.design_id]
     return float(sum(terms.values())), rounded_terms(terms) if round_terms else terms
 
 
@@ -703,18 +727,18 @@ def rounded_terms(terms: dict[str, float]) -> dict[str, float]:
 
 def rank_records(records: list[DesignRecord], s: StructureObs, *, size: tuple[float, float, float, float] | None,
                  colour: dict[str, Any] | None, camera_height_m: float | None, config: SizingConfig,
-                 round_terms: bool = True, censored: dict[str, float] | None = None
-                 ) -> list[tuple[float, DesignRecord, dict]]:
+                 round_terms: bool = True, censored: dict[str, float] | None = None,
+                 prior: dict[str, float] | None = None) -> list[tuple[float, DesignRecord, dict]]:
     """All records scored and sorted best first (ties broken by design id for determinism).
 
     ``round_terms`` False: each record's terms unrounded (the scores are the same); a caller
     that reports only a few records' terms rounds those with :func:`rounded_terms`.
-    ``censored``: as for :func:`score_record`.
+    ``censored``, ``prior``: as for :func:`score_record`.
     """
     sigmas = _term_sigmas(s, size)  # :func:`score_record` of each, the term σ worked out once
     out = []
     for r in records:
-        sc, t = _score(r, s, sigmas, size, colour, camera_height_m, config, round_terms, censored)
+        sc, t = _score(r, s, sigmas, size, colour, camera_height_m, config, round_terms, censored, prior)
         out.append((sc, r, t))
     out.sort(key=lambda x: (x[0], x[1].design_id))
     return out
