@@ -489,7 +489,7 @@ def _standard_size(measured: tuple[float, float], sigma: tuple[float, float],
         (``record_mm`` / ``posterior``: the most probable size and its weight), and
         ``between_sizes`` (per axis moved: ``board_mm``, ``p_within`` and
         ``p_within_standard``, the probabilities of being within the tolerance) when an axis
-        left its standard size; the caller adds ``prior`` (record counts or structure evidence).
+        left its standard size; the caller adds ``prior`` (record counts, record prior weights or structure evidence).
     """
     if not records:
         return None
