@@ -54,7 +54,7 @@ from ..catalogs.records import DesignRecord
 from ..geometry.homography import apply_homography
 from ..geometry.pnp import backproject_to_plane
 from ..geometry.rectify import BoardPlane
-from .config import PitchPrior, SizingConfig
+from .config import RECORD_PRIORS, PitchPrior, SizingConfig
 from .model import Observation
 
 #: Model slack (log σ floor) per ratio term: how far real structures may deviate from the record
@@ -539,10 +539,10 @@ def record_prior_terms(records: list[DesignRecord], mode: str) -> dict[str, floa
     (:attr:`SizingConfig.record_prior`) gives each structure type the same share and splits it
     evenly between its records, w = N / (T · n_type) for N records of T types, n_type of the
     record's; ``"record"`` every record the same weight: None (no prior terms)."""
+    if mode not in RECORD_PRIORS:
+        raise ValueError(f"record prior must be one of {RECORD_PRIORS}, got {mode!r}")
     if mode == "record" or not records:
         return None
-    if mode != "structure_type":
-        raise ValueError(f"record prior must be 'structure_type' or 'record', got {mode!r}")
     n_type: dict[str, int] = {}
     for r in records:
         n_type[r.structure_type] = n_type.get(r.structure_type, 0) + 1
