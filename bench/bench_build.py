@@ -13,7 +13,8 @@
    rounds' bracketed ratios is the figure (the ratio to the raw pass before alone is kept too);
 2. memory: peak resident memory of a build over N_small and N_large images (fresh processes;
    the build process and its worker processes together, sampled every 0.2 s);
-3. Dask: images/s with one and with two local Dask workers (one inference thread each).
+3. Dask: images/s with one and with two local Dask workers (one inference thread each), on one
+   cluster in alternating passes (one worker pinned, then both; see :func:`dask_rounds`).
 
 Images: the bundled samples, replicated with distinct bytes (a counter appended after the JPEG
 end marker, which decoders ignore) so every copy is a separate input.
@@ -31,6 +32,7 @@ import os
 import resource
 import shutil
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -206,8 +208,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def dask_throughput(images: Path, models: Path, n_workers: int, tmp: Path) -> float:
-    """images/s of the Dask path (tasks on workers; no Prefect): ``process_batch`` per batch."""
+def dask_rounds(images: Path, models: Path, tmp: Path, rounds: int = 5, n_workers: int = 2) -> dict:
+    """images/s of the Dask path (``process_batch`` per batch of 8 as tasks; no Prefect) on one
+    worker and on ``n_workers``, measured on one cluster: a scheduler and ``n_workers`` worker
+    processes (one thread each) on 127.0.0.1, every worker warmed by a batch of its own (models
+    loaded, first calls made). Then ``rounds`` × (a pass pinned to one worker, the workers
+    taking turns; a pass on all of them), closed by one more pinned pass: each all-workers
+    pass is compared with the mean of the pinned passes right before and after it, which
+    cancels a drift of the machine's speed (two separate clusters measured minutes apart
+    swung the one-worker figure by 25 %). The idle workers of a pinned pass only heartbeat.
+    """
     from distributed import Client
 
     from signscale.build import run as br
@@ -230,20 +240,41 @@ def dask_throughput(images: Path, models: Path, n_workers: int, tmp: Path) -> fl
                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         with Client(addr, timeout=60) as c:
             c.wait_for_workers(n_workers, timeout=120)
-            run = RunDir(tmp / f"dask-out-{n_workers}")
+            workers = sorted(c.scheduler_info()["workers"])
+            run = RunDir(tmp / "dask-out")
             plan = br.plan_build(str(images), run)
             ctx = BuildContext(run=run, models_dir=models, cameras=CameraTable())
             batches = list(plan.batches(8))
-            c.gather(c.map(br.process_batch, batches[:n_workers], ctx=ctx, pure=False))  # warm-up: model load
-            t0 = time.perf_counter()
-            results = c.gather(c.map(br.process_batch, batches, ctx=ctx, pure=False))
-            dt = time.perf_counter() - t0
-            return sum(len(r.results) for r in results) / dt
+            n_img = sum(len(b) for b in batches)
+            c.gather([c.submit(br.process_batch, batches[0], ctx, workers=[w], allow_other_workers=False,
+                               pure=False) for w in workers])  # warm-up: every worker loads its models
+
+            def timed(on: list[str]) -> float:
+                t0 = time.perf_counter()
+                res = c.gather(c.map(br.process_batch, batches, ctx=ctx, pure=False, workers=on,
+                                     allow_other_workers=False))
+                dt = time.perf_counter() - t0
+                assert sum(len(r.results) for r in res) == n_img
+                return n_img / dt
+
+            ones = [timed([workers[0]])]
+            alls = []
+            for k in range(rounds):
+                alls.append(timed(workers))
+                ones.append(timed([workers[(k + 1) % n_workers]]))
     finally:
         for p in procs[::-1]:
             p.terminate()
         for p in procs:
             p.wait(timeout=30)
+    ratios = [a / ((ones[k] + ones[k + 1]) / 2) for k, a in enumerate(alls)]
+    return {"dask_workers": n_workers, "dask_rounds": rounds,
+            "dask_1_worker_img_s_all": [round(v, 2) for v in ones],
+            "dask_n_workers_img_s_all": [round(v, 2) for v in alls],
+            "dask_ratios_bracketed": [round(v, 3) for v in ratios],
+            "dask_1_worker_img_s": round(statistics.median(ones), 2),
+            "dask_2_workers_img_s": round(statistics.median(alls), 2),
+            "dask_speedup": round(statistics.median(ratios), 3)}
 
 
 def main() -> None:
@@ -256,6 +287,7 @@ def main() -> None:
     ap.add_argument("--executor", choices=("processes", "threads"), default="processes")
     ap.add_argument("--memory", type=int, nargs=2, default=None, metavar=("N_SMALL", "N_LARGE"))
     ap.add_argument("--dask-n", type=int, default=0)
+    ap.add_argument("--dask-rounds", type=int, default=5, help="one-worker / two-worker pass pairs (median ratio)")
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results" / "build.json")
     a = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -277,10 +309,7 @@ def main() -> None:
             res["rss_ratio"] = round(res[f"peak_rss_mb_{a.memory[1]}"] / res[f"peak_rss_mb_{a.memory[0]}"], 3)
         if a.dask_n:
             d = make_images(a.samples, tmp / "dask-imgs", a.dask_n)
-            one = dask_throughput(d, a.models, 1, tmp)
-            two = dask_throughput(d, a.models, 2, tmp)
-            res.update(dask_n=a.dask_n, dask_1_worker_img_s=round(one, 2), dask_2_workers_img_s=round(two, 2),
-                       dask_speedup=round(two / one, 3))
+            res.update(dask_n=a.dask_n, **dask_rounds(d, a.models, tmp, a.dask_rounds))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     a.results.parent.mkdir(parents=True, exist_ok=True)
