@@ -129,6 +129,19 @@ def test_dask_cluster_gives_the_local_result(clean_run, images, prefect_api_url,
         assert json.loads((out / "report.json").read_text())["executor"] == "dask"
         for name in ("signs", "parts", "failures"):
             assert _rows(out, name) == _rows(clean_run, name), name
+        # the workers that ran the build's tasks pinned OpenCV to one thread (the cluster started
+        # them with its pool of one thread per core)
+        def worker_threads() -> tuple[bool, int]:  # nested: sent by value, the workers cannot import tests
+            import cv2
+
+            from signscale.build import pipeline
+
+            return pipeline._DASK_PINNED.is_set(), cv2.getNumThreads()
+
+        with Client(addr, timeout=60) as c:
+            states = c.run(worker_threads)
+        assert any(pinned for pinned, _ in states.values()), states
+        assert all(n == 1 for pinned, n in states.values() if pinned), states
     finally:
         for p in procs[::-1]:
             p.terminate()

@@ -224,3 +224,56 @@ def test_unknown_executor_and_bad_worker_count_are_refused(shipped_models):
     with pytest.raises(ValueError, match="worker processes must be ≥ 1"):
         ProcessWorkers(0, shipped_models)
 
+
+
+@pytest.fixture
+def cv2_threads():
+    """OpenCV's thread count and the Dask pin's state, restored after the test."""
+    import cv2
+
+    from signscale.build import pipeline
+
+    before = cv2.getNumThreads()
+    yield cv2
+    cv2.setNumThreads(before)
+    pipeline._DASK_PINNED.clear()
+
+
+def test_a_dask_worker_pins_opencv_to_one_thread_and_the_build_process_is_left_alone(cv2_threads, monkeypatch):
+    import types
+
+    import distributed
+
+    from signscale.build import pipeline
+
+    cv2 = cv2_threads
+    cv2.setNumThreads(2)
+    # outside a worker (distributed imported, as in the flow process with --dask): untouched
+    assert pipeline.pin_threads_on_dask_worker() is False
+    assert cv2.getNumThreads() == 2
+    # distributed never imported: not a Dask worker either
+    monkeypatch.delitem(sys.modules, "distributed")
+    assert pipeline.pin_threads_on_dask_worker() is False
+    assert cv2.getNumThreads() == 2
+    # inside a worker: one OpenCV thread, once per process
+    fake = types.SimpleNamespace(get_worker=lambda: object())
+    monkeypatch.setitem(sys.modules, "distributed", fake)
+    assert pipeline.pin_threads_on_dask_worker() is True
+    assert cv2.getNumThreads() == 1
+    cv2.setNumThreads(3)
+    assert pipeline.pin_threads_on_dask_worker() is True  # already pinned: not set again
+    assert cv2.getNumThreads() == 3
+    assert distributed.get_worker  # the real module stays importable
+
+
+def test_pin_process_threads_sets_opencv_and_leaves_a_given_omp_setting(cv2_threads, monkeypatch):
+    from signscale.build.pipeline import pin_process_threads
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    pin_process_threads(1)
+    assert cv2_threads.getNumThreads() == 1
+    assert os.environ["OMP_NUM_THREADS"] == "3"
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    pin_process_threads(2)
+    assert cv2_threads.getNumThreads() == 2
+    assert os.environ["OMP_NUM_THREADS"] == "2"

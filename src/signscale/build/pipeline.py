@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import sys
+import threading
 import traceback
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -76,6 +79,43 @@ _RESOURCES: dict[str, tuple[tuple, dict[str, Any]]] = {}  # models folder → (f
 
 def _stamp(models_dir: Path) -> tuple:
     return tuple(stat_stamp(f.stat()) if f.is_file() else None for f in _result_files(models_dir))
+
+
+def pin_process_threads(n: int = 1) -> None:
+    """Size this process's native thread pools for a build worker: ``n`` OpenCV threads, and
+    ``n`` OpenMP threads for what starts OpenMP later (``OMP_NUM_THREADS``, unless set). The
+    detectors' onnxruntime sessions take their own ``intra_op_threads`` (1 by default).
+
+    A build worker is one of many running at once (one per core), so OpenCV's own pool, one
+    thread per core of the machine in every worker, only oversubscribes the cores: measured on
+    the bundled samples (one process, 64 images), 76.0–76.6 CPU ms per image with OpenCV's
+    2 threads on 2 cores against 68.8–69.9 with one; the same results."""
+    import cv2
+
+    os.environ.setdefault("OMP_NUM_THREADS", str(n))
+    cv2.setNumThreads(int(n))
+
+
+_DASK_PINNED = threading.Event()
+
+
+def pin_threads_on_dask_worker() -> bool:
+    """:func:`pin_process_threads` (one thread) once per process when this runs in a Dask
+    worker, whose processes the cluster started without it (the local worker processes pin
+    theirs when they start, :mod:`.workers`; the build process itself is left as it is).
+    Returns whether this process is a Dask worker."""
+    if _DASK_PINNED.is_set():
+        return True
+    distributed = sys.modules.get("distributed")  # imported by every Dask worker, else not one
+    if distributed is None:
+        return False
+    try:
+        distributed.get_worker()
+    except ValueError:  # not inside a worker
+        return False
+    pin_process_threads(1)
+    _DASK_PINNED.set()
+    return True
 
 
 def load_resources(models_dir: Path, refresh: bool = False) -> dict[str, Any]:

@@ -41,7 +41,7 @@ from .. import schema
 from ..workspace import RunDir
 from .inputs import InputItem, item_key, list_images, sha256_input
 from .load import MAX_BYTES
-from .pipeline import BuildContext, ImageResult, process_image
+from .pipeline import BuildContext, ImageResult, pin_threads_on_dask_worker, process_image
 
 TABLES = ("signs", "parts", "failures", "signals")
 KEY_COL = "_key"
@@ -310,6 +310,7 @@ def batch_result(batch: list[PlannedItem], results: list[ImageResult], seconds: 
 
 def process_batch(batch: list[PlannedItem], ctx: BuildContext) -> BatchResult:
     """Process a batch of inputs (runs on a worker: thread, process or Dask worker)."""
+    pin_threads_on_dask_worker()
     t0 = time.perf_counter()
     results = []
     for it in batch:

@@ -36,7 +36,7 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Callable
 
-from .pipeline import ImageResult, fail_result, load_resources
+from .pipeline import ImageResult, fail_result, load_resources, pin_process_threads
 from .run import BatchResult, PlannedItem, batch_result, process_batch
 
 #: ``(batch, ctx) -> BatchResult``: what a worker runs (a module-level function: it is pickled).
@@ -44,13 +44,8 @@ BatchFn = Callable[..., BatchResult]
 
 
 def _init_worker(models_dir: str, intra_op_threads: int) -> None:
-    import cv2
-
-    os.environ.setdefault("OMP_NUM_THREADS", str(intra_op_threads))
     # one process per core: OpenCV's own thread pool would only oversubscribe the cores
-    # (measured: cv2.kmeans of the corner refinement 0.53 ms CPU with its 2 threads, 0.27 with
-    # one; the same results)
-    cv2.setNumThreads(intra_op_threads)
+    pin_process_threads(intra_op_threads)
     _exit_with_parent()
     load_resources(Path(models_dir))
 
