@@ -217,6 +217,7 @@ def dask_rounds(images: Path, models: Path, tmp: Path, rounds: int = 5, n_worker
     pass is compared with the mean of the pinned passes right before and after it, which
     cancels a drift of the machine's speed (two separate clusters measured minutes apart
     swung the one-worker figure by 25 %). The idle workers of a pinned pass only heartbeat.
+    Also the worker processes' CPU seconds per image of each pass (``_cpu_s`` run on each).
     """
     from distributed import Client
 
@@ -249,19 +250,25 @@ def dask_rounds(images: Path, models: Path, tmp: Path, rounds: int = 5, n_worker
             c.gather([c.submit(br.process_batch, batches[0], ctx, workers=[w], allow_other_workers=False,
                                pure=False) for w in workers])  # warm-up: every worker loads its models
 
-            def timed(on: list[str]) -> float:
-                t0 = time.perf_counter()
+            def workers_cpu_s() -> float:
+                return sum(c.run(_cpu_s).values())
+
+            cpu_ms: dict[str, list[float]] = {"one": [], "all": []}
+
+            def timed(on: list[str], kind: str) -> float:
+                c0, t0 = workers_cpu_s(), time.perf_counter()
                 res = c.gather(c.map(br.process_batch, batches, ctx=ctx, pure=False, workers=on,
                                      allow_other_workers=False))
                 dt = time.perf_counter() - t0
+                cpu_ms[kind].append(round(1000 * (workers_cpu_s() - c0) / n_img, 1))
                 assert sum(len(r.results) for r in res) == n_img
                 return n_img / dt
 
-            ones = [timed([workers[0]])]
+            ones = [timed([workers[0]], "one")]
             alls = []
             for k in range(rounds):
-                alls.append(timed(workers))
-                ones.append(timed([workers[(k + 1) % n_workers]]))
+                alls.append(timed(workers, "all"))
+                ones.append(timed([workers[(k + 1) % n_workers]], "one"))
     finally:
         for p in procs[::-1]:
             p.terminate()
@@ -272,6 +279,8 @@ def dask_rounds(images: Path, models: Path, tmp: Path, rounds: int = 5, n_worker
             "dask_1_worker_img_s_all": [round(v, 2) for v in ones],
             "dask_n_workers_img_s_all": [round(v, 2) for v in alls],
             "dask_ratios_bracketed": [round(v, 3) for v in ratios],
+            # CPU of every worker process per image of a pass (the idle ones' heartbeats included)
+            "dask_1_worker_cpu_ms_all": cpu_ms["one"], "dask_n_workers_cpu_ms_all": cpu_ms["all"],
             "dask_1_worker_img_s": round(statistics.median(ones), 2),
             "dask_2_workers_img_s": round(statistics.median(alls), 2),
             "dask_speedup": round(statistics.median(ratios), 3)}
