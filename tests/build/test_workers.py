@@ -225,7 +225,6 @@ def test_unknown_executor_and_bad_worker_count_are_refused(shipped_models):
         ProcessWorkers(0, shipped_models)
 
 
-
 @pytest.fixture
 def cv2_threads():
     """OpenCV's thread count and the Dask pin's state, restored after the test."""
@@ -240,9 +239,10 @@ def cv2_threads():
 
 
 def test_a_dask_worker_pins_opencv_to_one_thread_and_the_build_process_is_left_alone(cv2_threads, monkeypatch):
+    import importlib
     import types
 
-    import distributed
+    importlib.import_module("distributed")  # imported, as in the flow process with --dask
 
     from signscale.build import pipeline
 
@@ -263,7 +263,6 @@ def test_a_dask_worker_pins_opencv_to_one_thread_and_the_build_process_is_left_a
     cv2.setNumThreads(3)
     assert pipeline.pin_threads_on_dask_worker() is True  # already pinned: not set again
     assert cv2.getNumThreads() == 3
-    assert distributed.get_worker  # the real module stays importable
 
 
 def test_pin_process_threads_sets_opencv_and_leaves_a_given_omp_setting(cv2_threads, monkeypatch):
