@@ -84,7 +84,7 @@ def balanced_batch_size(n_pending: int, batch_size: int, workers: int) -> int:
 def run_build(images: str, out: str, camera: str | None = None, model: str | None = None, workers: int = 2,
               force: bool = False, texture: bool = False, batch_size: int = 64, submit=None,
               executor: str = "processes", dask: str | None = None, pool: ProcessWorkers | None = None,
-              keep_changed: bool = False) -> dict:
+              keep_changed: bool = False, rehash: bool = False) -> dict:
     """The build driver (called inside the flow).
 
     ``submit(batch, ctx, pool)`` returns a future of the batch's :class:`~signscale.build.run.BatchResult`
@@ -115,7 +115,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
     try:
         report = _run_build(t_start, images, out, camera, mdir, workers, force, texture, batch_size, submit,
                             pool if where == "processes" else None, where, keep_changed=keep_changed,
-                            settings=settings)
+                            settings=settings, rehash=rehash)
     finally:
         if own_pool:
             pool.close()
@@ -126,7 +126,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
 
 def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: Path, workers: int, force: bool,
                texture: bool, batch_size: int, submit, pool: ProcessWorkers | None, where: str, *,
-               keep_changed: bool = False, settings: str = "") -> dict:
+               keep_changed: bool = False, settings: str = "", rehash: bool = False) -> dict:
     remote = RemoteRun(out) if is_url(out) else None
     run = remote.local if remote else RunDir(local_path(out))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
@@ -144,7 +144,8 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
             remote.clean_uploads()
         # an input processed with other settings is redone (or kept)
         plan = br.plan_build(images, run, force=force and not remote, keep_changed=keep_changed,
-                             work=lambda it: br.work_key(it.key, settings, cameras.row_key(it.rel)))
+                             work=lambda it: br.work_key(it.key, settings, cameras.row_key(it.rel)),
+                             rehash=rehash or force)
         if remote and plan.retired:
             remote.retire(plan.retired, br.TABLES)
         # worker processes take a batch in chunks, so any batch size keeps them busy to the end;
@@ -210,13 +211,15 @@ def _report_markdown(report: dict, out: str) -> str:
 @flow(name="build-assets", log_prints=True)
 def build_flow(images: str, out: str, camera: str | None = None, model: str | None = None, workers: int = 2,
                dask: str | None = None, force: bool = False, texture: bool = False, batch_size: int = 64,
-               executor: str = "processes", keep_changed: bool = False) -> dict:
+               executor: str = "processes", keep_changed: bool = False, rehash: bool = False) -> dict:
     """Bulk sizing-to-mesh over an image folder (local path or fsspec URL).
 
     An input already done with the same settings (detector files, catalogs, calibration,
     texture, its camera row) is skipped; one done with other settings is redone, unless
     ``keep_changed`` keeps its earlier results (``report.json``: ``changed_settings``,
-    ``changed_settings_kept``).
+    ``changed_settings_kept``). An input whose stamp (size, times and inode, or an object's
+    version) is what it was when an earlier build of ``out`` hashed it is not read again to be
+    keyed; ``rehash`` reads every input (``report.json``: ``inputs_hashed``, ``inputs_stamp_reused``).
 
     Batches are Prefect tasks on threads (or on the Dask cluster at ``dask``); with the
     ``processes`` executor each task's thread hands its batch to one of ``workers`` local
@@ -226,7 +229,7 @@ def build_flow(images: str, out: str, camera: str | None = None, model: str | No
 
     report = run_build(images, out, camera=camera, model=model, workers=workers, force=force,
                        texture=texture, batch_size=batch_size, submit=submit, executor=executor, dask=dask,
-                       keep_changed=keep_changed)
+                       keep_changed=keep_changed, rehash=rehash)
     create_markdown_artifact(markdown=_report_markdown(report, out), key="build-report",
                              description="signscale build report")
     return report

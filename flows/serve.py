@@ -1,8 +1,9 @@
 """``signscale serve``: long-running deployments against a Prefect server.
 
 * ``scheduled-build`` — the bulk build over a configured image root on a cron (or interval)
-  schedule; it processes new images only (the build resumes: committed inputs are skipped),
-  then refreshes the run's dashboard (``<out>/dashboard``).
+  schedule; it processes new images only (the build resumes: committed inputs are skipped,
+  and those whose listing stamp is unchanged are not even read), then refreshes the run's
+  dashboard (``<out>/dashboard``).
 * ``retrain-on-annotations`` — the retraining flow over an annotation set; it trains only when
   the annotation content hash differs from the promoted model's.
 

@@ -73,7 +73,7 @@ def _cmd_build(a: argparse.Namespace) -> int:
     report = build(images=str(a.images), out=str(a.out), camera=str(a.camera) if a.camera else None,
                         model=str(a.model) if a.model else None, workers=a.workers, dask=a.dask,
                         force=a.force, texture=a.texture, batch_size=a.batch_size, executor=a.executor,
-                        keep_changed=a.keep_changed)
+                        keep_changed=a.keep_changed, rehash=a.rehash)
     return 0 if report is not None else 1
 
 
@@ -193,6 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--keep-changed", action="store_true",
                    help="keep the results of images done with other settings (models, catalogs, calibration, "
                         "--texture, their camera row) instead of redoing them")
+    s.add_argument("--rehash", action="store_true",
+                   help="read and hash every input, also those whose size, times and inode (or object "
+                        "version) are unchanged since an earlier build of --out hashed them")
     s.add_argument("--texture", action="store_true", help="put the rectified board photo on the asset")
     s.add_argument("--batch-size", type=int, default=64)
     s.set_defaults(fn=_cmd_build)

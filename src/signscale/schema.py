@@ -264,6 +264,13 @@ SIGNALS = pa.schema([
     _f("countryRevision", S, True, "revision of the country's sign catalogue the type/subtype refer to"),
 ])
 
+# ---------------------------------------------------------------- build bookkeeping
+INPUT_STAMPS = pa.schema([
+    _f("image", S, False, "input path relative to the image root"),
+    _f("stamp", S, False, "what the listing saw of the file: size, times, inode (local) or the store's versions"),
+    _f("input_sha256", S, False, "sha256 of the input's bytes while it had that stamp"),
+])
+
 SCHEMAS: dict[str, pa.Schema] = {
     "parts_catalog": PARTS_CATALOG,
     "design_catalog": DESIGN_CATALOG,
@@ -278,6 +285,7 @@ SCHEMAS: dict[str, pa.Schema] = {
     "registry": REGISTRY,
     "evaluation": EVALUATION,
     "signals": SIGNALS,
+    "input_stamps": INPUT_STAMPS,
 }
 
 

@@ -116,6 +116,8 @@ class RunDir:
     def batches(self) -> Path: return self.root / ".batches"
     @property
     def lock(self) -> Path: return self.root / ".lock"
+    @property
+    def input_stamps(self) -> Path: return self.root / ".input_stamps.parquet"
 
     def outputs(self) -> tuple[Path, ...]:
         """The top-level output files: the four tables, the signals XML and the report."""

@@ -24,6 +24,12 @@ class InputItem:
     rel: str  # path relative to the image root, POSIX separators
     url: str  # absolute local path or fsspec URL
     problem: str | None = None  # why it cannot be read, found while listing
+    #: what the listing saw of the file (:func:`local_stamp`, :func:`store_stamp`): the same
+    #: stamp on a later listing means the same bytes, so their hash can be reused; None: unknown
+    stamp: str | None = None
+    #: when the file last changed as far as the stamp tells (epoch seconds), None when the
+    #: stamp holds a content version (an ETag) and no time is needed to trust it
+    modified: float | None = None
 
 
 def is_url(path: str) -> bool:
@@ -60,18 +66,71 @@ def _list_local(root: Path) -> Iterator[InputItem]:
                 continue
             full = base / name
             rel = full.relative_to(root).as_posix()
-            problem = None
+            problem, stamp, modified = None, None, None
             try:
-                mode = full.stat().st_mode  # one stat, following links: ELOOP / ENOENT for broken ones
-                if stat.S_ISDIR(mode):
+                st = full.stat()  # one stat, following links: ELOOP / ENOENT for broken ones
+                if stat.S_ISDIR(st.st_mode):
                     problem = "is a directory, not an image file"
-                elif not stat.S_ISREG(mode):
+                elif not stat.S_ISREG(st.st_mode):
                     problem = "not a regular file"
                 elif not os.access(full, os.R_OK):
                     problem = "permission denied"
+                else:
+                    stamp, modified = local_stamp(st)
             except OSError as exc:
                 problem = f"cannot access: {exc.strerror or exc}"
-            yield InputItem(rel, str(full), problem)
+            yield InputItem(rel, str(full), problem, stamp, modified)
+
+
+def local_stamp(st: os.stat_result) -> tuple[str, float]:
+    """(stamp, modified) of a local file from its stat: size, modification and change times
+    (ns), inode and device. Rewriting a file changes its change time, which no tool can set
+    back (``touch -d`` and ``cp -p`` set the modification time only), and replacing it by a
+    rename changes its inode; ``modified`` is the later of the two times."""
+    stamp = f"file:{st.st_size}:{st.st_mtime_ns}:{st.st_ctime_ns}:{st.st_ino}:{st.st_dev}"
+    return stamp, max(st.st_mtime_ns, st.st_ctime_ns) / 1e9
+
+
+#: fields of an fsspec listing that change when an object's bytes change: content versions
+#: (S3 / GCS / Azure ETags, GCS hashes and generations, version ids), which need no time ...
+STORE_VERSION_FIELDS = ("ETag", "etag", "md5Hash", "crc32c", "generation", "VersionId", "version_id")
+#: ... and modification times (local and SFTP ``mtime``, S3 ``LastModified``, GCS ``updated``,
+#: Azure ``last_modified``, the memory filesystem's ``created``: a rewrite there is a new file)
+STORE_TIME_FIELDS = ("mtime", "LastModified", "last_modified", "updated", "created")
+
+
+def _epoch(value) -> float | None:
+    """A listing's time field as epoch seconds (a number, a datetime or an ISO 8601 string)."""
+    import datetime as dt
+
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, (int, float)):
+        return float(value)
+    if isinstance(value, str):
+        try:
+            value = dt.datetime.fromisoformat(value.replace("Z", "+00:00"))
+        except ValueError:
+            return None
+    if isinstance(value, dt.datetime):
+        if value.tzinfo is None:
+            value = value.replace(tzinfo=dt.timezone.utc)
+        return value.timestamp()
+    return None
+
+
+def store_stamp(info: dict) -> tuple[str | None, float | None]:
+    """(stamp, modified) of an object from its fsspec listing entry: its size and every version
+    and time field present (:data:`STORE_VERSION_FIELDS`, :data:`STORE_TIME_FIELDS`). Without a
+    version field ``modified`` is the latest time field; with neither the stamp is None (the
+    size alone does not tell a rewrite), and the object is hashed on every build."""
+    versions = [f"{k}={info[k]}" for k in STORE_VERSION_FIELDS if info.get(k) not in (None, "")]
+    times = {k: _epoch(info.get(k)) for k in STORE_TIME_FIELDS if info.get(k) is not None}
+    times = {k: v for k, v in times.items() if v is not None}
+    if info.get("size") is None or not (versions or times):
+        return None, None
+    parts = [f"size={info['size']}", *versions, *(f"{k}={v!r}" for k, v in sorted(times.items()))]
+    return "store:" + ":".join(parts), (None if versions else max(times.values()))
 
 
 def list_images(root: str) -> Iterator[InputItem]:
@@ -93,8 +152,11 @@ def list_images(root: str) -> Iterator[InputItem]:
         if not name.lower().endswith(IMAGE_EXTENSIONS) or name.startswith("."):
             continue
         rel = path[len(base_s):].lstrip("/")
-        problem = "is a directory, not an image file" if info.get("type") == "directory" else None
-        yield InputItem(rel, f"{proto}://{path}", problem)
+        if info.get("type") == "directory":
+            yield InputItem(rel, f"{proto}://{path}", "is a directory, not an image file")
+            continue
+        stamp, modified = store_stamp(info)
+        yield InputItem(rel, f"{proto}://{path}", None, stamp, modified)
 
 
 def _open(item: InputItem):

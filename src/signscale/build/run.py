@@ -7,6 +7,7 @@ Layout of a run folder (``signscale.workspace.RunDir``)::
     DIR/.batches/<batch_id>.<table>.parquet   one part file per batch and table
     DIR/.batches/<batch_id>.done.json         written last: the batch's commit record
     DIR/.lock                                 held (flock) while a build writes
+    DIR/.input_stamps.parquet                 each input's listing stamp and sha256, for the next plan
 
 Crash safety: a batch counts only once its ``done.json`` exists (written atomically after
 its part files and assets). A run killed at any point leaves at most an uncommitted batch,
@@ -16,7 +17,8 @@ from the committed batches by :func:`compact`, filtered to the inputs present no
 resumed run ends with exactly the rows of an uninterrupted run.
 
 Inputs are keyed by content: key = sha256(relative path, sha256(bytes)). A rerun skips keys
-already committed; ``force`` clears the batches and assets first.
+already committed; ``force`` clears the batches and assets first. A rerun does not read an
+input whose listing stamp is the one recorded when it was hashed (:func:`read_stamps`).
 """
 
 from __future__ import annotations
@@ -28,9 +30,11 @@ import hashlib
 import itertools
 import json
 import os
+import re
 import shutil
 import time
-from concurrent.futures import ThreadPoolExecutor
+import warnings
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from typing import Callable, Iterable, Iterator
 
@@ -93,6 +97,10 @@ class PlannedItem:
     sha256: str | None
     problem: str | None = None
     work: str = ""  # the work key (work_key): the input and the settings it is processed with
+    #: the listing's stamp of the input when ``sha256`` may be reused for it on a later build
+    #: (:func:`keyed_inputs`), else None
+    stamp: str | None = None
+    hashed: bool = False  # its bytes were read and hashed by this plan (not taken from a stamp)
 
     @property
     def work_id(self) -> str:
@@ -108,6 +116,16 @@ class Plan:
     changed: list[PlannedItem] = field(default_factory=list)
     keep_changed: bool = False
     retired: list[str] = field(default_factory=list)  # ids of the batches retired for them
+
+    @property
+    def hashed(self) -> int:
+        """Inputs whose bytes this plan read and hashed."""
+        return sum(it.hashed for it in self.items)
+
+    @property
+    def stamp_reused(self) -> int:
+        """Inputs keyed from an earlier build's hash, their stamps unchanged (not read)."""
+        return sum(it.sha256 is not None and not it.hashed for it in self.items)
 
     def batches(self, size: int, tail: int = 0) -> Iterator[list[PlannedItem]]:
         """The pending items in batches of ``size`` (see :func:`batch_sizes` for ``tail``)."""
@@ -140,17 +158,26 @@ def batch_sizes(n: int, size: int, tail: int = 0) -> list[int]:
     return out
 
 
+#: A file whose stamp shows a change less than this many seconds before it was hashed is
+#: hashed again on the next build: a rewrite right after the hash could leave a stamp whose
+#: times did not tick (coarse file-system clocks; FAT keeps 2 s), the "racy" case of git's index.
+RACY_SECONDS = 2.0
+
+
 def _item_key(item: InputItem) -> PlannedItem:
     if item.problem:
         key = hashlib.sha256(f"{item.rel}\0problem\0{item.problem}".encode()).hexdigest()
         return PlannedItem(item.rel, item.url, key, None, item.problem)
+    hashed_at = time.time()
     try:
         sha = sha256_input(item, MAX_BYTES)  # = sha256(read_bytes(item, MAX_BYTES)), in pieces
     except OSError as exc:
         problem = f"cannot read: {exc.strerror or exc}"
         key = hashlib.sha256(f"{item.rel}\0problem\0{problem}".encode()).hexdigest()
         return PlannedItem(item.rel, item.url, key, None, problem)
-    return PlannedItem(item.rel, item.url, item_key(item.rel, sha), sha)
+    trusted = item.stamp is not None and (item.modified is None or hashed_at - item.modified >= RACY_SECONDS)
+    return PlannedItem(item.rel, item.url, item_key(item.rel, sha), sha, stamp=item.stamp if trusted else None,
+                       hashed=True)
 
 
 #: threads that read and hash the inputs while planning; at most that many × 4 items are in
@@ -158,28 +185,90 @@ def _item_key(item: InputItem) -> PlannedItem:
 PLAN_THREADS = 4
 
 
-def keyed_inputs(items: Iterable[InputItem], threads: int = PLAN_THREADS) -> list[PlannedItem]:
+def keyed_inputs(items: Iterable[InputItem], threads: int = PLAN_THREADS,
+                 known: dict[str, tuple[str, str]] | None = None) -> list[PlannedItem]:
     """:func:`_item_key` of every item, in order, on ``threads`` threads: reading and sha256
     release the GIL, and on an fsspec URL each read is a request whose latency the threads
     overlap (sequential reads of 10,000 objects at 50 ms would take over 8 minutes). A sliding
     window: one item is submitted as each result is taken, so a slow read holds up only its
-    own slot; on an error (or Ctrl-C) the items not yet started are cancelled."""
+    own slot; on an error (or Ctrl-C) the items not yet started are cancelled.
+
+    ``known``: path → (stamp, sha256) of earlier builds (:func:`read_stamps`); an item listed
+    with the same stamp is keyed from that sha256 without reading it."""
     threads = max(1, int(threads))
+    known = known or {}
     it = iter(items)
     out: list[PlannedItem] = []
+
+    def reused(x: InputItem) -> PlannedItem | None:
+        hit = known.get(x.rel) if x.stamp is not None and not x.problem else None
+        if hit is None or hit[0] != x.stamp:
+            return None
+        return PlannedItem(x.rel, x.url, item_key(x.rel, hit[1]), hit[1], stamp=x.stamp)
+
+    def submit(x: InputItem):
+        got = reused(x)
+        if got is None:
+            return ex.submit(_item_key, x)
+        done: Future = Future()
+        done.set_result(got)
+        return done
+
     with ThreadPoolExecutor(threads, thread_name_prefix="signscale-plan") as ex:
-        window = collections.deque(ex.submit(_item_key, x) for x in itertools.islice(it, 4 * threads))
+        window = collections.deque(submit(x) for x in itertools.islice(it, 4 * threads))
         try:
             while window:
                 out.append(window.popleft().result())
                 nxt = next(it, None)
                 if nxt is not None:
-                    window.append(ex.submit(_item_key, nxt))
+                    window.append(submit(nxt))
         except BaseException:
             for f in window:
                 f.cancel()
             raise
     return out
+
+
+_SHA256_HEX = re.compile(r"^[0-9a-f]{64}$")
+
+
+def read_stamps(run: RunDir) -> dict[str, tuple[str, str]]:
+    """path → (stamp, sha256) of the inputs the run folder's earlier builds hashed
+    (``.input_stamps.parquet``, :func:`write_stamps`). A missing file gives nothing; an
+    unreadable or malformed one is ignored with a warning (every input is then hashed, and
+    the file rewritten); a row whose hash is not 64 lowercase hex digits is left out."""
+    path = run.input_stamps
+    if not path.exists():
+        return {}
+    try:
+        table = schema.read_table(path, "input_stamps")
+    except schema.SchemaError as exc:
+        warnings.warn(f"ignoring the input stamps of {run.root} (every input is hashed again): {exc}",
+                      stacklevel=2)
+        return {}
+    out: dict[str, tuple[str, str]] = {}
+    for batch in table.to_batches(max_chunksize=READ_BATCH_ROWS):
+        cols = batch.to_pydict()
+        for rel, stamp, sha in zip(cols["image"], cols["stamp"], cols["input_sha256"]):
+            if _SHA256_HEX.match(sha) and rel not in out:
+                out[rel] = (stamp, sha)
+    return out
+
+
+def write_stamps(run: RunDir, items: list[PlannedItem], known: dict[str, tuple[str, str]]) -> bool:
+    """Record (atomically) the stamp and sha256 of every input in ``items`` that has a stamp to
+    reuse, for the next build; inputs no longer listed drop out. Not rewritten when it would
+    hold what ``known`` (what was read) holds: every stamped item was keyed from ``known``
+    (so matches its entry; listed paths are unique) and there are as many. Returns whether
+    it was written."""
+    stamped = [it for it in items if it.stamp is not None and it.sha256]
+    if run.input_stamps.exists() and len(stamped) == len(known) and not any(it.hashed for it in stamped):
+        return False
+    table = pa.table({"image": pa.array([it.rel for it in stamped], pa.string()),
+                      "stamp": pa.array([it.stamp for it in stamped], pa.string()),
+                      "input_sha256": pa.array([it.sha256 for it in stamped], pa.string())})
+    schema.write_table(table, run.input_stamps, "input_stamps")
+    return True
 
 
 def work_key(key: str, settings: str, camera_row: str) -> str:
@@ -235,7 +324,7 @@ def clean_temporaries(run: RunDir) -> int:
     """Remove atomic-write temporaries (``.<name>.*.tmp``) of the build's own outputs that a
     killed run left in the run folder and its assets (a writer killed between creating its
     temporary and the rename). Other files, other programs' temporaries among them, stay."""
-    stale = [p for f in run.outputs() for p in run.root.glob(f".{f.name}.*.tmp")]
+    stale = [p for f in (*run.outputs(), run.input_stamps) for p in run.root.glob(f".{f.name}.*.tmp")]
     if run.assets.is_dir():
         stale += run.assets.glob(".*.glb.*.tmp")
     n = 0
@@ -254,8 +343,14 @@ def reset(run: RunDir) -> None:
 
 
 def plan_build(images: str, run: RunDir, force: bool = False,
-               work: Callable[[PlannedItem], str] | None = None, keep_changed: bool = False) -> Plan:
+               work: Callable[[PlannedItem], str] | None = None, keep_changed: bool = False,
+               rehash: bool = False) -> Plan:
     """List and key every input; decide which still need processing.
+
+    An input listed with the stamp it had when an earlier build of this run folder hashed it
+    (its size, times and inode, or an object's version: :mod:`signscale.build.inputs`) is keyed
+    from that hash without being read (:func:`read_stamps`); ``rehash`` (and ``force``) read
+    and hash every input.
 
     ``work(item)`` gives an item's work key (:func:`work_key`); an input committed under
     another work key was processed with other settings: it is redone, its earlier batches
@@ -267,7 +362,10 @@ def plan_build(images: str, run: RunDir, force: bool = False,
     run.batches.mkdir(parents=True, exist_ok=True)
     clean_uncommitted(run)
     clean_temporaries(run)
-    items = keyed_inputs(list_images(images))
+    known = {} if force or rehash else read_stamps(run)
+    items = keyed_inputs(list_images(images), known=known)
+    write_stamps(run, items, known)
+    del known  # a million inputs' entries: not kept through the build
     if work is not None:
         items = [replace(it, work=work(it)) for it in items]
     committed = committed_work(run)
@@ -524,6 +622,7 @@ def build_report(run: RunDir, plan: Plan, counts: dict[str, int], seconds: float
     status, n_cut = sign_counts(run)
     return {
         "images": len(plan.items), "processed": processed, "skipped": len(plan.items) - len(plan.pending),
+        "inputs_hashed": plan.hashed, "inputs_stamp_reused": plan.stamp_reused,
         "changed_settings": len(plan.changed),
         "changed_settings_kept": len(plan.changed) if plan.keep_changed else 0,
         "signs": counts.get("signs", 0), "parts": counts.get("parts", 0), "failures": counts.get("failures", 0),
