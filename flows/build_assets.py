@@ -165,11 +165,11 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
             processed += _drain(run, in_flight, bar, stage_seconds, first_only=False, remote=remote)
         finally:
             bar.close()
-        counts = br.compact(run, plan)
-        br.write_signals_xml(run)
+        counts, rewritten = br.finish_tables(run, plan)  # kept as they are when nothing changed
         br.prune_assets(run)
         report = br.build_report(run, plan, counts, time.perf_counter() - t_start, processed, stage_seconds)
         report["executor"] = where  # processes | threads | dask (see choose_executor)
+        report["tables_rewritten"] = rewritten
         if pool is not None:
             report["worker_processes"], report["worker_restarts"] = pool.n, pool.restarts
         report["camera_rows_unmatched"] = cameras.unmatched({it.rel for it in plan.items})

@@ -118,6 +118,12 @@ class RunDir:
     def lock(self) -> Path: return self.root / ".lock"
     @property
     def input_stamps(self) -> Path: return self.root / ".input_stamps.parquet"
+    @property
+    def compacted(self) -> Path: return self.root / ".compacted.json"
+
+    def bookkeeping(self) -> tuple[Path, ...]:
+        """The build's own files beside the outputs: the input stamps and the compaction record."""
+        return (self.input_stamps, self.compacted)
 
     def outputs(self) -> tuple[Path, ...]:
         """The top-level output files: the four tables, the signals XML and the report."""

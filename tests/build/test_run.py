@@ -241,26 +241,19 @@ def test_inputs_are_keyed_in_listing_order_on_threads(tmp_path):
     assert len({it.key for it in sequential}) == 151 and any(it.problem for it in sequential)
 
 
-def test_a_failing_table_compaction_leaves_every_table_as_it_was(images, tmp_path, monkeypatch):
+def test_a_failing_table_compaction_leaves_every_table_as_it_was(images, tmp_path, monkeypatch, full_disk_on):
     monkeypatch.setattr(br, "process_image", fake_process)
     out = tmp_path / "o"
     _run(images, out)
     before = {name: (out / f"{name}.parquet").read_bytes() for name in br.TABLES}
     assert any(r["image"] == "sub/im01.jpg" for r in pq.read_table(out / "signs.parquet").to_pylist())
     (images / "sub" / "im01.jpg").unlink()  # the next compaction would drop its rows
-    real = br._compact_table
-
-    def parts_fail(run, name, *a):
-        if name == "parts":
-            raise OSError(28, "No space left on device")
-        return real(run, name, *a)
-
-    monkeypatch.setattr(br, "_compact_table", parts_fail)
+    full_disk_on("parts")
     with pytest.raises(OSError, match="No space left"):
         _run(images, out)
     assert {name: (out / f"{name}.parquet").read_bytes() for name in br.TABLES} == before
     assert not list(out.glob(".*.tmp"))
-    monkeypatch.setattr(br, "_compact_table", real)
+    full_disk_on(None)
     _run(images, out)
     assert not any(r["image"] == "sub/im01.jpg" for r in pq.read_table(out / "signs.parquet").to_pylist())
 

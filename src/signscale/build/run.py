@@ -8,6 +8,7 @@ Layout of a run folder (``signscale.workspace.RunDir``)::
     DIR/.batches/<batch_id>.done.json         written last: the batch's commit record
     DIR/.lock                                 held (flock) while a build writes
     DIR/.input_stamps.parquet                 each input's listing stamp and sha256, for the next plan
+    DIR/.compacted.json                       what the top-level tables were compacted from
 
 Crash safety: a batch counts only once its ``done.json`` exists (written atomically after
 its part files and assets). A run killed at any point leaves at most an uncommitted batch,
@@ -324,7 +325,7 @@ def clean_temporaries(run: RunDir) -> int:
     """Remove atomic-write temporaries (``.<name>.*.tmp``) of the build's own outputs that a
     killed run left in the run folder and its assets (a writer killed between creating its
     temporary and the rename). Other files, other programs' temporaries among them, stay."""
-    stale = [p for f in (*run.outputs(), run.input_stamps) for p in run.root.glob(f".{f.name}.*.tmp")]
+    stale = [p for f in (*run.outputs(), *run.bookkeeping()) for p in run.root.glob(f".{f.name}.*.tmp")]
     if run.assets.is_dir():
         stale += run.assets.glob(".*.glb.*.tmp")
     n = 0
@@ -460,6 +461,85 @@ def compact(run: RunDir, plan: Plan) -> dict[str, int]:
     threads), so memory stays bounded by one batch and one row group (:data:`ROW_GROUP_BYTES`)
     per table. Rows are ordered by input path then by batch order; every key appears once.
     """
+    owner, batch_order, order, _ = _owners(run, plan)
+    return _compact_owned(run, owner, batch_order, order)
+
+
+#: Part of every compaction record's digest: bump it when the compacted tables' layout changes
+#: (their rows are what the committed batches hold either way), and a run folder's next build
+#: compacts its tables again instead of taking them as current.
+COMPACTION_FORMAT = 1
+
+
+def finish_tables(run: RunDir, plan: Plan) -> tuple[dict[str, int], bool]:
+    """:func:`compact` and :func:`write_signals_xml`, unless the top-level tables are already
+    what they would write: (row counts per table, whether they were written).
+
+    What a compaction writes is decided by which committed batch owns each present input, in
+    input order, and by those batches' commit records; their digest (:func:`_compaction_digest`)
+    is recorded in ``.compacted.json`` with the tables' and the signals file's stat (size,
+    modification time, inode) once they are written. A rerun that finds the same digest and
+    the same files (nothing new, changed, removed or retired; the outputs not touched since)
+    keeps them: a scheduled build over a million images with nothing new does not rewrite
+    them. Any difference, a missing or damaged record included, compacts again; the record is
+    removed before the tables are replaced and written after, so a build killed in between
+    leaves none."""
+    owner, batch_order, order, docs = _owners(run, plan)
+    digest = _compaction_digest(owner, batch_order, order, docs)
+    counts = _recorded_counts(run, digest)
+    if counts is not None:
+        return counts, False
+    run.compacted.unlink(missing_ok=True)
+    counts = _compact_owned(run, owner, batch_order, order)
+    write_signals_xml(run)
+    schema.atomic_write_json(run.compacted, {"format": COMPACTION_FORMAT, "digest": digest, "counts": counts,
+                                             "files": _output_stats(run)})
+    return counts, True
+
+
+def _compaction_digest(owner: dict[str, str], batch_order: list[str], order: dict[str, int],
+                       docs: dict[str, dict]) -> str:
+    h = hashlib.sha256(f"compaction {COMPACTION_FORMAT}\0schema {schema.SCHEMA_VERSION}\n".encode())
+    for b in batch_order:  # a batch committed again (retired, then redone) has a new record
+        h.update(f"{b}\0{docs[b].get('committed_at')!r}\n".encode())
+    for k in sorted(owner, key=order.__getitem__):
+        h.update(f"{k}\0{owner[k]}\n".encode())
+    return h.hexdigest()
+
+
+def _output_stats(run: RunDir) -> dict[str, list[int]] | None:
+    """size, modification time (ns) and inode of each table and the signals file; None when
+    one is missing."""
+    out = {}
+    for p in (*(getattr(run, name) for name in TABLES), run.signals_xml):
+        try:
+            st = p.stat()
+        except OSError:
+            return None
+        out[p.name] = [st.st_size, st.st_mtime_ns, st.st_ino]
+    return out
+
+
+def _recorded_counts(run: RunDir, digest: str) -> dict[str, int] | None:
+    """The row counts of the compaction record when it is for ``digest`` and the outputs are
+    still the files it describes; else None (no record, an unreadable one, another digest,
+    outputs missing or changed)."""
+    try:
+        rec = json.loads(run.compacted.read_text())
+        if rec.get("format") != COMPACTION_FORMAT or rec.get("digest") != digest:
+            return None
+        counts = {name: rec["counts"][name] for name in TABLES}
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return None
+    if not all(type(v) is int and v >= 0 for v in counts.values()):
+        return None
+    stats = _output_stats(run)
+    return counts if stats is not None and stats == rec.get("files") else None
+
+
+def _owners(run: RunDir, plan: Plan) -> tuple[dict[str, str], list[str], dict[str, int], dict[str, dict]]:
+    """(owning batch of each present input's key, the batches in input order of their first
+    key, input order of the keys, commit record of each batch id)."""
     order = {it.key: i for i, it in enumerate(plan.items)}
     want = {it.key: it.work_id for it in plan.items}
     docs = [json.loads(m.read_text()) for m in sorted(run.batches.glob("*.done.json"))]
@@ -478,6 +558,11 @@ def compact(run: RunDir, plan: Plan) -> dict[str, int]:
     for k, b in owner.items():
         first[b] = min(first.get(b, order[k]), order[k])
     batch_order = sorted(first, key=first.__getitem__)
+    return owner, batch_order, order, {doc["batch_id"]: doc for doc in docs}
+
+
+def _compact_owned(run: RunDir, owner: dict[str, str], batch_order: list[str], order: dict[str, int]) -> dict[str, int]:
+    """Write the four tables from the rows ``owner`` assigns to each batch of ``batch_order``."""
     # one thread per table: Parquet reads, zstd writes and fsyncs release the GIL, and the
     # workers are idle while the build compacts (the tables are independent files). The
     # threads write temporaries only; the tables replace the old ones once all four are
