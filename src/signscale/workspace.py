@@ -120,10 +120,13 @@ class RunDir:
     def input_stamps(self) -> Path: return self.root / ".input_stamps.parquet"
     @property
     def compacted(self) -> Path: return self.root / ".compacted.json"
+    @property
+    def pushed_outputs(self) -> Path: return self.root / ".pushed_outputs.json"
 
     def bookkeeping(self) -> tuple[Path, ...]:
-        """The build's own files beside the outputs: the input stamps and the compaction record."""
-        return (self.input_stamps, self.compacted)
+        """The build's own files beside the outputs: the input stamps, the compaction record and
+        (in a staging folder of a URL ``--out``) what was last uploaded of the outputs."""
+        return (self.input_stamps, self.compacted, self.pushed_outputs)
 
     def outputs(self) -> tuple[Path, ...]:
         """The top-level output files: the four tables, the signals XML and the report."""

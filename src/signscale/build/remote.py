@@ -10,9 +10,10 @@ to the URL:
   what killed runs left there (upload temporaries, part files without a record) is removed;
 * after each committed batch, its part files, assets and commit record are pushed (commit
   record last);
-* at the end, the compacted tables and the report are pushed, and GLBs on the URL that the
-  compacted ``signs.parquet`` does not refer to are removed (not the ones merely missing from
-  this machine's staging folder).
+* at the end, the compacted tables and the report are pushed (a table that is the file
+  uploaded last time, still on the URL, is not: :meth:`RemoteRun.push_outputs`), and GLBs on
+  the URL that the compacted ``signs.parquet`` does not refer to are removed (not the ones
+  merely missing from this machine's staging folder).
 
 Every object is uploaded to a temporary name and then moved into place, so readers of the
 bucket never see a partial file (on stores without atomic rename, ``mv`` is copy + delete and
@@ -22,10 +23,12 @@ the temporary name still keeps partial uploads out of the final names).
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
 
 import pyarrow.parquet as pq
 
+from .. import schema
 from ..env import state_dir
 from ..workspace import RunDir
 
@@ -147,8 +150,37 @@ class RemoteRun:
                 pushed += 1
         return dropped, pushed
 
-    def push_outputs(self, names: list[str]) -> None:
-        self.push([n for n in names if (self.local.root / n).exists()])
+    def push_outputs(self, names: list[str]) -> list[str]:
+        """Upload the top-level outputs ``names`` of the staging folder, except those that are
+        the very files uploaded last time (the same size, modification time and inode here, as
+        recorded in ``.pushed_outputs.json`` after that upload) and that are still on the URL
+        with their size: a build that kept its tables (nothing new) uploads its report only.
+        Returns the names uploaded."""
+        try:
+            done = json.loads(self.local.pushed_outputs.read_text())
+            if not isinstance(done, dict):
+                done = {}
+        except (OSError, ValueError):
+            done = {}
+        todo, stats = [], {}
+        for name in names:
+            path = self.local.root / name
+            try:
+                st = path.stat()
+            except FileNotFoundError:
+                continue
+            stats[name] = [st.st_size, st.st_mtime_ns, st.st_ino]
+            if done.get(name) != stats[name] or self._remote_size(name) != st.st_size:
+                todo.append(name)
+        self.push(todo)
+        schema.atomic_write_json(self.local.pushed_outputs, stats)
+        return todo
+
+    def _remote_size(self, rel: str) -> int | None:
+        try:
+            return int(self.fs.info(self._remote(rel))["size"])
+        except (FileNotFoundError, KeyError, TypeError, ValueError):
+            return None
 
     def prune_assets(self, keep: set[str]) -> None:
         remote_assets = self._remote("assets")
