@@ -220,6 +220,7 @@ def build_flow(images: str, out: str, camera: str | None = None, model: str | No
     ``changed_settings_kept``). An input whose stamp (size, times and inode, or an object's
     version) is what it was when an earlier build of ``out`` hashed it is not read again to be
     keyed; ``rehash`` reads every input (``report.json``: ``inputs_hashed``, ``inputs_stamp_reused``).
+    The top-level tables are kept when nothing they are made of changed (``tables_rewritten``).
 
     Batches are Prefect tasks on threads (or on the Dask cluster at ``dask``); with the
     ``processes`` executor each task's thread hands its batch to one of ``workers`` local
