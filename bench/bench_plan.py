@@ -7,8 +7,9 @@ Two image roots, the bundled samples replicated with distinct bytes (as in ``ben
 
 1. a local folder (the files in the page cache: the cheapest case for reading them);
 2. the same files behind an fsspec filesystem that waits ``--latency-ms`` before each file it
-   opens (``slowfile://``, a local filesystem with an object store's first-byte latency; no
-   network), which is what a bucket of images costs to read.
+   opens and lists a version with each file (``slowfile://``, a local filesystem with an object
+   store's first-byte latency and listing; no network), which is what a bucket of images costs
+   to read.
 
 Each case: one plan that hashes everything (and records the stamps), then ``--rounds``
 alternating plans with stamps and with ``rehash``; the medians. Only planning is timed (the
@@ -39,7 +40,9 @@ from bench.machine import describe  # noqa: E402
 
 
 def _slow_filesystem(latency_s: float):
-    """Register ``slowfile://``: the local filesystem, ``latency_s`` before each file opened."""
+    """Register ``slowfile://``: the local filesystem, ``latency_s`` before each file opened,
+    and in its listings a ``generation`` (inode and modification time), which stands for the
+    version an object store lists with every object (S3 and Azure ETags, GCS generations)."""
     import fsspec
     from fsspec.implementations.local import LocalFileSystem
 
@@ -50,6 +53,14 @@ def _slow_filesystem(latency_s: float):
         def _open(self, path, mode="rb", **kw):
             time.sleep(latency_s)
             return super()._open(path, mode=mode, **kw)
+
+        def ls(self, path, detail=False, **kw):
+            out = super().ls(path, detail=detail, **kw)
+            if detail:
+                for info in out:
+                    if info.get("type") == "file":
+                        info["generation"] = f"{info['ino']}.{int(info['mtime'] * 1e9)}"
+            return out
 
         @classmethod
         def _strip_protocol(cls, path):

@@ -266,6 +266,7 @@ SIGNALS = pa.schema([
 
 # ---------------------------------------------------------------- build bookkeeping
 INPUT_STAMPS = pa.schema([
+    _f("image_root", S, False, "the image folder (resolved) or URL the path is relative to"),
     _f("image", S, False, "input path relative to the image root"),
     _f("stamp", S, False, "what the listing saw of the file: size, times, inode (local) or the store's versions"),
     _f("input_sha256", S, False, "sha256 of the input's bytes while it had that stamp"),

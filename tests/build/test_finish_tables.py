@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import pyarrow.parquet as pq
 import pytest
@@ -89,8 +90,8 @@ def test_a_changed_input_set_compacts_again(images, tmp_path, change):
     assert _rows(out) == _rows(clean)
 
 
-@pytest.mark.parametrize("damage", ["table_deleted", "table_replaced", "xml_deleted", "record_garbage",
-                                    "record_other_digest", "record_bad_counts", "record_missing"])
+@pytest.mark.parametrize("damage", ["table_deleted", "table_replaced", "table_edited_in_place", "xml_deleted",
+                                    "record_garbage", "record_other_digest", "record_bad_counts", "record_missing"])
 def test_touched_outputs_or_a_damaged_record_compact_again(images, tmp_path, damage):
     out = tmp_path / "o"
     counts, _ = build(images, out)
@@ -101,6 +102,15 @@ def test_touched_outputs_or_a_damaged_record_compact_again(images, tmp_path, dam
     elif damage == "table_replaced":  # someone's edited copy put in its place
         t = pq.read_table(out / "signs.parquet")
         pq.write_table(t.slice(0, 1), out / "signs.parquet")
+    elif damage == "table_edited_in_place":  # the same size and inode, the modification time put back
+        f = out / "signs.parquet"
+        st = f.stat()
+        t = pq.read_table(f)
+        data = bytearray(f.read_bytes())
+        with open(f, "r+b") as fh:
+            fh.write(bytes(data))  # rewritten (the same bytes here: only the identity tells)
+        os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))
+        assert f.stat().st_mtime_ns == st.st_mtime_ns and pq.read_table(f).equals(t)
     elif damage == "xml_deleted":
         (out / "signals.xodr.xml").unlink()
     elif damage == "record_garbage":
@@ -140,3 +150,61 @@ def test_other_settings_or_kept_results_compact_again(images, tmp_path):
     counts2, rewritten2 = build(images, out, work=lambda it: br.work_key(it.key, "settings-2", ""))
     assert rewritten2 and counts2 == counts
     assert build(images, out, work=lambda it: br.work_key(it.key, "settings-2", ""))[1] is False
+
+
+def test_a_build_killed_after_the_tables_but_before_the_signals_file_compacts_again(images, tmp_path, monkeypatch):
+    out = tmp_path / "o"
+    build(images, out)
+    (images / "im05.jpg").unlink()
+    real = br.write_signals_xml
+
+    def killed(run):
+        raise KeyboardInterrupt  # the build stops between the tables' swap and the record
+
+    monkeypatch.setattr(br, "write_signals_xml", killed)
+    with pytest.raises(KeyboardInterrupt):
+        build(images, out)
+    assert not (out / ".compacted.json").exists()
+    monkeypatch.setattr(br, "write_signals_xml", real)
+    counts, rewritten = build(images, out)
+    assert rewritten and (out / "signals.xodr.xml").read_text().count("<signal ") == counts["signals"]
+    assert not any(r["image"] == "im05.jpg" for r in _rows(out)["signs"])
+
+
+def test_the_build_driver_reports_what_it_read_and_kept(images, tmp_path, monkeypatch, shipped_models):
+    """``run_build`` itself (no Prefect): a second build of settled inputs reads none of them and
+    keeps the tables; on a URL ``--out`` it then uploads its report only."""
+    from concurrent.futures import Future
+
+    from flows.build_assets import run_build
+    from signscale.build.remote import RemoteRun
+
+    monkeypatch.setattr(br, "RACY_SECONDS", 0.0)
+    monkeypatch.setenv("SIGNSCALE_HOME", str(tmp_path / "home"))
+
+    def submit(batch, ctx, pool):
+        fut: Future = Future()
+        fut.set_result(br.process_batch(batch, ctx))
+        return fut
+
+    uploads: list[str] = []
+    real_push = RemoteRun.push
+    monkeypatch.setattr(RemoteRun, "push", lambda self, rels: (uploads.extend(rels), real_push(self, rels))[1])
+    url = f"memory://driver-{os.getpid()}-{tmp_path.name}"
+    try:
+        for out in (str(tmp_path / "o"), url):
+            first = run_build(str(images), out, model=str(shipped_models), workers=1, submit=submit)
+            assert first["inputs_hashed"] == 9 and first["tables_rewritten"] is True
+            uploads.clear()
+            again = run_build(str(images), out, model=str(shipped_models), workers=1, submit=submit)
+            assert again["processed"] == 0 and again["signs"] == first["signs"]
+            assert again["inputs_hashed"] == 0 and again["inputs_stamp_reused"] == 9
+            assert again["tables_rewritten"] is False
+            if out == url:
+                assert uploads == ["report.json"]
+    finally:
+        import fsspec
+
+        fs = fsspec.filesystem("memory")
+        if fs.exists(url[len("memory://"):]):
+            fs.rm(url[len("memory://"):], recursive=True)

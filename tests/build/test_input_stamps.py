@@ -110,7 +110,7 @@ def test_a_file_hashed_right_after_it_changed_is_hashed_again_next_time(folder, 
 def test_settled_files_are_stamped_with_the_default_racy_window(folder, tmp_path, reads, monkeypatch):
     run = RunDir(tmp_path / "out")
     later = time.time() + 2 * br.RACY_SECONDS + 1  # the clock of a plan made some seconds on
-    monkeypatch.setattr(br.time, "time", lambda: later)
+    monkeypatch.setattr(br, "_now", lambda: later)
     br.plan_build(str(folder), run)
     reads.clear()
     assert br.plan_build(str(folder), run).stamp_reused == 6 and reads == []
@@ -144,19 +144,25 @@ def test_an_unchanged_listing_does_not_rewrite_the_stamps(folder, tmp_path, not_
     assert (run.input_stamps.stat().st_mtime_ns, run.input_stamps.stat().st_ino) == before
 
 
-@pytest.mark.parametrize("damage", ["garbage", "wrong_columns", "bad_hash"])
+@pytest.mark.parametrize("damage", ["garbage", "wrong_columns", "truncated_footer", "flipped_bytes", "bad_hash"])
 def test_a_damaged_stamps_file_costs_a_rehash_never_a_wrong_key(folder, tmp_path, reads, not_racy, damage):
     run = RunDir(tmp_path / "out")
     first = br.plan_build(str(folder), run)
+    data = run.input_stamps.read_bytes()
     if damage == "garbage":
         run.input_stamps.write_bytes(b"PAR1 not parquet at all")
     elif damage == "wrong_columns":
         pq.write_table(pa.table({"image": ["im0.jpg"]}), run.input_stamps)
+    elif damage == "truncated_footer":
+        run.input_stamps.write_bytes(data[:-7])
+    elif damage == "flipped_bytes":  # the column names and values in the footer, garbled
+        run.input_stamps.write_bytes(data[:-300] + bytes(b ^ 0xA5 for b in data[-300:-8]) + data[-8:])
     else:  # a row claiming another hash for an input, one that is not a sha256
         t = pq.read_table(run.input_stamps)
+        i = t.schema.get_field_index("input_sha256")
         shas = ["NOT-A-HASH" if rel == "im0.jpg" else s
-                for rel, s in zip(t.column("image").to_pylist(), t.column("input_sha256").to_pylist())]
-        pq.write_table(t.set_column(2, "input_sha256", pa.array(shas)), run.input_stamps)
+                for rel, s in zip(t.column("image").to_pylist(), t.column(i).to_pylist())]
+        pq.write_table(t.set_column(i, "input_sha256", pa.array(shas)), run.input_stamps)
     reads.clear()
     if damage == "bad_hash":
         second = br.plan_build(str(folder), run)
@@ -166,9 +172,45 @@ def test_a_damaged_stamps_file_costs_a_rehash_never_a_wrong_key(folder, tmp_path
             second = br.plan_build(str(folder), run)
         assert len(reads) == 6
     assert _keys(second) == _keys(first)
-    schema.read_table(run.input_stamps, "input_stamps")  # rewritten whole
+    assert schema.read_table(run.input_stamps, "input_stamps").num_rows == 6  # written anew, whole
     reads.clear()
     assert br.plan_build(str(folder), run).hashed == 0
+
+
+def test_another_image_root_into_the_same_folder_reuses_nothing(folder, tmp_path, reads, not_racy):
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(folder, other)  # the same paths and bytes, other files
+    run = RunDir(tmp_path / "out")
+    br.plan_build(str(folder), run)
+    reads.clear()
+    assert br.plan_build(str(other), run).hashed == 6 and len(reads) == 6
+    reads.clear()
+    assert br.plan_build(str(other), run).hashed == 0
+    assert set(pq.read_table(run.input_stamps).column("image_root").to_pylist()) == {str(other.resolve())}
+
+
+def test_a_link_pointed_at_another_file_is_read_again(tmp_path, reads, not_racy):
+    d = tmp_path / "imgs"
+    d.mkdir()
+    a, b = tmp_path / "a.bin", tmp_path / "b.bin"
+    a.write_bytes(b"A" * 64)
+    b.write_bytes(b"B" * 64)
+    os.utime(b, ns=(a.stat().st_atime_ns, a.stat().st_mtime_ns))
+    (d / "im.jpg").symlink_to(a)
+    run = RunDir(tmp_path / "out")
+    br.plan_build(str(d), run)
+    (d / "im.jpg").unlink()
+    (d / "im.jpg").symlink_to(b)
+    reads.clear()
+    plan = br.plan_build(str(d), run)
+    assert reads == ["im.jpg"] and plan.items[0].sha256 == hashlib.sha256(b"B" * 64).hexdigest()
+
+
+def test_the_plan_keeps_no_stamps_once_they_are_recorded(folder, tmp_path, not_racy):
+    plan = br.plan_build(str(folder), RunDir(tmp_path / "out"))
+    assert all(it.stamp is None for it in plan.items) and plan.hashed == 6
 
 
 def test_a_killed_stamps_write_leaves_no_temporary_behind(folder, tmp_path, not_racy):
@@ -182,37 +224,87 @@ def test_a_killed_stamps_write_leaves_no_temporary_behind(folder, tmp_path, not_
 
 def test_store_stamps_from_fsspec_listings():
     t = dt.datetime(2026, 5, 1, 12, 0, tzinfo=dt.timezone.utc)
-    # a content version: trusted without a time
+    # a content version: trusted without a time; the times join it
     stamp, modified = inputs.store_stamp({"size": 10, "ETag": '"abc"', "LastModified": t})
-    assert modified is None and "ETag=\"abc\"" in stamp and "size=10" in stamp
+    assert modified is None and 'ETag="abc"' in stamp and "size=10" in stamp and repr(t.timestamp()) in stamp
     assert inputs.store_stamp({"size": 10, "ETag": '"abd"', "LastModified": t})[0] != stamp
-    # times only: the latest one decides the racy window
-    stamp, modified = inputs.store_stamp({"size": 10, "updated": "2026-05-01T12:00:00Z", "mtime": t.timestamp() - 5})
-    assert modified == t.timestamp()
-    assert inputs.store_stamp({"size": 10, "created": 1.5})[1] == 1.5
-    assert inputs.store_stamp({"size": 10, "mtime": dt.datetime(2026, 5, 1, 12)})[1] == t.timestamp()
-    # nothing that changes with the bytes: never stamped
+    assert inputs.store_stamp({"size": 10, "md5Hash": "x", "updated": "2026-05-01T12:00:00Z"})[0] == \
+        f"store:size=10:md5Hash=x:updated={t.timestamp()!r}"
+    assert inputs.store_stamp({"size": 10, "generation": 7, "updated": "not a time"})[0] == "store:size=10:generation=7"
+    # times alone do not tell a rewrite in place, the size alone neither: never stamped
+    assert inputs.store_stamp({"size": 10, "created": 1.5, "mtime": t}) == (None, None)
     assert inputs.store_stamp({"size": 10, "type": "file"}) == (None, None)
-    assert inputs.store_stamp({"size": 10, "updated": "not a time"}) == (None, None)
     assert inputs.store_stamp({"ETag": "x"}) == (None, None)  # no size
 
 
-def test_memory_filesystem_inputs_are_stamped_and_reused(tmp_path, reads, not_racy):
+def test_epoch_reads_numbers_datetimes_and_iso_strings():
+    t = dt.datetime(2026, 5, 1, 12, 0, tzinfo=dt.timezone.utc)
+    assert inputs._epoch(1.5) == 1.5 and inputs._epoch(t) == t.timestamp()
+    assert inputs._epoch(dt.datetime(2026, 5, 1, 12)) == t.timestamp()  # naive: UTC
+    assert inputs._epoch("2026-05-01T12:00:00Z") == t.timestamp()
+    assert inputs._epoch("soon") is None and inputs._epoch(True) is None
+
+
+@pytest.fixture
+def tagged_memory():
+    """``taggedmem://``: the memory filesystem with an ETag (the md5 of the bytes) in its listings."""
+    import fsspec
+    from fsspec.implementations.memory import MemoryFileSystem
+
+    class TaggedMemoryFileSystem(MemoryFileSystem):
+        protocol = ("taggedmem",)
+
+        @classmethod
+        def _strip_protocol(cls, path):
+            path = str(path)
+            return MemoryFileSystem._strip_protocol(path[len("taggedmem://"):] if path.startswith("taggedmem://")
+                                                    else path)
+
+        def find(self, path, maxdepth=None, withdirs=False, detail=False, **kw):
+            out = super().find(path, maxdepth=maxdepth, withdirs=withdirs, detail=detail, **kw)
+            if detail:
+                out = {p: {**info, "ETag": hashlib.md5(self.cat_file(p)).hexdigest()} if info.get("type") == "file"
+                       else info for p, info in out.items()}
+            return out
+
+    fsspec.register_implementation("taggedmem", TaggedMemoryFileSystem, clobber=True)
+    fs = fsspec.filesystem("taggedmem")
+    yield fs
+    if fs.exists("/stamps-in"):
+        fs.rm("/stamps-in", recursive=True)
+
+
+def test_store_inputs_with_a_version_are_stamped_and_reused(tmp_path, reads, tagged_memory):
+    fs = tagged_memory
+    for i in range(3):
+        fs.pipe(f"/stamps-in/im{i}.jpg", bytes([i]) * 50)
+    run = RunDir(tmp_path / "out")
+    first = br.plan_build("taggedmem://stamps-in", run)
+    assert first.hashed == 3 and pq.read_table(run.input_stamps).num_rows == 3
+    reads.clear()
+    assert br.plan_build("taggedmem://stamps-in", run).hashed == 0 and reads == []
+    with fs.open("/stamps-in/im1.jpg", "r+b") as fh:  # rewritten in place: the same size, a new ETag
+        fh.write(b"Q" * 50)
+    reads.clear()
+    plan = br.plan_build("taggedmem://stamps-in", run)
+    assert reads == ["im1.jpg"]
+    assert _keys(plan)["im1.jpg"][1] == hashlib.sha256(b"Q" * 50).hexdigest()
+
+
+def test_store_inputs_without_a_version_are_hashed_every_time(tmp_path, reads):
     import fsspec
 
     fs = fsspec.filesystem("memory")
     for i in range(3):
-        fs.pipe(f"/stamps-in/im{i}.jpg", bytes([i]) * 50)
+        fs.pipe(f"/stamps-plain/im{i}.jpg", bytes([i]) * 50)
     try:
         run = RunDir(tmp_path / "out")
-        first = br.plan_build("memory://stamps-in", run)
-        assert first.hashed == 3 and all(it.stamp.startswith("store:") for it in first.items)
+        br.plan_build("memory://stamps-plain", run)
+        with fs.open("/stamps-plain/im1.jpg", "r+b") as fh:  # in place: "created" stays as it was
+            fh.write(b"Q" * 50)
         reads.clear()
-        assert br.plan_build("memory://stamps-in", run).hashed == 0 and reads == []
-        fs.pipe("/stamps-in/im1.jpg", b"Q" * 50)  # a new object: a new creation time
-        reads.clear()
-        plan = br.plan_build("memory://stamps-in", run)
-        assert reads == ["im1.jpg"]
+        plan = br.plan_build("memory://stamps-plain", run)
+        assert sorted(reads) == ["im0.jpg", "im1.jpg", "im2.jpg"] and plan.stamp_reused == 0
         assert _keys(plan)["im1.jpg"][1] == hashlib.sha256(b"Q" * 50).hexdigest()
     finally:
-        fs.rm("/stamps-in", recursive=True)
+        fs.rm("/stamps-plain", recursive=True)

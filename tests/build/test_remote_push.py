@@ -55,11 +55,48 @@ def test_a_replaced_local_output_or_a_missing_or_other_remote_one_is_uploaded(re
     fs.pipe_file(f"{r.base}/report.json", b"short")  # another size on the URL
     assert r.push_outputs(NAMES) == ["report.json"]
     assert fs.cat_file(f"{r.base}/report.json") == b"report.json" * 10
+    # another writer's object of the same size (another machine, or the URL under an alias)
+    fs.pipe_file(f"{r.base}/signs.parquet", b"X" * len(b"signs.parquet" * 10))
+    assert r.push_outputs(NAMES) == ["signs.parquet"]
+    assert fs.cat_file(f"{r.base}/signs.parquet") == b"signs.parquet" * 10
+
+
+def test_an_edit_in_place_with_the_old_modification_time_is_uploaded(remote):
+    r, fs, uploads = remote
+    r.push_outputs(NAMES)
+    f = r.local.root / "parts.parquet"
+    st = f.stat()
+    f.write_bytes(b"Y" * st.st_size)  # the same size and inode
+    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert r.push_outputs(NAMES) == ["parts.parquet"]
 
 
 def test_a_damaged_upload_record_uploads_everything(remote):
     r, fs, uploads = remote
     r.push_outputs(NAMES)
-    for text in ("{broken", "[1, 2]"):
+    for text in ("{broken", "[1, 2]", '{"signs.parquet": [1, 2]}'):
         r.local.pushed_outputs.write_text(text)
         assert r.push_outputs(NAMES) == NAMES
+
+
+def test_a_pull_copies_the_commit_records_after_their_part_files(remote, monkeypatch):
+    r, fs, _ = remote
+    for name in ("b-1.done.json", "b-1.failures.parquet", "b-1.signs.parquet", "b-2.done.json", "b-2.parts.parquet"):
+        fs.pipe_file(f"{r.base}/.batches/{name}", name.encode())
+    copied: list[str] = []
+    real = r.fs.get_file
+
+    def get_file(src, dst, **kw):
+        if len(copied) == 2:
+            raise KeyboardInterrupt  # killed half way
+        copied.append(src.rsplit("/", 1)[-1])
+        return real(src, dst, **kw)
+
+    monkeypatch.setattr(r.fs, "get_file", get_file)
+    with pytest.raises(KeyboardInterrupt):
+        r.pull()
+    assert not list(r.local.batches.glob("*.done.json"))  # no record without its part files
+    monkeypatch.setattr(r.fs, "get_file", real)
+    assert r.pull() == 3
+    assert sorted(p.name for p in r.local.batches.iterdir() if not p.name.startswith(".")) == \
+        ["b-1.done.json", "b-1.failures.parquet", "b-1.signs.parquet", "b-2.done.json", "b-2.parts.parquet"]

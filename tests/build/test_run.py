@@ -357,3 +357,18 @@ def test_a_batch_commit_syncs_its_assets_at_once(images, tmp_path, monkeypatch):
     for n, s, f in per_batch:
         assert s == [n]  # one sync of all the batch's assets
         assert f == len(br.TABLES) + 1  # the part files and the commit record
+
+
+def test_a_file_name_that_is_not_utf8_is_a_failure_row_and_the_rest_goes_on(images, tmp_path, monkeypatch):
+    import os
+
+    monkeypatch.setattr(br, "process_image", fake_process)
+    fd = os.open(os.fsencode(images) + b"/caf\xe9 \xff.jpg", os.O_CREAT | os.O_WRONLY)  # Latin-1 bytes
+    os.write(fd, b"x" * 4)
+    os.close(fd)
+    out = tmp_path / "o"
+    _run(images, out)
+    failures = pq.read_table(out / "failures.parquet").to_pylist()
+    bad = [f for f in failures if f["image"] == "caf\\xe9 \\xff.jpg"]
+    assert len(bad) == 1 and bad[0]["stage"] == "load" and "not valid UTF-8" in bad[0]["message"]
+    assert "sub/im01.jpg" in {r["image"] for r in pq.read_table(out / "signs.parquet").to_pylist()}  # the rest built

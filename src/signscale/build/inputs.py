@@ -68,6 +68,12 @@ def _list_local(root: Path) -> Iterator[InputItem]:
             rel = full.relative_to(root).as_posix()
             problem, stamp, modified = None, None, None
             try:
+                rel.encode("utf-8")
+            except UnicodeEncodeError:  # bytes the file system gave that are not UTF-8
+                rel = printable_path(rel)
+                yield InputItem(rel, str(full), "file name is not valid UTF-8 (rename the file)")
+                continue
+            try:
                 st = full.stat()  # one stat, following links: ELOOP / ENOENT for broken ones
                 if stat.S_ISDIR(st.st_mode):
                     problem = "is a directory, not an image file"
@@ -82,20 +88,28 @@ def _list_local(root: Path) -> Iterator[InputItem]:
             yield InputItem(rel, str(full), problem, stamp, modified)
 
 
+def printable_path(rel: str) -> str:
+    """``rel`` with the bytes of its name that are not UTF-8 (decoded by Python as surrogates)
+    written as ``\\xNN``: a name that tables, keys and messages can hold."""
+    return rel.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
 def local_stamp(st: os.stat_result) -> tuple[str, float]:
     """(stamp, modified) of a local file from its stat: size, modification and change times
     (ns), inode and device. Rewriting a file changes its change time, which no tool can set
-    back (``touch -d`` and ``cp -p`` set the modification time only), and replacing it by a
-    rename changes its inode; ``modified`` is the later of the two times."""
+    back (``touch -d``, ``cp -p`` and ``rsync -t`` set the modification time only), and
+    replacing it by a rename changes its inode; ``modified`` is the change time (a
+    modification time copied from elsewhere may lie in the future)."""
     stamp = f"file:{st.st_size}:{st.st_mtime_ns}:{st.st_ctime_ns}:{st.st_ino}:{st.st_dev}"
-    return stamp, max(st.st_mtime_ns, st.st_ctime_ns) / 1e9
+    return stamp, st.st_ctime_ns / 1e9
 
 
-#: fields of an fsspec listing that change when an object's bytes change: content versions
-#: (S3 / GCS / Azure ETags, GCS hashes and generations, version ids), which need no time ...
+#: fields of an fsspec listing that change whenever an object's bytes change: content versions
+#: (S3 / GCS / Azure ETags, GCS hashes and generations, version ids). Times alone are not
+#: enough: a rewrite in place can keep them (the memory filesystem's ``created``, an SFTP or
+#: HDFS ``mtime`` copied with ``rsync -t``), so an object without a version is hashed every time.
 STORE_VERSION_FIELDS = ("ETag", "etag", "md5Hash", "crc32c", "generation", "VersionId", "version_id")
-#: ... and modification times (local and SFTP ``mtime``, S3 ``LastModified``, GCS ``updated``,
-#: Azure ``last_modified``, the memory filesystem's ``created``: a rewrite there is a new file)
+#: times that join the version in the stamp (a re-upload of the same bytes changes them too)
 STORE_TIME_FIELDS = ("mtime", "LastModified", "last_modified", "updated", "created")
 
 
@@ -120,17 +134,24 @@ def _epoch(value) -> float | None:
 
 
 def store_stamp(info: dict) -> tuple[str | None, float | None]:
-    """(stamp, modified) of an object from its fsspec listing entry: its size and every version
-    and time field present (:data:`STORE_VERSION_FIELDS`, :data:`STORE_TIME_FIELDS`). Without a
-    version field ``modified`` is the latest time field; with neither the stamp is None (the
-    size alone does not tell a rewrite), and the object is hashed on every build."""
+    """(stamp, modified) of an object from its fsspec listing entry: its size, every content
+    version (:data:`STORE_VERSION_FIELDS`) and time (:data:`STORE_TIME_FIELDS`) present;
+    ``modified`` None, as the version changes with every rewrite. Without a version (or a
+    size) the stamp is None, and the object is hashed on every build."""
     versions = [f"{k}={info[k]}" for k in STORE_VERSION_FIELDS if info.get(k) not in (None, "")]
-    times = {k: _epoch(info.get(k)) for k in STORE_TIME_FIELDS if info.get(k) is not None}
-    times = {k: v for k, v in times.items() if v is not None}
-    if info.get("size") is None or not (versions or times):
+    if info.get("size") is None or not versions:
         return None, None
-    parts = [f"size={info['size']}", *versions, *(f"{k}={v!r}" for k, v in sorted(times.items()))]
-    return "store:" + ":".join(parts), (None if versions else max(times.values()))
+    times = {k: _epoch(info.get(k)) for k in STORE_TIME_FIELDS if info.get(k) is not None}
+    parts = [f"size={info['size']}", *versions, *(f"{k}={v!r}" for k, v in sorted(times.items()) if v is not None)]
+    return "store:" + ":".join(parts), None
+
+
+def root_id(root: str) -> str:
+    """The image root as the input stamps record it: a local folder resolved, a URL as given
+    (without a trailing slash)."""
+    if is_url(root):
+        return str(root).rstrip("/")
+    return str(local_path(root).resolve())
 
 
 def list_images(root: str) -> Iterator[InputItem]:

@@ -47,13 +47,15 @@ class RemoteRun:
         return f"{self.base}/{rel}"
 
     def pull(self) -> int:
-        """Copy committed batches from the URL into the staging folder (missing ones only)."""
+        """Copy committed batches from the URL into the staging folder (missing ones only): the
+        part files first, the commit records after them, so that a pull killed half way never
+        leaves a record here whose part files are not."""
         self.local.batches.mkdir(parents=True, exist_ok=True)
         remote_batches = self._remote(".batches")
         if not self.fs.exists(remote_batches):
             return 0
         n = 0
-        for path in sorted(self.fs.find(remote_batches)):
+        for path in sorted(self.fs.find(remote_batches), key=lambda p: (p.endswith(".done.json"), p)):
             name = path.rsplit("/", 1)[-1]
             if name.startswith("."):
                 continue
@@ -152,35 +154,50 @@ class RemoteRun:
 
     def push_outputs(self, names: list[str]) -> list[str]:
         """Upload the top-level outputs ``names`` of the staging folder, except those that are
-        the very files uploaded last time (the same size, modification time and inode here, as
-        recorded in ``.pushed_outputs.json`` after that upload) and that are still on the URL
-        with their size: a build that kept its tables (nothing new) uploads its report only.
+        the very files uploaded last time (their :func:`~signscale.build.run.file_identity` here
+        as recorded in ``.pushed_outputs.json`` after that upload) and that are still the
+        objects that upload made (the same size and version fields, ETag or generation, and
+        times on the URL): a build that kept its tables (nothing new) uploads its report only.
         Returns the names uploaded."""
+        from .run import file_identity
+
         try:
             done = json.loads(self.local.pushed_outputs.read_text())
             if not isinstance(done, dict):
                 done = {}
         except (OSError, ValueError):
             done = {}
-        todo, stats = [], {}
+        todo, record = [], {}
         for name in names:
             path = self.local.root / name
             try:
-                st = path.stat()
+                ident = file_identity(path.stat())
             except FileNotFoundError:
                 continue
-            stats[name] = [st.st_size, st.st_mtime_ns, st.st_ino]
-            if done.get(name) != stats[name] or self._remote_size(name) != st.st_size:
+            last = done.get(name)
+            if not isinstance(last, dict) or last.get("local") != ident or last.get("remote") is None \
+                    or last["remote"] != self._remote_version(name):
                 todo.append(name)
+            record[name] = {"local": ident, "remote": None if name in todo else last["remote"]}
         self.push(todo)
-        schema.atomic_write_json(self.local.pushed_outputs, stats)
+        for name in todo:
+            record[name]["remote"] = self._remote_version(name)
+        schema.atomic_write_json(self.local.pushed_outputs, record)
         return todo
 
-    def _remote_size(self, rel: str) -> int | None:
+    def _remote_version(self, rel: str) -> str | None:
+        """The object at ``rel`` as the URL lists it: its size with every version and time field
+        present (:data:`~signscale.build.inputs.STORE_VERSION_FIELDS`, ``STORE_TIME_FIELDS``);
+        None when it is not there."""
+        from .inputs import STORE_TIME_FIELDS, STORE_VERSION_FIELDS
+
         try:
-            return int(self.fs.info(self._remote(rel))["size"])
-        except (FileNotFoundError, KeyError, TypeError, ValueError):
+            info = self.fs.info(self._remote(rel))
+        except FileNotFoundError:
             return None
+        fields = [f"size={info.get('size')}"] + [f"{k}={info[k]}" for k in (*STORE_VERSION_FIELDS, *STORE_TIME_FIELDS)
+                                                  if info.get(k) is not None]
+        return ":".join(fields)
 
     def prune_assets(self, keep: set[str]) -> None:
         remote_assets = self._remote("assets")

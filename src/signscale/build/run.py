@@ -44,7 +44,7 @@ import pyarrow.parquet as pq
 
 from .. import schema
 from ..workspace import RunDir
-from .inputs import InputItem, item_key, list_images, sha256_input
+from .inputs import InputItem, item_key, list_images, root_id, sha256_input
 from .load import MAX_BYTES
 from .pipeline import BuildContext, ImageResult, pin_threads_on_dask_worker, process_image
 
@@ -99,7 +99,8 @@ class PlannedItem:
     problem: str | None = None
     work: str = ""  # the work key (work_key): the input and the settings it is processed with
     #: the listing's stamp of the input when ``sha256`` may be reused for it on a later build
-    #: (:func:`keyed_inputs`), else None
+    #: (:func:`keyed_inputs`), else None; cleared in the plan :func:`plan_build` returns, once
+    #: :func:`write_stamps` has recorded it
     stamp: str | None = None
     hashed: bool = False  # its bytes were read and hashed by this plan (not taken from a stamp)
 
@@ -163,13 +164,14 @@ def batch_sizes(n: int, size: int, tail: int = 0) -> list[int]:
 #: hashed again on the next build: a rewrite right after the hash could leave a stamp whose
 #: times did not tick (coarse file-system clocks; FAT keeps 2 s), the "racy" case of git's index.
 RACY_SECONDS = 2.0
+_now = time.time  # the clock the racy window is measured on (tests move it)
 
 
 def _item_key(item: InputItem) -> PlannedItem:
     if item.problem:
         key = hashlib.sha256(f"{item.rel}\0problem\0{item.problem}".encode()).hexdigest()
         return PlannedItem(item.rel, item.url, key, None, item.problem)
-    hashed_at = time.time()
+    hashed_at = _now()
     try:
         sha = sha256_input(item, MAX_BYTES)  # = sha256(read_bytes(item, MAX_BYTES)), in pieces
     except OSError as exc:
@@ -233,39 +235,48 @@ def keyed_inputs(items: Iterable[InputItem], threads: int = PLAN_THREADS,
 _SHA256_HEX = re.compile(r"^[0-9a-f]{64}$")
 
 
-def read_stamps(run: RunDir) -> dict[str, tuple[str, str]]:
-    """path → (stamp, sha256) of the inputs the run folder's earlier builds hashed
-    (``.input_stamps.parquet``, :func:`write_stamps`). A missing file gives nothing; an
-    unreadable or malformed one is ignored with a warning (every input is then hashed, and
-    the file rewritten); a row whose hash is not 64 lowercase hex digits is left out."""
+def read_stamps(run: RunDir, root: str) -> dict[str, tuple[str, str]]:
+    """path → (stamp, sha256) of the inputs under image root ``root`` (:func:`inputs.root_id`)
+    that the run folder's earlier builds hashed (``.input_stamps.parquet``, :func:`write_stamps`),
+    read in record batches. A missing file gives nothing; a damaged one (unreadable, another
+    schema, undecodable) is removed with a warning, so every input is hashed again and the
+    file written anew; rows of another root and rows whose hash is not 64 lowercase hex digits
+    are left out."""
     path = run.input_stamps
     if not path.exists():
         return {}
-    try:
-        table = schema.read_table(path, "input_stamps")
-    except schema.SchemaError as exc:
-        warnings.warn(f"ignoring the input stamps of {run.root} (every input is hashed again): {exc}",
-                      stacklevel=2)
-        return {}
     out: dict[str, tuple[str, str]] = {}
-    for batch in table.to_batches(max_chunksize=READ_BATCH_ROWS):
-        cols = batch.to_pydict()
-        for rel, stamp, sha in zip(cols["image"], cols["stamp"], cols["input_sha256"]):
-            if _SHA256_HEX.match(sha) and rel not in out:
-                out[rel] = (stamp, sha)
+    try:
+        with pq.ParquetFile(path) as pf:
+            schema.validate(pf.schema_arrow.empty_table(), "input_stamps")
+            names = ["image_root", "image", "stamp", "input_sha256"]
+            for batch in pf.iter_batches(batch_size=READ_BATCH_ROWS, columns=names):
+                cols = batch.to_pydict()
+                for r, rel, stamp, sha in zip(*(cols[n] for n in names)):
+                    if r == root and rel is not None and stamp is not None and sha is not None \
+                            and _SHA256_HEX.match(sha) and rel not in out:
+                        out[rel] = (stamp, sha)
+    except Exception as exc:  # whatever is wrong with it, a rehash is the answer
+        warnings.warn(f"ignoring the damaged input stamps of {run.root} (every input is hashed again): "
+                      f"{type(exc).__name__}: {exc}", stacklevel=2)
+        path.unlink(missing_ok=True)
+        return {}
     return out
 
 
-def write_stamps(run: RunDir, items: list[PlannedItem], known: dict[str, tuple[str, str]]) -> bool:
-    """Record (atomically) the stamp and sha256 of every input in ``items`` that has a stamp to
-    reuse, for the next build; inputs no longer listed drop out. Not rewritten when it would
-    hold what ``known`` (what was read) holds: every stamped item was keyed from ``known``
-    (so matches its entry; listed paths are unique) and there are as many. Returns whether
-    it was written."""
+def write_stamps(run: RunDir, root: str, items: list[PlannedItem], known: dict[str, tuple[str, str]]) -> bool:
+    """Record (atomically) the stamp and sha256 of every input in ``items`` (under image root
+    ``root``) that has a stamp to reuse, for the next build; inputs no longer listed drop out.
+    Not rewritten when it would hold what ``known`` (what was read) holds: every stamped item
+    was keyed from ``known`` (so matches its entry; listed paths are unique) and there are as
+    many, and the file holds no other root's rows (:func:`read_stamps` then reads all of it).
+    Returns whether it was written."""
     stamped = [it for it in items if it.stamp is not None and it.sha256]
-    if run.input_stamps.exists() and len(stamped) == len(known) and not any(it.hashed for it in stamped):
+    if run.input_stamps.exists() and len(stamped) == len(known) and not any(it.hashed for it in stamped) \
+            and pq.read_metadata(run.input_stamps).num_rows == len(known):
         return False
-    table = pa.table({"image": pa.array([it.rel for it in stamped], pa.string()),
+    table = pa.table({"image_root": pa.array([root] * len(stamped), pa.string()),
+                      "image": pa.array([it.rel for it in stamped], pa.string()),
                       "stamp": pa.array([it.stamp for it in stamped], pa.string()),
                       "input_sha256": pa.array([it.sha256 for it in stamped], pa.string())})
     schema.write_table(table, run.input_stamps, "input_stamps")
@@ -363,12 +374,12 @@ def plan_build(images: str, run: RunDir, force: bool = False,
     run.batches.mkdir(parents=True, exist_ok=True)
     clean_uncommitted(run)
     clean_temporaries(run)
-    known = {} if force or rehash else read_stamps(run)
+    root = root_id(images)
+    known = {} if force or rehash else read_stamps(run, root)
     items = keyed_inputs(list_images(images), known=known)
-    write_stamps(run, items, known)
-    del known  # a million inputs' entries: not kept through the build
-    if work is not None:
-        items = [replace(it, work=work(it)) for it in items]
+    write_stamps(run, root, items, known)
+    del known  # a million inputs' entries: not kept through the build, nor their stamps
+    items = [replace(it, stamp=None, work=work(it) if work is not None else it.work) for it in items]
     committed = committed_work(run)
     changed = [it for it in items if it.key in committed and it.work_id not in committed[it.key]]
     retired: list[str] = []
@@ -477,8 +488,8 @@ def finish_tables(run: RunDir, plan: Plan) -> tuple[dict[str, int], bool]:
 
     What a compaction writes is decided by which committed batch owns each present input, in
     input order, and by those batches' commit records; their digest (:func:`_compaction_digest`)
-    is recorded in ``.compacted.json`` with the tables' and the signals file's stat (size,
-    modification time, inode) once they are written. A rerun that finds the same digest and
+    is recorded in ``.compacted.json`` with the tables' and the signals file's identity
+    (:func:`file_identity`) once they are written. A rerun that finds the same digest and
     the same files (nothing new, changed, removed or retired; the outputs not touched since)
     keeps them: a scheduled build over a million images with nothing new does not rewrite
     them. Any difference, a missing or damaged record included, compacts again; the record is
@@ -507,16 +518,20 @@ def _compaction_digest(owner: dict[str, str], batch_order: list[str], order: dic
     return h.hexdigest()
 
 
+def file_identity(st: os.stat_result) -> list[int]:
+    """What tells a file from its rewrite: size, modification and change times (ns), inode and
+    device (an edit in place with its modification time put back still moves the change time)."""
+    return [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino, st.st_dev]
+
+
 def _output_stats(run: RunDir) -> dict[str, list[int]] | None:
-    """size, modification time (ns) and inode of each table and the signals file; None when
-    one is missing."""
+    """:func:`file_identity` of each table and the signals file; None when one is missing."""
     out = {}
     for p in (*(getattr(run, name) for name in TABLES), run.signals_xml):
         try:
-            st = p.stat()
+            out[p.name] = file_identity(p.stat())
         except OSError:
             return None
-        out[p.name] = [st.st_size, st.st_mtime_ns, st.st_ino]
     return out
 
 
