@@ -495,8 +495,8 @@ def finish_tables(run: RunDir, plan: Plan) -> tuple[dict[str, int], bool]:
     them. Any difference, a missing or damaged record included, compacts again; the record is
     removed before the tables are replaced and written after, so a build killed in between
     leaves none."""
-    owner, batch_order, order, docs = _owners(run, plan)
-    digest = _compaction_digest(owner, batch_order, order, docs)
+    owner, batch_order, order, committed_at = _owners(run, plan)
+    digest = _compaction_digest(owner, batch_order, order, committed_at)
     counts = _recorded_counts(run, digest)
     if counts is not None:
         return counts, False
@@ -509,10 +509,10 @@ def finish_tables(run: RunDir, plan: Plan) -> tuple[dict[str, int], bool]:
 
 
 def _compaction_digest(owner: dict[str, str], batch_order: list[str], order: dict[str, int],
-                       docs: dict[str, dict]) -> str:
+                       committed_at: dict[str, float | None]) -> str:
     h = hashlib.sha256(f"compaction {COMPACTION_FORMAT}\0schema {schema.SCHEMA_VERSION}\n".encode())
     for b in batch_order:  # a batch committed again (retired, then redone) has a new record
-        h.update(f"{b}\0{docs[b].get('committed_at')!r}\n".encode())
+        h.update(f"{b}\0{committed_at[b]!r}\n".encode())
     for k in sorted(owner, key=order.__getitem__):
         h.update(f"{k}\0{owner[k]}\n".encode())
     return h.hexdigest()
@@ -552,9 +552,10 @@ def _recorded_counts(run: RunDir, digest: str) -> dict[str, int] | None:
     return counts if stats is not None and stats == rec.get("files") else None
 
 
-def _owners(run: RunDir, plan: Plan) -> tuple[dict[str, str], list[str], dict[str, int], dict[str, dict]]:
+def _owners(run: RunDir, plan: Plan) -> tuple[dict[str, str], list[str], dict[str, int], dict[str, float | None]]:
     """(owning batch of each present input's key, the batches in input order of their first
-    key, input order of the keys, commit record of each batch id)."""
+    key, input order of the keys, commit time of each batch id). The commit records are
+    dropped on return: a million inputs' records are not held through the compaction."""
     order = {it.key: i for i, it in enumerate(plan.items)}
     want = {it.key: it.work_id for it in plan.items}
     docs = [json.loads(m.read_text()) for m in sorted(run.batches.glob("*.done.json"))]
@@ -573,7 +574,7 @@ def _owners(run: RunDir, plan: Plan) -> tuple[dict[str, str], list[str], dict[st
     for k, b in owner.items():
         first[b] = min(first.get(b, order[k]), order[k])
     batch_order = sorted(first, key=first.__getitem__)
-    return owner, batch_order, order, {doc["batch_id"]: doc for doc in docs}
+    return owner, batch_order, order, {doc["batch_id"]: doc.get("committed_at") for doc in docs}
 
 
 def _compact_owned(run: RunDir, owner: dict[str, str], batch_order: list[str], order: dict[str, int]) -> dict[str, int]:
