@@ -259,7 +259,10 @@ def read_stamps(run: RunDir, root: str) -> dict[str, tuple[str, str]]:
     except Exception as exc:  # whatever is wrong with it, a rehash is the answer
         warnings.warn(f"ignoring the damaged input stamps of {run.root} (every input is hashed again): "
                       f"{type(exc).__name__}: {exc}", stacklevel=2)
-        path.unlink(missing_ok=True)
+        try:
+            path.unlink(missing_ok=True)
+        except OSError:  # the write that follows the plan says what is wrong with the folder
+            pass
         return {}
     return out
 
