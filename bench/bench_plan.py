@@ -103,13 +103,14 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results" / "plan.json")
     a = ap.parse_args()
+    from signscale import hashing
     from signscale.build import run as br
 
-    res: dict = {"machine": describe(), "plan_threads": br.PLAN_THREADS, "racy_seconds": br.RACY_SECONDS}
+    res: dict = {"machine": describe(), "plan_threads": br.PLAN_THREADS, "racy_seconds": hashing.RACY_S}
     with tempfile.TemporaryDirectory(prefix="signscale-bench-plan-") as d:
         tmp = Path(d)
         imgs = make_images(REPO / "data" / "samples" / "images", tmp / "imgs", max(a.n, a.slow_n))
-        time.sleep(br.RACY_SECONDS + 0.5)  # the copies settle: none is in the racy window
+        time.sleep(hashing.RACY_S + 0.5)  # the copies settle: none is in the racy window
         res["local"] = plan_times(str(imgs), tmp, a.rounds)
         if a.slow_n:
             _slow_filesystem(a.latency_ms / 1000.0)
@@ -117,7 +118,7 @@ def main() -> None:
             slow.mkdir()
             for p in sorted(imgs.glob("*.jpg"))[:a.slow_n]:
                 os.link(p, slow / p.name)  # the same file: its bytes and inode (a new change time)
-            time.sleep(br.RACY_SECONDS + 0.5)
+            time.sleep(hashing.RACY_S + 0.5)
             res["slowfile"] = {**plan_times(f"slowfile://{slow}", tmp, a.rounds), "latency_ms": a.latency_ms}
     rows = [("local folder", res["local"])] + ([("slowfile:// (%g ms per open)" % a.latency_ms, res["slowfile"])]
                                                if a.slow_n else [])

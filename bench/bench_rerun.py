@@ -78,7 +78,7 @@ def main() -> None:
     ap.add_argument("--results", type=Path, default=REPO / "bench" / "results" / "rerun.json")
     a = ap.parse_args()
     from flows.build_assets import run_build
-    from signscale.build import run as br
+    from signscale import hashing
     from signscale.workspace import RunDir
 
     models = REPO / "data" / "models"
@@ -88,7 +88,7 @@ def main() -> None:
         results = sample_results(models, tmp)
         sample_bytes = sorted(results, key=len, reverse=True)  # a longer sample first: no prefix mix-up
         imgs = make_images(REPO / "data" / "samples" / "images", tmp / "imgs", a.n)
-        time.sleep(br.RACY_SECONDS + 0.5)  # the copies settle: none is in the racy window
+        time.sleep(hashing.RACY_S + 0.5)  # the copies settle: none is in the racy window
 
         def submit(batch, ctx, pool):
             fut: Future = Future()

@@ -8,6 +8,7 @@ import os
 import pyarrow.parquet as pq
 import pytest
 
+from signscale import hashing
 from signscale.build import run as br
 from signscale.build.cameras import CameraTable
 from signscale.build.inputs import content_key
@@ -179,7 +180,7 @@ def test_the_build_driver_reports_what_it_read_and_kept(images, tmp_path, monkey
     from flows.build_assets import run_build
     from signscale.build.remote import RemoteRun
 
-    monkeypatch.setattr(br, "RACY_SECONDS", 0.0)
+    monkeypatch.setattr(hashing, "RACY_S", 0.0)
     monkeypatch.setenv("SIGNSCALE_HOME", str(tmp_path / "home"))
 
     def submit(batch, ctx, pool):

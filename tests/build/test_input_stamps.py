@@ -12,7 +12,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from signscale import schema
+from signscale import hashing, schema
 from signscale.build import inputs
 from signscale.build import run as br
 from signscale.workspace import RunDir
@@ -45,7 +45,7 @@ def reads(monkeypatch):
 @pytest.fixture
 def not_racy(monkeypatch):
     """Files written by the test a moment ago count as settled (the racy window is 0 s)."""
-    monkeypatch.setattr(br, "RACY_SECONDS", 0.0)
+    monkeypatch.setattr(hashing, "RACY_S", 0.0)
 
 
 def _keys(plan):
@@ -109,7 +109,7 @@ def test_a_file_hashed_right_after_it_changed_is_hashed_again_next_time(folder, 
 
 def test_settled_files_are_stamped_with_the_default_racy_window(folder, tmp_path, reads, monkeypatch):
     run = RunDir(tmp_path / "out")
-    later = time.time() + 2 * br.RACY_SECONDS + 1  # the clock of a plan made some seconds on
+    later = time.time() + 2 * hashing.RACY_S + 1  # the clock of a plan made some seconds on
     monkeypatch.setattr(br, "_now", lambda: later)
     br.plan_build(str(folder), run)
     reads.clear()

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-from ..hashing import sha256_stream
+from ..hashing import sha256_stream, stat_stamp
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".gif")
 
@@ -95,12 +95,12 @@ def printable_path(rel: str) -> str:
 
 
 def local_stamp(st: os.stat_result) -> tuple[str, float]:
-    """(stamp, modified) of a local file from its stat: size, modification and change times
-    (ns), inode and device. Rewriting a file changes its change time, which no tool can set
+    """(stamp, modified) of a local file from its stat: its :func:`~signscale.hashing.stat_stamp`
+    (device, inode, size, modification and change times in ns). Rewriting a file changes its change time, which no tool can set
     back (``touch -d``, ``cp -p`` and ``rsync -t`` set the modification time only), and
     replacing it by a rename changes its inode; ``modified`` is the change time (a
     modification time copied from elsewhere may lie in the future)."""
-    stamp = f"file:{st.st_size}:{st.st_mtime_ns}:{st.st_ctime_ns}:{st.st_ino}:{st.st_dev}"
+    stamp = "file:" + ":".join(map(str, stat_stamp(st)))
     return stamp, st.st_ctime_ns / 1e9
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from .. import schema
+from ..hashing import stat_stamp
 from ..env import state_dir
 from ..workspace import RunDir
 
@@ -154,13 +155,11 @@ class RemoteRun:
 
     def push_outputs(self, names: list[str]) -> list[str]:
         """Upload the top-level outputs ``names`` of the staging folder, except those that are
-        the very files uploaded last time (their :func:`~signscale.build.run.file_identity` here
+        the very files uploaded last time (their :func:`~signscale.hashing.stat_stamp` here
         as recorded in ``.pushed_outputs.json`` after that upload) and that are still the
         objects that upload made (the same size and version fields, ETag or generation, and
         times on the URL): a build that kept its tables (nothing new) uploads its report only.
         Returns the names uploaded."""
-        from .run import file_identity
-
         try:
             done = json.loads(self.local.pushed_outputs.read_text())
             if not isinstance(done, dict):
@@ -171,7 +170,7 @@ class RemoteRun:
         for name in names:
             path = self.local.root / name
             try:
-                ident = file_identity(path.stat())
+                ident = list(stat_stamp(path.stat()))
             except FileNotFoundError:
                 continue
             last = done.get(name)

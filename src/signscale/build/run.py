@@ -42,7 +42,7 @@ from typing import Callable, Iterable, Iterator
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .. import schema
+from .. import hashing, schema
 from ..workspace import RunDir
 from .inputs import InputItem, item_key, list_images, root_id, sha256_input
 from .load import MAX_BYTES
@@ -160,11 +160,10 @@ def batch_sizes(n: int, size: int, tail: int = 0) -> list[int]:
     return out
 
 
-#: A file whose stamp shows a change less than this many seconds before it was hashed is
-#: hashed again on the next build: a rewrite right after the hash could leave a stamp whose
-#: times did not tick (coarse file-system clocks; FAT keeps 2 s), the "racy" case of git's index.
-RACY_SECONDS = 2.0
-_now = time.time  # the clock the racy window is measured on (tests move it)
+#: the clock of the racy window (tests move it): a file whose stamp shows a change less than
+#: :data:`signscale.hashing.RACY_S` before it was hashed is hashed again on the next build (a
+#: rewrite right after the hash could leave a stamp whose times did not tick)
+_now = time.time
 
 
 def _item_key(item: InputItem) -> PlannedItem:
@@ -178,7 +177,7 @@ def _item_key(item: InputItem) -> PlannedItem:
         problem = f"cannot read: {exc.strerror or exc}"
         key = hashlib.sha256(f"{item.rel}\0problem\0{problem}".encode()).hexdigest()
         return PlannedItem(item.rel, item.url, key, None, problem)
-    trusted = item.stamp is not None and (item.modified is None or hashed_at - item.modified >= RACY_SECONDS)
+    trusted = item.stamp is not None and (item.modified is None or hashed_at - item.modified >= hashing.RACY_S)
     return PlannedItem(item.rel, item.url, item_key(item.rel, sha), sha, stamp=item.stamp if trusted else None,
                        hashed=True)
 
@@ -492,7 +491,7 @@ def finish_tables(run: RunDir, plan: Plan) -> tuple[dict[str, int], bool]:
     What a compaction writes is decided by which committed batch owns each present input, in
     input order, and by those batches' commit records; their digest (:func:`_compaction_digest`)
     is recorded in ``.compacted.json`` with the tables' and the signals file's identity
-    (:func:`file_identity`) once they are written. A rerun that finds the same digest and
+    (:func:`~signscale.hashing.stat_stamp`) once they are written. A rerun that finds the same digest and
     the same files (nothing new, changed, removed or retired; the outputs not touched since)
     keeps them: a scheduled build over a million images with nothing new does not rewrite
     them. Any difference, a missing or damaged record included, compacts again; the record is
@@ -521,18 +520,13 @@ def _compaction_digest(owner: dict[str, str], batch_order: list[str], order: dic
     return h.hexdigest()
 
 
-def file_identity(st: os.stat_result) -> list[int]:
-    """What tells a file from its rewrite: size, modification and change times (ns), inode and
-    device (an edit in place with its modification time put back still moves the change time)."""
-    return [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino, st.st_dev]
-
-
 def _output_stats(run: RunDir) -> dict[str, list[int]] | None:
-    """:func:`file_identity` of each table and the signals file; None when one is missing."""
+    """:func:`~signscale.hashing.stat_stamp` of each table and the signals file (a list, as the
+    record's JSON holds it); None when one is missing."""
     out = {}
     for p in (*(getattr(run, name) for name in TABLES), run.signals_xml):
         try:
-            out[p.name] = file_identity(p.stat())
+            out[p.name] = list(hashing.stat_stamp(p.stat()))
         except OSError:
             return None
     return out
