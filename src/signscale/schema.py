@@ -477,7 +477,8 @@ def atomic_write_files(items: Iterable[tuple[str | os.PathLike, bytes]]) -> list
     """Write each ``(path, data)`` as :func:`atomic_write_bytes` does (a temporary beside it,
     then a rename), all of them made durable by one sync of their filesystem(s) before the
     first rename instead of one fsync per file (a batch of the build's assets: one system call
-    instead of 64 fsyncs; README, Bulk build, for what it saved).
+    instead of 64 fsyncs; docs/benchmarks/bulk-build.md, session 16's syncfs run,
+    for what it saved).
 
     Where ``syncfs`` is not to be relied on (:func:`_syncfs`), each temporary is fsynced
     through its own handle, as :func:`atomic_write_bytes` does; where a ``syncfs`` call fails,

@@ -393,8 +393,8 @@ def _refined_board_quad(image: np.ndarray, quad: np.ndarray, source: str, det: D
     1.70 / 18.1 px with 2 when both starts were refined and the smaller mean edge residual
     won (the two residuals are alike, and the smaller did not pick the better start). Under
     strong perspective the keypoints too can lie tens of px off a sheared board's corners; the
-    colour region's quad is then the third start (README, section Sizing, **Corners from the
-    colour region**). When no start refines, the predicted quad stays.
+    colour region's quad is then the third start (docs/benchmarks/sizing.md,
+    **Corners from the colour region**). When no start refines, the predicted quad stays.
 
     Returns:
         ``(quad, source, refine_result, start)``: source ``refined`` (from any start) or the

@@ -186,8 +186,8 @@ class SizingConfig:
         cut_censor: treat the board dimension across a cut edge as a lower bound: the design
             match's size term and the snap to the standard sizes under the censored likelihood
             (:func:`signscale.size.failsafe.censored_nll`), the ratios to that dimension not
-            scored, the pose from the visible part. Off by default: measured neutral (README,
-            section Sizing, **Boards cut by an occluder**). ``cut_max_hidden``: the most of the
+            scored, the pose from the visible part. Off by default: measured neutral
+            (docs/benchmarks/sizing.md, **Boards cut by an occluder**). ``cut_max_hidden``: the most of the
             board an occluder may hide across a cut edge (the cut validation boards: up to
             46 %). ``cut_false_rate``: the weight of "the flagged edge is the board's own" in
             that likelihood (2 of the 9 flagged validation signs have no edge more than 1 % inside
@@ -343,7 +343,7 @@ class SizingConfig:
     snap_temperature: float | None = None
     snap_temperature_detected: float | None = None
     snap_correlated: bool = True
-    # chosen on the validation scenes (seed 6001, 200 scenes; README, Between two standard sizes)
+    # chosen on the validation scenes (seed 6001, 200 scenes; docs/benchmarks/sizing.md, Between two standard sizes)
     snap_tolerance: float | None = 0.08
     snap_tolerance_gain: float = 0.05
     # fitted by bench/bench_sizing.py --fit-detected on the validation scenes (seed 6001, 200 scenes;
