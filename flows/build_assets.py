@@ -148,6 +148,9 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
                              rehash=rehash or force)
         if remote and plan.retired:
             remote.retire(plan.retired, br.TABLES)
+        if remote and (plan.rewritten or plan.emptied):  # inputs no longer listed, forgotten there too
+            remote.push([f".batches/{bid}.done.json" for bid in plan.rewritten])
+            remote.retire(plan.emptied, br.TABLES)
         # worker processes take a batch in chunks, so any batch size keeps them busy to the end;
         # batches that are the unit of work (threads, Dask) are made small enough to balance
         size = batch_size if pool is not None else balanced_batch_size(len(plan.pending), batch_size, workers)

@@ -99,4 +99,5 @@ def test_a_pull_copies_the_commit_records_after_their_part_files(remote, monkeyp
     monkeypatch.setattr(r.fs, "get_file", real)
     assert r.pull() == 3
     assert sorted(p.name for p in r.local.batches.iterdir() if not p.name.startswith(".")) == \
-        ["b-1.done.json", "b-1.failures.parquet", "b-1.signs.parquet", "b-2.done.json", "b-2.parts.parquet"]
+        ["b-1.done.json", "b-1.failures.parquet", "b-1.pushed", "b-1.signs.parquet", "b-2.done.json",
+         "b-2.parts.parquet", "b-2.pushed"]  # a pulled record is on the URL: marked as pushed

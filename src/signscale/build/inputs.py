@@ -54,10 +54,22 @@ def local_path(path: str) -> Path:
     return Path(_strip_file_scheme(path))
 
 
+class ImageListingError(OSError):
+    """A folder under the image root could not be listed: the build stops before it writes."""
+
+
+def _listing_failed(exc: OSError) -> None:
+    """``os.walk``'s error handler: a folder it cannot list stops the listing. Going on would
+    take that folder's images for removed, and drop their rows and GLBs."""
+    name = printable_path(os.fsdecode(exc.filename)) if exc.filename is not None else "a folder"
+    raise ImageListingError(exc.errno, f"cannot list {name}: {exc.strerror or exc}; nothing was changed "
+                            "(its images would otherwise count as removed)") from exc
+
+
 def _list_local(root: Path) -> Iterator[InputItem]:
     if not root.is_dir():
         raise FileNotFoundError(f"image folder not found or not a folder: {root}")
-    for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
+    for dirpath, dirnames, filenames in os.walk(root, onerror=_listing_failed, followlinks=False):
         dirnames.sort()
         base = Path(dirpath)
         names = sorted(filenames + [d for d in dirnames if d.lower().endswith(IMAGE_EXTENSIONS)])

@@ -34,6 +34,16 @@ from ..env import state_dir
 from ..workspace import RunDir
 
 
+def _record_keys(manifest: Path) -> list[str]:
+    """The input keys of a local commit record (none when it does not parse: the plan's
+    :func:`~signscale.build.run.commit_records` removes such a record)."""
+    try:
+        keys = json.loads(manifest.read_bytes())["keys"]
+        return [k for k in keys if isinstance(k, str)] if isinstance(keys, list) else []
+    except (ValueError, TypeError, KeyError):
+        return []
+
+
 class RemoteRun:
     def __init__(self, url: str):
         import fsspec
@@ -66,6 +76,8 @@ class RemoteRun:
                 self.fs.get_file(path, str(tmp))
                 tmp.replace(target)
                 n += 1
+                if name.endswith(".done.json"):  # it is on the URL: gone from there later = retired
+                    self._pushed(name[: -len(".done.json")]).touch()
         return n
 
     def clean_uploads(self) -> int:
@@ -129,29 +141,54 @@ class RemoteRun:
     def reconcile(self, tables: tuple[str, ...]) -> tuple[int, int]:
         """Before :meth:`pull`: settle the staging folder's commit records that the URL lacks.
 
-        One that was pushed (its marker exists) was retired on the URL by a run elsewhere: it
-        is dropped here, so it cannot stand beside the batch that replaced it. One that was
-        never pushed (a run killed between its local commit and the upload) is pushed now,
-        with its assets. Returns (dropped, pushed).
+        One that was pushed (its marker exists, also for a record pulled from the URL) was
+        retired on the URL by a run elsewhere: it is dropped here, so it cannot stand beside the
+        batch that replaced it. One that was never pushed (a run killed between its local
+        commit and the upload) is pushed now, with its assets, unless a commit record on the URL
+        already holds one of its inputs (another machine processed them since, perhaps with
+        other settings): then it is dropped with its GLBs here, so its GLBs never overwrite
+        that machine's. Returns (dropped, pushed).
         """
         on_url = self._remote_names(".batches")
+        url_keys: set[str] | None = None  # the inputs the URL's records hold, read when needed
         dropped = pushed = 0
         for manifest in sorted(self.local.batches.glob("*.done.json")):
             bid = manifest.name[: -len(".done.json")]
             marker = self._pushed(bid)
             if manifest.name in on_url:
                 marker.touch()
-            elif marker.exists():
+                continue
+            if marker.exists():
                 manifest.unlink()
                 marker.unlink()
                 dropped += 1
-            else:
-                signs = self.local.batches / f"{bid}.signs.parquet"
-                assets = [a for a in pq.read_table(signs, columns=["asset"]).column("asset").to_pylist()
-                          if a and (self.local.root / a).is_file()] if signs.is_file() else []
-                self.push_batch(bid, assets, tables)
-                pushed += 1
+                continue
+            signs = self.local.batches / f"{bid}.signs.parquet"
+            assets = [a for a in pq.read_table(signs, columns=["asset"]).column("asset").to_pylist()
+                      if a] if signs.is_file() else []
+            if url_keys is None:
+                url_keys = self._url_record_keys(on_url)
+            if url_keys.intersection(_record_keys(manifest)):
+                manifest.unlink()
+                for a in assets:
+                    (self.local.root / a).unlink(missing_ok=True)
+                dropped += 1
+                continue
+            self.push_batch(bid, [a for a in assets if (self.local.root / a).is_file()], tables)
+            pushed += 1
         return dropped, pushed
+
+    def _url_record_keys(self, names: set[str]) -> set[str]:
+        """The input keys of the commit records ``names`` in the URL's ``.batches`` (a record
+        that does not parse holds none)."""
+        keys: set[str] = set()
+        for name in sorted(n for n in names if n.endswith(".done.json")):
+            try:
+                doc = json.loads(self.fs.cat_file(self._remote(f".batches/{name}")))
+                keys.update(k for k in doc["keys"] if isinstance(k, str))
+            except (FileNotFoundError, ValueError, TypeError, KeyError):
+                continue
+        return keys
 
     def push_outputs(self, names: list[str]) -> list[str]:
         """Upload the top-level outputs ``names`` of the staging folder, except those that are

@@ -56,6 +56,10 @@ class BuildLockedError(RuntimeError):
     """Another build holds the run folder's lock."""
 
 
+class EmptyImageRootError(FileNotFoundError):
+    """The image root lists no image while the run folder holds committed results."""
+
+
 class BuildLock:
     """An exclusive advisory lock on the run folder (released automatically if the holder dies)."""
 
@@ -118,6 +122,12 @@ class Plan:
     changed: list[PlannedItem] = field(default_factory=list)
     keep_changed: bool = False
     retired: list[str] = field(default_factory=list)  # ids of the batches retired for them
+    #: committed inputs no longer listed (removed, renamed, changed: the old key), dropped from
+    #: their batches' commit records (:func:`forget_inputs`), and the ids of those batches:
+    #: rewritten without them, or removed when none of their inputs is left
+    removed_inputs: int = 0
+    rewritten: list[str] = field(default_factory=list)
+    emptied: list[str] = field(default_factory=list)
 
     @property
     def hashed(self) -> int:
@@ -297,11 +307,51 @@ def _manifest_work(doc: dict) -> list[str]:
     return list(doc.get("work") or doc["keys"])
 
 
+class DamagedRecordWarning(UserWarning):
+    """A commit record that could not be parsed was removed (its batch is redone)."""
+
+
+def _record_problem(doc, manifest) -> str | None:
+    """Why ``doc`` (parsed from ``manifest``) is not a commit record this module wrote, or None."""
+    if not isinstance(doc, dict):
+        return "not a JSON object"
+    if doc.get("batch_id") != manifest.name[: -len(".done.json")]:
+        return "its batch_id is not its file name's"
+    keys, work = doc.get("keys"), doc.get("work")
+    if not isinstance(keys, list) or not all(isinstance(k, str) for k in keys):
+        return "no list of keys"
+    if work is not None and (not isinstance(work, list) or len(work) != len(keys)
+                             or not all(isinstance(w, str) for w in work)):
+        return "its work keys do not match its keys"
+    return None
+
+
+def commit_records(run: RunDir) -> Iterator[dict]:
+    """The batches' commit records (``.batches/<batch_id>.done.json``), in batch-id order.
+
+    A record is written atomically and fsynced, but a power loss or a disk fault can still leave
+    one that does not parse or is not a commit record; it is removed with a
+    :class:`DamagedRecordWarning`, so its batch counts as uncommitted (its part files go with
+    :func:`clean_uncommitted`, its inputs are redone) and no later build stops on it. A record
+    that cannot be read at all (permissions, an I/O error) raises :class:`OSError`."""
+    for manifest in sorted(run.batches.glob("*.done.json")):
+        try:
+            doc = json.loads(manifest.read_bytes())
+            problem = _record_problem(doc, manifest)
+        except ValueError as exc:  # JSON, UTF-8 (UnicodeDecodeError is a ValueError)
+            problem = f"{type(exc).__name__}: {exc}"
+        if problem is not None:
+            warnings.warn(f"removed a damaged commit record {manifest} ({problem}); its batch is redone",
+                          DamagedRecordWarning, stacklevel=2)
+            manifest.unlink(missing_ok=True)
+            continue
+        yield doc
+
+
 def committed_work(run: RunDir) -> dict[str, set[str]]:
     """Content key → the work keys it is committed with, over every commit record."""
     out: dict[str, set[str]] = {}
-    for manifest in sorted(run.batches.glob("*.done.json")):
-        doc = json.loads(manifest.read_text())
+    for doc in commit_records(run):
         for k, w in zip(doc["keys"], _manifest_work(doc)):
             out.setdefault(k, set()).add(w)
     return out
@@ -312,12 +362,39 @@ def retire_batches(run: RunDir, keys: set[str]) -> list[str]:
     settings, about to be redone); their part files go with :func:`clean_uncommitted`. An
     image's assets are then written by one settings' batch only. Returns the batch ids."""
     retired = []
-    for manifest in sorted(run.batches.glob("*.done.json")):
-        doc = json.loads(manifest.read_text())
+    for doc in commit_records(run):
         if keys.intersection(doc["keys"]):
-            manifest.unlink()
+            (run.batches / f"{doc['batch_id']}.done.json").unlink()
             retired.append(doc["batch_id"])
     return retired
+
+
+def forget_inputs(run: RunDir, keys: set[str]) -> tuple[list[str], list[str]]:
+    """Drop ``keys`` (inputs no longer listed) from the commit records that hold them: a record
+    keeping other inputs is rewritten without them (atomically, its commit time kept), one left
+    with none is removed (its part files go with :func:`clean_uncommitted`). Their GLBs then go
+    with :func:`prune_assets`, and an input that comes back later is processed again, with its
+    GLBs, instead of taking back rows whose GLBs were pruned. Returns (rewritten batch ids,
+    removed batch ids)."""
+    rewritten, removed = [], []
+    for doc in commit_records(run):
+        present = [i for i, k in enumerate(doc["keys"]) if k not in keys]
+        if len(present) == len(doc["keys"]):
+            continue
+        path = run.batches / f"{doc['batch_id']}.done.json"
+        if not present:
+            path.unlink()
+            removed.append(doc["batch_id"])
+            continue
+        work = _manifest_work(doc)
+        new = {**doc, "keys": [doc["keys"][i] for i in present], "work": [work[i] for i in present],
+               "n": len(present)}
+        images = doc.get("images")
+        if isinstance(images, list) and len(images) == len(doc["keys"]):
+            new["images"] = [images[i] for i in present]
+        schema.atomic_write_json(path, new)
+        rewritten.append(doc["batch_id"])
+    return rewritten, removed
 
 
 def clean_uncommitted(run: RunDir) -> int:
@@ -379,10 +456,25 @@ def plan_build(images: str, run: RunDir, force: bool = False,
     root = root_id(images)
     known = {} if force or rehash else read_stamps(run, root)
     items = keyed_inputs(list_images(images), known=known)
+    if not items and any(run.batches.glob("*.done.json")):
+        raise EmptyImageRootError(
+            f"no image under {images}, but {run.root} holds committed results: nothing was changed "
+            "(an unmounted volume or a wrong path would otherwise drop every row and GLB); to empty "
+            "the run folder, build with --force")
     write_stamps(run, root, items, known)
     del known  # a million inputs' entries: not kept through the build, nor their stamps
     items = [replace(it, stamp=None, work=work(it) if work is not None else it.work) for it in items]
     committed = committed_work(run)
+    listed = {it.key for it in items}
+    gone = {k for k in committed if k not in listed}
+    rewritten: list[str] = []
+    emptied: list[str] = []
+    if gone:
+        rewritten, emptied = forget_inputs(run, gone)
+        clean_uncommitted(run)
+        for k in gone:
+            del committed[k]
+    del listed
     changed = [it for it in items if it.key in committed and it.work_id not in committed[it.key]]
     retired: list[str] = []
     if changed and not keep_changed:
@@ -396,7 +488,8 @@ def plan_build(images: str, run: RunDir, force: bool = False,
         if not done and it.key not in seen:
             pending.append(it)
         seen.add(it.key)
-    return Plan(items=items, pending=pending, changed=changed, keep_changed=keep_changed, retired=retired)
+    return Plan(items=items, pending=pending, changed=changed, keep_changed=keep_changed, retired=retired,
+                removed_inputs=len(gone), rewritten=rewritten, emptied=emptied)
 
 
 def batch_id(batch: Iterable[PlannedItem]) -> str:
@@ -555,7 +648,7 @@ def _owners(run: RunDir, plan: Plan) -> tuple[dict[str, str], list[str], dict[st
     dropped on return: a million inputs' records are not held through the compaction."""
     order = {it.key: i for i, it in enumerate(plan.items)}
     want = {it.key: it.work_id for it in plan.items}
-    docs = [json.loads(m.read_text()) for m in sorted(run.batches.glob("*.done.json"))]
+    docs = list(commit_records(run))
     owner: dict[str, str] = {}
     for doc in docs:  # the batch made with this build's settings
         for k, w in zip(doc["keys"], _manifest_work(doc)):
@@ -721,6 +814,7 @@ def build_report(run: RunDir, plan: Plan, counts: dict[str, int], seconds: float
     return {
         "images": len(plan.items), "processed": processed, "skipped": len(plan.items) - len(plan.pending),
         "inputs_hashed": plan.hashed, "inputs_stamp_reused": plan.stamp_reused,
+        "inputs_removed": plan.removed_inputs,
         "changed_settings": len(plan.changed),
         "changed_settings_kept": len(plan.changed) if plan.keep_changed else 0,
         "signs": counts.get("signs", 0), "parts": counts.get("parts", 0), "failures": counts.get("failures", 0),

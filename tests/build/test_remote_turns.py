@@ -1,0 +1,118 @@
+"""A URL ``--out`` shared by machines taking turns (each its own staging folder), with a fake
+per-image pipeline: the build driver, the staging folder's settling and the uploads are real."""
+
+from __future__ import annotations
+
+import io
+import os
+from concurrent.futures import Future
+
+import fsspec
+import pyarrow.parquet as pq
+import pytest
+
+from flows import build_assets as fb
+from signscale.build import run as br
+from signscale.build.inputs import read_bytes
+from signscale.build.pipeline import BuildContext, ImageResult
+from signscale.build.remote import RemoteRun
+
+
+def _fake_image(it, ctx) -> ImageResult:
+    r = ImageResult(key=it.key, image=it.rel, sha256=it.sha256)
+    read_bytes(it, 1 << 20)
+    sid = f"{it.key[:16]}-0"
+    r.signs.append({"image": it.rel, "sign_id": sid, "basis": f"texture={ctx.texture}", "status": "ok",
+                    "asset": f"assets/{sid}.glb"})
+    r.parts.append({"sign_id": sid, "part_id": "board", "part": "board", "source": "detected"})
+    r.assets[f"assets/{sid}.glb"] = f"made with texture={ctx.texture}".encode()
+    return r
+
+
+def _submit(batch, ctx, pool):
+    fut: Future = Future()
+    fut.set_result(br.batch_result(batch, [_fake_image(it, ctx) for it in batch], 0.0))
+    return fut
+
+
+@pytest.fixture
+def url(tmp_path, monkeypatch):
+    """(images URL, out URL, memory fs, on(machine)): three images on the memory filesystem."""
+    monkeypatch.setattr(BuildContext, "resources", lambda self, refresh=False: {})
+    fs = fsspec.filesystem("memory")
+    tag = f"{os.getpid()}-{tmp_path.name}"
+    for i in range(3):
+        fs.pipe_file(f"/in-{tag}/im{i}.jpg", b"jpeg %d" % i)
+
+    def on(machine: str) -> None:
+        monkeypatch.setenv("SIGNSCALE_HOME", str(tmp_path / machine))
+
+    on("a")
+    yield f"memory://in-{tag}", f"memory://out-{tag}", fs, on
+    for d in (f"/in-{tag}", f"/out-{tag}"):
+        if fs.exists(d):
+            fs.rm(d, recursive=True)
+
+
+def _build(images, out, **kw) -> dict:
+    return fb.run_build(images, out, workers=1, executor="threads", batch_size=1, submit=_submit, **kw)
+
+
+def _url_rows(fs, out) -> list[tuple[str, str, str]]:
+    """(image, what its row says made it, what its GLB on the URL says made it) per sign."""
+    base = out.split("://", 1)[1]
+    signs = pq.read_table(io.BytesIO(fs.cat_file(f"{base}/signs.parquet"))).to_pylist()
+    return sorted((s["image"], s["basis"], fs.cat_file(f"{base}/{s['asset']}").decode()) for s in signs)
+
+
+def test_a_pulled_batch_retired_elsewhere_is_not_uploaded_again(url):
+    images, out, fs, on = url
+    assert _build(images, out)["processed"] == 3  # machine a
+    on("b")
+    assert _build(images, out)["processed"] == 0  # b pulls a's batches
+    on("a")
+    assert _build(images, out, texture=True)["processed"] == 3  # a retires them for other settings
+    on("b")
+    r = _build(images, out)  # b's staging folder holds the pulled, now retired, batches
+    assert r["processed"] == 3 and r["changed_settings"] == 3
+    assert _url_rows(fs, out) == [(f"im{i}.jpg", "texture=False", "made with texture=False") for i in range(3)]
+
+
+def test_an_unuploaded_batch_whose_inputs_another_machine_redid_is_dropped(url, monkeypatch):
+    images, out, fs, on = url
+    real = RemoteRun.push_batch
+    calls = []
+
+    def killed_before_the_second_upload(self, *a, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt("killed between the local commit and the upload")
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(RemoteRun, "push_batch", killed_before_the_second_upload)
+    with pytest.raises(KeyboardInterrupt):
+        _build(images, out)  # machine a
+    monkeypatch.setattr(RemoteRun, "push_batch", real)
+    on("b")
+    assert _build(images, out, texture=True)["processed"] == 3
+    on("a")  # a's second batch was committed here and never uploaded: b has since redone its input
+    r = _build(images, out, texture=True)
+    assert r["processed"] == 0
+    assert _url_rows(fs, out) == [(f"im{i}.jpg", "texture=True", "made with texture=True") for i in range(3)]
+
+
+def test_an_input_removed_then_restored_on_a_url_keeps_its_glbs(url):
+    images, out, fs, on = url
+    base_in = images.split("://", 1)[1]
+    assert _build(images, out)["processed"] == 3
+    data = fs.cat_file(f"{base_in}/im1.jpg")
+    fs.rm(f"{base_in}/im1.jpg")
+    r = _build(images, out)
+    assert r["inputs_removed"] == 1 and [row[0] for row in _url_rows(fs, out)] == ["im0.jpg", "im2.jpg"]
+    fs.pipe_file(f"{base_in}/im1.jpg", data)
+    on("b")  # another machine: what it pulls from the URL no longer holds im1
+    assert _build(images, out)["processed"] == 1
+    assert _url_rows(fs, out) == [(f"im{i}.jpg", "texture=False", "made with texture=False") for i in range(3)]
+    on("a")  # the first machine's staging folder agrees
+    assert _build(images, out)["processed"] == 0
+    assert len(_url_rows(fs, out)) == 3

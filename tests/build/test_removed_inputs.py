@@ -1,0 +1,117 @@
+"""Inputs that leave the image root, come back, or whose run folder's records are damaged."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pyarrow.parquet as pq
+import pytest
+
+from signscale.build import run as br
+from test_run import _rows, _run, fake_process, images  # noqa: F401 (the fixture)
+
+
+def _signs(out):
+    return pq.read_table(out / "signs.parquet").to_pylist()
+
+
+def _missing_glbs(out):
+    return [s["asset"] for s in _signs(out) if s["asset"] and not (out / s["asset"]).is_file()]
+
+
+def _records(out):
+    return {p.name: json.loads(p.read_text()) for p in (out / ".batches").glob("*.done.json")}
+
+
+def test_an_input_removed_then_restored_gets_its_glbs_back(images, tmp_path, monkeypatch):
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out)
+    full = _rows(out, "signs")
+    away = tmp_path / "away.jpg"
+    shutil.move(images / "sub" / "im01.jpg", away)  # 2 signs; its batch holds other inputs too
+    plan, _ = _run(images, out)
+    assert plan.removed_inputs == 1 and len(plan.rewritten) == 1 and plan.emptied == []
+    assert not any(s["image"] == "sub/im01.jpg" for s in _signs(out))
+    assert _missing_glbs(out) == []
+    # the rewritten record keeps its other inputs, and their rows
+    rec = _records(out)[f"{plan.rewritten[0]}.done.json"]
+    assert len(rec["keys"]) == len(rec["work"]) == len(rec["images"]) == rec["n"] == 2
+    assert "sub/im01.jpg" not in rec["images"]
+    shutil.move(away, images / "sub" / "im01.jpg")  # back, the same bytes
+    plan, _ = _run(images, out)
+    assert [it.rel for it in plan.pending] == ["sub/im01.jpg"]
+    assert _rows(out, "signs") == full
+    assert _missing_glbs(out) == []
+
+
+def test_a_batch_whose_inputs_are_all_removed_is_dropped_with_its_part_files(images, tmp_path, monkeypatch):
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out, batch_size=1)
+    before = set(_records(out))
+    (images / "im00.jpg").unlink()
+    plan, _ = _run(images, out, batch_size=1)
+    assert plan.removed_inputs == 1 and plan.rewritten == [] and len(plan.emptied) == 1
+    bid = plan.emptied[0]
+    assert set(_records(out)) == before - {f"{bid}.done.json"}
+    assert not list((out / ".batches").glob(f"{bid}.*"))
+
+
+def test_an_empty_image_root_with_committed_results_changes_nothing(images, tmp_path, monkeypatch):
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out)
+    signs, assets, records = _rows(out, "signs"), sorted((out / "assets").iterdir()), _records(out)
+    empty = tmp_path / "mnt"
+    empty.mkdir()  # a mount point whose volume is not mounted
+    with pytest.raises(br.EmptyImageRootError, match="--force"):
+        _run(empty, out)
+    assert _rows(out, "signs") == signs and sorted((out / "assets").iterdir()) == assets
+    assert _records(out) == records
+    plan, counts = _run(empty, out, force=True)  # on purpose: the run folder emptied
+    assert plan.items == [] and counts["signs"] == 0
+
+
+@pytest.mark.parametrize("damage", [b"", b'{"batch_id": "b-x", "ke', b"\xff\xfe[]", b"[1, 2]",
+                                    b'{"batch_id": "WRONG", "keys": []}', b'{"batch_id": "@", "keys": [1]}',
+                                    b'{"batch_id": "@", "keys": ["a"], "work": ["a", "b"]}'])
+def test_a_damaged_commit_record_is_removed_and_its_batch_redone(images, tmp_path, monkeypatch, damage):
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out)
+    full = _rows(out, "signs")
+    victim = sorted((out / ".batches").glob("*.done.json"))[1]
+    bid = victim.name[: -len(".done.json")]
+    n_keys = len(json.loads(victim.read_text())["keys"])
+    victim.write_bytes(damage.replace(b"@", bid.encode()))
+    with pytest.warns(br.DamagedRecordWarning, match="damaged commit record"):
+        plan, _ = _run(images, out)
+    assert len(plan.pending) == n_keys
+    assert _rows(out, "signs") == full and _missing_glbs(out) == []
+
+
+def test_a_folder_that_cannot_be_listed_stops_the_build_before_it_writes(images, tmp_path, monkeypatch):
+    import os
+
+    from signscale.build.inputs import ImageListingError
+
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out)
+    signs, assets, records = _rows(out, "signs"), sorted((out / "assets").iterdir()), _records(out)
+    stamps = (out / ".input_stamps.parquet").read_bytes()
+    real = os.scandir
+
+    def scandir(path="."):
+        if os.fspath(path).endswith("sub"):  # as a folder without read permission, or an NFS EIO
+            raise PermissionError(13, "Permission denied", os.fspath(path))
+        return real(path)
+
+    monkeypatch.setattr(os, "scandir", scandir)
+    with pytest.raises(ImageListingError, match=r"cannot list .*sub: Permission denied; nothing was changed"):
+        _run(images, out)
+    monkeypatch.setattr(os, "scandir", real)
+    assert _rows(out, "signs") == signs and sorted((out / "assets").iterdir()) == assets
+    assert _records(out) == records and (out / ".input_stamps.parquet").read_bytes() == stamps
