@@ -21,7 +21,7 @@ from prefect.cache_policies import NO_CACHE
 from signscale import schema
 from signscale.build import run as br
 from signscale.build.cameras import read_camera_file
-from signscale.build.pipeline import BuildContext, settings_digest
+from signscale.build.pipeline import BuildContext, files_digest, settings_digest
 from signscale.build.inputs import is_url, local_path, process_local
 from signscale.build.remote import RemoteRun
 from signscale.build.workers import ProcessWorkers
@@ -99,6 +99,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
     # before anything loads the models: a promotion while they load is then redone next time,
     # never recorded as done with the new files
     settings = settings_digest(mdir, texture)
+    files = files_digest(mdir)  # the same files' (hashed once per process): checked by every batch
     own_pool = pool is None and where == "processes"
     if own_pool:
         pool = ProcessWorkers(workers, mdir)
@@ -115,7 +116,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
     try:
         report = _run_build(t_start, images, out, camera, mdir, workers, force, texture, batch_size, submit,
                             pool if where == "processes" else None, where, keep_changed=keep_changed,
-                            settings=settings, rehash=rehash)
+                            settings=settings, files=files, rehash=rehash)
     finally:
         if own_pool:
             pool.close()
@@ -126,11 +127,12 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
 
 def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: Path, workers: int, force: bool,
                texture: bool, batch_size: int, submit, pool: ProcessWorkers | None, where: str, *,
-               keep_changed: bool = False, settings: str = "", rehash: bool = False) -> dict:
+               keep_changed: bool = False, settings: str = "", files: str = "", rehash: bool = False) -> dict:
     remote = RemoteRun(out) if is_url(out) else None
     run = remote.local if remote else RunDir(local_path(out))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
-    ctx = BuildContext(run=run, models_dir=mdir, cameras=cameras, texture=texture)
+    # the files' digest travels with every batch: a worker with other files refuses it
+    ctx = BuildContext(run=run, models_dir=mdir, cameras=cameras, texture=texture, files=files)
     # whole-run inputs too: missing/unloadable detectors or catalogs stop here (cached per process,
     # loaded afresh when their files changed since the last build of this process)
     ctx.resources(refresh=True)

@@ -218,6 +218,46 @@ def test_resources_are_loaded_afresh_by_a_refresh_when_their_files_changed(shipp
     assert again is not first and load_resources(models) is again
 
 
+def test_a_batch_forgets_stale_resources_and_refuses_other_files_than_the_builds(shipped_models, tmp_path):
+    from signscale.build.cameras import CameraTable
+    from signscale.build.pipeline import (BuildContext, ResourcesChangedError, files_digest, load_resources,
+                                          settings_digest)
+    from signscale.workspace import RunDir
+
+    models = tmp_path / "models"
+    shutil.copytree(shipped_models, models)
+    ctx = BuildContext(run=RunDir(tmp_path / "o"), models_dir=models, cameras=CameraTable(),
+                       files=files_digest(models))
+    first = load_resources(models)
+    ctx.check_resources()
+    assert load_resources(models) is first  # nothing changed: kept
+    settings = settings_digest(models)
+    (models / "structure.onnx").unlink()  # the models changed on this worker's disk
+    assert settings_digest(models) != settings and files_digest(models) != ctx.files
+    with pytest.raises(ResourcesChangedError, match="not the ones the build started with"):
+        ctx.check_resources()
+    assert load_resources(models) is not first  # the stale detectors were dropped all the same
+    BuildContext(run=ctx.run, models_dir=models, cameras=CameraTable(), files=files_digest(models)).check_resources()
+
+
+def test_a_warm_pool_uses_the_model_promoted_between_two_builds(few_images, shipped_models, tmp_path):
+    """Worker processes kept from one build to the next (a server's pool, as the bench keeps one;
+    Dask workers live on the same way) load a model promoted in between, instead of recording
+    the old model's results as done with the new one."""
+    models = tmp_path / "models"
+    shutil.copytree(shipped_models, models)
+    kw = dict(model=str(models), workers=2, batch_size=2, executor="processes")
+    with ProcessWorkers(2, models) as pool:
+        run_build(str(few_images), str(tmp_path / "warm"), pool=pool, **kw)
+        (models / "structure.onnx").unlink()  # the models changed: columns and arms from the scene model
+        r = run_build(str(few_images), str(tmp_path / "warm"), pool=pool, **kw)
+    assert r["changed_settings"] == r["processed"] == 5
+    run_build(str(few_images), str(tmp_path / "fresh"), model=str(models), workers=2, batch_size=2,
+              executor="threads")
+    for name in ("signs", "parts", "failures"):
+        assert _rows(tmp_path / "warm", name) == _rows(tmp_path / "fresh", name), name
+
+
 def test_unknown_executor_and_bad_worker_count_are_refused(shipped_models):
     with pytest.raises(ValueError, match="executor must be one of"):
         choose_executor("/data", 2, "gpu", None)

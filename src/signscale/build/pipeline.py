@@ -15,7 +15,7 @@ import threading
 import traceback
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -37,11 +37,30 @@ class BuildContext:
     cameras: CameraTable
     texture: bool = False
     camera_height_m: float = 1.5
+    #: :func:`files_digest` of the detector, catalog and calibration files as the build process
+    #: saw them when it keyed the work ("" : not checked)
+    files: str = ""
 
     def resources(self, refresh: bool = False) -> dict[str, Any]:
         """Detectors and catalogs, loaded lazily once per process and shared by threads
         (``refresh``: see :func:`load_resources`)."""
         return load_resources(self.models_dir, refresh)
+
+    def check_resources(self) -> None:
+        """Once per batch, on the worker: forget this process's detectors and catalogs when
+        their files changed since it loaded them (a long-lived worker: a Dask worker, a warm
+        pool, after a model promotion), so the batch loads the current ones; and refuse a batch
+        when those files are not the ones the build keyed its work with
+        (:class:`ResourcesChangedError`), rather than record results of one model as done
+        with another."""
+        forget_stale_resources(self.models_dir)
+        if self.files:
+            here = files_digest(self.models_dir)
+            if here != self.files:
+                raise ResourcesChangedError(
+                    f"the detector, catalog or calibration files under {self.models_dir} on this worker are "
+                    f"not the ones the build started with (digest {here[:12]} against {self.files[:12]}): "
+                    "a model promoted during the build, or a Dask worker with other files; rerun the build")
 
     def for_items(self, items) -> "BuildContext":
         """This context with only the camera rows of ``items`` (each has ``.rel``): what is
@@ -59,6 +78,25 @@ def _result_files(models_dir: Path) -> list[Path]:
         [default_catalog_path("parts"), default_catalog_path("design"), calibration_path()]
 
 
+class ResourcesChangedError(RuntimeError):
+    """A worker's detector, catalog or calibration files are not the build's."""
+
+
+def _file_digests(models_dir: Path) -> Iterator[tuple[str, bytes]]:
+    """(name, sha256 or ``absent``) of each of :func:`_result_files`, hashed once per process
+    while their stat stamps stay (:func:`~signscale.hashing.sha256_file_stamped`)."""
+    for f in _result_files(models_dir):
+        yield f.name, sha256_file_stamped(f).encode() if f.is_file() else b"absent"
+
+
+def files_digest(models_dir: Path) -> str:
+    """The content of the files that decide an image's results, as one digest."""
+    h = hashlib.sha256()
+    for name, digest in _file_digests(models_dir):
+        h.update(f"{name}\0".encode() + digest)
+    return h.hexdigest()
+
+
 def settings_digest(models_dir: Path, texture: bool = False, camera_height_m: float = 1.5) -> str:
     """What, besides an image and its camera row, decides its results: the detector files,
     the catalogs and the sizing calibration (by content), ``texture``, the camera height
@@ -68,9 +106,9 @@ def settings_digest(models_dir: Path, texture: bool = False, camera_height_m: fl
     from .. import __version__
 
     h = hashlib.sha256(f"signscale {__version__}\0texture {texture}\0camera_height {camera_height_m!r}\0".encode())
-    for f in _result_files(models_dir):
-        h.update(f"{f.name}\0".encode())
-        h.update(sha256_file_stamped(f).encode() if f.is_file() else b"absent")
+    for name, digest in _file_digests(models_dir):
+        h.update(f"{name}\0".encode())
+        h.update(digest)
     return h.hexdigest()
 
 
@@ -115,6 +153,17 @@ def pin_threads_on_dask_worker() -> bool:
         return False
     pin_process_threads(1)
     _DASK_PINNED.set()
+    return True
+
+
+def forget_stale_resources(models_dir: Path) -> bool:
+    """Drop this process's cached resources of ``models_dir`` when their files changed since
+    they were loaded (their stat stamps); the next :func:`load_resources` loads them afresh.
+    Returns whether they were dropped."""
+    entry = _RESOURCES.get(str(models_dir))
+    if entry is None or entry[0] == _stamp(models_dir):
+        return False
+    _RESOURCES.pop(str(models_dir), None)
     return True
 
 

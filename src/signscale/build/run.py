@@ -514,8 +514,10 @@ def batch_result(batch: list[PlannedItem], results: list[ImageResult], seconds: 
 
 
 def process_batch(batch: list[PlannedItem], ctx: BuildContext) -> BatchResult:
-    """Process a batch of inputs (runs on a worker: thread, process or Dask worker)."""
+    """Process a batch of inputs (runs on a worker: thread, process or Dask worker), with this
+    worker's detectors and catalogs made current first (:meth:`BuildContext.check_resources`)."""
     pin_threads_on_dask_worker()
+    ctx.check_resources()
     t0 = time.perf_counter()
     results = []
     for it in batch:
