@@ -27,13 +27,21 @@ def scheduled_build_flow(images: str, out: str, camera: str | None = None, model
                          workers: int = 2, keep_changed: bool = False) -> dict:
     """One scheduled bulk build (new images only, and those done with other settings, such as
     a newly promoted model, unless ``keep_changed``), then the dashboard of that run folder
-    (``<out>/dashboard/index.html``)."""
+    (``<out>/dashboard/index.html``; for a URL ``out``, of its local staging folder, which holds
+    the same tables: ``<staging>/dashboard/index.html``, logged)."""
+    from prefect import get_run_logger
+
     from flows.build_assets import build_flow
     from flows.dashboard import dashboard_flow
+    from signscale.build.inputs import is_url, local_path
+    from signscale.build.remote import RemoteRun
 
     report = build_flow(images=images, out=out, camera=camera, model=model, workers=workers,
                         keep_changed=keep_changed)
-    dashboard_flow(out=os.path.join(out, "dashboard"), runs=[out], datasets=[], registry=model)
+    run_dir = str(RemoteRun(out).local.root) if is_url(out) else str(local_path(out))
+    site = os.path.join(run_dir, "dashboard")
+    dashboard_flow(out=site, runs=[run_dir], datasets=[], registry=model)
+    get_run_logger().info("dashboard: %s", os.path.join(site, "index.html"))
     return report
 
 
@@ -53,6 +61,11 @@ def deployments(images: str, out: str, annotations: str | None = None, cron: str
     if annotations:
         from flows.retrain import retrain_flow
 
+        from signscale.build.inputs import is_url
+
+        if registry is None and is_url(out):
+            raise ValueError(f"retraining keeps its model registry in a local folder, under --out; {out} is a "
+                             "URL: serve the retraining with a local --out (or give a registry folder)")
         rsched = {"interval": timedelta(seconds=interval_s)} if interval_s else {"cron": retrain_cron}
         reg = registry or os.path.join(out, "models")
         deps.append(retrain_flow.to_deployment(name="retrain-on-annotations",

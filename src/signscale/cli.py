@@ -86,7 +86,7 @@ def _cmd_dashboard(a: argparse.Namespace) -> int:
 
 def _cmd_serve(a: argparse.Namespace) -> int:
     from flows.serve import serve
-    serve(images=str(a.images), out=str(a.out), annotations=str(a.annotations) if a.annotations else None,
+    serve(images=a.images, out=a.out, annotations=str(a.annotations) if a.annotations else None,
           cron=a.cron, retrain_cron=a.retrain_cron, interval_s=a.interval)
     return 0
 
@@ -208,8 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=_cmd_dashboard)
 
     s = sub.add_parser("serve", help="scheduled deployments against a Prefect server")
-    s.add_argument("--images", type=Path, required=True)
-    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--images", required=True, help="image root: a folder or an fsspec URL")
+    s.add_argument("--out", required=True, help="run folder: a folder or an fsspec URL")
     s.add_argument("--annotations", type=Path)
     s.add_argument("--cron", default="0 2 * * *")
     s.add_argument("--retrain-cron", default="0 3 * * *")

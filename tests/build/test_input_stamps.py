@@ -308,3 +308,17 @@ def test_store_inputs_without_a_version_are_hashed_every_time(tmp_path, reads):
         assert _keys(plan)["im1.jpg"][1] == hashlib.sha256(b"Q" * 50).hexdigest()
     finally:
         fs.rm("/stamps-plain", recursive=True)
+
+
+def test_an_image_root_whose_name_is_not_utf8_is_stamped_and_reused(tmp_path, reads, not_racy):
+    root = os.fsencode(tmp_path) + b"/caf\xe9"  # a folder name in Latin-1, as an old share has them
+    os.mkdir(root)
+    for i in range(3):
+        with open(root + b"/im%d.jpg" % i, "wb") as fh:
+            fh.write(bytes([i]) * 50)
+    run = RunDir(tmp_path / "out")
+    first = br.plan_build(os.fsdecode(root), run)
+    assert first.hashed == 3 and run.input_stamps.exists()
+    reads.clear()
+    again = br.plan_build(os.fsdecode(root), run)
+    assert reads == [] and again.stamp_reused == 3 and _keys(again) == _keys(first)

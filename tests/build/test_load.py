@@ -126,3 +126,50 @@ def test_jpeg_cut_short_is_truncated_not_decoded(keep):
     with pytest.raises(ImageLoadError) as e:
         decode_image(data[:int(len(data) * keep)], "cut.jpg")
     assert e.value.kind == "truncated", str(e.value)
+
+
+@pytest.mark.parametrize("dtype, hi", [(np.uint16, 65535), (np.uint16, 200), (np.int32, 1 << 20), (np.int32, -5)])
+def test_grey_16_and_32_bit_convert_in_pieces_to_the_whole_arrays_values(dtype, hi, monkeypatch):
+    from signscale.build import load
+
+    rng = np.random.default_rng(7)
+    arr = rng.integers(min(hi, 0), max(hi, 1), size=(37, 53), endpoint=True).astype(dtype)
+    whole = arr.astype(np.float64)  # the conversion before it went piece by piece
+    top = whole.max()
+    want = np.clip(whole / (top if top > 255 else 255.0) * 255.0, 0, 255).astype(np.uint8)
+    monkeypatch.setattr(load, "_GRAY_PIECE_PX", 53 * 4)  # 4 rows a piece: 10 pieces
+    got = load._gray_to_rgb8(arr)
+    assert got.dtype == np.uint8 and got.shape == (37, 53, 3)
+    for c in range(3):
+        np.testing.assert_array_equal(got[..., c], want)
+
+
+def test_running_out_of_memory_while_converting_is_a_too_large_load_error(monkeypatch):
+    from signscale.build import load
+
+    def no_memory(arr):
+        raise MemoryError("Unable to allocate 488. MiB")
+
+    monkeypatch.setattr(load, "_gray_to_rgb8", no_memory)
+    with pytest.raises(ImageLoadError) as e:
+        decode_image(_png((RGB[:, :, 0].astype(np.uint16) * 257)), "deep.png")
+    assert e.value.kind == "too_large" and "out of memory" in str(e.value) and "deep.png" in str(e.value)
+
+
+def test_a_decoder_raising_something_else_is_this_images_load_row(tmp_path, monkeypatch):
+    from signscale.build import pipeline
+    from signscale.build.cameras import CameraTable
+    from signscale.build.inputs import InputItem
+    from signscale.workspace import RunDir
+
+    def broken(data, name):
+        raise SystemError("a codec's internal error")
+
+    monkeypatch.setattr(pipeline, "decode_image", broken)
+    p = tmp_path / "a.png"
+    p.write_bytes(_png(RGB))
+    ctx = pipeline.BuildContext(run=RunDir(tmp_path / "o"), models_dir=tmp_path, cameras=CameraTable())
+    res = pipeline.process_image(InputItem("a.png", str(p)), ctx)
+    assert res.signs == [] and len(res.failures) == 1
+    f = res.failures[0]
+    assert (f["stage"], f["error"]) == ("load", "decode_error") and "SystemError" in f["message"]

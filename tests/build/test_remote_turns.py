@@ -3,6 +3,7 @@ per-image pipeline: the build driver, the staging folder's settling and the uplo
 
 from __future__ import annotations
 
+import hashlib
 import io
 import os
 from concurrent.futures import Future
@@ -20,10 +21,10 @@ from signscale.build.remote import RemoteRun
 
 def _fake_image(it, ctx) -> ImageResult:
     r = ImageResult(key=it.key, image=it.rel, sha256=it.sha256)
-    read_bytes(it, 1 << 20)
+    read = hashlib.sha256(read_bytes(it, 1 << 20)).hexdigest()  # what the worker read
     sid = f"{it.key[:16]}-0"
     r.signs.append({"image": it.rel, "sign_id": sid, "basis": f"texture={ctx.texture}", "status": "ok",
-                    "asset": f"assets/{sid}.glb"})
+                    "asset": f"assets/{sid}.glb", "input_sha256": read})
     r.parts.append({"sign_id": sid, "part_id": "board", "part": "board", "source": "detected"})
     r.assets[f"assets/{sid}.glb"] = f"made with texture={ctx.texture}".encode()
     return r
@@ -116,3 +117,21 @@ def test_an_input_removed_then_restored_on_a_url_keeps_its_glbs(url):
     on("a")  # the first machine's staging folder agrees
     assert _build(images, out)["processed"] == 0
     assert len(_url_rows(fs, out)) == 3
+
+
+def test_object_names_with_a_double_colon_are_read_as_themselves(url, tmp_path):
+    """``::`` chains URLs in fsspec; an object named ``x.jpg::2.jpg`` (legal on S3 and GCS) must
+    be read as that object, not as ``x.jpg``, and ``y::z.jpg`` must not be a read failure."""
+    from signscale.build.inputs import list_images
+
+    images, _, fs, _ = url
+    base = fs._strip_protocol(images)
+    names = {"x.jpg": b"the x", "x.jpg::2.jpg": b"another object", "y::z.jpg": b"a third"}
+    for name, data in names.items():
+        fs.pipe_file(f"{base}/odd/{name}", data)
+    listed = {it.rel: it for it in list_images(images) if it.rel.startswith("odd/")}
+    assert {rel: read_bytes(it, 1 << 20) for rel, it in listed.items()} == {f"odd/{k}": v for k, v in names.items()}
+    r = _build(images, f"{tmp_path}/out")
+    assert r["processed"] == 6 and r["failures"] == 0
+    shas = {s["image"]: s["input_sha256"] for s in pq.read_table(f"{tmp_path}/out/signs.parquet").to_pylist()}
+    assert {k: shas[f"odd/{k}"] for k in names} == {k: hashlib.sha256(v).hexdigest() for k, v in names.items()}

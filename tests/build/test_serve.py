@@ -83,3 +83,32 @@ def test_scheduled_deployments_run_one_at_a_time(tmp_path):
     for d in deps:
         assert d.concurrency_limit == 1, d.name
         assert d.concurrency_options.collision_strategy.value == "CANCEL_NEW", d.name
+
+
+def test_serve_takes_urls_as_they_are_and_a_url_run_gets_its_dashboard(sample_images, shipped_models, prefect_harness,
+                                                                        tmp_path, monkeypatch):
+    """``--images`` / ``--out`` may be fsspec URLs (they were parsed as paths: ``s3://b/x`` became
+    ``s3:/b/x``); the scheduled build of a URL run folder writes its dashboard from the local
+    staging folder; retraining, whose registry lives under ``--out``, refuses a URL."""
+    import fsspec
+    import pytest
+
+    from flows.serve import deployments, scheduled_build_flow
+    from signscale.build.remote import RemoteRun
+    from signscale.cli import build_parser
+
+    a = build_parser().parse_args(["serve", "--images", "s3://bucket/photos", "--out", "memory://assets"])
+    assert (a.images, a.out) == ("s3://bucket/photos", "memory://assets")
+    with pytest.raises(ValueError, match="local --out"):
+        deployments("memory://in", "memory://assets", annotations=str(tmp_path / "ann"), interval_s=3)
+
+    monkeypatch.setenv("SIGNSCALE_HOME", str(tmp_path / "home"))
+    fs = fsspec.filesystem("memory")
+    sample = sorted(sample_images.glob("*.jpg"))[0]
+    fs.pipe_file(f"/serve-in-{tmp_path.name}/{sample.name}", sample.read_bytes())
+    out = f"memory://serve-out-{tmp_path.name}"
+    report = scheduled_build_flow(images=f"memory://serve-in-{tmp_path.name}", out=out, model=str(shipped_models),
+                                  workers=1)
+    assert report["processed"] == 1
+    assert fs.exists(f"/serve-out-{tmp_path.name}/signs.parquet")
+    assert (RemoteRun(out).local.root / "dashboard" / "index.html").is_file()

@@ -159,11 +159,12 @@ def store_stamp(info: dict) -> tuple[str | None, float | None]:
 
 
 def root_id(root: str) -> str:
-    """The image root as the input stamps record it: a local folder resolved, a URL as given
-    (without a trailing slash)."""
+    """The image root as the input stamps record it: a local folder resolved (bytes of its
+    name that are not UTF-8 as ``\\xNN``: :func:`printable_path`), a URL as given (without a
+    trailing slash)."""
     if is_url(root):
         return str(root).rstrip("/")
-    return str(local_path(root).resolve())
+    return printable_path(str(local_path(root).resolve()))
 
 
 def list_images(root: str) -> Iterator[InputItem]:
@@ -193,12 +194,17 @@ def list_images(root: str) -> Iterator[InputItem]:
 
 
 def _open(item: InputItem):
-    """The input's file for reading in binary (a local path, or an fsspec URL)."""
+    """The input's file for reading in binary (a local path, or an fsspec URL).
+
+    A URL is the listing's ``<protocol>://<path>``, opened on that protocol's filesystem with
+    the path as it is: ``fsspec.open`` would parse it again, and an object name holding ``::``
+    (legal on S3 and GCS) would be read as a chain of URLs, another object's bytes."""
     if not is_url(item.url):
         return open(item.url, "rb")
     import fsspec
 
-    return fsspec.open(item.url, "rb")
+    proto, path = item.url.split("://", 1)
+    return fsspec.filesystem(proto).open(path, "rb")
 
 
 def read_bytes(item: InputItem, limit: int) -> bytes:

@@ -157,17 +157,34 @@ def decode_image(data: bytes, name: str = "<image>") -> LoadedImage:
         ImageOps.exif_transpose(img, in_place=True)  # no copy when there is nothing to turn
     except Exception as exc:
         raise ImageLoadError(_kind(exc), f"{name}: {exc}") from None
-    mode = img.mode
-    if mode in ("I;16", "I;16B", "I;16L", "I"):
-        arr = np.asarray(img, dtype=np.float64)
-        hi = arr.max() if arr.size else 1.0
-        arr = np.clip(arr / (hi if hi > 255 else 255.0) * 255.0, 0, 255).astype(np.uint8)
-        rgb = np.stack([arr] * 3, axis=-1)
-    else:
-        if mode != "RGB":
-            img = img.convert("RGB")  # L, LA, P, RGBA (alpha dropped), CMYK, YCbCr...
-        rgb = np.asarray(img, dtype=np.uint8)
-    if rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise ImageLoadError("decode_error", f"{name}: unexpected decoded shape {rgb.shape}")
-    bgr = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)  # ~30x faster than a reversed-axis copy
+    try:
+        if img.mode in ("I;16", "I;16B", "I;16L", "I"):
+            rgb = _gray_to_rgb8(np.asarray(img))
+        else:
+            if img.mode != "RGB":
+                img = img.convert("RGB")  # L, LA, P, RGBA (alpha dropped), CMYK, YCbCr...
+            rgb = np.asarray(img, dtype=np.uint8)
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise ImageLoadError("decode_error", f"{name}: unexpected decoded shape {rgb.shape}")
+        bgr = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)  # ~30x faster than a reversed-axis copy
+    except MemoryError:
+        raise ImageLoadError("too_large", f"{name}: out of memory converting its {w}x{h} px") from None
     return LoadedImage(bgr=bgr, exif=exif)
+
+
+#: pixels per piece of the 16-/32-bit grey conversion: its float64 intermediate stays ≈ 32 MB
+_GRAY_PIECE_PX = 1 << 22
+
+
+def _gray_to_rgb8(arr: np.ndarray) -> np.ndarray:
+    """A 16- or 32-bit grey image as RGB uint8: scaled by its maximum (when above 255),
+    truncated, in pieces of rows, so a 100 MP image never needs its float64 copy at once
+    (800 MB); each piece's values are those of the whole array's conversion."""
+    hi = arr.max() if arr.size else 1.0
+    scale = float(hi) if hi > 255 else 255.0
+    out = np.empty(arr.shape + (3,), np.uint8)
+    step = max(1, _GRAY_PIECE_PX // max(1, arr.shape[1] if arr.ndim > 1 else 1))
+    for i in range(0, arr.shape[0], step):
+        piece = np.clip(arr[i:i + step] / scale * 255.0, 0, 255).astype(np.uint8)
+        out[i:i + step] = piece[..., None]
+    return out

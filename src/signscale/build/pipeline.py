@@ -280,6 +280,8 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
         img = decode_image(data, item.rel)
     except ImageLoadError as exc:
         return fail_result(res, "load", exc.kind, str(exc))
+    except Exception as exc:  # a decoder's own error: this image's row, the batch goes on
+        return fail_result(res, "load", "decode_error", f"{item.rel}: {type(exc).__name__}: {exc}")
     del data
     res.seconds["load"] = time.perf_counter() - t0
 
