@@ -21,6 +21,7 @@ killed writer from a live writer's file (:func:`remove_stale_temporaries`).
 from __future__ import annotations
 
 import contextlib
+import errno
 import functools
 import json
 import os
@@ -558,6 +559,32 @@ def _sync_files(paths: list[str], syncfs) -> None:
             os.fsync(fd)
         finally:
             os.close(fd)
+
+
+def fsync_dir(path: str | os.PathLike) -> None:
+    """Make the renames and unlinks done in folder ``path`` durable (fsync of the folder), so a
+    file written after them (a commit record) never outlives them in a power loss. Filesystems
+    that cannot fsync a folder (``EINVAL``, ``ENOTSUP``) are left as they are."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except FileNotFoundError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        if exc.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
+            raise
+    finally:
+        os.close(fd)
+
+
+def fsync_file(path: str | os.PathLike) -> None:
+    """fsync the data of the closed file ``path``."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def atomic_copy(src: str | os.PathLike, dst: str | os.PathLike) -> Path:

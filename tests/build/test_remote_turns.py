@@ -21,6 +21,9 @@ from signscale.build.remote import RemoteRun
 
 def _fake_image(it, ctx) -> ImageResult:
     r = ImageResult(key=it.key, image=it.rel, sha256=it.sha256)
+    if it.problem:  # found while planning, as process_image records it
+        r.failures.append({"image": it.rel, "stage": "load", "error": "unreadable", "message": it.problem})
+        return r
     read = hashlib.sha256(read_bytes(it, 1 << 20)).hexdigest()  # what the worker read
     sid = f"{it.key[:16]}-0"
     r.signs.append({"image": it.rel, "sign_id": sid, "basis": f"texture={ctx.texture}", "status": "ok",
@@ -135,3 +138,35 @@ def test_object_names_with_a_double_colon_are_read_as_themselves(url, tmp_path):
     assert r["processed"] == 6 and r["failures"] == 0
     shas = {s["image"]: s["input_sha256"] for s in pq.read_table(f"{tmp_path}/out/signs.parquet").to_pylist()}
     assert {k: shas[f"odd/{k}"] for k in names} == {k: hashlib.sha256(v).hexdigest() for k, v in names.items()}
+
+
+class _BackendError(Exception):
+    """What an object store's client raises for one failed request (not an OSError)."""
+
+
+def test_a_store_error_that_is_not_an_oserror_is_that_inputs_row(url, tmp_path, monkeypatch):
+    from fsspec.implementations.memory import MemoryFileSystem
+
+    images, _, fs, _ = url
+    real = MemoryFileSystem._open
+
+    def flaky(self, path, mode="rb", **kw):
+        if path.endswith("im1.jpg"):
+            raise _BackendError("503 Service Unavailable")
+        return real(self, path, mode, **kw)
+
+    monkeypatch.setattr(MemoryFileSystem, "_open", flaky)
+    r = _build(images, f"{tmp_path}/out")
+    assert r["processed"] == 3 and r["signs"] == 2 and r["failures"] == 1
+    (f,) = pq.read_table(f"{tmp_path}/out/failures.parquet").to_pylist()
+    assert (f["image"], f["stage"]) == ("im1.jpg", "load") and "_BackendError: 503" in f["message"]
+
+
+def test_read_failures_are_oserrors_and_for_urls_any_exception():
+    from signscale.build.inputs import InputItem, read_failure
+
+    local, remote = InputItem("a.jpg", "/data/a.jpg"), InputItem("a.jpg", "gs://b/a.jpg")
+    assert read_failure(local, PermissionError(13, "Permission denied")) == "Permission denied"
+    assert read_failure(remote, _BackendError("503")) == "_BackendError: 503"
+    assert read_failure(local, RuntimeError("a bug")) is None  # raised: not an input's problem
+    assert read_failure(remote, KeyboardInterrupt()) is None

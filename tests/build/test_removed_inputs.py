@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 
 import pyarrow.parquet as pq
@@ -115,3 +116,28 @@ def test_a_folder_that_cannot_be_listed_stops_the_build_before_it_writes(images,
     monkeypatch.setattr(os, "scandir", real)
     assert _rows(out, "signs") == signs and sorted((out / "assets").iterdir()) == assets
     assert _records(out) == records and (out / ".input_stamps.parquet").read_bytes() == stamps
+
+
+def test_a_commit_record_is_written_after_its_folders_are_synced(images, tmp_path, monkeypatch):
+    """A power loss must not leave a record whose part files' or GLBs' renames were lost: both
+    folders are fsynced after those renames, before the record is written."""
+    from signscale import schema
+
+    monkeypatch.setattr(br, "process_image", fake_process)
+    events: list[str] = []
+    real_dir, real_json = schema.fsync_dir, schema.atomic_write_json
+
+    def fsync_dir(path):
+        events.append(f"fsync {os.path.basename(path)}")
+        return real_dir(path)
+
+    def atomic_write_json(path, obj):
+        if str(path).endswith(".done.json"):
+            events.append("record")
+        return real_json(path, obj)
+
+    monkeypatch.setattr(schema, "fsync_dir", fsync_dir)
+    monkeypatch.setattr(schema, "atomic_write_json", atomic_write_json)
+    _run(images, tmp_path / "o", batch_size=20)  # one batch, with GLBs
+    i = events.index("record")
+    assert {"fsync .batches", "fsync assets"} <= set(events[:i])

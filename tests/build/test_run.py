@@ -356,7 +356,8 @@ def test_a_batch_commit_syncs_its_assets_at_once(images, tmp_path, monkeypatch):
     assert any(n > 1 for n, _, _ in per_batch)
     for n, s, f in per_batch:
         assert s == [n]  # one sync of all the batch's assets
-        assert f == len(br.TABLES) + 1  # the part files and the commit record
+        # the part files, the commit record, and the folders of the part files and the GLBs
+        assert f == len(br.TABLES) + 1 + (2 if n else 1)
 
 
 def test_a_file_name_that_is_not_utf8_is_a_failure_row_and_the_rest_goes_on(images, tmp_path, monkeypatch):

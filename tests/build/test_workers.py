@@ -316,3 +316,44 @@ def test_pin_process_threads_sets_opencv_and_leaves_a_given_omp_setting(cv2_thre
     pin_process_threads(2)
     assert cv2_threads.getNumThreads() == 2
     assert os.environ["OMP_NUM_THREADS"] == "2"
+
+
+def test_a_pool_found_broken_when_a_chunk_is_submitted_redoes_that_chunk(shipped_models):
+    """A worker died after the last chunk went out and before the next one: the pool refuses
+    the submit itself. That chunk is redone like a chunk whose worker died under it (the
+    batch goes on), instead of the error stopping the build."""
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    from signscale.build.run import BatchResult, PlannedItem, batch_result
+
+    class Broken:
+        def submit(self, *a, **kw):
+            raise BrokenProcessPool("a child process terminated abruptly")
+
+        def shutdown(self, *a, **kw):
+            pass
+
+    class Inline(Broken):
+        def submit(self, fn, items, ctx):
+            fut: Future = Future()
+            fut.set_result(fn(items, ctx))
+            return fut
+
+    def fn(items, ctx) -> BatchResult:
+        return batch_result(items, [_worker_result(it) for it in items], 0.0)
+
+    items = [PlannedItem(f"im{i}.jpg", f"/x/im{i}.jpg", f"k{i}", "s") for i in range(4)]
+    pool = ProcessWorkers(2, shipped_models, fn=fn, chunk=2)
+    pool._pool.shutdown()
+    pool._pool = Broken()
+    pool._new_pool = lambda n: Inline()
+    res = pool.run(items, None)
+    assert [r.image for r in res.results] == [it.rel for it in items]
+    assert pool.restarts == 1 and all(not r.failures for r in res.results)
+
+
+def _worker_result(it):
+    from signscale.build.pipeline import ImageResult
+
+    return ImageResult(key=it.key, image=it.rel, sha256=it.sha256)

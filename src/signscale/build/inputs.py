@@ -207,6 +207,18 @@ def _open(item: InputItem):
     return fsspec.filesystem(proto).open(path, "rb")
 
 
+def read_failure(item: InputItem, exc: BaseException) -> str | None:
+    """What to record when reading ``item`` raised ``exc`` (that input's problem, the rest goes
+    on), or None when ``exc`` is not a read failure and is to be raised: an ``OSError``, and for
+    an fsspec URL any ``Exception``, since object-store backends raise their own types (an HTTP
+    error of gcsfs, a botocore error) for what is one object's failed request."""
+    if isinstance(exc, OSError):
+        return str(exc.strerror or exc)
+    if is_url(item.url) and isinstance(exc, Exception):
+        return f"{type(exc).__name__}: {exc}"
+    return None
+
+
 def read_bytes(item: InputItem, limit: int) -> bytes:
     """Read an input's bytes (at most ``limit`` + 1, so oversize files are detected cheaply)."""
     with _open(item) as fh:

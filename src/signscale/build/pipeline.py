@@ -22,7 +22,7 @@ import numpy as np
 from ..hashing import stat_stamp, sha256_file_stamped
 from ..workspace import RunDir
 from .cameras import CameraTable
-from .inputs import InputItem, content_key, read_bytes
+from .inputs import InputItem, content_key, read_bytes, read_failure
 from .load import MAX_BYTES, ImageLoadError, decode_image
 
 STAGES = ("load", "camera", "detect", "size", "assemble")
@@ -273,8 +273,11 @@ def process_image(item: InputItem, ctx: BuildContext) -> ImageResult:
     t0 = time.perf_counter()
     try:
         data = read_bytes(item, MAX_BYTES)
-    except OSError as exc:
-        return fail_result(res, "load", "unreadable", f"{item.rel}: {exc.strerror or exc}")
+    except Exception as exc:
+        why = read_failure(item, exc)
+        if why is None:
+            raise
+        return fail_result(res, "load", "unreadable", f"{item.rel}: {why}")
     res.sha256, res.key = content_key(item.rel, data)
     try:
         img = decode_image(data, item.rel)

@@ -66,6 +66,7 @@ class RemoteRun:
         if not self.fs.exists(remote_batches):
             return 0
         n = 0
+        synced = False  # the part files' renames made durable before the first record's
         for path in sorted(self.fs.find(remote_batches), key=lambda p: (p.endswith(".done.json"), p)):
             name = path.rsplit("/", 1)[-1]
             if name.startswith("."):
@@ -74,6 +75,10 @@ class RemoteRun:
             if not target.exists():
                 tmp = target.with_name(f".{name}.pull")
                 self.fs.get_file(path, str(tmp))
+                schema.fsync_file(tmp)
+                if name.endswith(".done.json") and not synced:
+                    schema.fsync_dir(self.local.batches)
+                    synced = True
                 tmp.replace(target)
                 n += 1
                 if name.endswith(".done.json"):  # it is on the URL: gone from there later = retired

@@ -44,7 +44,7 @@ import pyarrow.parquet as pq
 
 from .. import hashing, schema
 from ..workspace import RunDir
-from .inputs import InputItem, item_key, list_images, root_id, sha256_input
+from .inputs import InputItem, item_key, list_images, read_failure, root_id, sha256_input
 from .load import MAX_BYTES
 from .pipeline import BuildContext, ImageResult, pin_threads_on_dask_worker, process_image
 
@@ -183,8 +183,11 @@ def _item_key(item: InputItem) -> PlannedItem:
     hashed_at = _now()
     try:
         sha = sha256_input(item, MAX_BYTES)  # = sha256(read_bytes(item, MAX_BYTES)), in pieces
-    except OSError as exc:
-        problem = f"cannot read: {exc.strerror or exc}"
+    except Exception as exc:
+        why = read_failure(item, exc)
+        if why is None:
+            raise
+        problem = f"cannot read: {why}"
         key = hashlib.sha256(f"{item.rel}\0problem\0{problem}".encode()).hexdigest()
         return PlannedItem(item.rel, item.url, key, None, problem)
     trusted = item.stamp is not None and (item.modified is None or hashed_at - item.modified >= hashing.RACY_S)
@@ -536,12 +539,16 @@ def _rows_with_key(results: list[ImageResult], attr: str) -> list[dict]:
 
 
 def commit_batch(run: RunDir, br: BatchResult) -> None:
-    """Write a batch's assets and part files, then its commit record (atomic, in that order)."""
-    schema.atomic_write_files((run.root / rel, glb) for r in br.results for rel, glb in r.assets.items())
+    """Write a batch's assets and part files, then its commit record (atomic, in that order;
+    their folders fsynced before the record is written, so after a power loss the record never
+    stands without its files' renames)."""
+    assets = schema.atomic_write_files((run.root / rel, glb) for r in br.results for rel, glb in r.assets.items())
     for name in TABLES:
         rows = _rows_with_key(br.results, name)
         table = schema.to_table(rows, name) if rows else _empty_with_key(name)
         schema.write_table(table, run.batches / f"{br.batch_id}.{name}.parquet", name)
+    for folder in {p.parent for p in assets} | {run.batches}:
+        schema.fsync_dir(folder)
     stats = {"seconds": br.seconds, "n": len(br.results),
              "stage_seconds": _sum_seconds(br.results), "images": [r.image for r in br.results]}
     schema.atomic_write_json(run.batches / f"{br.batch_id}.done.json",

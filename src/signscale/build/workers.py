@@ -107,8 +107,16 @@ class ProcessWorkers:
             self.restarts += 1
 
     def _submit(self, chunk: list[PlannedItem], ctx) -> tuple[Future, int]:
+        """(the chunk's future, the pool generation it went to). A pool found broken already
+        (a worker died since the last chunk went out, and no thread has replaced the pool yet)
+        gives a future holding that error, so the chunk is handled as any broken chunk is."""
         with self._lock:
-            return self._pool.submit(self.fn, chunk, ctx), self._generation
+            try:
+                return self._pool.submit(self.fn, chunk, ctx), self._generation
+            except BrokenProcessPool as exc:
+                fut: Future = Future()
+                fut.set_exception(exc)
+                return fut, self._generation
 
     def run(self, batch: list[PlannedItem], ctx) -> BatchResult:
         """Run one batch on the worker processes and wait for its result (thread-safe).
