@@ -22,7 +22,7 @@ from signscale import schema
 from signscale.build import run as br
 from signscale.build.cameras import read_camera_file
 from signscale.build.pipeline import BuildContext, files_digest, settings_digest
-from signscale.build.inputs import is_url, local_path, process_local
+from signscale.build.inputs import is_url, list_images, local_path, process_local
 from signscale.build.remote import RemoteRun
 from signscale.build.workers import ProcessWorkers
 from signscale.workspace import RunDir, models_dir, sample_images_dir
@@ -137,8 +137,10 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
     # loaded afresh when their files changed since the last build of this process)
     ctx.resources(refresh=True)
     with br.BuildLock(run):
+        listing = None
         if remote:
-            if force:
+            if force:  # listed whole first: a listing that fails leaves the URL's batches as they are
+                listing = list(list_images(images))
                 br.reset(run)
                 remote.clear_batches()
             remote.reconcile(br.TABLES)
@@ -147,12 +149,15 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
         # an input processed with other settings is redone (or kept)
         plan = br.plan_build(images, run, force=force and not remote, keep_changed=keep_changed,
                              work=lambda it: br.work_key(it.key, settings, cameras.row_key(it.rel)),
-                             rehash=rehash or force)
-        if remote and plan.retired:
+                             rehash=rehash or force, listing=listing)
+        del listing
+        if remote:
+            # batches made to replace those holding inputs no longer listed go up first, then
+            # the retired ones (for those inputs, or for changed settings) are removed there
+            for bid in plan.replacements:
+                if (run.batches / f"{bid}.done.json").is_file():  # not retired in turn
+                    remote.push_batch(bid, [], br.TABLES)
             remote.retire(plan.retired, br.TABLES)
-        if remote and (plan.rewritten or plan.emptied):  # inputs no longer listed, forgotten there too
-            remote.push([f".batches/{bid}.done.json" for bid in plan.rewritten])
-            remote.retire(plan.emptied, br.TABLES)
         # worker processes take a batch in chunks, so any batch size keeps them busy to the end;
         # batches that are the unit of work (threads, Dask) are made small enough to balance
         size = batch_size if pool is not None else balanced_batch_size(len(plan.pending), batch_size, workers)

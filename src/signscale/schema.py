@@ -551,8 +551,11 @@ def _sync_files(paths: list[str], syncfs) -> None:
             ok = syncfs(fd) == 0 and ok
         finally:
             os.close(fd)
-    if ok:
-        return
+    if not ok:
+        _fsync_each(paths)
+
+
+def _fsync_each(paths: list[str]) -> None:
     for p in paths:
         fd = os.open(p, os.O_RDONLY)
         try:
@@ -578,13 +581,15 @@ def fsync_dir(path: str | os.PathLike) -> None:
         os.close(fd)
 
 
-def fsync_file(path: str | os.PathLike) -> None:
-    """fsync the data of the closed file ``path``."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+def sync_files(paths: list[str | os.PathLike]) -> None:
+    """Make the data of the closed files ``paths`` durable: one ``syncfs`` per filesystem they
+    lie on where it can be relied on (:func:`_syncfs`), else one fsync per file."""
+    syncfs = _syncfs()
+    paths = [str(p) for p in paths]
+    if syncfs is not None:
+        _sync_files(paths, syncfs)
+    else:
+        _fsync_each(paths)
 
 
 def atomic_copy(src: str | os.PathLike, dst: str | os.PathLike) -> Path:

@@ -58,8 +58,17 @@ def url(tmp_path, monkeypatch):
             fs.rm(d, recursive=True)
 
 
-def _build(images, out, **kw) -> dict:
-    return fb.run_build(images, out, workers=1, executor="threads", batch_size=1, submit=_submit, **kw)
+def _build(images, out, batch_size=1, **kw) -> dict:
+    return fb.run_build(images, out, workers=1, executor="threads", batch_size=batch_size, submit=_submit, **kw)
+
+
+def _url_consistent(fs, out) -> int:
+    """The URL's signs.parquet refers only to GLBs that are there; returns its row count."""
+    base = out.split("://", 1)[1]
+    signs = pq.read_table(io.BytesIO(fs.cat_file(f"/{base}/signs.parquet"))).to_pylist()
+    missing = [s["asset"] for s in signs if s["asset"] and not fs.exists(f"/{base}/{s['asset']}")]
+    assert missing == []
+    return len(signs)
 
 
 def _url_rows(fs, out) -> list[tuple[str, str, str]]:
@@ -170,3 +179,70 @@ def test_read_failures_are_oserrors_and_for_urls_any_exception():
     assert read_failure(remote, _BackendError("503")) == "_BackendError: 503"
     assert read_failure(local, RuntimeError("a bug")) is None  # raised: not an input's problem
     assert read_failure(remote, KeyboardInterrupt()) is None
+
+
+@pytest.fixture
+def many(url):
+    """The ``url`` fixture with 9 images instead of 3 (batches of 3 hold several inputs)."""
+    images, out, fs, on = url
+    base = fs._strip_protocol(images)
+    for i in range(3, 9):
+        fs.pipe_file(f"{base}/im{i}.jpg", b"jpeg %d" % i)
+    return images, out, fs, on
+
+
+def test_a_batch_replaced_on_one_machine_is_replaced_on_the_others(many):
+    """Machine a forgets a removed input (its batch replaced by one without it); machine b,
+    whose staging folder holds the old batch, sees it retired and pulls the replacement, so when
+    the input comes back b processes it again instead of pointing at a pruned GLB."""
+    images, out, fs, on = many
+    base = fs._strip_protocol(images)
+    assert _build(images, out, batch_size=3)["processed"] == 9  # machine a
+    on("b")
+    assert _build(images, out, batch_size=3)["processed"] == 0  # b pulls a's batches
+    data = fs.cat_file(f"{base}/im4.jpg")
+    fs.rm(f"{base}/im4.jpg")
+    on("a")
+    assert _build(images, out, batch_size=3)["inputs_removed"] == 1 and _url_consistent(fs, out) == 8
+    fs.pipe_file(f"{base}/im4.jpg", data)
+    on("b")
+    assert _build(images, out, batch_size=3)["processed"] == 1
+    assert _url_consistent(fs, out) == 9
+
+
+def test_a_build_killed_before_uploading_a_replacement_leaves_the_url_right(many, monkeypatch):
+    images, out, fs, on = many
+    base = fs._strip_protocol(images)
+    assert _build(images, out, batch_size=3)["processed"] == 9
+    data = fs.cat_file(f"{base}/im4.jpg")
+    fs.rm(f"{base}/im4.jpg")
+    real = RemoteRun.push_batch
+
+    def killed(self, *a, **kw):
+        raise KeyboardInterrupt("killed after planning, before the replacement's upload")
+
+    monkeypatch.setattr(RemoteRun, "push_batch", killed)
+    with pytest.raises(KeyboardInterrupt):
+        _build(images, out, batch_size=3)
+    monkeypatch.setattr(RemoteRun, "push_batch", real)
+    assert _build(images, out, batch_size=3)["processed"] == 0
+    assert _url_consistent(fs, out) == 8
+    fs.pipe_file(f"{base}/im4.jpg", data)
+    on("b")  # a fresh machine trusts what the URL holds
+    assert _build(images, out, batch_size=3)["processed"] == 1
+    assert _url_consistent(fs, out) == 9
+
+
+def test_a_removed_input_and_new_settings_in_one_build_on_a_url(many):
+    """The batch replaced for the removed input is then retired for the new settings: the
+    build neither uploads a record it no longer has nor leaves stale batches behind."""
+    images, out, fs, on = many
+    base = fs._strip_protocol(images)
+    assert _build(images, out, batch_size=3)["processed"] == 9
+    fs.rm(f"{base}/im4.jpg")
+    r = _build(images, out, batch_size=3, texture=True)
+    assert r["inputs_removed"] == 1 and r["changed_settings"] == 8 and r["processed"] == 8
+    assert _url_rows(fs, out) == [(f"im{i}.jpg", "texture=True", "made with texture=True")
+                                  for i in range(9) if i != 4]
+    on("b")
+    assert _build(images, out, batch_size=3, texture=True)["processed"] == 0

@@ -33,13 +33,17 @@ def test_an_input_removed_then_restored_gets_its_glbs_back(images, tmp_path, mon
     away = tmp_path / "away.jpg"
     shutil.move(images / "sub" / "im01.jpg", away)  # 2 signs; its batch holds other inputs too
     plan, _ = _run(images, out)
-    assert plan.removed_inputs == 1 and len(plan.rewritten) == 1 and plan.emptied == []
+    assert plan.removed_inputs == 1 and len(plan.replacements) == 1 and len(plan.retired) == 1
     assert not any(s["image"] == "sub/im01.jpg" for s in _signs(out))
     assert _missing_glbs(out) == []
-    # the rewritten record keeps its other inputs, and their rows
-    rec = _records(out)[f"{plan.rewritten[0]}.done.json"]
+    # its batch is replaced by one of its other inputs (a record never changes once written)
+    records = _records(out)
+    assert f"{plan.retired[0]}.done.json" not in records
+    rec = records[f"{plan.replacements[0]}.done.json"]
+    assert rec["replaces"] == plan.retired[0]
     assert len(rec["keys"]) == len(rec["work"]) == len(rec["images"]) == rec["n"] == 2
     assert "sub/im01.jpg" not in rec["images"]
+    assert sorted(p.name for p in (out / ".batches").glob(f"{plan.retired[0]}.*")) == []
     shutil.move(away, images / "sub" / "im01.jpg")  # back, the same bytes
     plan, _ = _run(images, out)
     assert [it.rel for it in plan.pending] == ["sub/im01.jpg"]
@@ -54,8 +58,8 @@ def test_a_batch_whose_inputs_are_all_removed_is_dropped_with_its_part_files(ima
     before = set(_records(out))
     (images / "im00.jpg").unlink()
     plan, _ = _run(images, out, batch_size=1)
-    assert plan.removed_inputs == 1 and plan.rewritten == [] and len(plan.emptied) == 1
-    bid = plan.emptied[0]
+    assert plan.removed_inputs == 1 and plan.replacements == [] and len(plan.retired) == 1
+    bid = plan.retired[0]
     assert set(_records(out)) == before - {f"{bid}.done.json"}
     assert not list((out / ".batches").glob(f"{bid}.*"))
 
@@ -141,3 +145,54 @@ def test_a_commit_record_is_written_after_its_folders_are_synced(images, tmp_pat
     _run(images, tmp_path / "o", batch_size=20)  # one batch, with GLBs
     i = events.index("record")
     assert {"fsync .batches", "fsync assets"} <= set(events[:i])
+
+
+def test_an_input_unreadable_for_a_while_keeps_its_rows_and_glbs(images, tmp_path, monkeypatch):
+    """A read that fails (an expired credential, a store outage, a permission) is no removal:
+    the input's earlier rows and GLBs stay beside its failure row, and once it reads again
+    nothing is redone."""
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out)
+    full, glbs = _rows(out, "signs"), sorted(p.name for p in (out / "assets").iterdir())
+    real = br.sha256_input
+
+    def outage(item, limit):
+        if item.rel != "im00.jpg":  # the first image still reads: not every read fails
+            raise PermissionError(13, "Permission denied")
+        return real(item, limit)
+
+    monkeypatch.setattr(br, "sha256_input", outage)
+    plan, _ = _run(images, out)
+    n_read = sum(not it.problem for it in plan.items)
+    assert n_read == 1 and plan.removed_inputs == 0 and len({i for _, i in plan.kept}) == 11  # with bad.jpg
+    assert _rows(out, "signs") == full and sorted(p.name for p in (out / "assets").iterdir()) == glbs
+    fails = pq.read_table(out / "failures.parquet").to_pylist()
+    assert sum("Permission denied" in f["message"] for f in fails) == 11
+    monkeypatch.setattr(br, "sha256_input", real)
+    plan, _ = _run(images, out)
+    assert plan.pending == [] and plan.kept == [] and plan.removed_inputs == 11  # the failures' keys
+    assert _rows(out, "signs") == full and not any("Permission denied" in f["message"]
+                                                  for f in pq.read_table(out / "failures.parquet").to_pylist())
+
+
+def test_force_with_a_folder_that_cannot_be_listed_changes_nothing(images, tmp_path, monkeypatch):
+    from signscale.build.inputs import ImageListingError
+
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out)
+    signs, assets, records = _rows(out, "signs"), sorted((out / "assets").iterdir()), _records(out)
+    real = os.scandir
+
+    def scandir(path="."):
+        if os.fspath(path).endswith("sub"):
+            raise PermissionError(13, "Permission denied", os.fspath(path))
+        return real(path)
+
+    monkeypatch.setattr(os, "scandir", scandir)
+    with pytest.raises(ImageListingError):
+        _run(images, out, force=True)
+    monkeypatch.setattr(os, "scandir", real)
+    assert _rows(out, "signs") == signs and sorted((out / "assets").iterdir()) == assets
+    assert _records(out) == records

@@ -34,14 +34,14 @@ from ..env import state_dir
 from ..workspace import RunDir
 
 
-def _record_keys(manifest: Path) -> list[str]:
-    """The input keys of a local commit record (none when it does not parse: the plan's
+def _record_keys(manifest: Path) -> list[str] | None:
+    """The input keys of a local commit record, None when it does not parse (the plan's
     :func:`~signscale.build.run.commit_records` removes such a record)."""
     try:
         keys = json.loads(manifest.read_bytes())["keys"]
-        return [k for k in keys if isinstance(k, str)] if isinstance(keys, list) else []
+        return [k for k in keys if isinstance(k, str)] if isinstance(keys, list) else None
     except (ValueError, TypeError, KeyError):
-        return []
+        return None
 
 
 class RemoteRun:
@@ -59,31 +59,31 @@ class RemoteRun:
 
     def pull(self) -> int:
         """Copy committed batches from the URL into the staging folder (missing ones only): the
-        part files first, the commit records after them, so that a pull killed half way never
-        leaves a record here whose part files are not."""
+        part files first, made durable (one ``syncfs``) with their folder, then the commit
+        records, so that a pull killed half way, or a power loss, never leaves a record here
+        whose part files are not. A pulled record is marked as uploaded (it is on the URL: gone
+        from there later means retired)."""
         self.local.batches.mkdir(parents=True, exist_ok=True)
         remote_batches = self._remote(".batches")
         if not self.fs.exists(remote_batches):
             return 0
-        n = 0
-        synced = False  # the part files' renames made durable before the first record's
-        for path in sorted(self.fs.find(remote_batches), key=lambda p: (p.endswith(".done.json"), p)):
+        parts, records = [], []
+        for path in sorted(self.fs.find(remote_batches)):
             name = path.rsplit("/", 1)[-1]
-            if name.startswith("."):
-                continue
-            target = self.local.batches / name
-            if not target.exists():
-                tmp = target.with_name(f".{name}.pull")
+            if not name.startswith(".") and not (self.local.batches / name).exists():
+                (records if name.endswith(".done.json") else parts).append((path, name))
+        for group in (parts, records):
+            done = []
+            for path, name in group:
+                tmp, target = self.local.batches / f".{name}.pull", self.local.batches / name
                 self.fs.get_file(path, str(tmp))
-                schema.fsync_file(tmp)
-                if name.endswith(".done.json") and not synced:
-                    schema.fsync_dir(self.local.batches)
-                    synced = True
-                tmp.replace(target)
-                n += 1
-                if name.endswith(".done.json"):  # it is on the URL: gone from there later = retired
+                tmp.replace(target)  # a part file alone is removed as uncommitted, if need be
+                done.append(target)
+                if group is records:
                     self._pushed(name[: -len(".done.json")]).touch()
-        return n
+            schema.sync_files(done)
+            schema.fsync_dir(self.local.batches)
+        return len(parts) + len(records)
 
     def clean_uploads(self) -> int:
         """Remove what killed runs left on the URL: upload temporaries (``.<name>.upload``) in
@@ -171,9 +171,12 @@ class RemoteRun:
             signs = self.local.batches / f"{bid}.signs.parquet"
             assets = [a for a in pq.read_table(signs, columns=["asset"]).column("asset").to_pylist()
                       if a] if signs.is_file() else []
+            mine = _record_keys(manifest)
+            if mine is None:  # damaged: never uploaded; the plan removes it and redoes its batch
+                continue
             if url_keys is None:
                 url_keys = self._url_record_keys(on_url)
-            if url_keys.intersection(_record_keys(manifest)):
+            if url_keys.intersection(mine):
                 manifest.unlink()
                 for a in assets:
                     (self.local.root / a).unlink(missing_ok=True)
@@ -184,15 +187,27 @@ class RemoteRun:
         return dropped, pushed
 
     def _url_record_keys(self, names: set[str]) -> set[str]:
-        """The input keys of the commit records ``names`` in the URL's ``.batches`` (a record
-        that does not parse holds none)."""
+        """The input keys of the commit records ``names`` in the URL's ``.batches``. A record is
+        never rewritten once committed (a batch that changes is replaced under a new id), so the
+        staging folder's copy of a name is read where there is one, and only the others are
+        fetched, in one batched request (``fs.cat``; concurrent on async stores). A record
+        that does not parse holds none."""
         keys: set[str] = set()
-        for name in sorted(n for n in names if n.endswith(".done.json")):
-            try:
-                doc = json.loads(self.fs.cat_file(self._remote(f".batches/{name}")))
-                keys.update(k for k in doc["keys"] if isinstance(k, str))
-            except (FileNotFoundError, ValueError, TypeError, KeyError):
-                continue
+        wanted = sorted(n for n in names if n.endswith(".done.json"))
+        fetch = []
+        for name in wanted:
+            local = self.local.batches / name
+            if local.is_file():
+                keys.update(_record_keys(local))
+            else:
+                fetch.append(self._remote(f".batches/{name}"))
+        if fetch:
+            for data in self.fs.cat(fetch, on_error="omit").values():
+                try:
+                    doc = json.loads(data)
+                    keys.update(k for k in doc["keys"] if isinstance(k, str))
+                except (ValueError, TypeError, KeyError):
+                    continue
         return keys
 
     def push_outputs(self, names: list[str]) -> list[str]:

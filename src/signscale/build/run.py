@@ -107,6 +107,7 @@ class PlannedItem:
     #: :func:`write_stamps` has recorded it
     stamp: str | None = None
     hashed: bool = False  # its bytes were read and hashed by this plan (not taken from a stamp)
+    read_failed: bool = False  # listed, but reading it failed (problem says why)
 
     @property
     def work_id(self) -> str:
@@ -121,13 +122,18 @@ class Plan:
     #: than this build's: redone (and their earlier batches retired) unless keep_changed
     changed: list[PlannedItem] = field(default_factory=list)
     keep_changed: bool = False
-    retired: list[str] = field(default_factory=list)  # ids of the batches retired for them
-    #: committed inputs no longer listed (removed, renamed, changed: the old key), dropped from
-    #: their batches' commit records (:func:`forget_inputs`), and the ids of those batches:
-    #: rewritten without them, or removed when none of their inputs is left
+    #: ids of the batches whose commit records this plan removed: retired for the changed
+    #: inputs, or replaced by a batch without the inputs no longer listed (:func:`forget_inputs`)
+    retired: list[str] = field(default_factory=list)
+    #: committed inputs no longer listed (removed, renamed, changed: the old key), forgotten
     removed_inputs: int = 0
-    rewritten: list[str] = field(default_factory=list)
-    emptied: list[str] = field(default_factory=list)
+    #: ids of the batches made by :func:`forget_inputs` to replace retired ones (their records
+    #: may have been retired in turn, for changed settings)
+    replacements: list[str] = field(default_factory=list)
+    #: (key, index in ``items``) of the committed results of inputs listed but unreadable this
+    #: time (an outage of the store, a permission): kept in the tables, with their GLBs, beside
+    #: the input's failure row, instead of being forgotten
+    kept: list[tuple[str, int]] = field(default_factory=list)
 
     @property
     def hashed(self) -> int:
@@ -189,7 +195,7 @@ def _item_key(item: InputItem) -> PlannedItem:
             raise
         problem = f"cannot read: {why}"
         key = hashlib.sha256(f"{item.rel}\0problem\0{problem}".encode()).hexdigest()
-        return PlannedItem(item.rel, item.url, key, None, problem)
+        return PlannedItem(item.rel, item.url, key, None, problem, read_failed=True)
     trusted = item.stamp is not None and (item.modified is None or hashed_at - item.modified >= hashing.RACY_S)
     return PlannedItem(item.rel, item.url, item_key(item.rel, sha), sha, stamp=item.stamp if trusted else None,
                        hashed=True)
@@ -373,31 +379,64 @@ def retire_batches(run: RunDir, keys: set[str]) -> list[str]:
 
 
 def forget_inputs(run: RunDir, keys: set[str]) -> tuple[list[str], list[str]]:
-    """Drop ``keys`` (inputs no longer listed) from the commit records that hold them: a record
-    keeping other inputs is rewritten without them (atomically, its commit time kept), one left
-    with none is removed (its part files go with :func:`clean_uncommitted`). Their GLBs then go
-    with :func:`prune_assets`, and an input that comes back later is processed again, with its
-    GLBs, instead of taking back rows whose GLBs were pruned. Returns (rewritten batch ids,
-    removed batch ids)."""
-    rewritten, removed = [], []
+    """Drop ``keys`` (inputs no longer listed) from the committed batches that hold them.
+
+    A commit record never changes once written (a URL's copies on other machines stay right):
+    a batch that keeps other inputs is replaced by a new batch of those only (its part files
+    linked under the new id, its commit time kept, a record written after them), and the old
+    record is removed; a batch left with none is removed. The dropped inputs' rows then leave
+    the tables, their GLBs go with :func:`prune_assets`, and an input that comes back later is
+    processed again, with its GLBs, instead of taking back rows whose GLBs were pruned. A build
+    killed in between leaves the old record beside the new one (the same rows for the inputs
+    they share) or the old one alone; the next plan forgets again and ends the same way.
+    Returns (the new batch ids, the removed ones)."""
+    made, removed = [], []
     for doc in commit_records(run):
         present = [i for i, k in enumerate(doc["keys"]) if k not in keys]
         if len(present) == len(doc["keys"]):
             continue
-        path = run.batches / f"{doc['batch_id']}.done.json"
-        if not present:
-            path.unlink()
-            removed.append(doc["batch_id"])
-            continue
-        work = _manifest_work(doc)
-        new = {**doc, "keys": [doc["keys"][i] for i in present], "work": [work[i] for i in present],
-               "n": len(present)}
-        images = doc.get("images")
-        if isinstance(images, list) and len(images) == len(doc["keys"]):
-            new["images"] = [images[i] for i in present]
-        schema.atomic_write_json(path, new)
-        rewritten.append(doc["batch_id"])
-    return rewritten, removed
+        old = doc["batch_id"]
+        if present:
+            work = _manifest_work(doc)
+            kept_work = [work[i] for i in present]
+            new = "b-" + hashlib.sha256("\0".join([old, *kept_work]).encode()).hexdigest()[:24]
+            for name in TABLES:
+                _link_or_copy(run.batches / f"{old}.{name}.parquet", run.batches / f"{new}.{name}.parquet")
+            rec = {**doc, "batch_id": new, "keys": [doc["keys"][i] for i in present], "work": kept_work,
+                   "n": len(present), "replaces": old}
+            images = doc.get("images")
+            if isinstance(images, list) and len(images) == len(doc["keys"]):
+                rec["images"] = [images[i] for i in present]
+            schema.fsync_dir(run.batches)
+            schema.atomic_write_json(run.batches / f"{new}.done.json", rec)
+            made.append(new)
+        (run.batches / f"{old}.done.json").unlink()
+        removed.append(old)
+    return made, removed
+
+
+def _link_or_copy(src, dst) -> None:
+    """``dst`` as a hard link to ``src`` (part files never change), else a copy (fsynced)."""
+    if dst.exists():
+        return
+    try:
+        os.link(src, dst)
+    except OSError:
+        schema.atomic_copy(src, dst)
+        schema.sync_files([dst])
+
+
+def committed_keys_of(run: RunDir, images: set[str]) -> dict[str, list[str]]:
+    """Input path → the keys committed for it, for the paths ``images`` (from the commit
+    records' ``images``, which line up with their keys)."""
+    out: dict[str, list[str]] = {}
+    for doc in commit_records(run):
+        names = doc.get("images")
+        if isinstance(names, list) and len(names) == len(doc["keys"]):
+            for name, key in zip(names, doc["keys"]):
+                if name in images:
+                    out.setdefault(name, []).append(key)
+    return out
 
 
 def clean_uncommitted(run: RunDir) -> int:
@@ -438,7 +477,7 @@ def reset(run: RunDir) -> None:
 
 def plan_build(images: str, run: RunDir, force: bool = False,
                work: Callable[[PlannedItem], str] | None = None, keep_changed: bool = False,
-               rehash: bool = False) -> Plan:
+               rehash: bool = False, listing: Iterable[InputItem] | None = None) -> Plan:
     """List and key every input; decide which still need processing.
 
     An input listed with the stamp it had when an earlier build of this run folder hashed it
@@ -450,15 +489,23 @@ def plan_build(images: str, run: RunDir, force: bool = False,
     another work key was processed with other settings: it is redone, its earlier batches
     retired first, unless ``keep_changed`` (then its earlier results stay and it is counted in
     ``Plan.changed``). Without ``work`` the content key is the work key.
+
+    An input listed but unreadable this time keeps its committed results (``Plan.kept``);
+    one no longer listed is forgotten (:func:`forget_inputs`). ``listing``: the inputs, when
+    the caller listed them already (default :func:`list_images`); with ``force`` the listing
+    is made whole before anything is reset, so one that fails leaves the run folder as it was.
     """
+    if listing is None:
+        listing = list_images(images)
     if force:
+        listing = list(listing)  # a folder that cannot be listed stops the build here, before the reset
         reset(run)
     run.batches.mkdir(parents=True, exist_ok=True)
     clean_uncommitted(run)
     clean_temporaries(run)
     root = root_id(images)
     known = {} if force or rehash else read_stamps(run, root)
-    items = keyed_inputs(list_images(images), known=known)
+    items = keyed_inputs(listing, known=known)
     if not items and any(run.batches.glob("*.done.json")):
         raise EmptyImageRootError(
             f"no image under {images}, but {run.root} holds committed results: nothing was changed "
@@ -468,22 +515,25 @@ def plan_build(images: str, run: RunDir, force: bool = False,
     del known  # a million inputs' entries: not kept through the build, nor their stamps
     items = [replace(it, stamp=None, work=work(it) if work is not None else it.work) for it in items]
     committed = committed_work(run)
-    listed = {it.key for it in items}
+    unread = {it.rel: i for i, it in enumerate(items) if it.read_failed}
+    kept = [(k, unread[rel]) for rel, keys in (committed_keys_of(run, set(unread)) if unread else {}).items()
+            for k in keys if k in committed]
+    listed = {it.key for it in items} | {k for k, _ in kept}
     gone = {k for k in committed if k not in listed}
-    rewritten: list[str] = []
-    emptied: list[str] = []
+    del listed, unread
+    replacements: list[str] = []
+    retired: list[str] = []
     if gone:
-        rewritten, emptied = forget_inputs(run, gone)
+        replacements, retired = forget_inputs(run, gone)
         clean_uncommitted(run)
         for k in gone:
             del committed[k]
-    del listed
     changed = [it for it in items if it.key in committed and it.work_id not in committed[it.key]]
-    retired: list[str] = []
     if changed and not keep_changed:
-        retired = retire_batches(run, {it.key for it in changed})
+        retired += retire_batches(run, {it.key for it in changed})
         clean_uncommitted(run)
         committed = committed_work(run)
+        kept = [(k, i) for k, i in kept if k in committed]
     seen: set[str] = set()
     pending = []
     for it in items:
@@ -492,7 +542,7 @@ def plan_build(images: str, run: RunDir, force: bool = False,
             pending.append(it)
         seen.add(it.key)
     return Plan(items=items, pending=pending, changed=changed, keep_changed=keep_changed, retired=retired,
-                removed_inputs=len(gone), rewritten=rewritten, emptied=emptied)
+                removed_inputs=len(gone), replacements=replacements, kept=kept)
 
 
 def batch_id(batch: Iterable[PlannedItem]) -> str:
@@ -656,7 +706,10 @@ def _owners(run: RunDir, plan: Plan) -> tuple[dict[str, str], list[str], dict[st
     key, input order of the keys, commit time of each batch id). The commit records are
     dropped on return: a million inputs' records are not held through the compaction."""
     order = {it.key: i for i, it in enumerate(plan.items)}
-    want = {it.key: it.work_id for it in plan.items}
+    want: dict[str, str | None] = {it.key: it.work_id for it in plan.items}
+    for k, i in plan.kept:  # an unreadable input's earlier results, with whatever settings made them
+        order.setdefault(k, i)
+        want.setdefault(k, None)
     docs = list(commit_records(run))
     owner: dict[str, str] = {}
     for doc in docs:  # the batch made with this build's settings
@@ -824,6 +877,7 @@ def build_report(run: RunDir, plan: Plan, counts: dict[str, int], seconds: float
         "images": len(plan.items), "processed": processed, "skipped": len(plan.items) - len(plan.pending),
         "inputs_hashed": plan.hashed, "inputs_stamp_reused": plan.stamp_reused,
         "inputs_removed": plan.removed_inputs,
+        "inputs_unreadable_kept": len({i for _, i in plan.kept}),
         "changed_settings": len(plan.changed),
         "changed_settings_kept": len(plan.changed) if plan.keep_changed else 0,
         "signs": counts.get("signs", 0), "parts": counts.get("parts", 0), "failures": counts.get("failures", 0),
