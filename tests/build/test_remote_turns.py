@@ -93,22 +93,7 @@ def test_a_pulled_batch_retired_elsewhere_is_not_uploaded_again(url):
 
 def test_an_unuploaded_batch_whose_inputs_another_machine_redid_is_dropped(url, monkeypatch):
     images, out, fs, on = url
-    real = RemoteRun.push_batch
-    calls = []
-
-    def killed_before_the_second_upload(self, *a, **kw):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt("killed between the local commit and the upload")
-        return real(self, *a, **kw)
-
-    monkeypatch.setattr(RemoteRun, "push_batch", killed_before_the_second_upload)
-    with pytest.raises(KeyboardInterrupt):
-        _build(images, out)  # machine a
-    monkeypatch.setattr(RemoteRun, "push_batch", real)
-    on("b")
-    assert _build(images, out, texture=True)["processed"] == 3
-    on("a")  # a's second batch was committed here and never uploaded: b has since redone its input
+    _a_killed_then_b_redid(url, monkeypatch)  # a's second batch is here, never uploaded
     r = _build(images, out, texture=True)
     assert r["processed"] == 0
     assert _url_rows(fs, out) == [(f"im{i}.jpg", "texture=True", "made with texture=True") for i in range(3)]
@@ -216,17 +201,20 @@ def test_a_build_killed_before_uploading_a_replacement_leaves_the_url_right(many
     assert _build(images, out, batch_size=3)["processed"] == 9
     data = fs.cat_file(f"{base}/im4.jpg")
     fs.rm(f"{base}/im4.jpg")
-    real = RemoteRun.push_batch
+    real = RemoteRun.push_replacement
 
     def killed(self, *a, **kw):
         raise KeyboardInterrupt("killed after planning, before the replacement's upload")
 
-    monkeypatch.setattr(RemoteRun, "push_batch", killed)
+    monkeypatch.setattr(RemoteRun, "push_replacement", killed)
     with pytest.raises(KeyboardInterrupt):
         _build(images, out, batch_size=3)
-    monkeypatch.setattr(RemoteRun, "push_batch", real)
+    monkeypatch.setattr(RemoteRun, "push_replacement", real)
     assert _build(images, out, batch_size=3)["processed"] == 0
     assert _url_consistent(fs, out) == 8
+    staged = RemoteRun(out).local.root  # this machine's own GLBs stay (they are its inputs')
+    signs = pq.read_table(staged / "signs.parquet").to_pylist()
+    assert len(signs) == 8 and all((staged / s["asset"]).is_file() for s in signs)
     fs.pipe_file(f"{base}/im4.jpg", data)
     on("b")  # a fresh machine trusts what the URL holds
     assert _build(images, out, batch_size=3)["processed"] == 1
@@ -246,3 +234,90 @@ def test_a_removed_input_and_new_settings_in_one_build_on_a_url(many):
                                   for i in range(9) if i != 4]
     on("b")
     assert _build(images, out, batch_size=3, texture=True)["processed"] == 0
+
+
+def _kill_second_upload(monkeypatch):
+    """Machine a's build is killed between its second batch's local commit and its upload."""
+    real = RemoteRun.push_batch
+    calls = []
+
+    def killed(self, *a, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt("killed between the local commit and the upload")
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(RemoteRun, "push_batch", killed)
+    return real
+
+
+def _a_killed_then_b_redid(url, monkeypatch) -> None:
+    """Machine a killed before its second batch's upload; machine b then processes every input
+    with other settings; back on machine a."""
+    images, out, fs, on = url
+    real = _kill_second_upload(monkeypatch)
+    with pytest.raises(KeyboardInterrupt):
+        _build(images, out)
+    monkeypatch.setattr(RemoteRun, "push_batch", real)
+    on("b")
+    assert _build(images, out, texture=True)["processed"] == 3
+    on("a")
+
+
+def test_a_damaged_staged_copy_of_a_url_record_is_read_from_the_url(url, monkeypatch):
+    images, out, fs, on = url
+    real = _kill_second_upload(monkeypatch)
+    with pytest.raises(KeyboardInterrupt):
+        _build(images, out)
+    monkeypatch.setattr(RemoteRun, "push_batch", real)
+    staged = RemoteRun(out).local.batches
+    pushed = sorted(p for p in staged.glob("*.done.json") if (staged / (p.name[:-10] + ".pushed")).exists())
+    pushed[0].write_bytes(b"")  # a power loss emptied this machine's copy of an uploaded record
+    with pytest.warns(br.DamagedRecordWarning):  # the empty copy is read from the URL meanwhile
+        r = _build(images, out)  # the unuploaded batch is uploaded, the damaged copy's batch redone
+    assert r["processed"] == 2 and _url_consistent(fs, out) == 3
+    assert _build(images, out)["processed"] == 0
+
+
+def test_a_store_error_reading_the_urls_records_stops_before_anything_is_uploaded(url, monkeypatch):
+    """Another machine's record that cannot be read (throttling, a 503) must not count as empty:
+    the stale local batch would then be uploaded over that machine's GLBs."""
+    from fsspec.implementations.memory import MemoryFileSystem
+
+    images, out, fs, on = url
+    _a_killed_then_b_redid(url, monkeypatch)
+    real_cat = MemoryFileSystem.cat_file
+
+    def throttled(self, path, *a, **kw):
+        if path.endswith(".done.json"):
+            raise _BackendError("503 SlowDown")
+        return real_cat(self, path, *a, **kw)
+
+    monkeypatch.setattr(MemoryFileSystem, "cat_file", throttled)
+    with pytest.raises(_BackendError):
+        _build(images, out, texture=True)
+    monkeypatch.setattr(MemoryFileSystem, "cat_file", real_cat)
+    assert _url_rows(fs, out) == [(f"im{i}.jpg", "texture=True", "made with texture=True") for i in range(3)]
+    assert _build(images, out, texture=True)["processed"] == 0
+    assert _url_rows(fs, out) == [(f"im{i}.jpg", "texture=True", "made with texture=True") for i in range(3)]
+
+
+def test_a_pull_syncs_its_records_before_they_are_renamed_into_place(url, monkeypatch):
+    from signscale import schema
+
+    images, out, fs, on = url
+    _build(images, out)
+    on("b")
+    events: list[str] = []
+    real_sync, real_replace = schema.sync_files, type(RemoteRun(out).local.root).replace
+    monkeypatch.setattr(schema, "sync_files", lambda paths: (events.append(
+        "sync " + ",".join(sorted({str(p).rsplit(".", 1)[-1] for p in paths}))), real_sync(paths))[1])
+
+    def replace(self, target):
+        events.append("rename " + str(target).rsplit(".", 1)[-1])
+        return real_replace(self, target)
+
+    monkeypatch.setattr(type(RemoteRun(out).local.root), "replace", replace)
+    RemoteRun(out).pull()
+    first_record = events.index("rename json")
+    assert "sync pull" in events[:first_record] and "sync parquet" in events[:first_record]

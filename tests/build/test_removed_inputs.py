@@ -196,3 +196,56 @@ def test_force_with_a_folder_that_cannot_be_listed_changes_nothing(images, tmp_p
     monkeypatch.setattr(os, "scandir", real)
     assert _rows(out, "signs") == signs and sorted((out / "assets").iterdir()) == assets
     assert _records(out) == records
+
+
+def test_an_input_unreadable_builds_running_keeps_one_failure_row(images, tmp_path, monkeypatch):
+    """What is kept of an unreadable input is what was made from its bytes, not the failure
+    rows of earlier failed reads: three outages with three messages leave one failure row."""
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out)
+    real, why = br.sha256_input, {"m": "Permission denied"}
+
+    def outage(item, limit):
+        if item.rel == "im02.jpg":
+            raise OSError(5, why["m"])
+        return real(item, limit)
+
+    monkeypatch.setattr(br, "sha256_input", outage)
+    for why["m"] in ("Permission denied", "Input/output error", "Stale file handle"):
+        _run(images, out)
+    fails = [f["message"] for f in pq.read_table(out / "failures.parquet").to_pylist() if f["image"] == "im02.jpg"]
+    assert len(fails) == 1 and "Stale file handle" in fails[0]
+
+
+@pytest.mark.parametrize("batch_size", [1, 3])
+def test_new_settings_while_an_input_is_unreadable_keep_its_rows(images, tmp_path, monkeypatch, batch_size):
+    """A model promotion retires the batches of the inputs it redoes; an unreadable input in one
+    of them keeps its earlier rows and GLBs (its batch is replaced by one of its kept results),
+    whatever the batches' make-up."""
+    from signscale.build.cameras import CameraTable
+    from signscale.build.pipeline import BuildContext
+    from signscale.workspace import RunDir
+
+    def build(settings):
+        run = RunDir(tmp_path / "o")
+        ctx = BuildContext(run=run, models_dir=run.root, cameras=CameraTable())
+        with br.BuildLock(run):
+            plan = br.plan_build(str(images), run, work=lambda it: br.work_key(it.key, settings, ""))
+            for batch in plan.batches(batch_size):
+                br.commit_batch(run, br.process_batch(batch, ctx))
+            br.finish_tables(run, plan)
+            br.prune_assets(run)
+        return plan
+
+    monkeypatch.setattr(br, "process_image", fake_process)
+    build("model 1")
+    out = tmp_path / "o"
+    before = [s for s in _signs(out) if s["image"] == "sub/im01.jpg"]
+    real = br.sha256_input
+    monkeypatch.setattr(br, "sha256_input", lambda item, limit: (_ for _ in ()).throw(
+        PermissionError(13, "Permission denied")) if item.rel == "sub/im01.jpg" else real(item, limit))
+    plan = build("model 2")
+    assert len(plan.changed) == 12 and len({i for _, i in plan.kept}) == 1
+    after = [s for s in _signs(out) if s["image"] == "sub/im01.jpg"]
+    assert after == before and len(after) == 2 and all((out / s["asset"]).is_file() for s in after)

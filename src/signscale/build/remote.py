@@ -34,14 +34,17 @@ from ..env import state_dir
 from ..workspace import RunDir
 
 
-def _record_keys(manifest: Path) -> list[str] | None:
-    """The input keys of a local commit record, None when it does not parse (the plan's
-    :func:`~signscale.build.run.commit_records` removes such a record)."""
+def _read_record(manifest: Path) -> dict | None:
+    """A local commit record with its list of keys, None when it is missing or does not parse
+    (the plan's :func:`~signscale.build.run.commit_records` removes such a record)."""
     try:
-        keys = json.loads(manifest.read_bytes())["keys"]
-        return [k for k in keys if isinstance(k, str)] if isinstance(keys, list) else None
-    except (ValueError, TypeError, KeyError):
+        doc = json.loads(manifest.read_bytes())
+    except (OSError, ValueError):
         return None
+    if not isinstance(doc, dict) or not isinstance(doc.get("keys"), list):
+        return None
+    doc["keys"] = [k for k in doc["keys"] if isinstance(k, str)]
+    return doc
 
 
 class RemoteRun:
@@ -72,17 +75,24 @@ class RemoteRun:
             name = path.rsplit("/", 1)[-1]
             if not name.startswith(".") and not (self.local.batches / name).exists():
                 (records if name.endswith(".done.json") else parts).append((path, name))
-        for group in (parts, records):
-            done = []
-            for path, name in group:
-                tmp, target = self.local.batches / f".{name}.pull", self.local.batches / name
-                self.fs.get_file(path, str(tmp))
-                tmp.replace(target)  # a part file alone is removed as uncommitted, if need be
-                done.append(target)
-                if group is records:
-                    self._pushed(name[: -len(".done.json")]).touch()
-            schema.sync_files(done)
-            schema.fsync_dir(self.local.batches)
+        done = []
+        for path, name in parts:  # a part file alone is removed as uncommitted, if need be
+            tmp, target = self.local.batches / f".{name}.pull", self.local.batches / name
+            self.fs.get_file(path, str(tmp))
+            tmp.replace(target)
+            done.append(target)
+        schema.sync_files(done)
+        schema.fsync_dir(self.local.batches)
+        staged = []
+        for path, name in records:  # whole and durable before they are renamed into place
+            tmp = self.local.batches / f".{name}.pull"
+            self.fs.get_file(path, str(tmp))
+            staged.append((tmp, self.local.batches / name))
+        schema.sync_files([tmp for tmp, _ in staged])
+        for tmp, target in staged:
+            tmp.replace(target)
+            self._pushed(target.name[: -len(".done.json")]).touch()
+        schema.fsync_dir(self.local.batches)
         return len(parts) + len(records)
 
     def clean_uploads(self) -> int:
@@ -152,10 +162,12 @@ class RemoteRun:
         commit and the upload) is pushed now, with its assets, unless a commit record on the URL
         already holds one of its inputs (another machine processed them since, perhaps with
         other settings): then it is dropped with its GLBs here, so its GLBs never overwrite
-        that machine's. Returns (dropped, pushed).
+        that machine's. A batch made to replace one that is still on the URL (a build killed
+        between the two) is pushed and the one it replaces retired there, as that build would
+        have done. Returns (dropped, pushed).
         """
         on_url = self._remote_names(".batches")
-        url_keys: set[str] | None = None  # the inputs the URL's records hold, read when needed
+        url_keys: dict[str, list[str]] | None = None  # the URL's records' inputs, read when needed
         dropped = pushed = 0
         for manifest in sorted(self.local.batches.glob("*.done.json")):
             bid = manifest.name[: -len(".done.json")]
@@ -168,47 +180,76 @@ class RemoteRun:
                 marker.unlink()
                 dropped += 1
                 continue
-            signs = self.local.batches / f"{bid}.signs.parquet"
-            assets = [a for a in pq.read_table(signs, columns=["asset"]).column("asset").to_pylist()
-                      if a] if signs.is_file() else []
-            mine = _record_keys(manifest)
-            if mine is None:  # damaged: never uploaded; the plan removes it and redoes its batch
+            doc = _read_record(manifest)
+            if doc is None:  # damaged: never uploaded; the plan removes it and redoes its batch
                 continue
+            replaces = doc.get("replaces") if f"{doc.get('replaces')}.done.json" in on_url else None
             if url_keys is None:
                 url_keys = self._url_record_keys(on_url)
-            if url_keys.intersection(mine):
+            elsewhere = {k for name, keys in url_keys.items() if name != f"{replaces}.done.json" for k in keys}
+            if elsewhere.intersection(doc["keys"]):
                 manifest.unlink()
-                for a in assets:
+                for a in self._batch_assets(bid):
                     (self.local.root / a).unlink(missing_ok=True)
                 dropped += 1
                 continue
-            self.push_batch(bid, [a for a in assets if (self.local.root / a).is_file()], tables)
+            if replaces:
+                self.push_replacement(bid, replaces, tables)
+                self.retire([replaces], tables)
+            else:
+                self.push_batch(bid, [a for a in self._batch_assets(bid) if (self.local.root / a).is_file()], tables)
             pushed += 1
         return dropped, pushed
 
-    def _url_record_keys(self, names: set[str]) -> set[str]:
-        """The input keys of the commit records ``names`` in the URL's ``.batches``. A record is
-        never rewritten once committed (a batch that changes is replaced under a new id), so the
-        staging folder's copy of a name is read where there is one, and only the others are
-        fetched, in one batched request (``fs.cat``; concurrent on async stores). A record
-        that does not parse holds none."""
-        keys: set[str] = set()
-        wanted = sorted(n for n in names if n.endswith(".done.json"))
+    def _batch_assets(self, bid: str) -> list[str]:
+        """The GLBs a staged batch's signs part file names."""
+        signs = self.local.batches / f"{bid}.signs.parquet"
+        if not signs.is_file():
+            return []
+        return [a for a in pq.read_table(signs, columns=["asset"]).column("asset").to_pylist() if a]
+
+    def _url_record_keys(self, names: set[str]) -> dict[str, list[str]]:
+        """Record name → its input keys, for the commit records ``names`` in the URL's
+        ``.batches``. A record is never rewritten once committed (a batch that changes is
+        replaced under a new id), so the staging folder's copy of a name is read where it has
+        one that parses, and the others are fetched in one batched request (``fs.cat``;
+        concurrent on async stores). A record gone meanwhile holds none, one that does not
+        parse neither; any other error of the store is raised: reading a record as empty could
+        let a stale batch overwrite another machine's GLBs."""
+        out: dict[str, list[str]] = {}
         fetch = []
-        for name in wanted:
-            local = self.local.batches / name
-            if local.is_file():
-                keys.update(_record_keys(local))
+        for name in sorted(n for n in names if n.endswith(".done.json")):
+            doc = _read_record(self.local.batches / name)
+            if doc is not None:
+                out[name] = doc["keys"]
             else:
                 fetch.append(self._remote(f".batches/{name}"))
         if fetch:
-            for data in self.fs.cat(fetch, on_error="omit").values():
+            for path, data in self.fs.cat(fetch, on_error="return").items():
+                if isinstance(data, FileNotFoundError):
+                    continue
+                if isinstance(data, BaseException):
+                    raise data
                 try:
                     doc = json.loads(data)
-                    keys.update(k for k in doc["keys"] if isinstance(k, str))
+                    out[path.rsplit("/", 1)[-1]] = [k for k in doc["keys"] if isinstance(k, str)]
                 except (ValueError, TypeError, KeyError):
                     continue
-        return keys
+        return out
+
+    def push_replacement(self, batch_id: str, replaces: str, tables: tuple[str, ...]) -> None:
+        """Upload a batch made to replace ``replaces`` (:func:`~signscale.build.run.forget_inputs`):
+        its part files are the replaced batch's, so they are copied on the URL where that one's
+        are still there (no upload), else uploaded; its commit record last. It has no GLBs of
+        its own: its inputs' GLBs are on the URL already."""
+        for t in tables:
+            rel = f".batches/{batch_id}.{t}.parquet"
+            try:
+                self.fs.copy(self._remote(f".batches/{replaces}.{t}.parquet"), self._remote(rel))
+            except FileNotFoundError:
+                self.push([rel])
+        self.push([f".batches/{batch_id}.done.json"])
+        self._pushed(batch_id).touch()
 
     def push_outputs(self, names: list[str]) -> list[str]:
         """Upload the top-level outputs ``names`` of the staging folder, except those that are

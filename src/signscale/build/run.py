@@ -366,53 +366,72 @@ def committed_work(run: RunDir) -> dict[str, set[str]]:
     return out
 
 
-def retire_batches(run: RunDir, keys: set[str]) -> list[str]:
-    """Remove the commit records of batches holding any of ``keys`` (results made with other
-    settings, about to be redone); their part files go with :func:`clean_uncommitted`. An
-    image's assets are then written by one settings' batch only. Returns the batch ids."""
-    retired = []
+def retire_batches(run: RunDir, keys: set[str], keep: frozenset[str] = frozenset()) -> tuple[list[str], list[str]]:
+    """Retire the batches holding any of ``keys`` (results made with other settings, about to
+    be redone): their commit records removed, their part files going with
+    :func:`clean_uncommitted`, so an image's assets are written by one settings' batch only. A
+    batch that also holds keys of ``keep`` (the earlier results of inputs unreadable this time,
+    ``Plan.kept``) is replaced by a batch of those (:func:`_replace_batch`) instead of losing
+    them. Returns (the ids of the batches made, the retired ids)."""
+    made, retired = [], []
     for doc in commit_records(run):
         if keys.intersection(doc["keys"]):
-            (run.batches / f"{doc['batch_id']}.done.json").unlink()
+            stay = [i for i, k in enumerate(doc["keys"]) if k in keep and k not in keys]
+            new = _replace_batch(run, doc, stay)
+            made += [new] if new else []
             retired.append(doc["batch_id"])
-    return retired
+    return made, retired
 
 
 def forget_inputs(run: RunDir, keys: set[str]) -> tuple[list[str], list[str]]:
-    """Drop ``keys`` (inputs no longer listed) from the committed batches that hold them.
-
-    A commit record never changes once written (a URL's copies on other machines stay right):
-    a batch that keeps other inputs is replaced by a new batch of those only (its part files
-    linked under the new id, its commit time kept, a record written after them), and the old
-    record is removed; a batch left with none is removed. The dropped inputs' rows then leave
-    the tables, their GLBs go with :func:`prune_assets`, and an input that comes back later is
-    processed again, with its GLBs, instead of taking back rows whose GLBs were pruned. A build
-    killed in between leaves the old record beside the new one (the same rows for the inputs
-    they share) or the old one alone; the next plan forgets again and ends the same way.
-    Returns (the new batch ids, the removed ones)."""
+    """Drop ``keys`` (inputs no longer listed) from the committed batches that hold them: each
+    such batch is replaced by a batch of its other inputs (:func:`_replace_batch`). The dropped
+    inputs' rows then leave the tables, their GLBs go with :func:`prune_assets`, and an input
+    that comes back later is processed again, with its GLBs, instead of taking back rows whose
+    GLBs were pruned. Returns (the ids of the batches made, the replaced ids)."""
     made, removed = [], []
     for doc in commit_records(run):
-        present = [i for i, k in enumerate(doc["keys"]) if k not in keys]
-        if len(present) == len(doc["keys"]):
+        stay = [i for i, k in enumerate(doc["keys"]) if k not in keys]
+        if len(stay) == len(doc["keys"]):
             continue
-        old = doc["batch_id"]
-        if present:
-            work = _manifest_work(doc)
-            kept_work = [work[i] for i in present]
-            new = "b-" + hashlib.sha256("\0".join([old, *kept_work]).encode()).hexdigest()[:24]
-            for name in TABLES:
-                _link_or_copy(run.batches / f"{old}.{name}.parquet", run.batches / f"{new}.{name}.parquet")
-            rec = {**doc, "batch_id": new, "keys": [doc["keys"][i] for i in present], "work": kept_work,
-                   "n": len(present), "replaces": old}
-            images = doc.get("images")
-            if isinstance(images, list) and len(images) == len(doc["keys"]):
-                rec["images"] = [images[i] for i in present]
-            schema.fsync_dir(run.batches)
-            schema.atomic_write_json(run.batches / f"{new}.done.json", rec)
-            made.append(new)
-        (run.batches / f"{old}.done.json").unlink()
-        removed.append(old)
+        new = _replace_batch(run, doc, stay)
+        made += [new] if new else []
+        removed.append(doc["batch_id"])
     return made, removed
+
+
+def _replace_batch(run: RunDir, doc: dict, stay: list[int]) -> str | None:
+    """Replace the committed batch ``doc`` by a batch of its inputs at the indices ``stay`` (none:
+    it is only removed); returns the new batch's id, or None.
+
+    A commit record never changes once written (a URL's copies on other machines stay right):
+    the new batch gets a new id, derived from the old one and the inputs it keeps, its part
+    files are the old ones linked under that id (compaction takes only the rows of the keys a
+    record holds), its commit time and stats are the old ones, and its record, written after
+    its files (their folder fsynced), says which batch it ``replaces``; then the old record is
+    removed (its part files go with :func:`clean_uncommitted`). A build killed in between
+    leaves the old record beside the new one, which hold the same rows for the inputs they
+    share, or the old one alone; the next plan replaces again, the same way."""
+    old = doc["batch_id"]
+    new = None
+    if stay:
+        work = _manifest_work(doc)
+        kept_work = [work[i] for i in stay]
+        new = "b-" + hashlib.sha256("\0".join([old, *kept_work]).encode()).hexdigest()[:24]
+        for name in TABLES:
+            _link_or_copy(run.batches / f"{old}.{name}.parquet", run.batches / f"{new}.{name}.parquet")
+        rec = {**doc, "batch_id": new, "keys": [doc["keys"][i] for i in stay], "work": kept_work,
+               "n": len(stay), "replaces": old}
+        for field_name in ("images", "read"):  # the lists that line up with the keys
+            values = doc.get(field_name)
+            if isinstance(values, list) and len(values) == len(doc["keys"]):
+                rec[field_name] = [values[i] for i in stay]
+            else:
+                rec.pop(field_name, None)
+        schema.fsync_dir(run.batches)
+        schema.atomic_write_json(run.batches / f"{new}.done.json", rec)
+    (run.batches / f"{old}.done.json").unlink()
+    return new
 
 
 def _link_or_copy(src, dst) -> None:
@@ -427,15 +446,19 @@ def _link_or_copy(src, dst) -> None:
 
 
 def committed_keys_of(run: RunDir, images: set[str]) -> dict[str, list[str]]:
-    """Input path → the keys committed for it, for the paths ``images`` (from the commit
-    records' ``images``, which line up with their keys)."""
+    """Input path → the keys committed for it from its bytes, for the paths ``images`` (from
+    the commit records' ``images`` and ``read``, which line up with their keys: the results
+    of an earlier failed read are not among them)."""
     out: dict[str, list[str]] = {}
     for doc in commit_records(run):
-        names = doc.get("images")
-        if isinstance(names, list) and len(names) == len(doc["keys"]):
-            for name, key in zip(names, doc["keys"]):
-                if name in images:
-                    out.setdefault(name, []).append(key)
+        names, read = doc.get("images"), doc.get("read")
+        if not (isinstance(names, list) and len(names) == len(doc["keys"])):
+            continue
+        if not (isinstance(read, list) and len(read) == len(names)):
+            read = [True] * len(names)  # a record from before ``read``: all taken as read
+        for name, key, was_read in zip(names, doc["keys"], read):
+            if name in images and was_read is True:
+                out.setdefault(name, []).append(key)
     return out
 
 
@@ -530,10 +553,10 @@ def plan_build(images: str, run: RunDir, force: bool = False,
             del committed[k]
     changed = [it for it in items if it.key in committed and it.work_id not in committed[it.key]]
     if changed and not keep_changed:
-        retired += retire_batches(run, {it.key for it in changed})
+        made, gone_too = retire_batches(run, {it.key for it in changed}, keep=frozenset(k for k, _ in kept))
+        replacements, retired = replacements + made, retired + gone_too
         clean_uncommitted(run)
         committed = committed_work(run)
-        kept = [(k, i) for k, i in kept if k in committed]
     seen: set[str] = set()
     pending = []
     for it in items:
@@ -599,8 +622,9 @@ def commit_batch(run: RunDir, br: BatchResult) -> None:
         schema.write_table(table, run.batches / f"{br.batch_id}.{name}.parquet", name)
     for folder in {p.parent for p in assets} | {run.batches}:
         schema.fsync_dir(folder)
-    stats = {"seconds": br.seconds, "n": len(br.results),
-             "stage_seconds": _sum_seconds(br.results), "images": [r.image for r in br.results]}
+    # images and read line up with the keys: read False where the input could not be read
+    stats = {"seconds": br.seconds, "n": len(br.results), "stage_seconds": _sum_seconds(br.results),
+             "images": [r.image for r in br.results], "read": [r.sha256 is not None for r in br.results]}
     schema.atomic_write_json(run.batches / f"{br.batch_id}.done.json",
                              {"batch_id": br.batch_id, "keys": br.keys, "work": br.work or br.keys,
                               "committed_at": time.time(), **stats})
