@@ -158,7 +158,8 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
             for bid in plan.replacements:
                 rec = run.batches / f"{bid}.done.json"
                 if rec.is_file():  # not retired in turn
-                    remote.push_replacement(bid, json.loads(rec.read_text())["replaces"], br.TABLES)
+                    newest_first = br.replaced_batches(json.loads(rec.read_text()))[::-1]
+                    remote.push_replacement(bid, newest_first, br.TABLES)
             remote.retire(plan.retired, br.TABLES)
         # worker processes take a batch in chunks, so any batch size keeps them busy to the end;
         # batches that are the unit of work (threads, Dask) are made small enough to balance

@@ -321,3 +321,70 @@ def test_a_pull_syncs_its_records_before_they_are_renamed_into_place(url, monkey
     RemoteRun(out).pull()
     first_record = events.index("rename json")
     assert "sync pull" in events[:first_record] and "sync parquet" in events[:first_record]
+
+
+def _staged_glbs_missing(out) -> list[str]:
+    staged = RemoteRun(out).local.root
+    signs = pq.read_table(staged / "signs.parquet").to_pylist()
+    return [s["image"] for s in signs if s["asset"] and not (staged / s["asset"]).is_file()]
+
+
+def _unreadable(monkeypatch, name: str) -> None:
+    from fsspec.implementations.memory import MemoryFileSystem
+
+    real = MemoryFileSystem._open
+
+    def flaky(self, path, mode="rb", **kw):
+        if path.endswith(name):
+            raise _BackendError("503")
+        return real(self, path, mode, **kw)
+
+    monkeypatch.setattr(MemoryFileSystem, "_open", flaky)
+
+
+def _killed_in(monkeypatch, method: str) -> None:
+    def killed(self, *a, **kw):
+        raise KeyboardInterrupt(f"killed in {method}")
+
+    monkeypatch.setattr(RemoteRun, method, killed)
+
+
+def test_a_replacement_of_a_replacement_killed_before_its_upload(many, monkeypatch):
+    """One plan replaces a batch twice (an input removed, then new settings while another input
+    of it is unreadable); killed before the upload, the next build finishes it from the batch
+    the URL still holds, and this machine keeps its GLBs."""
+    images, out, fs, on = many
+    base = fs._strip_protocol(images)
+    assert _build(images, out, batch_size=3)["processed"] == 9
+    fs.rm(f"{base}/im4.jpg")
+    _unreadable(monkeypatch, "im3.jpg")
+    real = RemoteRun.push_replacement
+    _killed_in(monkeypatch, "push_replacement")
+    with pytest.raises(KeyboardInterrupt):
+        _build(images, out, batch_size=3, texture=True)
+    monkeypatch.setattr(RemoteRun, "push_replacement", real)
+    _build(images, out, batch_size=3, texture=True)
+    assert _url_consistent(fs, out) == 8  # im4 gone, im3 kept
+    assert _staged_glbs_missing(out) == []
+
+
+def test_a_replacement_pushed_late_uploads_only_its_own_inputs_glbs(many, monkeypatch):
+    """A replacement's part files are the replaced batch's and hold rows of inputs it no longer
+    has; when it is uploaded with GLBs (the batch it stands for already retired on the URL), only
+    its own inputs' GLBs go up, never other settings' GLBs over another machine's."""
+    images, out, fs, on = many
+    assert _build(images, out, batch_size=3)["processed"] == 9  # machine a
+    _unreadable(monkeypatch, "im3.jpg")
+    real = RemoteRun.push_replacement
+    _killed_in(monkeypatch, "push_replacement")
+    with pytest.raises(KeyboardInterrupt):  # new settings: im3's batch replaced by one of im3 alone
+        _build(images, out, batch_size=3, texture=True)
+    monkeypatch.setattr(RemoteRun, "push_replacement", real)
+    on("b")  # another machine redoes everything but im3 with the new settings
+    _build(images, out, batch_size=3, texture=True, force=True)
+    on("a")
+    _build(images, out, batch_size=3, texture=True)
+    rows = _url_rows(fs, out)
+    assert [r for r in rows if r[0] in ("im4.jpg", "im5.jpg")] == \
+        [(f"im{i}.jpg", "texture=True", "made with texture=True") for i in (4, 5)]
+    assert all(basis.split("=")[1] in glb for _, basis, glb in rows)

@@ -90,8 +90,8 @@ class RemoteRun:
             staged.append((tmp, self.local.batches / name))
         schema.sync_files([tmp for tmp, _ in staged])
         for tmp, target in staged:
-            tmp.replace(target)
-            self._pushed(target.name[: -len(".done.json")]).touch()
+            self._pushed(target.name[: -len(".done.json")]).touch()  # first: a kill between leaves
+            tmp.replace(target)  # a marker without a record, which clean_uncommitted removes
         schema.fsync_dir(self.local.batches)
         return len(parts) + len(records)
 
@@ -183,30 +183,39 @@ class RemoteRun:
             doc = _read_record(manifest)
             if doc is None:  # damaged: never uploaded; the plan removes it and redoes its batch
                 continue
-            replaces = doc.get("replaces") if f"{doc.get('replaces')}.done.json" in on_url else None
+            from .run import replaced_batches
+
+            replaced = [a for a in replaced_batches(doc) if f"{a}.done.json" in on_url]  # what it stands for there
             if url_keys is None:
                 url_keys = self._url_record_keys(on_url)
-            elsewhere = {k for name, keys in url_keys.items() if name != f"{replaces}.done.json" for k in keys}
+            ours = {f"{a}.done.json" for a in replaced}
+            elsewhere = {k for name, keys in url_keys.items() if name not in ours for k in keys}
             if elsewhere.intersection(doc["keys"]):
                 manifest.unlink()
-                for a in self._batch_assets(bid):
+                for a in self._batch_assets(bid, doc["keys"]):
                     (self.local.root / a).unlink(missing_ok=True)
                 dropped += 1
                 continue
-            if replaces:
-                self.push_replacement(bid, replaces, tables)
-                self.retire([replaces], tables)
+            if replaced:
+                self.push_replacement(bid, replaced, tables)
+                self.retire(replaced, tables)
             else:
-                self.push_batch(bid, [a for a in self._batch_assets(bid) if (self.local.root / a).is_file()], tables)
+                self.push_batch(bid, [a for a in self._batch_assets(bid, doc["keys"]) if (self.local.root / a).is_file()],
+                                tables)
             pushed += 1
         return dropped, pushed
 
-    def _batch_assets(self, bid: str) -> list[str]:
-        """The GLBs a staged batch's signs part file names."""
+    def _batch_assets(self, bid: str, keys: list[str]) -> list[str]:
+        """The GLBs of the inputs ``keys`` in a staged batch's signs part file (a replacement's
+        part files are those of the batch it replaced: they hold rows of other inputs too)."""
         signs = self.local.batches / f"{bid}.signs.parquet"
         if not signs.is_file():
             return []
-        return [a for a in pq.read_table(signs, columns=["asset"]).column("asset").to_pylist() if a]
+        from .run import KEY_COL
+
+        want = set(keys)
+        t = pq.read_table(signs, columns=["asset", KEY_COL])
+        return [a for a, k in zip(t.column("asset").to_pylist(), t.column(KEY_COL).to_pylist()) if a and k in want]
 
     def _url_record_keys(self, names: set[str]) -> dict[str, list[str]]:
         """Record name → its input keys, for the commit records ``names`` in the URL's
@@ -237,16 +246,20 @@ class RemoteRun:
                     continue
         return out
 
-    def push_replacement(self, batch_id: str, replaces: str, tables: tuple[str, ...]) -> None:
-        """Upload a batch made to replace ``replaces`` (:func:`~signscale.build.run.forget_inputs`):
-        its part files are the replaced batch's, so they are copied on the URL where that one's
-        are still there (no upload), else uploaded; its commit record last. It has no GLBs of
-        its own: its inputs' GLBs are on the URL already."""
+    def push_replacement(self, batch_id: str, replaced: list[str], tables: tuple[str, ...]) -> None:
+        """Upload a batch made to replace others (:func:`~signscale.build.run.forget_inputs`):
+        its part files are those of the batches it stands for (``replaced``, any order), so they
+        are copied on the URL from one whose are still there (no upload), else uploaded; its
+        commit record last. It has no GLBs of its own: its inputs' GLBs are on the URL already."""
         for t in tables:
             rel = f".batches/{batch_id}.{t}.parquet"
-            try:
-                self.fs.copy(self._remote(f".batches/{replaces}.{t}.parquet"), self._remote(rel))
-            except FileNotFoundError:
+            for src in replaced:
+                try:
+                    self.fs.copy(self._remote(f".batches/{src}.{t}.parquet"), self._remote(rel))
+                    break
+                except FileNotFoundError:
+                    continue
+            else:
                 self.push([rel])
         self.push([f".batches/{batch_id}.done.json"])
         self._pushed(batch_id).touch()

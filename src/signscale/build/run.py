@@ -420,8 +420,11 @@ def _replace_batch(run: RunDir, doc: dict, stay: list[int]) -> str | None:
         new = "b-" + hashlib.sha256("\0".join([old, *kept_work]).encode()).hexdigest()[:24]
         for name in TABLES:
             _link_or_copy(run.batches / f"{old}.{name}.parquet", run.batches / f"{new}.{name}.parquet")
+        # every batch it stands for, oldest first: a URL may hold any one of them (a build
+        # killed before its upload leaves the one it replaced there, a replacement made from a
+        # replacement never uploaded leaves the one before)
         rec = {**doc, "batch_id": new, "keys": [doc["keys"][i] for i in stay], "work": kept_work,
-               "n": len(stay), "replaces": old}
+               "n": len(stay), "replaces": old, "ancestors": [*replaced_batches(doc), old]}
         for field_name in ("images", "read"):  # the lists that line up with the keys
             values = doc.get(field_name)
             if isinstance(values, list) and len(values) == len(doc["keys"]):
@@ -432,6 +435,14 @@ def _replace_batch(run: RunDir, doc: dict, stay: list[int]) -> str | None:
         schema.atomic_write_json(run.batches / f"{new}.done.json", rec)
     (run.batches / f"{old}.done.json").unlink()
     return new
+
+
+def replaced_batches(doc: dict) -> list[str]:
+    """The batch ids a replacement stands for, oldest first (none for a batch as committed)."""
+    got = doc.get("ancestors")
+    if isinstance(got, list) and all(isinstance(a, str) for a in got):
+        return got
+    return [doc["replaces"]] if isinstance(doc.get("replaces"), str) else []
 
 
 def _link_or_copy(src, dst) -> None:
