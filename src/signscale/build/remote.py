@@ -32,6 +32,7 @@ from .. import schema
 from ..hashing import stat_stamp
 from ..env import state_dir
 from ..workspace import RunDir
+from .run import KEY_COL, replaced_batches
 
 
 def _read_record(manifest: Path) -> dict | None:
@@ -183,8 +184,6 @@ class RemoteRun:
             doc = _read_record(manifest)
             if doc is None:  # damaged: never uploaded; the plan removes it and redoes its batch
                 continue
-            from .run import replaced_batches
-
             replaced = [a for a in replaced_batches(doc) if f"{a}.done.json" in on_url]  # what it stands for there
             if url_keys is None:
                 url_keys = self._url_record_keys(on_url)
@@ -211,8 +210,6 @@ class RemoteRun:
         signs = self.local.batches / f"{bid}.signs.parquet"
         if not signs.is_file():
             return []
-        from .run import KEY_COL
-
         want = set(keys)
         t = pq.read_table(signs, columns=["asset", KEY_COL])
         return [a for a, k in zip(t.column("asset").to_pylist(), t.column(KEY_COL).to_pylist()) if a and k in want]

@@ -125,7 +125,9 @@ class Plan:
     #: ids of the batches whose commit records this plan removed: retired for the changed
     #: inputs, or replaced by a batch without the inputs no longer listed (:func:`forget_inputs`)
     retired: list[str] = field(default_factory=list)
-    #: committed inputs no longer listed (removed, renamed, changed: the old key), forgotten
+    #: committed results forgotten because no listed input has their key any more: the input
+    #: removed, renamed or changed (its old key), or read again after a failed read (the
+    #: failure's key)
     removed_inputs: int = 0
     #: ids of the batches made by :func:`forget_inputs` to replace retired ones (their records
     #: may have been retired in turn, for changed settings)
