@@ -10,6 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from signscale.build import run as br
+from signscale.build.pipeline import ImageResult
 from test_run import _rows, _run, fake_process, images  # noqa: F401 (the fixture)
 
 
@@ -249,3 +250,29 @@ def test_new_settings_while_an_input_is_unreadable_keep_its_rows(images, tmp_pat
     assert len(plan.changed) == 12 and len({i for _, i in plan.kept}) == 1
     after = [s for s in _signs(out) if s["image"] == "sub/im01.jpg"]
     assert after == before and len(after) == 2 and all((out / s["asset"]).is_file() for s in after)
+
+
+def test_an_input_its_worker_could_not_read_is_retried_by_the_next_build(images, tmp_path, monkeypatch):
+    """The plan read (or stamped) the input, the worker's read failed (a 503 on an object
+    store): its failure row is not its result for good; the next build redoes it, alone."""
+    out = tmp_path / "o"
+    failing = {"sub/im01.jpg"}
+
+    def worker(item, ctx):
+        if item.rel in failing:  # as process_image records a failed read: no sha256
+            r = ImageResult(key=item.rel, image=item.rel, sha256=None)
+            r.failures.append({"image": item.rel, "stage": "load", "error": "unreadable",
+                               "message": f"{item.rel}: Input/output error"})
+            return r
+        return fake_process(item, ctx)
+
+    monkeypatch.setattr(br, "process_image", worker)
+    _run(images, out)
+    assert any("Input/output error" in f["message"] for f in pq.read_table(out / "failures.parquet").to_pylist())
+    failing.clear()
+    plan, _ = _run(images, out)
+    assert [it.rel for it in plan.pending] == ["sub/im01.jpg"]
+    assert sum(s["image"] == "sub/im01.jpg" for s in _signs(out)) == 2
+    assert not any("Input/output error" in f["message"] for f in pq.read_table(out / "failures.parquet").to_pylist())
+    plan, _ = _run(images, out)
+    assert plan.pending == []

@@ -359,12 +359,18 @@ def commit_records(run: RunDir) -> Iterator[dict]:
         yield doc
 
 
-def committed_work(run: RunDir) -> dict[str, set[str]]:
-    """Content key → the work keys it is committed with, over every commit record."""
+def committed_work(run: RunDir, unread: set[str] | None = None) -> dict[str, set[str]]:
+    """Content key → the work keys it is committed with, over every commit record; ``unread``
+    (when given) gets the keys a record holds as not read (the worker could not read the
+    input: its result is a failure row, worth a retry)."""
     out: dict[str, set[str]] = {}
     for doc in commit_records(run):
-        for k, w in zip(doc["keys"], _manifest_work(doc)):
+        read = doc.get("read")
+        read = read if isinstance(read, list) and len(read) == len(doc["keys"]) else None
+        for i, (k, w) in enumerate(zip(doc["keys"], _manifest_work(doc))):
             out.setdefault(k, set()).add(w)
+            if unread is not None and read is not None and read[i] is False:
+                unread.add(k)
     return out
 
 
@@ -550,13 +556,17 @@ def plan_build(images: str, run: RunDir, force: bool = False,
     write_stamps(run, root, items, known)
     del known  # a million inputs' entries: not kept through the build, nor their stamps
     items = [replace(it, stamp=None, work=work(it) if work is not None else it.work) for it in items]
-    committed = committed_work(run)
+    failed_reads: set[str] = set()
+    committed = committed_work(run, failed_reads)
     unread = {it.rel: i for i, it in enumerate(items) if it.read_failed}
     kept = [(k, unread[rel]) for rel, keys in (committed_keys_of(run, set(unread)) if unread else {}).items()
             for k in keys if k in committed]
     listed = {it.key for it in items} | {k for k, _ in kept}
-    gone = {k for k in committed if k not in listed}
-    del listed, unread
+    # no listed input has them any more; or a worker could not read the input that does (its
+    # key is its content's, read fine by this plan or stamped): forgotten, and so redone
+    gone = {k for k in committed if k not in listed} | \
+        {it.key for it in items if it.key in failed_reads and not it.problem}
+    del listed, unread, failed_reads
     replacements: list[str] = []
     retired: list[str] = []
     if gone:
