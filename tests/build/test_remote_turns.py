@@ -24,7 +24,12 @@ def _fake_image(it, ctx) -> ImageResult:
     if it.problem:  # found while planning, as process_image records it
         r.failures.append({"image": it.rel, "stage": "load", "error": "unreadable", "message": it.problem})
         return r
-    read = hashlib.sha256(read_bytes(it, 1 << 20)).hexdigest()  # what the worker read
+    try:
+        read = hashlib.sha256(read_bytes(it, 1 << 20)).hexdigest()  # what the worker read
+    except Exception as exc:  # a read failing in the worker, recorded as process_image does
+        r.sha256 = None
+        r.failures.append({"image": it.rel, "stage": "load", "error": "unreadable", "message": repr(exc)})
+        return r
     sid = f"{it.key[:16]}-0"
     r.signs.append({"image": it.rel, "sign_id": sid, "basis": f"texture={ctx.texture}", "status": "ok",
                     "asset": f"assets/{sid}.glb", "input_sha256": read})
