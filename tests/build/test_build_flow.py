@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
+from test_remote_turns import _kill_second_upload  # the kill between a batch's commit and its upload
 
 REPO = Path(__file__).resolve().parents[2]
 SIGNSCALE = [sys.executable, "-m", "signscale.cli"]
@@ -258,16 +259,7 @@ def test_fsspec_output_batch_committed_but_not_uploaded_is_uploaded_by_the_next_
     fs = fsspec.filesystem("memory")
     for p in sorted(images.glob("synth*.jpg"))[:3]:
         fs.pipe_file(f"/in-up/{p.name}", p.read_bytes())
-    real = RemoteRun.push_batch
-    calls = []
-
-    def dies_on_the_second(self, *a, **kw):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt("killed before the upload")
-        return real(self, *a, **kw)
-
-    monkeypatch.setattr(RemoteRun, "push_batch", dies_on_the_second)
+    real = _kill_second_upload(monkeypatch)
     with pytest.raises(KeyboardInterrupt):
         build("memory://in-up", "memory://out-up", workers=1, batch_size=1)
     monkeypatch.setattr(RemoteRun, "push_batch", real)

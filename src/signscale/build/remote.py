@@ -32,20 +32,17 @@ from .. import schema
 from ..hashing import stat_stamp
 from ..env import state_dir
 from ..workspace import RunDir
-from .run import KEY_COL, replaced_batches
+from .run import KEY_COL, parse_record, replaced_batches
 
 
 def _read_record(manifest: Path) -> dict | None:
-    """A local commit record with its list of keys, None when it is missing or does not parse
-    (the plan's :func:`~signscale.build.run.commit_records` removes such a record)."""
+    """A local commit record, None when it is missing or is not one
+    (:func:`~signscale.build.run.parse_record`; the plan's
+    :func:`~signscale.build.run.commit_records` removes such a file)."""
     try:
-        doc = json.loads(manifest.read_bytes())
-    except (OSError, ValueError):
+        return parse_record(manifest.read_bytes(), manifest.name)[0]
+    except OSError:
         return None
-    if not isinstance(doc, dict) or not isinstance(doc.get("keys"), list):
-        return None
-    doc["keys"] = [k for k in doc["keys"] if isinstance(k, str)]
-    return doc
 
 
 class RemoteRun:
@@ -236,11 +233,10 @@ class RemoteRun:
                     continue
                 if isinstance(data, BaseException):
                     raise data
-                try:
-                    doc = json.loads(data)
-                    out[path.rsplit("/", 1)[-1]] = [k for k in doc["keys"] if isinstance(k, str)]
-                except (ValueError, TypeError, KeyError):
-                    continue
+                name = path.rsplit("/", 1)[-1]
+                doc = parse_record(data, name)[0]
+                if doc is not None:
+                    out[name] = doc["keys"]
         return out
 
     def push_replacement(self, batch_id: str, replaced: list[str], tables: tuple[str, ...]) -> None:

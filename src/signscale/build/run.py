@@ -322,11 +322,23 @@ class DamagedRecordWarning(UserWarning):
     """A commit record that could not be parsed was removed (its batch is redone)."""
 
 
-def _record_problem(doc, manifest) -> str | None:
-    """Why ``doc`` (parsed from ``manifest``) is not a commit record this module wrote, or None."""
+def parse_record(data: bytes, name: str) -> tuple[dict | None, str | None]:
+    """(the commit record, None) from the bytes of the file ``name`` (``<batch_id>.done.json``),
+    or (None, why it is not a commit record this module wrote): the one check of a record, here
+    and for a URL's copies (:mod:`.remote`)."""
+    try:
+        doc = json.loads(data)
+    except ValueError as exc:  # JSON, UTF-8 (UnicodeDecodeError is a ValueError)
+        return None, f"{type(exc).__name__}: {exc}"
+    problem = _record_problem(doc, name)
+    return (doc, None) if problem is None else (None, problem)
+
+
+def _record_problem(doc, name: str) -> str | None:
+    """Why ``doc`` (parsed from the file ``name``) is not a commit record this module wrote, or None."""
     if not isinstance(doc, dict):
         return "not a JSON object"
-    if doc.get("batch_id") != manifest.name[: -len(".done.json")]:
+    if doc.get("batch_id") != name[: -len(".done.json")]:
         return "its batch_id is not its file name's"
     keys, work = doc.get("keys"), doc.get("work")
     if not isinstance(keys, list) or not all(isinstance(k, str) for k in keys):
@@ -346,11 +358,7 @@ def commit_records(run: RunDir) -> Iterator[dict]:
     :func:`clean_uncommitted`, its inputs are redone) and no later build stops on it. A record
     that cannot be read at all (permissions, an I/O error) raises :class:`OSError`."""
     for manifest in sorted(run.batches.glob("*.done.json")):
-        try:
-            doc = json.loads(manifest.read_bytes())
-            problem = _record_problem(doc, manifest)
-        except ValueError as exc:  # JSON, UTF-8 (UnicodeDecodeError is a ValueError)
-            problem = f"{type(exc).__name__}: {exc}"
+        doc, problem = parse_record(manifest.read_bytes(), manifest.name)
         if problem is not None:
             warnings.warn(f"removed a damaged commit record {manifest} ({problem}); its batch is redone",
                           DamagedRecordWarning, stacklevel=2)
@@ -359,14 +367,20 @@ def commit_records(run: RunDir) -> Iterator[dict]:
         yield doc
 
 
+def _aligned(doc: dict, name: str) -> list | None:
+    """The record's list ``name`` (``images``, ``read``) when it lines up with its keys, else
+    None (a record written before it existed)."""
+    values = doc.get(name)
+    return values if isinstance(values, list) and len(values) == len(doc["keys"]) else None
+
+
 def committed_work(run: RunDir, unread: set[str] | None = None) -> dict[str, set[str]]:
     """Content key → the work keys it is committed with, over every commit record; ``unread``
     (when given) gets the keys a record holds as not read (the worker could not read the
     input: its result is a failure row, worth a retry)."""
     out: dict[str, set[str]] = {}
     for doc in commit_records(run):
-        read = doc.get("read")
-        read = read if isinstance(read, list) and len(read) == len(doc["keys"]) else None
+        read = _aligned(doc, "read")
         for i, (k, w) in enumerate(zip(doc["keys"], _manifest_work(doc))):
             out.setdefault(k, set()).add(w)
             if unread is not None and read is not None and read[i] is False:
@@ -434,8 +448,8 @@ def _replace_batch(run: RunDir, doc: dict, stay: list[int]) -> str | None:
         rec = {**doc, "batch_id": new, "keys": [doc["keys"][i] for i in stay], "work": kept_work,
                "n": len(stay), "replaces": old, "ancestors": [*replaced_batches(doc), old]}
         for field_name in ("images", "read"):  # the lists that line up with the keys
-            values = doc.get(field_name)
-            if isinstance(values, list) and len(values) == len(doc["keys"]):
+            values = _aligned(doc, field_name)
+            if values is not None:
                 rec[field_name] = [values[i] for i in stay]
             else:
                 rec.pop(field_name, None)
@@ -470,10 +484,10 @@ def committed_keys_of(run: RunDir, images: set[str]) -> dict[str, list[str]]:
     of an earlier failed read are not among them)."""
     out: dict[str, list[str]] = {}
     for doc in commit_records(run):
-        names, read = doc.get("images"), doc.get("read")
-        if not (isinstance(names, list) and len(names) == len(doc["keys"])):
+        names, read = _aligned(doc, "images"), _aligned(doc, "read")
+        if names is None:
             continue
-        if not (isinstance(read, list) and len(read) == len(names)):
+        if read is None:
             read = [True] * len(names)  # a record from before ``read``: all taken as read
         for name, key, was_read in zip(names, doc["keys"], read):
             if name in images and was_read is True:
