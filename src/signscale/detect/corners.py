@@ -59,7 +59,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from .. import jit
 from ..geometry.quad import QuadError, is_simple_quad, order_corners
+from . import corner_kernels
 
 #: Edge names in quad order: edge i runs from corner i to corner i + 1 (TL→TR is ``top``).
 EDGE_NAMES = ("top", "right", "bottom", "left")
@@ -68,6 +70,7 @@ _STEP = 0.5  # profile sampling step (px)
 _TIE = 1e-9  # slopes closer than this count as equal (rounding of the colour unmixing)
 _NEXT = np.array([1, 2, 3, 0])  # corner i + 1 of corner i
 _ADJACENT = np.array([[3, 0], [0, 1], [1, 2], [2, 3]])  # edges meeting at corner 0, 1, 2, 3
+_RESID_TIE = 1e-9  # RANSAC residual sums (px) this close are a tie (broken by draw order)
 _ROT = np.array([-1.0, 1.0])  # (y, x) * _ROT: a vector (x, y) turned by 90° (exact: sign flips only)
 
 
@@ -303,13 +306,18 @@ def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     return i, j
 
 
-def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: int = 200
-                ) -> tuple[np.ndarray | None, np.ndarray]:
+def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: int = 200,
+                compiled: bool | None = None) -> tuple[np.ndarray | None, np.ndarray]:
     """Robust line through ``(n, 2)`` points.
 
     RANSAC over point pairs — every pair when ``n ≤ 12``, else ``iters`` random pairs of
     distinct points — all scored at once (best = most points within ``tol``, ties by smaller
-    residual sum, then by draw order), then two rounds of total least squares on the inliers.
+    residual sum, then by draw order; sums within ``_RESID_TIE`` px count as equal), then two
+    rounds of total least squares on the inliers.
+    The scoring and the rounds run as one compiled loop
+    (:func:`signscale.detect.corner_kernels.ransac_fit`, on the same draws) when
+    :data:`signscale.jit.ENABLED` (``compiled`` overrides), else as arrays: the same inliers,
+    the line the same within rounding (NumPy's dot products go through BLAS).
 
     Returns:
         ``(line, inlier_mask)`` with ``line = (a, b, c)``, ``a x + b y = c``, ``(a, b)`` unit
@@ -324,6 +332,10 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
         i = rng.integers(0, n, iters)
         j = rng.integers(0, n - 1, iters)
         j = j + (j >= i)
+    if jit.ENABLED if compiled is None else compiled:
+        ok, a, b, c, inl = corner_kernels.ransac_fit(np.ascontiguousarray(pts, dtype=np.float64), i, j, float(tol),
+                                                     _RESID_TIE)
+        return (np.array([a, b, c]), inl) if ok else (None, inl)
     p_i = pts[i]
     d = pts[j] - p_i
     nrm = np.hypot(d[:, 0], d[:, 1])
@@ -339,9 +351,12 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
     inl_all = r <= tol
     count = np.count_nonzero(inl_all, axis=1)
     resid = np.add.reduce(np.minimum(r, tol, out=r), axis=1)  # = .sum(axis=1)
-    # most inliers, then the smallest residual sum, then the first drawn (argmin takes the first)
+    # most inliers, then the smallest residual sum, then the first drawn; sums within _RESID_TIE
+    # of the smallest tie (two pairs on one line, 3 points in a triangle: equal sums but for
+    # rounding, which the order of BLAS's products would decide)
     cand = np.flatnonzero(count == count.max())
-    best_i = int(cand[np.argmin(resid[cand])])
+    rc = resid[cand]
+    best_i = int(cand[np.flatnonzero(rc <= rc.min() + _RESID_TIE)[0]])
     best = inl_all[best_i]
     if np.count_nonzero(best) < 2:
         return None, np.zeros(n, bool)
@@ -660,12 +675,15 @@ def _median_u8(v: np.ndarray) -> np.ndarray:
 
 
 def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, np.ndarray], S: float,
-                 cfg: RefineConfig) -> list[tuple[np.ndarray, int, int]]:
+                 cfg: RefineConfig, compiled: bool | None = None) -> list[tuple[np.ndarray, int, int]]:
     """Sub-pixel edge points along the 4 predicted edges of ``quad``.
 
-    All profiles of all edges are sampled with one ``cv2.remap`` and processed as arrays:
-    colour unmixing, the outermost rise of the smoothed front-face fraction, the local
-    background right outside it, and the level crossing.
+    All profiles of all edges are sampled with one ``cv2.remap``; per profile, the colour
+    unmixing, the outermost rise of the smoothed front-face fraction, the local background
+    right outside it, and the level crossing give the edge point: as one compiled loop
+    (:func:`signscale.detect.corner_kernels.edge_crossings`, for ``subpixel`` ``unmix`` and
+    ``project``, when :data:`signscale.jit.ENABLED`; ``compiled`` overrides) or as arrays
+    (:func:`_crossings_numpy`); the same points either way.
 
     Returns:
         Per edge: ``(points (n, 2), n_profiles inside the image, n_profiles attempted)``.
@@ -691,6 +709,49 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     mx = (x - 0.5).astype(np.float32)
     my = (y - 0.5).astype(np.float32)
     prof8 = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)  # (P, K, 3) uint8
+    # the band |t| ≤ S: slopes b0 … b1 − 1, never the first or last one (|t| ≥ S + 2 there)
+    band = np.flatnonzero(np.abs(t[:-1]) <= S)
+    if not len(band):
+        return none_found
+    b0, b1 = int(band[0]), int(band[-1]) + 1
+    if compiled is None:
+        compiled = jit.ENABLED
+    if compiled and cfg.subpixel in ("unmix", "project"):
+        ground, legend = (np.asarray(c, dtype=np.float64) for c in colours)
+        tt, found = corner_kernels.edge_crossings(
+            prof8, t, int(np.count_nonzero(t <= -S)), b0, b1, _WIN, ground, legend, float(cfg.unmix_ridge),
+            float(cfg.min_contrast), float(cfg.min_high), float(cfg.min_rise), float(cfg.min_ground),
+            int(round(cfg.ground_window_px / _STEP)), bool(cfg.ground_rise), bool(cfg.adaptive_level),
+            cfg.subpixel == "project")
+        keep = np.flatnonzero(found)
+        tt = tt[keep]
+    else:
+        keep, tt = _crossings_numpy(prof8, t, S, b0, b1, colours, cfg)
+    if not len(keep):
+        return none_found
+    if len(keep) < len(origin):
+        origin, normal, edge = origin[keep], normal[keep], edge[keep]
+    pts = origin + tt[:, None] * normal
+    # the profiles are in edge order: each edge's points are one slice
+    stops = np.cumsum(np.bincount(edge, minlength=4)).tolist()
+    return [(pts[a:b], int(n_in[i]), int(n_prof[i])) for i, (a, b) in enumerate(zip([0] + stops[:3], stops))]
+
+
+#: the low / high windows of the rise test and the level, in samples (±2.5 px)
+_WIN = int(round(2.5 / _STEP))
+
+
+def _crossings_numpy(prof8: np.ndarray, t: np.ndarray, S: float, b0: int, b1: int,
+                     colours: tuple[np.ndarray, np.ndarray], cfg: RefineConfig
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The edge crossings of :func:`_edge_points` as array operations over all profiles.
+
+    ``prof8`` ``(P, K, 3)`` uint8 are the profiles sampled at ``t`` ``(K,)``; the rise is looked
+    for at slopes ``b0 … b1 − 1``. Returns ``(keep, tt)``: the profiles with an edge point and
+    its position along ``t``.
+    """
+    K = len(t)
+    none = np.zeros(0, int), np.zeros(0)
     planes = prof8.transpose(2, 0, 1).astype(np.float64)  # (3, P, K): contiguous colour planes
     c_out = _median_u8(prof8[:, :int(np.count_nonzero(t <= -S))])  # (P, 3): the outer samples lead t
     ground, legend = colours
@@ -706,12 +767,7 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     else:
         frac = _dot3(planes, c_out, u) / np.maximum(contrast ** 2, 1e-9)[:, None]
     sm = _smooth3(frac)
-    win = int(round(2.5 / _STEP))
-    # the band |t| ≤ S: slopes b0 … b1 − 1, never the first or last one (|t| ≥ S + 2 there)
-    band = np.flatnonzero(np.abs(t[:-1]) <= S)
-    if not len(band):
-        return none_found
-    b0, b1 = int(band[0]), int(band[-1]) + 1
+    win = _WIN
     # the outermost rise into the board (from background or a side face)
     rise, lo, hi = _rises(sm, b0, b1, win, cfg, contrast)
     if ground_test:  # the rise must lead into ground colour (the outer rim), not only a light one
@@ -725,7 +781,7 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
         k, found = np.where(found, k, kb), found | fb
     keep = np.flatnonzero(found)
     if not len(keep):
-        return none_found
+        return none
     k = k[keep] + b0
     if len(keep) < len(found):
         frac, c_out = frac[keep], c_out[keep]
@@ -783,12 +839,7 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
         tt = _first_departure(np.linalg.norm(prof8[keep] - c_out[:, None, :], axis=2), t, k, win)
     else:
         tt = _mid_crossing(frac, sm[keep], t, k, 0.5 * (lo[keep, k] + hi[keep, k]))
-    if len(keep) < len(found):
-        origin, normal, edge = origin[keep], normal[keep], edge[keep]
-    pts = origin + tt[:, None] * normal
-    # the profiles are in edge order: each edge's points are one slice
-    stops = np.cumsum(np.bincount(edge, minlength=4)).tolist()
-    return [(pts[a:b], int(n_in[i]), int(n_prof[i])) for i, (a, b) in enumerate(zip([0] + stops[:3], stops))]
+    return keep, tt
 
 
 def fit_edge(quad: np.ndarray, i: int, pts: np.ndarray, n_in: int, S: float, cfg: RefineConfig,
