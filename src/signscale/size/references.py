@@ -46,11 +46,13 @@ from typing import Any
 
 import numpy as np
 
+from .. import jit
 from ..geometry.homography import local_jacobian
 from ..geometry.rectify import BoardPlane, warp_board_region
 from ..vocab import BOARD_PARTS
 from .config import SizingConfig
 from .model import Observation
+from . import reference_kernels
 
 REFERENCE_KINDS = ("route_shield", "text_line", "arrow")
 
@@ -255,6 +257,22 @@ def run_moments(profiles: np.ndarray, ext: int) -> tuple[np.ndarray, np.ndarray,
     return integral, var, np.maximum.reduceat(p.ravel(), flat_idx)[0::2]
 
 
+def stroke_run_widths(rows: np.ndarray, cols: np.ndarray, ext: int, compiled: bool | None = None
+                      ) -> tuple[np.ndarray, int]:
+    """The blurred-box widths of the white runs of the ``rows`` profiles, then of the ``cols``
+    profiles (:func:`run_moments` with ``ext``, then :func:`blurred_box_widths`), and how many
+    of them are the rows'. As compiled loops (:mod:`signscale.size.reference_kernels`) when
+    :data:`signscale.jit.ENABLED` (``compiled`` overrides), else as arrays."""
+    if jit.ENABLED if compiled is None else compiled:
+        mom_h = reference_kernels.run_moments(np.asarray(rows, dtype=np.float64), ext)
+        mom_v = reference_kernels.run_moments(np.asarray(cols, dtype=np.float64), ext)
+        widths = reference_kernels.box_widths(*(np.concatenate([a, b]) for a, b in zip(mom_h, mom_v)))
+    else:
+        mom_h, mom_v = run_moments(rows, ext), run_moments(cols, ext)
+        widths = blurred_box_widths(*(np.concatenate([a, b]) for a, b in zip(mom_h, mom_v)))
+    return widths, len(mom_h[0])
+
+
 @dataclass
 class InkCrop:
     """A board region resampled into the metric board frame, as normalised white ink.
@@ -454,9 +472,8 @@ def measure_stroke(image: np.ndarray, plane: BoardPlane, uv: np.ndarray,
     # MAX_PROFILES evenly spaced rows and columns carry the same information at a fraction of the cost
     rows = p[np.unique(np.linspace(0, p.shape[0] - 1, min(MAX_PROFILES, p.shape[0])).astype(int))]
     cols = p.T[np.unique(np.linspace(0, p.shape[1] - 1, min(MAX_PROFILES, p.shape[1])).astype(int))]
-    mom_h, mom_v = run_moments(rows, ext), run_moments(cols, ext)
-    widths = blurred_box_widths(*(np.concatenate([a, b]) for a, b in zip(mom_h, mom_v)))
-    is_h = np.arange(len(widths)) < len(mom_h[0])
+    widths, n_h = stroke_run_widths(rows, cols, ext)
+    is_h = np.arange(len(widths)) < n_h
     min_run = max(2.0, 0.8 * up)
     keep = widths >= min_run  # NaN (no width) compares False: dropped with the short runs
     widths, is_h = widths[keep], is_h[keep]
