@@ -72,3 +72,30 @@ def test_stroke_run_widths_either_way():
     got, n_got = references.stroke_run_widths(rows, cols.T.copy().T, 5, compiled=True)
     assert n_got == n_ref and n_ref > 20 and len(ref) > n_ref
     np.testing.assert_allclose(got, ref, rtol=1e-12, equal_nan=True)
+
+
+def test_board_quad_check_the_same_either_way(monkeypatch):
+    """Every strip fraction of the quad check, compiled and as arrays: on the drawn board under
+    quads grown, shrunk, shifted and turned, in BGR and RGB, on two backgrounds."""
+    from signscale.geometry.rectify import rectify_board
+    from signscale.size import SizingConfig
+    from signscale.size.references import board_colour, board_quad_check
+
+    from test_size_pixel_refs import CAM, photograph
+
+    rng = np.random.default_rng(2)
+    verdicts = set()
+    for background in ((90, 110, 100), (200, 190, 180)):
+        img, quad, _ = photograph(background=background)
+        for k in range(8):
+            q = quad + (quad - quad.mean(axis=0)) * rng.uniform(-0.15, 0.15) + rng.normal(0, 3, (4, 2))
+            plane = rectify_board(q, CAM)
+            for bgr, im in ((True, img), (False, img[..., ::-1].copy())):
+                colour = board_colour(im, plane, bgr=bgr)
+                monkeypatch.setattr(jit, "ENABLED", False)
+                ref = board_quad_check(im, plane, colour, SizingConfig(), bgr=bgr)
+                monkeypatch.setattr(jit, "ENABLED", True)
+                got = board_quad_check(im, plane, colour, SizingConfig(), bgr=bgr)
+                assert got == ref
+                verdicts.add(ref["verdict"])
+    assert verdicts == {"consistent", "off_edges"}

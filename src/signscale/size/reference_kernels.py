@@ -121,3 +121,43 @@ def box_widths(integral, var, peak):
                 hi = mid
         out[k] = 0.5 * (lo + hi)
     return out
+
+
+@kernel
+def strip_hits(pixels, sizes, inside, bgr, g_hue, g_sat, g_min, white):
+    """Per strip of :func:`signscale.size.references.board_quad_check`, how many of its pixels
+    count: ground colour (saturation over half the ground's and hue within 30° of it), or,
+    in an ``inside`` strip, white (saturation under 0.3 and the min channel over half-way from
+    the ground's to the board's white). ``pixels`` ``(N, 3)`` uint8 are the strips' pixels one
+    strip after the other (``sizes``), BGR when ``bgr``. The same float operations as the
+    NumPy form (``hue_saturation``'s hue, NumPy's floored ``%``)."""
+    hits = np.zeros(sizes.shape[0], np.int64)
+    start = 0
+    white_min = g_min + 0.5 * (white - g_min)
+    for s in range(sizes.shape[0]):
+        count = 0
+        for q in range(start, start + sizes[s]):
+            if bgr:
+                r, g, b = float(pixels[q, 2]), float(pixels[q, 1]), float(pixels[q, 0])
+            else:
+                r, g, b = float(pixels[q, 0]), float(pixels[q, 1]), float(pixels[q, 2])
+            mx = max(max(r, g), b)
+            mn = min(min(r, g), b)
+            sat = (mx - mn) / max(mx, 1e-9)
+            hit = False
+            if sat > 0.5 * g_sat:
+                d = max(mx - mn, 1e-9)
+                if mx == r:
+                    hue = (60 * (g - b) / d) % 360
+                elif mx == g:
+                    hue = 60 * (b - r) / d + 120
+                else:
+                    hue = 60 * (r - g) / d + 240
+                hit = abs((hue - g_hue + 180) % 360 - 180) < 30
+            if not hit and inside[s]:
+                hit = sat < 0.3 and mn > white_min
+            if hit:
+                count += 1
+        hits[s] = count
+        start += sizes[s]
+    return hits

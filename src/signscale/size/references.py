@@ -1015,13 +1015,17 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
     cut = {name for (name, _, _, _), ok in zip(strips, inside.tolist()) if not ok}
     # every strip's pixels classified at once (element by element: the same as strip by strip)
     checked = [st for st in strips if st[0] not in cut]
-    rgbs = []
-    for _, _, box, ppu in checked:
-        crop, _ = warp_board_region(image, plane, box, ppu)
-        px = crop.reshape(-1, 3).astype(float)
-        rgbs.append(px[:, ::-1] if bgr else px)
+    crops = [warp_board_region(image, plane, box, ppu)[0].reshape(-1, 3) for _, _, box, ppu in checked]
     fr: dict[tuple[str, str], float] = {}
-    if checked:
+    if checked and jit.ENABLED:
+        sizes = [len(x) for x in crops]
+        hits = reference_kernels.strip_hits(np.concatenate(crops), np.array(sizes, np.int64),
+                                            np.array([side == "inside" for _, side, _, _ in checked]), bool(bgr),
+                                            float(g_hue), float(g_sat), g_min, white)
+        for (name, side, _, _), k, n in zip(checked, hits.tolist(), sizes):
+            fr[name, side] = k / n
+    elif checked:
+        rgbs = [px[:, ::-1] if bgr else px for px in (c.astype(float) for c in crops)]
         rgb = np.concatenate(rgbs)
         mx, mn = max_channel(rgb), min_channel(rgb)
         sat = (mx - mn) / np.maximum(mx, 1e-9)  # hue_saturation's saturation
