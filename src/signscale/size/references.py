@@ -53,6 +53,7 @@ from ..vocab import BOARD_PARTS
 from .config import SizingConfig
 from .model import Observation
 from . import reference_kernels
+from .reference_kernels import hue_saturation_one
 
 REFERENCE_KINDS = ("route_shield", "text_line", "arrow")
 
@@ -908,20 +909,6 @@ def hue_saturation(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     k = mx == r
     hue[k] = (60 * (g[k] - b[k]) / d[k]) % 360
     return hue, (mx - mn) / np.maximum(mx, 1e-9)
-
-
-def hue_saturation_one(r: float, g: float, b: float) -> tuple[float, float]:
-    """:func:`hue_saturation` of one colour, in plain floats (the same float64 operations,
-    ``%`` with numpy's floored-remainder semantics)."""
-    mx, mn = max(r, g, b), min(r, g, b)
-    d = max(mx - mn, 1e-9)
-    if mx == r:
-        hue = (60 * (g - b) / d) % 360
-    elif mx == g:
-        hue = 60 * (b - r) / d + 120
-    else:
-        hue = 60 * (r - g) / d + 240
-    return hue, (mx - mn) / max(mx, 1e-9)
 
 
 def board_colour(image: np.ndarray | None, plane: BoardPlane, bgr: bool = True) -> dict[str, Any] | None:
