@@ -1,21 +1,26 @@
 """The one switch for signscale's compiled loops (Numba).
 
 Some hot per-image steps have, beside their NumPy form, a typed loop compiled by Numba
-(``signscale.detect.corner_kernels``). :data:`ENABLED` says whether those loops are used:
+(``signscale.detect.corner_kernels``: the corner refinement's edge crossings and RANSAC;
+``signscale.size.reference_kernels``: the stroke widths and the board-quad check's pixels).
+:data:`ENABLED` says whether those loops are used:
 
-* Numba is importable, and
+* Numba is installed, and
 * ``SIGNSCALE_JIT`` is not ``0`` (set it to ``0`` to run the NumPy forms, e.g. to compare).
 
 Each compiled loop is cached on disk (``NUMBA_CACHE_DIR``, by default
-``<signscale state dir>/numba``, see :func:`signscale.env.state_dir`), so a process compiles a
-loop only the first time it runs on a machine (about a second per loop) and later processes
-(build workers, Dask workers) load it in milliseconds. The NumPy forms stay the reference: the
-tests check that both give the same results.
+``<signscale state dir>/numba``, see :func:`signscale.env.state_dir`), so they compile only the
+first time they run on a machine (about 5 s for all of them) and later processes (build
+workers, Dask workers) load them (about 0.4 s once per process, with Numba's import). The
+NumPy forms stay the reference: the tests check that both give the same results.
 """
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import os
+from types import ModuleType
 from typing import Callable
 
 from .env import state_dir
@@ -23,23 +28,24 @@ from .env import state_dir
 #: ``SIGNSCALE_JIT=0`` turns the compiled loops off.
 ENV_VAR = "SIGNSCALE_JIT"
 
-numba = None
-if os.environ.get(ENV_VAR, "1").strip() != "0":
+#: Whether the compiled loops run (Numba installed and not turned off). Numba itself is imported
+#: only with the first module of compiled loops (:func:`kernels`), so processes that never run
+#: one (the build process, the dashboard) do not load it (≈ 0.35 s and ≈ 100 MB with LLVM).
+ENABLED = os.environ.get(ENV_VAR, "1").strip() != "0" and importlib.util.find_spec("numba") is not None
+if ENABLED:
     # before Numba reads its configuration (at its import)
     os.environ.setdefault("NUMBA_CACHE_DIR", str(state_dir() / "numba"))
-    try:
-        import numba  # type: ignore[no-redef]
-    except ImportError:  # pragma: no cover - numba is a dependency; a platform without its wheels
-        numba = None
 
-#: Whether the compiled loops run (Numba importable and not turned off).
-ENABLED = numba is not None
+
+def kernels(module: str) -> ModuleType:
+    """The module of compiled loops ``module`` (e.g. ``"signscale.detect.corner_kernels"``),
+    imported on first use."""
+    return importlib.import_module(module)
 
 
 def kernel(fn: Callable) -> Callable:
     """Compile ``fn`` as a cached, GIL-free Numba loop (no fast-math: the float operations are
-    those written, in the order written); without Numba ``fn`` is returned as it is (the
-    callers then use their NumPy forms, see :data:`ENABLED`)."""
-    if numba is None:
-        return fn
+    those written, in the order written)."""
+    import numba
+
     return numba.njit(cache=True, nogil=True)(fn)

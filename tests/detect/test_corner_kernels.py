@@ -119,11 +119,13 @@ def test_refine_board_quad_the_same_either_way(monkeypatch):
 
 
 def test_switch_and_cache_folder(tmp_path):
-    """SIGNSCALE_JIT=0 runs the NumPy forms; the compiled loops cache under the state folder."""
-    code = "import os; from signscale import jit; print(jit.ENABLED, os.environ.get('NUMBA_CACHE_DIR'))"
+    """SIGNSCALE_JIT=0 runs the NumPy forms; the compiled loops cache under the state folder;
+    Numba is imported only with the first compiled loop, not with the modules that use them."""
+    code = ("import os, sys; from signscale import jit; import signscale.detect.corners, signscale.size.references; "
+            "print(jit.ENABLED, os.environ.get('NUMBA_CACHE_DIR'), 'numba' in sys.modules)")
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", jit.ENV_VAR)}
     env["SIGNSCALE_HOME"] = str(tmp_path / "state")
     off = subprocess.run([sys.executable, "-c", code], env={**env, jit.ENV_VAR: "0"}, capture_output=True, text=True)
     on = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
-    assert off.stdout.split() == ["False", "None"], off.stderr
-    assert on.stdout.split() == ["True", str(tmp_path / "state" / "numba")], on.stderr
+    assert off.stdout.split() == ["False", "None", "False"], off.stderr
+    assert on.stdout.split() == ["True", str(tmp_path / "state" / "numba"), "False"], on.stderr

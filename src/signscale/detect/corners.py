@@ -61,7 +61,6 @@ import numpy as np
 
 from .. import jit
 from ..geometry.quad import QuadError, is_simple_quad, order_corners
-from . import corner_kernels
 
 #: Edge names in quad order: edge i runs from corner i to corner i + 1 (TL→TR is ``top``).
 EDGE_NAMES = ("top", "right", "bottom", "left")
@@ -333,7 +332,7 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
         j = rng.integers(0, n - 1, iters)
         j = j + (j >= i)
     if jit.ENABLED if compiled is None else compiled:
-        ok, a, b, c, inl = corner_kernels.ransac_fit(np.ascontiguousarray(pts, dtype=np.float64), i, j, float(tol),
+        ok, a, b, c, inl = _kernels().ransac_fit(np.ascontiguousarray(pts, dtype=np.float64), i, j, float(tol),
                                                      _RESID_TIE)
         return (np.array([a, b, c]), inl) if ok else (None, inl)
     p_i = pts[i]
@@ -718,7 +717,7 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
         compiled = jit.ENABLED
     if compiled and cfg.subpixel in ("unmix", "project"):
         ground, legend = (np.asarray(c, dtype=np.float64) for c in colours)
-        tt, found = corner_kernels.edge_crossings(
+        tt, found = _kernels().edge_crossings(
             prof8, t, int(np.count_nonzero(t <= -S)), b0, b1, _WIN, ground, legend, float(cfg.unmix_ridge),
             float(cfg.min_contrast), float(cfg.min_high), float(cfg.min_rise), float(cfg.min_ground),
             int(round(cfg.ground_window_px / _STEP)), bool(cfg.ground_rise), bool(cfg.adaptive_level),
@@ -735,6 +734,11 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     # the profiles are in edge order: each edge's points are one slice
     stops = np.cumsum(np.bincount(edge, minlength=4)).tolist()
     return [(pts[a:b], int(n_in[i]), int(n_prof[i])) for i, (a, b) in enumerate(zip([0] + stops[:3], stops))]
+
+
+def _kernels():
+    """The compiled loops (imported, and Numba with them, on first use)."""
+    return jit.kernels("signscale.detect.corner_kernels")
 
 
 #: the low / high windows of the rise test and the level, in samples (±2.5 px)

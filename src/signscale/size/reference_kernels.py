@@ -6,7 +6,7 @@
 * :func:`box_widths` — the blurred-box widths of :func:`signscale.size.references.blurred_box_widths`
   from those moments (the same 40 halvings on each profile, with the C library's ``erf``);
 * :func:`strip_hits` — the board-quad check's pixel classification, strip by strip
-  (:func:`hue_saturation_one` compiled), the same counts.
+  (:func:`signscale.size.references.hue_saturation_one` compiled), the same counts.
 
 Used when :data:`signscale.jit.ENABLED`; the NumPy forms stay the reference.
 """
@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from ..jit import kernel
+from .references import hue_saturation_one
 
 
 @kernel
@@ -125,21 +126,6 @@ def box_widths(integral, var, peak):
     return out
 
 
-def hue_saturation_one(r: float, g: float, b: float) -> tuple[float, float]:
-    """:func:`signscale.size.references.hue_saturation` of one colour, in plain floats (the same
-    float64 operations, ``%`` with numpy's floored-remainder semantics); here so that
-    :func:`strip_hits` runs the same code compiled."""
-    mx, mn = max(r, g, b), min(r, g, b)
-    d = max(mx - mn, 1e-9)
-    if mx == r:
-        hue = (60 * (g - b) / d) % 360
-    elif mx == g:
-        hue = 60 * (b - r) / d + 120
-    else:
-        hue = 60 * (r - g) / d + 240
-    return hue, (mx - mn) / max(mx, 1e-9)
-
-
 _hue_saturation = kernel(hue_saturation_one)
 
 
@@ -150,7 +136,7 @@ def strip_hits(pixels, sizes, inside, bgr, g_hue, g_sat, g_min, white):
     in an ``inside`` strip, white (saturation under 0.3 and the min channel over half-way from
     the ground's to the board's white). ``pixels`` ``(N, 3)`` uint8 are the strips' pixels one
     strip after the other (``sizes``), BGR when ``bgr``. The same float operations as the
-    NumPy form (:func:`hue_saturation_one`'s hue and saturation, NumPy's floored ``%``)."""
+    NumPy form (``references.hue_saturation_one``'s hue and saturation, NumPy's floored ``%``)."""
     hits = np.zeros(sizes.shape[0], np.int64)
     start = 0
     white_min = g_min + 0.5 * (white - g_min)

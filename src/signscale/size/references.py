@@ -52,8 +52,6 @@ from ..geometry.rectify import BoardPlane, warp_board_region
 from ..vocab import BOARD_PARTS
 from .config import SizingConfig
 from .model import Observation
-from . import reference_kernels
-from .reference_kernels import hue_saturation_one
 
 REFERENCE_KINDS = ("route_shield", "text_line", "arrow")
 
@@ -258,6 +256,11 @@ def run_moments(profiles: np.ndarray, ext: int) -> tuple[np.ndarray, np.ndarray,
     return integral, var, np.maximum.reduceat(p.ravel(), flat_idx)[0::2]
 
 
+def _kernels():
+    """The compiled loops (imported, and Numba with them, on first use)."""
+    return jit.kernels("signscale.size.reference_kernels")
+
+
 def stroke_run_widths(rows: np.ndarray, cols: np.ndarray, ext: int, compiled: bool | None = None
                       ) -> tuple[np.ndarray, int]:
     """The blurred-box widths of the white runs of the ``rows`` profiles, then of the ``cols``
@@ -265,9 +268,9 @@ def stroke_run_widths(rows: np.ndarray, cols: np.ndarray, ext: int, compiled: bo
     of them are the rows'. As compiled loops (:mod:`signscale.size.reference_kernels`) when
     :data:`signscale.jit.ENABLED` (``compiled`` overrides), else as arrays."""
     if jit.ENABLED if compiled is None else compiled:
-        mom_h = reference_kernels.run_moments(np.asarray(rows, dtype=np.float64), ext)
-        mom_v = reference_kernels.run_moments(np.asarray(cols, dtype=np.float64), ext)
-        widths = reference_kernels.box_widths(*(np.concatenate([a, b]) for a, b in zip(mom_h, mom_v)))
+        mom_h = _kernels().run_moments(np.asarray(rows, dtype=np.float64), ext)
+        mom_v = _kernels().run_moments(np.asarray(cols, dtype=np.float64), ext)
+        widths = _kernels().box_widths(*(np.concatenate([a, b]) for a, b in zip(mom_h, mom_v)))
     else:
         mom_h, mom_v = run_moments(rows, ext), run_moments(cols, ext)
         widths = blurred_box_widths(*(np.concatenate([a, b]) for a, b in zip(mom_h, mom_v)))
@@ -911,6 +914,21 @@ def hue_saturation(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return hue, (mx - mn) / np.maximum(mx, 1e-9)
 
 
+def hue_saturation_one(r: float, g: float, b: float) -> tuple[float, float]:
+    """:func:`hue_saturation` of one colour, in plain floats (the same float64 operations,
+    ``%`` with numpy's floored-remainder semantics; ``reference_kernels.strip_hits`` runs this
+    code compiled)."""
+    mx, mn = max(r, g, b), min(r, g, b)
+    d = max(mx - mn, 1e-9)
+    if mx == r:
+        hue = (60 * (g - b) / d) % 360
+    elif mx == g:
+        hue = 60 * (b - r) / d + 120
+    else:
+        hue = 60 * (r - g) / d + 240
+    return hue, (mx - mn) / max(mx, 1e-9)
+
+
 def board_colour(image: np.ndarray | None, plane: BoardPlane, bgr: bool = True) -> dict[str, Any] | None:
     """Road class suggested by the board's ground colour (blue → general, green → expressway).
 
@@ -1006,7 +1024,7 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
     fr: dict[tuple[str, str], float] = {}
     if checked and jit.ENABLED:
         sizes = [len(x) for x in crops]
-        hits = reference_kernels.strip_hits(np.concatenate(crops), np.array(sizes, np.int64),
+        hits = _kernels().strip_hits(np.concatenate(crops), np.array(sizes, np.int64),
                                             np.array([side == "inside" for _, side, _, _ in checked]), bool(bgr),
                                             float(g_hue), float(g_sat), g_min, white)
         for (name, side, _, _), k, n in zip(checked, hits.tolist(), sizes):
