@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import itertools
 import os
 from concurrent.futures import Future
 
@@ -169,6 +170,47 @@ def test_read_failures_are_oserrors_and_for_urls_any_exception():
     assert read_failure(remote, _BackendError("503")) == "_BackendError: 503"
     assert read_failure(local, RuntimeError("a bug")) is None  # raised: not an input's problem
     assert read_failure(remote, KeyboardInterrupt()) is None
+
+
+def test_a_read_failure_is_keyed_by_its_kind_not_its_whole_message():
+    from signscale.build.inputs import InputItem, read_failure_kind
+
+    local, remote = InputItem("a.jpg", "/data/a.jpg"), InputItem("a.jpg", "gs://b/a.jpg")
+    assert read_failure_kind(local, PermissionError(13, "Permission denied")) == "Permission denied"
+    a = _BackendError("503 Slow Down (request id 4442587FB7D0A2F9, Fri, 25 Dec 2026 02:17:48 GMT)")
+    b = _BackendError("503 Slow Down (request id 9F2A0D7BF7852444, Sat, 26 Dec 2026 03:01:12 GMT)")
+    assert read_failure_kind(remote, a) == read_failure_kind(remote, b) == "_BackendError 503"
+    assert read_failure_kind(remote, _BackendError("An error occurred (403) when calling GetObject")) \
+        == "_BackendError 403"
+    assert read_failure_kind(remote, TimeoutError("read timed out after 30.5 s")) == "TimeoutError"
+    assert read_failure_kind(remote, ConnectionResetError(104, "Connection reset by peer")) \
+        == "Connection reset by peer"
+    assert read_failure_kind(local, OSError("a local error without errno")) == "a local error without errno"
+
+
+def test_a_store_error_with_a_new_request_id_each_time_changes_nothing(url, tmp_path, monkeypatch):
+    """An object that fails with the same error on every build, its message naming a new request
+    id each time, keeps its one failure row: no batch replaced, no table rewritten."""
+    from fsspec.implementations.memory import MemoryFileSystem
+
+    images, _, fs, _ = url
+    real, calls = MemoryFileSystem._open, itertools.count()
+
+    def flaky(self, path, mode="rb", **kw):
+        if path.endswith("im1.jpg"):
+            raise _BackendError(f"503 Slow Down (request id {next(calls):016X}{os.urandom(4).hex()})")
+        return real(self, path, mode, **kw)
+
+    monkeypatch.setattr(MemoryFileSystem, "_open", flaky)
+    out = f"{tmp_path}/out"
+    assert _build(images, out)["failures"] == 1
+    first = pq.read_table(f"{out}/failures.parquet").to_pylist()
+    records = sorted(os.listdir(f"{out}/.batches"))
+    for _ in range(2):
+        r = _build(images, out)
+        assert r["processed"] == 0 and r["inputs_removed"] == 0
+    assert pq.read_table(f"{out}/failures.parquet").to_pylist() == first
+    assert sorted(os.listdir(f"{out}/.batches")) == records and records
 
 
 @pytest.fixture

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import stat
 from dataclasses import dataclass
 from pathlib import Path
@@ -217,6 +218,26 @@ def read_failure(item: InputItem, exc: BaseException) -> str | None:
     if is_url(item.url) and isinstance(exc, Exception):
         return f"{type(exc).__name__}: {exc}"
     return None
+
+
+#: an HTTP status in an object store's error message (the first standalone 1xx–5xx number)
+_STATUS = re.compile(r"(?<![\w.])[1-5]\d\d(?![\w.])")
+
+
+def read_failure_kind(item: InputItem, exc: BaseException) -> str:
+    """What of a failed read (:func:`read_failure` not None) identifies its failure: for an
+    ``OSError`` with an errno the system's text for it; otherwise, for an fsspec URL's error,
+    its type and the HTTP status its message names, if any (``_BackendError 503``): the rest of
+    an object store's message often changes from one request to the next (request ids, dates),
+    and a failure that is the same each build must have the same key, or every scheduled build
+    would replace its batch and rewrite the tables. A local ``OSError`` without an errno: its
+    message."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return str(exc.strerror)
+    if not is_url(item.url):
+        return str(exc)
+    status = _STATUS.search(str(exc))
+    return type(exc).__name__ + (f" {status.group(0)}" if status else "")
 
 
 def read_bytes(item: InputItem, limit: int) -> bytes:

@@ -44,7 +44,7 @@ import pyarrow.parquet as pq
 
 from .. import hashing, schema
 from ..workspace import RunDir
-from .inputs import InputItem, item_key, list_images, read_failure, root_id, sha256_input
+from .inputs import InputItem, item_key, list_images, read_failure, read_failure_kind, root_id, sha256_input
 from .load import MAX_BYTES
 from .pipeline import BuildContext, ImageResult, pin_threads_on_dask_worker, process_image
 
@@ -196,7 +196,9 @@ def _item_key(item: InputItem) -> PlannedItem:
         if why is None:
             raise
         problem = f"cannot read: {why}"
-        key = hashlib.sha256(f"{item.rel}\0problem\0{problem}".encode()).hexdigest()
+        # keyed by what identifies the failure, not its whole message (read_failure_kind)
+        kind = read_failure_kind(item, exc)
+        key = hashlib.sha256(f"{item.rel}\0problem\0cannot read\0{kind}".encode()).hexdigest()
         return PlannedItem(item.rel, item.url, key, None, problem, read_failed=True)
     trusted = item.stamp is not None and (item.modified is None or hashed_at - item.modified >= hashing.RACY_S)
     return PlannedItem(item.rel, item.url, item_key(item.rel, sha), sha, stamp=item.stamp if trusted else None,
