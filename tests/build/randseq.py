@@ -83,7 +83,8 @@ class World:
 
             def flaky(fs, path, mode="rb", **kw):
                 if mode.startswith("r") and path.startswith(world.in_base) and path.rsplit("/", 1)[-1] in world.unreadable:
-                    raise _BackendError("503")
+                    # a new request id each time, as an object store's message has it
+                    raise _BackendError(f"503 Slow Down (request id {os.urandom(6).hex()})")
                 return real_open(fs, path, mode, **kw)
 
             self.mp.setattr(MemoryFileSystem, "_open", flaky)
