@@ -20,6 +20,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import os
+import warnings
 from types import ModuleType
 from typing import Callable
 
@@ -37,15 +38,30 @@ if ENABLED:
     os.environ.setdefault("NUMBA_CACHE_DIR", str(state_dir() / "numba"))
 
 
-def kernels(module: str) -> ModuleType:
+def kernels(module: str) -> ModuleType | None:
     """The module of compiled loops ``module`` (e.g. ``"signscale.detect.corner_kernels"``),
-    imported on first use."""
-    return importlib.import_module(module)
+    imported on first use; ``None`` (with one warning, and :data:`ENABLED` turned off for the
+    process) when Numba is installed but cannot be imported (a NumPy newer than its build, a
+    broken install): the callers then run their NumPy forms."""
+    global ENABLED
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        if ENABLED:
+            warnings.warn(f"the compiled loops are off: {module} cannot be imported ({exc}); "
+                          "the NumPy forms run instead (the same results, slower)", RuntimeWarning, stacklevel=2)
+        ENABLED = False
+        return None
 
 
 def kernel(fn: Callable) -> Callable:
     """Compile ``fn`` as a cached, GIL-free Numba loop (no fast-math: the float operations are
-    those written, in the order written)."""
+    those written, in the order written; NumPy's error model: a float division by zero gives
+    inf or NaN as in the NumPy forms, it does not raise).
+
+    A compiled loop's cache is keyed by its own source file only, so every function it calls
+    must be in the same file (a copy there, not an import), or an edit elsewhere would leave
+    stale machine code in the cache."""
     import numba
 
-    return numba.njit(cache=True, nogil=True)(fn)
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)

@@ -184,8 +184,25 @@ def test_a_read_failure_is_keyed_by_its_kind_not_its_whole_message():
         == "_BackendError 403"
     assert read_failure_kind(remote, TimeoutError("read timed out after 30.5 s")) == "TimeoutError"
     assert read_failure_kind(remote, ConnectionResetError(104, "Connection reset by peer")) \
-        == "Connection reset by peer"
+        == "ConnectionResetError [Errno 104]"
+    # s3fs-style: an OSError with an errno whose text names the request
+    assert read_failure_kind(remote, OSError(5, "503 Slow Down, RequestId: 4442587FB7D0A2F9")) \
+        == read_failure_kind(remote, OSError(5, "503 Slow Down, RequestId: 9F2A0D7BF7852444")) == "OSError [Errno 5] 503"
     assert read_failure_kind(local, OSError("a local error without errno")) == "a local error without errno"
+
+
+def test_a_local_read_failure_keeps_the_key_it_had(monkeypatch):
+    """A local file's failed read is keyed as before session 25 (its whole problem text), so
+    run folders made then are not redone."""
+    from signscale.build.inputs import InputItem
+
+    def denied(item, limit):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(br, "sha256_input", denied)
+    planned = br._item_key(InputItem("sub/a.jpg", "/data/sub/a.jpg"))
+    assert planned.problem == "cannot read: Permission denied"
+    assert planned.key == hashlib.sha256("sub/a.jpg\0problem\0cannot read: Permission denied".encode()).hexdigest()
 
 
 def test_a_store_error_with_a_new_request_id_each_time_changes_nothing(url, tmp_path, monkeypatch):

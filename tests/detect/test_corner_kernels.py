@@ -1,7 +1,6 @@
 """The corner refinement's compiled loops (signscale.detect.corner_kernels) against their NumPy forms.
 
-The edge crossings must give the same floats; RANSAC the same inliers and the line within
-rounding (NumPy's dot products go through BLAS). Scenes: drawn boards (test_detect_corners)
+The edge crossings and RANSAC must give the same floats. Scenes: drawn boards (test_detect_corners)
 under varied colours, blur, noise, predicted quads off by a few px, boards running off the
 image, and every sub-pixel mode the compiled loop serves.
 """
@@ -101,9 +100,24 @@ def test_ransac_compiled_equal_numpy():
             np.testing.assert_array_equal(m_got, m_ref)
             assert (l_got is None) == (l_ref is None)
             if l_ref is not None:
-                np.testing.assert_allclose(l_got, l_ref, rtol=0, atol=1e-9)
+                np.testing.assert_array_equal(l_got, l_ref)  # the same floats
                 cases += 1
     assert cases > 150
+
+
+def test_ransac_the_same_on_points_at_exactly_tol():
+    """Integer points, where distances of exactly tol are common (a review found fused BLAS
+    products rounding those either way in the NumPy form before session 25's rewrite)."""
+    rng = np.random.default_rng(5)
+    for _ in range(3000):
+        pts = rng.integers(0, 6, (int(rng.integers(2, 9)), 2)).astype(float)
+        for tol in (1.0, 0.0):
+            l_ref, m_ref = ransac_line(pts, tol, np.random.default_rng(0), compiled=False)
+            l_got, m_got = ransac_line(pts, tol, np.random.default_rng(0), compiled=True)
+            np.testing.assert_array_equal(m_got, m_ref)
+            assert (l_got is None) == (l_ref is None)
+            if l_ref is not None:
+                np.testing.assert_array_equal(l_got, l_ref)
 
 
 def test_refine_board_quad_the_same_either_way(monkeypatch):
@@ -129,3 +143,43 @@ def test_switch_and_cache_folder(tmp_path):
     on = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert off.stdout.split() == ["False", "None", "False"], off.stderr
     assert on.stdout.split() == ["True", str(tmp_path / "state" / "numba"), "False"], on.stderr
+
+
+def test_a_zero_division_gives_nan_as_in_numpy():
+    """The local background equal to the ground colour under subpixel "project" with no
+    contrast floor: the NumPy form's 0 / 0 is NaN; the compiled loop must not raise (a review
+    found Numba's default error model raising ZeroDivisionError)."""
+    S = 5.0
+    t = np.arange(-(S + 3), S + 3 + 1e-9, 0.5)
+    band = np.flatnonzero(np.abs(t[:-1]) <= S)
+    b0, b1 = int(band[0]), int(band[-1]) + 1
+    ground, legend = np.array([150.0, 80.0, 30.0]), np.array([255.0, 255.0, 255.0])
+    prof8 = np.empty((1, len(t), 3), np.uint8)
+    prof8[:] = ground.astype(np.uint8)
+    prof8[0, len(t) // 2:] = 255
+    cfg = RefineConfig(subpixel="project", min_contrast=0.0, min_ground=0.0)
+    with np.errstate(all="ignore"):
+        keep, tt = corners._crossings_numpy(prof8, t, S, b0, b1, (ground, legend), cfg)
+    got, found = corners._kernels(True).edge_crossings(
+        prof8, t, int(np.count_nonzero(t <= -S)), b0, b1, corners._WIN, ground, legend, cfg.unmix_ridge,
+        cfg.min_contrast, cfg.min_high, cfg.min_rise, cfg.min_ground, 5, cfg.ground_rise, cfg.adaptive_level, True)
+    assert keep.tolist() == np.flatnonzero(found).tolist() == [0]
+    np.testing.assert_array_equal(got[keep], tt)
+    assert np.isnan(tt).all()
+
+
+def test_numba_that_cannot_be_imported_falls_back_to_numpy(monkeypatch):
+    """Numba installed but failing at its import (a NumPy newer than its build): one warning,
+    the compiled loops off for the process, the NumPy forms' results."""
+    img, quad = SCENES[1]
+    ref = refine_board_quad(img, quad)
+
+    def broken(name, *a, **kw):
+        raise ImportError("Numba needs NumPy 2.3 or less")
+
+    monkeypatch.setattr(jit, "ENABLED", True)
+    monkeypatch.setattr(jit.importlib, "import_module", broken)
+    with pytest.warns(RuntimeWarning, match="compiled loops are off"):
+        got = refine_board_quad(img, quad)
+    assert jit.ENABLED is False
+    np.testing.assert_array_equal(got.quad, ref.quad)

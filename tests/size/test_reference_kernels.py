@@ -99,3 +99,25 @@ def test_board_quad_check_the_same_either_way(monkeypatch):
                 assert got == ref
                 verdicts.add(ref["verdict"])
     assert verdicts == {"consistent", "off_edges"}
+
+
+def test_the_compiled_hue_is_the_plain_one():
+    """reference_kernels keeps its own copy of hue_saturation_one (a compiled loop's cache
+    follows its own file only): the two must agree on every colour."""
+    from signscale.size.references import hue_saturation_one
+
+    rng = np.random.default_rng(4)
+    colours = np.concatenate([rng.integers(0, 256, (20000, 3)), [[0, 0, 0], [255, 255, 255], [10, 10, 200],
+                                                                  [200, 10, 10], [10, 200, 10], [7, 7, 7]]])
+    for r, g, b in colours.astype(float).tolist():
+        assert reference_kernels._hue_saturation(r, g, b) == hue_saturation_one(r, g, b)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_run_moments_nan_peak_as_numpy():
+    prof = np.zeros((1, 30))
+    prof[0, 10:16] = 1.0
+    prof[0, 12] = np.nan
+    ref, got = references.run_moments(prof, 3), reference_kernels.run_moments(prof, 3)
+    for a, b in zip(got, ref):
+        np.testing.assert_array_equal(a, b)

@@ -225,19 +225,20 @@ _STATUS = re.compile(r"(?<![\w.])[1-5]\d\d(?![\w.])")
 
 
 def read_failure_kind(item: InputItem, exc: BaseException) -> str:
-    """What of a failed read (:func:`read_failure` not None) identifies its failure: for an
-    ``OSError`` with an errno the system's text for it; otherwise, for an fsspec URL's error,
-    its type and the HTTP status its message names, if any (``_BackendError 503``): the rest of
-    an object store's message often changes from one request to the next (request ids, dates),
-    and a failure that is the same each build must have the same key, or every scheduled build
-    would replace its batch and rewrite the tables. A local ``OSError`` without an errno: its
-    message."""
-    if isinstance(exc, OSError) and exc.strerror:
-        return str(exc.strerror)
+    """What of a failed read (:func:`read_failure` not None) identifies its failure, for its
+    key. A local file: the ``OSError``'s message (the system's text for its errno). An fsspec
+    URL: the error's type, its errno if it has one and the HTTP status its message names, if
+    any (``_BackendError 503``, ``OSError [Errno 5] 503``), not the rest of the message, which
+    for an object store often changes from one request to the next (request ids, dates): a
+    failure that is the same each build must have the same key, or every scheduled build would
+    replace its batch and rewrite the tables."""
     if not is_url(item.url):
-        return str(exc)
-    status = _STATUS.search(str(exc))
-    return type(exc).__name__ + (f" {status.group(0)}" if status else "")
+        return str(exc.strerror or exc) if isinstance(exc, OSError) else str(exc)
+    kind = type(exc).__name__
+    if isinstance(exc, OSError) and exc.errno is not None:
+        kind += f" [Errno {exc.errno}]"
+    status = _STATUS.search(str(exc.strerror or exc) if isinstance(exc, OSError) else str(exc))
+    return kind + (f" {status.group(0)}" if status else "")
 
 
 def read_bytes(item: InputItem, limit: int) -> bytes:

@@ -196,9 +196,10 @@ def _item_key(item: InputItem) -> PlannedItem:
         if why is None:
             raise
         problem = f"cannot read: {why}"
-        # keyed by what identifies the failure, not its whole message (read_failure_kind)
+        # keyed by what identifies the failure, not its whole message (read_failure_kind; for a
+        # local file the same key as before session 25, when the key held the whole problem)
         kind = read_failure_kind(item, exc)
-        key = hashlib.sha256(f"{item.rel}\0problem\0cannot read\0{kind}".encode()).hexdigest()
+        key = hashlib.sha256(f"{item.rel}\0problem\0cannot read: {kind}".encode()).hexdigest()
         return PlannedItem(item.rel, item.url, key, None, problem, read_failed=True)
     trusted = item.stamp is not None and (item.modified is None or hashed_at - item.modified >= hashing.RACY_S)
     return PlannedItem(item.rel, item.url, item_key(item.rel, sha), sha, stamp=item.stamp if trusted else None,

@@ -8,8 +8,8 @@ of a few dozen NumPy calls on small arrays (whose per-call cost was most of thei
   crossing: what :func:`signscale.detect.corners._crossings_numpy` computes, giving the same
   floats (every sum and product in NumPy's order; checked bit-equal by the tests);
 * :func:`ransac_fit` — the pair scoring and the two total-least-squares rounds of
-  :func:`signscale.detect.corners.ransac_line` on the same draws (the same inliers; the line
-  within rounding, as NumPy's dot products go through BLAS).
+  :func:`signscale.detect.corners.ransac_line` on the same draws (the same inliers and line:
+  both forms take every distance element by element and every sum in order).
 
 They are used when :data:`signscale.jit.ENABLED`; the NumPy forms stay the reference.
 """
@@ -66,7 +66,7 @@ def _unmix(c, ground, legend, ridge, zf, zg):
         g[i] = ground[i] - c[i]
         lv[i] = legend[i] - c[i]
     gg = _dot_pc(g, g)
-    lam = (ridge ** 2) * gg + 1.0
+    lam = (ridge * ridge) * gg + 1.0
     a11 = gg + lam
     a22 = _dot_pc(lv, lv) + lam
     a12 = _dot_pc(g, lv)

@@ -288,11 +288,14 @@ def fit_line_tls(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     The normal is the minor axis of the points' 2 × 2 scatter matrix, in closed form (the
     direction of the major axis is ½ atan2(2 s_xy, s_xx − s_yy)); the same line as the last
-    right-singular vector of the centred points, without an SVD.
+    right-singular vector of the centred points, without an SVD. Every sum is taken in order
+    (``np.cumsum``), as :func:`signscale.detect.corner_kernels.ransac_fit` takes it, so both
+    forms of :func:`ransac_line` give the same line.
     """
-    c = pts.sum(axis=0) / len(pts)  # = pts.mean(axis=0), the same sum and division
+    c = np.cumsum(pts, axis=0)[-1] / len(pts)  # the mean, summed in order
     d = pts - c
-    sxx, syy, sxy = float(d[:, 0] @ d[:, 0]), float(d[:, 1] @ d[:, 1]), float(d[:, 0] @ d[:, 1])
+    dx, dy = d[:, 0], d[:, 1]
+    sxx, syy, sxy = (float(np.cumsum(v)[-1]) for v in (dx * dx, dy * dy, dx * dy))
     theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
     return np.array([-math.sin(theta), math.cos(theta)]), c
 
@@ -315,8 +318,9 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
     rounds of total least squares on the inliers.
     The scoring and the rounds run as one compiled loop
     (:func:`signscale.detect.corner_kernels.ransac_fit`, on the same draws) when
-    :data:`signscale.jit.ENABLED` (``compiled`` overrides), else as arrays: the same inliers,
-    the line the same within rounding (NumPy's dot products go through BLAS).
+    :data:`signscale.jit.ENABLED` (``compiled`` overrides), else as arrays: the same floats
+    either way (distances element by element and sums in order in both, none through BLAS,
+    whose fused products and blocked sums would round a point at exactly ``tol`` either way).
 
     Returns:
         ``(line, inlier_mask)`` with ``line = (a, b, c)``, ``a x + b y = c``, ``(a, b)`` unit
@@ -331,9 +335,9 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
         i = rng.integers(0, n, iters)
         j = rng.integers(0, n - 1, iters)
         j = j + (j >= i)
-    if jit.ENABLED if compiled is None else compiled:
-        ok, a, b, c, inl = _kernels().ransac_fit(np.ascontiguousarray(pts, dtype=np.float64), i, j, float(tol),
-                                                     _RESID_TIE)
+    kernels = _kernels(compiled)
+    if kernels is not None:
+        ok, a, b, c, inl = kernels.ransac_fit(np.ascontiguousarray(pts, dtype=np.float64), i, j, float(tol), _RESID_TIE)
         return (np.array([a, b, c]), inl) if ok else (None, inl)
     p_i = pts[i]
     d = pts[j] - p_i
@@ -344,9 +348,14 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
             return None, np.zeros(n, bool)
         p_i, d, nrm = p_i[ok], d[ok], nrm[ok]
     nv = d[:, ::-1] * _ROT / nrm[:, None]  # (−d_y, d_x) / |d|
-    r = pts @ nv.T  # distances of all points to all pair lines, in place from here on
-    r -= np.einsum("mc,mc->m", p_i, nv)[None, :]
-    r = np.abs(r, out=r).T  # (pairs, n)
+    nx, ny = nv[:, 0:1], nv[:, 1:2]
+    # distances of all points to all pair lines, (pairs, n), in place from here on: element by
+    # element, (x n_x + y n_y) − c, not through BLAS, whose fused products would round a point
+    # at exactly tol either way
+    r = pts[:, 0] * nx
+    r += pts[:, 1] * ny
+    r -= p_i[:, 0:1] * nx + p_i[:, 1:2] * ny
+    r = np.abs(r, out=r)
     inl_all = r <= tol
     count = np.count_nonzero(inl_all, axis=1)
     resid = np.add.reduce(np.minimum(r, tol, out=r), axis=1)  # = .sum(axis=1)
@@ -363,8 +372,9 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
     line = None
     for _ in range(2):
         nv, c = fit_line_tls(pts[inl])
-        line = np.array([nv[0], nv[1], float(nv @ c)])
-        r = np.abs(pts @ nv - line[2])
+        a, b = float(nv[0]), float(nv[1])
+        line = np.array([a, b, a * float(c[0]) + b * float(c[1])])
+        r = np.abs(pts[:, 0] * a + pts[:, 1] * b - line[2])  # element by element, as the scores
         new = r <= tol
         if np.count_nonzero(new) < 2:
             break
@@ -460,7 +470,7 @@ def _unmix_weights(c_out: np.ndarray, ground: np.ndarray, legend: np.ndarray, ri
     g_col = ground[None, :] - c_out  # (P, 3)
     l_col = legend[None, :] - c_out
     gg = np.einsum("pc,pc->p", g_col, g_col)
-    lam = (ridge ** 2) * gg + 1.0
+    lam = (ridge * ridge) * gg + 1.0  # ridge² as a product (pow may round it otherwise)
     a11 = gg + lam
     a22 = np.einsum("pc,pc->p", l_col, l_col) + lam
     a12 = np.einsum("pc,pc->p", g_col, l_col)
@@ -713,11 +723,10 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     if not len(band):
         return none_found
     b0, b1 = int(band[0]), int(band[-1]) + 1
-    if compiled is None:
-        compiled = jit.ENABLED
-    if compiled and cfg.subpixel in ("unmix", "project"):
+    kernels = _kernels(compiled) if cfg.subpixel in ("unmix", "project") else None
+    if kernels is not None:
         ground, legend = (np.asarray(c, dtype=np.float64) for c in colours)
-        tt, found = _kernels().edge_crossings(
+        tt, found = kernels.edge_crossings(
             prof8, t, int(np.count_nonzero(t <= -S)), b0, b1, _WIN, ground, legend, float(cfg.unmix_ridge),
             float(cfg.min_contrast), float(cfg.min_high), float(cfg.min_rise), float(cfg.min_ground),
             int(round(cfg.ground_window_px / _STEP)), bool(cfg.ground_rise), bool(cfg.adaptive_level),
@@ -736,8 +745,11 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     return [(pts[a:b], int(n_in[i]), int(n_prof[i])) for i, (a, b) in enumerate(zip([0] + stops[:3], stops))]
 
 
-def _kernels():
-    """The compiled loops (imported, and Numba with them, on first use)."""
+def _kernels(compiled: bool | None = None):
+    """The compiled loops when they are to run (``compiled``, by default
+    :data:`signscale.jit.ENABLED`; imported, and Numba with them, on first use), else None."""
+    if not (jit.ENABLED if compiled is None else compiled):
+        return None
     return jit.kernels("signscale.detect.corner_kernels")
 
 

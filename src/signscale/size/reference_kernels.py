@@ -6,7 +6,7 @@
 * :func:`box_widths` — the blurred-box widths of :func:`signscale.size.references.blurred_box_widths`
   from those moments (the same 40 halvings on each profile, with the C library's ``erf``);
 * :func:`strip_hits` — the board-quad check's pixel classification, strip by strip
-  (:func:`signscale.size.references.hue_saturation_one` compiled), the same counts.
+  (``references.hue_saturation_one``'s hue and saturation), the same counts.
 
 Used when :data:`signscale.jit.ENABLED`; the NumPy forms stay the reference.
 """
@@ -18,7 +18,6 @@ import math
 import numpy as np
 
 from ..jit import kernel
-from .references import hue_saturation_one
 
 
 @kernel
@@ -85,8 +84,10 @@ def run_moments(profiles, ext):
             var[out] = (c2[hi] - c2[lo]) / m0 - mean * mean
             top = p[lo]
             for i in range(lo + 1, hi):
-                if p[i] > top:
+                if p[i] > top or p[i] != p[i]:  # NaN wins, as in np.maximum
                     top = p[i]
+                    if top != top:
+                        break
             peak[out] = top
             out += 1
     return integral[:out], var[:out], peak[:out]
@@ -126,7 +127,20 @@ def box_widths(integral, var, peak):
     return out
 
 
-_hue_saturation = kernel(hue_saturation_one)
+@kernel
+def _hue_saturation(r, g, b):
+    """``references.hue_saturation_one``, written out again here: a compiled loop's cache is
+    keyed by its own file only (see :func:`signscale.jit.kernel`), so the code it calls must
+    live in this file (the tests check the two agree)."""
+    mx, mn = max(r, g, b), min(r, g, b)
+    d = max(mx - mn, 1e-9)
+    if mx == r:
+        hue = (60 * (g - b) / d) % 360
+    elif mx == g:
+        hue = 60 * (b - r) / d + 120
+    else:
+        hue = 60 * (r - g) / d + 240
+    return hue, (mx - mn) / max(mx, 1e-9)
 
 
 @kernel

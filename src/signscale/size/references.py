@@ -256,8 +256,11 @@ def run_moments(profiles: np.ndarray, ext: int) -> tuple[np.ndarray, np.ndarray,
     return integral, var, np.maximum.reduceat(p.ravel(), flat_idx)[0::2]
 
 
-def _kernels():
-    """The compiled loops (imported, and Numba with them, on first use)."""
+def _kernels(compiled: bool | None = None):
+    """The compiled loops when they are to run (``compiled``, by default
+    :data:`signscale.jit.ENABLED`; imported, and Numba with them, on first use), else None."""
+    if not (jit.ENABLED if compiled is None else compiled):
+        return None
     return jit.kernels("signscale.size.reference_kernels")
 
 
@@ -267,10 +270,11 @@ def stroke_run_widths(rows: np.ndarray, cols: np.ndarray, ext: int, compiled: bo
     profiles (:func:`run_moments` with ``ext``, then :func:`blurred_box_widths`), and how many
     of them are the rows'. As compiled loops (:mod:`signscale.size.reference_kernels`) when
     :data:`signscale.jit.ENABLED` (``compiled`` overrides), else as arrays."""
-    if jit.ENABLED if compiled is None else compiled:
-        mom_h = _kernels().run_moments(np.asarray(rows, dtype=np.float64), ext)
-        mom_v = _kernels().run_moments(np.asarray(cols, dtype=np.float64), ext)
-        widths = _kernels().box_widths(*(np.concatenate([a, b]) for a, b in zip(mom_h, mom_v)))
+    kernels = _kernels(compiled)
+    if kernels is not None:
+        mom_h = kernels.run_moments(np.asarray(rows, dtype=np.float64), ext)
+        mom_v = kernels.run_moments(np.asarray(cols, dtype=np.float64), ext)
+        widths = kernels.box_widths(*(np.concatenate([a, b]) for a, b in zip(mom_h, mom_v)))
     else:
         mom_h, mom_v = run_moments(rows, ext), run_moments(cols, ext)
         widths = blurred_box_widths(*(np.concatenate([a, b]) for a, b in zip(mom_h, mom_v)))
@@ -916,8 +920,8 @@ def hue_saturation(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def hue_saturation_one(r: float, g: float, b: float) -> tuple[float, float]:
     """:func:`hue_saturation` of one colour, in plain floats (the same float64 operations,
-    ``%`` with numpy's floored-remainder semantics; ``reference_kernels.strip_hits`` runs this
-    code compiled)."""
+    ``%`` with numpy's floored-remainder semantics; ``reference_kernels._hue_saturation`` is
+    this code compiled)."""
     mx, mn = max(r, g, b), min(r, g, b)
     d = max(mx - mn, 1e-9)
     if mx == r:
@@ -1022,9 +1026,10 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
     checked = [st for st in strips if st[0] not in cut]
     crops = [warp_board_region(image, plane, box, ppu)[0].reshape(-1, 3) for _, _, box, ppu in checked]
     fr: dict[tuple[str, str], float] = {}
-    if checked and jit.ENABLED:
+    kernels = _kernels() if checked else None
+    if kernels is not None:
         sizes = [len(x) for x in crops]
-        hits = _kernels().strip_hits(np.concatenate(crops), np.array(sizes, np.int64),
+        hits = kernels.strip_hits(np.concatenate(crops), np.array(sizes, np.int64),
                                             np.array([side == "inside" for _, side, _, _ in checked]), bool(bgr),
                                             float(g_hue), float(g_sat), g_min, white)
         for (name, side, _, _), k, n in zip(checked, hits.tolist(), sizes):
