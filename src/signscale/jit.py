@@ -41,12 +41,12 @@ if ENABLED:
 def kernels(module: str) -> ModuleType | None:
     """The module of compiled loops ``module`` (e.g. ``"signscale.detect.corner_kernels"``),
     imported on first use; ``None`` (with one warning, and :data:`ENABLED` turned off for the
-    process) when Numba is installed but cannot be imported (a NumPy newer than its build, a
-    broken install): the callers then run their NumPy forms."""
+    process) when Numba is installed but cannot be imported (a NumPy newer than its build, an
+    llvmlite that does not match it, a broken install): the callers then run their NumPy forms."""
     global ENABLED
     try:
         return importlib.import_module(module)
-    except ImportError as exc:
+    except Exception as exc:  # ImportError, or whatever a mismatched llvmlite raises at import
         if ENABLED:
             warnings.warn(f"the compiled loops are off: {module} cannot be imported ({exc}); "
                           "the NumPy forms run instead (the same results, slower)", RuntimeWarning, stacklevel=2)

@@ -1030,8 +1030,8 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
     if kernels is not None:
         sizes = [len(x) for x in crops]
         hits = kernels.strip_hits(np.concatenate(crops), np.array(sizes, np.int64),
-                                            np.array([side == "inside" for _, side, _, _ in checked]), bool(bgr),
-                                            float(g_hue), float(g_sat), g_min, white)
+                                  np.array([side == "inside" for _, side, _, _ in checked]), bool(bgr),
+                                  float(g_hue), float(g_sat), g_min, white)
         for (name, side, _, _), k, n in zip(checked, hits.tolist(), sizes):
             fr[name, side] = k / n
     elif checked:
