@@ -38,12 +38,16 @@ if ENABLED:
     os.environ.setdefault("NUMBA_CACHE_DIR", str(state_dir() / "numba"))
 
 
-def kernels(module: str) -> ModuleType | None:
-    """The module of compiled loops ``module`` (e.g. ``"signscale.detect.corner_kernels"``),
-    imported on first use; ``None`` (with one warning, and :data:`ENABLED` turned off for the
-    process) when Numba is installed but cannot be imported (a NumPy newer than its build, an
-    llvmlite that does not match it, a broken install): the callers then run their NumPy forms."""
+def kernels(module: str, compiled: bool | None = None) -> ModuleType | None:
+    """The module of compiled loops ``module`` (e.g. ``"signscale.detect.corner_kernels"``) when
+    they are to run (``compiled``, by default :data:`ENABLED`), imported, and Numba with it, on
+    first use; else ``None``, and the callers run their NumPy forms. Also ``None`` (with one
+    warning, and :data:`ENABLED` turned off for the process) when Numba is installed but cannot
+    be imported (a NumPy newer than its build, an llvmlite that does not match it, a broken
+    install)."""
     global ENABLED
+    if not (ENABLED if compiled is None else compiled):
+        return None
     try:
         return importlib.import_module(module)
     except Exception as exc:  # ImportError, or whatever a mismatched llvmlite raises at import

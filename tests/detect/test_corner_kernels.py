@@ -160,7 +160,7 @@ def test_a_zero_division_gives_nan_as_in_numpy():
     cfg = RefineConfig(subpixel="project", min_contrast=0.0, min_ground=0.0)
     with np.errstate(all="ignore"):
         keep, tt = corners._crossings_numpy(prof8, t, S, b0, b1, (ground, legend), cfg)
-    got, found = corners._kernels(True).edge_crossings(
+    got, found = jit.kernels("signscale.detect.corner_kernels", True).edge_crossings(
         prof8, t, int(np.count_nonzero(t <= -S)), b0, b1, corners._WIN, ground, legend, cfg.unmix_ridge,
         cfg.min_contrast, cfg.min_high, cfg.min_rise, cfg.min_ground, 5, cfg.ground_rise, cfg.adaptive_level, True)
     assert keep.tolist() == np.flatnonzero(found).tolist() == [0]

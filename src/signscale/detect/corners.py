@@ -335,7 +335,7 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
         i = rng.integers(0, n, iters)
         j = rng.integers(0, n - 1, iters)
         j = j + (j >= i)
-    kernels = _kernels(compiled)
+    kernels = jit.kernels("signscale.detect.corner_kernels", compiled)
     if kernels is not None:
         ok, a, b, c, inl = kernels.ransac_fit(np.ascontiguousarray(pts, dtype=np.float64), i, j, float(tol), _RESID_TIE)
         return (np.array([a, b, c]), inl) if ok else (None, inl)
@@ -361,7 +361,8 @@ def ransac_line(pts: np.ndarray, tol: float, rng: np.random.Generator, iters: in
     resid = np.add.reduce(np.minimum(r, tol, out=r), axis=1)  # = .sum(axis=1)
     # most inliers, then the smallest residual sum, then the first drawn; sums within _RESID_TIE
     # of the smallest tie (two pairs on one line, 3 points in a triangle: equal sums but for
-    # rounding, which the order of BLAS's products would decide)
+    # rounding, which the order of the additions decides: pairwise here, in order in the
+    # compiled loop)
     cand = np.flatnonzero(count == count.max())
     rc = resid[cand]
     best_i = int(cand[np.flatnonzero(rc <= rc.min() + _RESID_TIE)[0]])
@@ -723,7 +724,7 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     if not len(band):
         return none_found
     b0, b1 = int(band[0]), int(band[-1]) + 1
-    kernels = _kernels(compiled) if cfg.subpixel in ("unmix", "project") else None
+    kernels = jit.kernels("signscale.detect.corner_kernels", compiled) if cfg.subpixel in ("unmix", "project") else None
     if kernels is not None:
         ground, legend = (np.asarray(c, dtype=np.float64) for c in colours)
         tt, found = kernels.edge_crossings(
@@ -743,14 +744,6 @@ def _edge_points(img: np.ndarray, quad: np.ndarray, colours: tuple[np.ndarray, n
     # the profiles are in edge order: each edge's points are one slice
     stops = np.cumsum(np.bincount(edge, minlength=4)).tolist()
     return [(pts[a:b], int(n_in[i]), int(n_prof[i])) for i, (a, b) in enumerate(zip([0] + stops[:3], stops))]
-
-
-def _kernels(compiled: bool | None = None):
-    """The compiled loops when they are to run (``compiled``, by default
-    :data:`signscale.jit.ENABLED`; imported, and Numba with them, on first use), else None."""
-    if not (jit.ENABLED if compiled is None else compiled):
-        return None
-    return jit.kernels("signscale.detect.corner_kernels")
 
 
 #: the low / high windows of the rise test and the level, in samples (±2.5 px)

@@ -256,21 +256,13 @@ def run_moments(profiles: np.ndarray, ext: int) -> tuple[np.ndarray, np.ndarray,
     return integral, var, np.maximum.reduceat(p.ravel(), flat_idx)[0::2]
 
 
-def _kernels(compiled: bool | None = None):
-    """The compiled loops when they are to run (``compiled``, by default
-    :data:`signscale.jit.ENABLED`; imported, and Numba with them, on first use), else None."""
-    if not (jit.ENABLED if compiled is None else compiled):
-        return None
-    return jit.kernels("signscale.size.reference_kernels")
-
-
 def stroke_run_widths(rows: np.ndarray, cols: np.ndarray, ext: int, compiled: bool | None = None
                       ) -> tuple[np.ndarray, int]:
     """The blurred-box widths of the white runs of the ``rows`` profiles, then of the ``cols``
     profiles (:func:`run_moments` with ``ext``, then :func:`blurred_box_widths`), and how many
     of them are the rows'. As compiled loops (:mod:`signscale.size.reference_kernels`) when
     :data:`signscale.jit.ENABLED` (``compiled`` overrides), else as arrays."""
-    kernels = _kernels(compiled)
+    kernels = jit.kernels("signscale.size.reference_kernels", compiled)
     if kernels is not None:
         mom_h = kernels.run_moments(np.asarray(rows, dtype=np.float64), ext)
         mom_v = kernels.run_moments(np.asarray(cols, dtype=np.float64), ext)
@@ -1026,7 +1018,7 @@ def board_quad_check(image: np.ndarray, plane: BoardPlane, colour: dict[str, Any
     checked = [st for st in strips if st[0] not in cut]
     crops = [warp_board_region(image, plane, box, ppu)[0].reshape(-1, 3) for _, _, box, ppu in checked]
     fr: dict[tuple[str, str], float] = {}
-    kernels = _kernels() if checked else None
+    kernels = jit.kernels("signscale.size.reference_kernels") if checked else None
     if kernels is not None:
         sizes = [len(x) for x in crops]
         hits = kernels.strip_hits(np.concatenate(crops), np.array(sizes, np.int64),
