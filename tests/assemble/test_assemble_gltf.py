@@ -236,6 +236,32 @@ def test_cylinder_extent_is_exact_on_every_axis(axis, along):
     assert c.bounds[0][along] == pytest.approx([1.0, 2.0, 3.0][along])
 
 
+@pytest.mark.parametrize("faces", [("+x", "-x", "+y", "-y", "+z", "-z"), ("+x", "-x", "+y", "-y", "-z"), ("-y", "+z")],
+                         ids=["all", "no-front", "two"])
+def test_box_sides_are_flat_outward_quads_in_the_order_asked(faces):
+    size, centre = np.array([0.4, 1.3, 0.07]), np.array([2.0, -1.0, 0.5])
+    b = box(size, centre, faces=faces)
+    assert b.vertices.shape == (4 * len(faces), 3) and b.faces.shape == (2 * len(faces), 3) and b.uv is None
+    for k, name in enumerate(faces):
+        axis, sign = "xyz".index(name[1]), 1.0 if name[0] == "+" else -1.0
+        quad, nrm = b.vertices[4 * k:4 * k + 4], b.normals[4 * k:4 * k + 4]
+        want_n = np.zeros(3)
+        want_n[axis] = sign
+        assert (nrm == want_n).all()
+        assert np.allclose(quad[:, axis], centre[axis] + sign * size[axis] / 2, atol=0)  # the side's plane
+        others = [i for i in range(3) if i != axis]  # its 4 corners span the whole side
+        assert {tuple(np.round(p[others] - centre[others], 12)) for p in quad} == \
+            {(sa * size[others[0]] / 2, sb * size[others[1]] / 2) for sa in (-1, 1) for sb in (-1, 1)}
+        for tri in b.faces[2 * k:2 * k + 2]:  # counter-clockwise seen from outside
+            p0, p1, p2 = b.vertices[tri]
+            assert np.cross(p1 - p0, p2 - p0) @ want_n > 0
+    # the cached frame is not shared with the caller: editing one box leaves the next intact
+    b.faces[:] = 0
+    b.normals[:] = 0
+    again = box(size, centre, faces=faces)
+    assert again.faces.max() == 4 * len(faces) - 1 and (np.abs(again.normals).sum(axis=1) == 1).all()
+
+
 def test_board_texture_rectifies_and_orients(spec):
     import cv2
 

@@ -50,8 +50,32 @@ _BOX_FACES = {
 }
 
 
+@functools.lru_cache(maxsize=16)
+def _box_frame(faces: tuple[str, ...]):
+    """What a box's mesh has whatever its size, for the sides ``faces``: their normals, u and v
+    axes as (F, 3) float arrays, the per-vertex normals (4 per side) and the faces. Cached (a
+    sign has several boxes of the same sides); arrays are read-only.
+
+    Raises:
+        ValueError: an unknown face name (the first one).
+    """
+    for name in faces:
+        if name not in _BOX_FACES:
+            raise ValueError(f"unknown box face {name!r}; expected one of {sorted(_BOX_FACES)}")
+    n, u, v = (np.array([_BOX_FACES[name][i] for name in faces], dtype=float).reshape(-1, 3) for i in range(3))
+    norms = np.repeat(n, 4, axis=0)
+    o = 4 * np.arange(len(faces))[:, None]
+    tris = (o[:, None, :] + np.array([[0, 1, 2], [0, 2, 3]])[None]).reshape(-1, 3).astype(np.int64)
+    for a in (n, u, v, norms, tris):
+        a.flags.writeable = False
+    return n, u, v, norms, tris
+
+
 def box(size, center=(0.0, 0.0, 0.0), faces: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")) -> MeshData:
     """An axis-aligned box of ``size`` (sx, sy, sz) around ``center``; ``faces`` picks which sides to emit.
+
+    Per side (normal n, axes u and v) the centre ``base = c + n·half`` and the corners
+    ``base ∓ u·half ∓ v·half`` (counter-clockwise seen from outside), all sides at once.
 
     Raises:
         ValueError: for a non-positive size or an unknown face name.
@@ -59,21 +83,13 @@ def box(size, center=(0.0, 0.0, 0.0), faces: tuple[str, ...] = ("+x", "-x", "+y"
     size = np.asarray(size, dtype=float)
     if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
         raise ValueError(f"box size must be 3 positive finite numbers, got {size.tolist()}")
+    n, u, v, norms, tris = _box_frame(tuple(faces))
     half = size / 2
-    c = np.asarray(center, dtype=float)
-    verts, norms, tris = [], [], []
-    for k, name in enumerate(faces):
-        if name not in _BOX_FACES:
-            raise ValueError(f"unknown box face {name!r}; expected one of {sorted(_BOX_FACES)}")
-        n, u, v = (np.asarray(a, dtype=float) for a in _BOX_FACES[name])
-        base = c + n * half
-        hu, hv = u * half, v * half
-        quad = [base - hu - hv, base + hu - hv, base + hu + hv, base - hu + hv]
-        verts.extend(quad)
-        norms.extend([n] * 4)
-        o = 4 * k
-        tris.extend([(o, o + 1, o + 2), (o, o + 2, o + 3)])
-    return MeshData(np.array(verts), np.array(tris, dtype=np.int64), np.array(norms))
+    base = np.asarray(center, dtype=float) + n * half
+    hu, hv = u * half, v * half
+    lo, hi = base - hu, base + hu
+    verts = np.stack([lo - hv, hi - hv, hi + hv, lo + hv], axis=1).reshape(-1, 3)
+    return MeshData(verts, tris.copy(), norms.copy())
 
 
 def quad_xy(width: float, height: float, center=(0.0, 0.0, 0.0)) -> MeshData:
