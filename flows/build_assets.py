@@ -8,7 +8,6 @@ finished batch from the flow process (the only writer), compact, report.
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -156,10 +155,9 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
             # batches made to replace those holding inputs no longer listed go up first, then
             # the retired ones (for those inputs, or for changed settings) are removed there
             for bid in plan.replacements:
-                rec = run.batches / f"{bid}.done.json"
-                if rec.is_file():  # not retired in turn
-                    newest_first = br.replaced_batches(json.loads(rec.read_text()))[::-1]
-                    remote.push_replacement(bid, newest_first, br.TABLES)
+                doc = br.read_record(run.batches / f"{bid}.done.json")
+                if doc is not None:  # not retired in turn
+                    remote.push_replacement(bid, br.replaced_batches(doc)[::-1], br.TABLES)
             remote.retire(plan.retired, br.TABLES)
         # worker processes take a batch in chunks, so any batch size keeps them busy to the end;
         # batches that are the unit of work (threads, Dask) are made small enough to balance

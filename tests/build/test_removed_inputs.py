@@ -98,6 +98,23 @@ def test_a_damaged_commit_record_is_removed_and_its_batch_redone(images, tmp_pat
     assert _rows(out, "signs") == full and _missing_glbs(out) == []
 
 
+@pytest.mark.parametrize("damage", [None, b"", b'{"batch_id": "b-x", "ke', b"[1, 2]", b'{"batch_id": "WRONG", "keys": []}'])
+def test_read_record_gives_a_record_or_none_and_leaves_the_file(images, tmp_path, monkeypatch, damage):
+    # the one reading of a single record (the flow's replacements pushed to a URL, remote.py):
+    # parse_record's checks, None for a missing or damaged file, which the next plan removes
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out)
+    rec = sorted((out / ".batches").glob("*.done.json"))[0]
+    assert br.read_record(rec) == json.loads(rec.read_text())
+    if damage is None:
+        rec.unlink()
+    else:
+        rec.write_bytes(damage)
+    assert br.read_record(rec) is None
+    assert rec.is_file() == (damage is not None)
+
+
 def test_a_folder_that_cannot_be_listed_stops_the_build_before_it_writes(images, tmp_path, monkeypatch):
     import os
 

@@ -32,17 +32,7 @@ from .. import schema
 from ..hashing import stat_stamp
 from ..env import state_dir
 from ..workspace import RunDir
-from .run import KEY_COL, parse_record, replaced_batches
-
-
-def _read_record(manifest: Path) -> dict | None:
-    """A local commit record, None when it is missing or is not one
-    (:func:`~signscale.build.run.parse_record`; the plan's
-    :func:`~signscale.build.run.commit_records` removes such a file)."""
-    try:
-        return parse_record(manifest.read_bytes(), manifest.name)[0]
-    except OSError:
-        return None
+from .run import KEY_COL, parse_record, read_record, replaced_batches
 
 
 class RemoteRun:
@@ -178,7 +168,7 @@ class RemoteRun:
                 marker.unlink()
                 dropped += 1
                 continue
-            doc = _read_record(manifest)
+            doc = read_record(manifest)
             if doc is None:  # damaged: never uploaded; the plan removes it and redoes its batch
                 continue
             replaced = [a for a in replaced_batches(doc) if f"{a}.done.json" in on_url]  # what it stands for there
@@ -222,7 +212,7 @@ class RemoteRun:
         out: dict[str, list[str]] = {}
         fetch = []
         for name in sorted(n for n in names if n.endswith(".done.json")):
-            doc = _read_record(self.local.batches / name)
+            doc = read_record(self.local.batches / name)
             if doc is not None:
                 out[name] = doc["keys"]
             else:

@@ -37,6 +37,7 @@ import time
 import warnings
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 import pyarrow as pa
@@ -350,6 +351,15 @@ def _record_problem(doc, name: str) -> str | None:
                              or not all(isinstance(w, str) for w in work)):
         return "its work keys do not match its keys"
     return None
+
+
+def read_record(manifest: Path) -> dict | None:
+    """A local commit record, None when it is missing or is not one (:func:`parse_record`;
+    :func:`commit_records` removes such a file at the next plan, and its batch is redone)."""
+    try:
+        return parse_record(manifest.read_bytes(), manifest.name)[0]
+    except OSError:
+        return None
 
 
 def commit_records(run: RunDir) -> Iterator[dict]:
