@@ -23,6 +23,7 @@ from signscale import schema
 from signscale.build import run as br
 from signscale.build.pipeline import BuildContext
 from signscale.build.remote import RemoteRun
+import test_remote_turns
 from test_remote_turns import _BackendError, _submit
 
 KILL_TARGETS = [("remote", "push_batch"), ("remote", "push_replacement"), ("remote", "retire"), ("remote", "pull"),
@@ -39,8 +40,8 @@ if os.environ.get("EXTRA_KILLS") == "1":  # finer points: inside uploads, remova
 def gen_steps(rng: random.Random, mode: str, n_images: int, n_steps: int) -> list[tuple]:
     steps = [("build", False, rng.randint(1, 3))]
     for _ in range(n_steps):
-        kinds = ["build", "build_tex", "remove", "restore", "change", "unreadable", "readable", "kill"]
-        weights = [3, 2, 2, 2, 1, 2, 2, 3]
+        kinds = ["build", "build_tex", "remove", "restore", "change", "unreadable", "readable", "kill", "flaky"]
+        weights = [3, 2, 2, 2, 1, 2, 2, 3, 2]
         if mode == "url":
             kinds.append("switch")
             weights.append(2)
@@ -72,6 +73,9 @@ class World:
         tag = f"{os.getpid()}-{tmp.name}"
         self.machine = "a"
         self.unreadable: set[str] = set()
+        # inputs whose read in the worker fails in the next build only (listed and keyed fine
+        # by the plan: gone or locked in between, a transient error of the store)
+        self.flaky: set[str] = set()
         self.version = {f"im{i}.jpg": 0 for i in range(n_images)}
         self.present = {f"im{i}.jpg" for i in range(n_images)}
         if mode == "url":
@@ -166,8 +170,9 @@ class World:
                 n += 1
         return n
 
-    def check(self, report, tex, expect_processed) -> list[str]:
+    def check(self, report, tex, expect_processed, flaky=frozenset()) -> list[str]:
         errs = []
+        worker_failed: set[str] = set()
         signs = self._read_out("signs.parquet")
         fails = self._read_out("failures.parquet")
         ids = [s["sign_id"] for s in signs]
@@ -202,6 +207,15 @@ class World:
                 if self.exact[name] and self.possible[name] and len(rows) != 1:
                     errs.append(f"{name} unreadable: its committed results ({len(self.possible[name])}) "
                                 f"not kept ({len(rows)} rows)")
+            elif name in flaky and (frows or (expect_processed is not None and
+                                              self.committed.get((name, "content", self.sha(name))) != tex)):
+                # processed in this build (when the model knows it, it must have been): the worker's
+                # failed read is its one row, its earlier results gone (other bytes, other
+                # settings, or none), and the next build redoes it
+                worker_failed.add(name)
+                if len(frows) != 1 or "Error(" not in frows[0]["message"] or rows:
+                    errs.append(f"{name} failed its read in the worker: rows {len(rows)}, failures "
+                                f"{[f['message'] for f in frows]}")
             else:
                 good = [r for r in rows if r["input_sha256"] == self.sha(name) and r["basis"] == f"texture={tex}"]
                 if len(rows) != 1 or len(good) != 1 or frows:
@@ -247,6 +261,9 @@ class World:
                 self.committed[(name, "problem")] = tex
                 for r in by_img.get(name, []):
                     self.committed[(name, "content", r["input_sha256"])] = r["basis"] == "texture=True"
+            elif name in worker_failed:  # nothing of it committed as read: redone next time
+                self.possible[name] = set()
+                self.exact[name] = True
             else:
                 self.committed[(name, "content", self.sha(name))] = tex
                 self.possible[name] = {self.sha(name)}
@@ -275,6 +292,17 @@ class World:
                 return real(*a, **kw)
 
             mp2.setattr(target, fn, killed)
+        flaky, self.flaky = self.flaky - self.unreadable, set()
+        real_read = test_remote_turns.read_bytes
+
+        def worker_read(it, limit):
+            if it.rel in flaky:
+                if self.mode == "url":
+                    raise _BackendError(f"500 Internal Error (request id {os.urandom(6).hex()})")
+                raise FileNotFoundError(2, "No such file or directory")
+            return real_read(it, limit)
+
+        mp2.setattr(test_remote_turns, "read_bytes", worker_read)
         try:
             report = fb.run_build(self.images, self.out, workers=1, executor="threads", batch_size=bs,
                                   submit=_submit, texture=tex)
@@ -293,7 +321,7 @@ class World:
         finally:
             mp2.undo()
         self.texture = tex
-        errs = self.check(report, tex, expect)
+        errs = self.check(report, tex, expect, flaky)
         self.killed_since = False
         return report, errs
 
@@ -324,6 +352,9 @@ class World:
             if name in self.present and name not in self.unreadable:
                 self.unreadable.add(name)
                 self._touch(name)
+        elif k == "flaky":
+            if name in self.present and name not in self.unreadable:
+                self.flaky.add(name)
         elif k == "readable":
             if name in self.unreadable:
                 self.unreadable.discard(name)
