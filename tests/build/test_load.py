@@ -102,9 +102,9 @@ def test_plain_jpeg_decodes_to_the_same_pixels_as_pil(mode, kw, decoder, monkeyp
     src = Image.fromarray(rng.integers(0, 256, (64, 80, 3), dtype=np.uint8)).convert(mode)
     data = _jpeg(src, quality=90, **kw)
     if decoder == "simplejpeg":
-        assert load._simplejpeg_bgr(data) is not None  # the fast path is the one taken
+        assert load._jpeg_damage("a.jpg", data)[0] is not None  # the fast path is the one taken
     else:  # the fallback, as where simplejpeg refuses the data or is missing
-        monkeypatch.setattr(load, "_simplejpeg_bgr", lambda data: None)
+        monkeypatch.setattr(load, "_jpeg_damage", lambda name, data: (None, None))
     pil = np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))[:, :, ::-1]
     assert np.array_equal(decode_image(data, "a.jpg").bgr, pil)
 
@@ -117,7 +117,7 @@ def test_bundled_photo_decodes_to_the_same_pixels_by_every_path():
     fast = decode_image(data, "s.jpg").bgr
     pil = np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))[:, :, ::-1]
     assert fast.shape == (720, 1280, 3) and np.array_equal(fast, pil)
-    assert np.array_equal(load._simplejpeg_bgr(data), pil)
+    assert np.array_equal(load._jpeg_damage("s.jpg", data)[0], pil)
 
 
 @pytest.mark.parametrize("keep", [0.5, 0.9, 0.99])
@@ -173,3 +173,72 @@ def test_a_decoder_raising_something_else_is_this_images_load_row(tmp_path, monk
     assert res.signs == [] and len(res.failures) == 1
     f = res.failures[0]
     assert (f["stage"], f["error"]) == ("load", "decode_error") and "SystemError" in f["message"]
+
+
+def _exif_jpeg(orientation: int, mode: str = "RGB") -> bytes:
+    src = Image.fromarray(np.random.default_rng(3).integers(0, 256, (48, 72, 3), dtype=np.uint8)).convert(mode)
+    ex = Image.Exif()
+    ex[0x0112] = orientation
+    return _jpeg(src, quality=90, exif=ex.tobytes())
+
+
+@pytest.mark.parametrize("orientation", range(1, 9))
+@pytest.mark.parametrize("mode", ["RGB", "L"])
+def test_exif_oriented_jpeg_decodes_turned_as_pil_turns_it(orientation, mode, monkeypatch):
+    from PIL import ImageOps
+
+    import signscale.build.load as load
+
+    data = _exif_jpeg(orientation, mode)
+    im = Image.open(io.BytesIO(data))
+    pil = np.asarray(ImageOps.exif_transpose(im).convert("RGB"))[:, :, ::-1]
+    fast = decode_image(data, "o.jpg").bgr
+    assert fast.flags.c_contiguous and fast.shape == pil.shape and np.array_equal(fast, pil)
+    # and PIL's own path, where simplejpeg refuses the data for a harmless reason or is missing
+    monkeypatch.setattr(load, "_jpeg_damage", lambda name, data: (None, None))
+    assert np.array_equal(decode_image(data, "o.jpg").bgr, pil)
+
+
+def _scan_bounds(data: bytes) -> tuple[int, int]:
+    """(first byte of the entropy-coded data, position of the EOI marker) of a baseline JPEG."""
+    sos = data.index(b"\xff\xda")
+    return sos + 2 + int.from_bytes(data[sos + 2:sos + 4], "big"), data.rindex(b"\xff\xd9")
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_jpeg_with_garbage_inside_its_image_data_is_corrupt_not_sized(seed):
+    # what a bad sector or a broken upload does: the file is whole but part of its scan is noise;
+    # libjpeg would fill the rest of the image with grey and OpenCV or PIL decode it without a word
+    data = bytearray(_jpeg(Image.fromarray(np.random.default_rng(4).integers(0, 256, (96, 128, 3), dtype=np.uint8)),
+                           quality=90))
+    a, b = _scan_bounds(bytes(data))
+    rng = np.random.default_rng(seed)
+    at = int(rng.integers(a, (a + b) // 2))
+    data[at:at + 200] = rng.integers(0, 256, 200, dtype=np.uint8).tobytes()
+    with pytest.raises(ImageLoadError) as e:
+        decode_image(bytes(data), "bad.jpg")
+    assert e.value.kind in ("corrupt", "truncated") and "bad.jpg" in str(e.value) and "libjpeg" in str(e.value)
+
+
+def test_jpeg_with_only_a_harmless_warning_still_decodes():
+    # a stray marker and byte between the image data and the end marker (an encoder's quirk):
+    # libjpeg warns "1 extraneous bytes before marker 0xd9", every pixel is there
+    import signscale.build.load as load
+
+    clean = _jpeg(Image.fromarray(RGB), quality=90)
+    _, eoi = _scan_bounds(clean)
+    data = clean[:eoi] + b"\xff\xd0\x12" + clean[eoi:]
+    bgr, damage = load._jpeg_damage("w.jpg", data)
+    assert bgr is None and damage is None  # refused by the strict decoder, but no lost pixels
+    got = decode_image(data, "w.jpg").bgr
+    assert np.array_equal(got, decode_image(clean, "c.jpg").bgr)
+
+
+def test_png_whose_image_data_fails_its_crc_is_corrupt():
+    data = bytearray(_png(RGB))
+    i = data.index(b"IDAT") + 4 + 40
+    data[i:i + 16] = bytes(16)  # zeros inside the compressed pixels: PIL would decode garbage rows
+    with pytest.raises(ImageLoadError) as e:
+        decode_image(bytes(data), "bad.png")
+    assert e.value.kind == "corrupt" and "IDAT" in str(e.value) and "CRC" in str(e.value)
+    assert decode_image(_png(RGB), "ok.png").bgr.shape == (64, 80, 3)  # a sound PNG passes the check

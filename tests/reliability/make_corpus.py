@@ -123,6 +123,19 @@ def huge_png_header(width: int = 20000, height: int = 20000) -> bytes:
     return b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", rows) + _png_chunk(b"IEND", b"")
 
 
+def _scan_cut(jpg: bytes) -> bytes:
+    """``jpg`` with the second half of its entropy-coded data gone and its end marker kept."""
+    sos = jpg.index(b"\xff\xda")
+    start, eoi = sos + 2 + int.from_bytes(jpg[sos + 2:sos + 4], "big"), jpg.rindex(b"\xff\xd9")
+    return jpg[:(start + eoi) // 2] + jpg[eoi:]
+
+
+def _zero_in_idat(png: bytes) -> bytes:
+    """``png`` with 16 bytes of its first image-data chunk zeroed (its CRC left as it was)."""
+    i = png.index(b"IDAT") + 4 + 16
+    return png[:i] + bytes(16) + png[i + 16:]
+
+
 def _image_cases(root: Path) -> list[Case]:
     """build/images: 4 good scenes, odd-but-valid images, bad files, bad folder entries."""
     from PIL import Image
@@ -158,6 +171,10 @@ def _image_cases(root: Path) -> list[Case]:
         "empty.jpg": (b"", "empty", "0 bytes", "0-byte file"),
         "truncated.jpg": (jpg[: len(jpg) // 2], "truncated", "truncated", "JPEG cut in half"),
         "truncated.png": (png[: len(png) // 2], "truncated", "truncated", "PNG cut in half"),
+        "corrupt_scan.jpg": (_scan_cut(jpg), "corrupt", "corrupt JPEG data",
+                             "half the image data missing, the file whole (a bad sector, a broken upload)"),
+        "corrupt_crc.png": (_zero_in_idat(png), "corrupt", "fails its CRC check",
+                            "zeroed bytes inside the compressed pixels"),
         "not_an_image.jpg": (b"this is a text file, not a JPEG\n" * 20, "not_an_image", "not a recognised", "text named .jpg"),
         "huge_20000.png": (huge_png_header(), "too_large", "exceeds", "declares 20000x20000 px; refused before decoding"),
         "tiny_1x1.png": (_encode(Image.new("RGB", (1, 1), (10, 20, 30)), "PNG"), "too_small", "minimum side", "1x1 px"),

@@ -7,6 +7,9 @@ Every problem raises :class:`ImageLoadError` with a short ``kind`` (the ``error`
 from __future__ import annotations
 
 import io
+import re
+import struct
+import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -76,45 +79,117 @@ def _kind(exc: Exception) -> str:
     return "truncated" if any(w in text for w in ("truncated", "broken", "premature")) else "decode_error"
 
 
-def _decode_plain_jpeg(img, data: bytes) -> np.ndarray | None:
-    """A fast decode of an upright 8-bit RGB or grey JPEG straight to BGR (no RGB copy, no
-    conversion), or None for anything else, or when it cannot be decoded cleanly (truncated
-    data: PIL's path then says why).
+#: libjpeg-turbo's warnings that leave every pixel as the encoder wrote it: a bad ICC profile,
+#: an unknown Adobe transform or JFIF revision, a thumbnail of the wrong size, and a few
+#: extraneous bytes before a marker (:data:`_JPEG_EXTRANEOUS_MAX`). Any other warning means
+#: lost pixel data (a premature end, a bad Huffman code, an unsupported marker in the scan,
+#: missing restart markers): the decoder fills what it cannot decode with grey or noise.
+_JPEG_HARMLESS = ("icc", "adobe", "jfif", "thumbnail")
+#: "N extraneous bytes before marker 0xNN". A byte or two is an encoder's quirk; more before
+#: the end marker is image data that no longer decodes as it was written (noise in the scan:
+#: the decoder lost its place and finished the image early, garbage from there on).
+_JPEG_EXTRANEOUS = re.compile(r"(\d+) extraneous bytes before marker", re.IGNORECASE)
+_JPEG_EXTRANEOUS_MAX = 8
+
+
+def _jpeg_damage(name: str, data: bytes) -> tuple[np.ndarray | None, ImageLoadError | None]:
+    """simplejpeg's strict BGR decode of a JPEG: ``(bgr, None)``. When it refuses the data:
+    ``(None, error)`` for a warning that means lost pixels (not :data:`_JPEG_HARMLESS`, and the
+    lenient decode goes through): ``truncated`` when the file ends early, else ``corrupt``;
+    ``(None, None)`` for a harmless warning, for data libjpeg cannot decode at all, and when
+    simplejpeg is not installed: the other decoders then decode it or say why."""
+    try:
+        import simplejpeg
+    except ImportError:
+        return None, None
+    try:
+        return simplejpeg.decode_jpeg(data, colorspace="BGR", strict=True), None
+    except (ValueError, RuntimeError) as exc:
+        text = str(exc)
+    low = text.lower()
+    extra = _JPEG_EXTRANEOUS.search(text)
+    if any(w in low for w in _JPEG_HARMLESS) or (extra is not None and int(extra.group(1)) <= _JPEG_EXTRANEOUS_MAX):
+        return None, None
+    try:
+        simplejpeg.decode_jpeg(data, colorspace="BGR", strict=False)
+    except (ValueError, RuntimeError):  # not a warning: libjpeg cannot decode it (PIL says why)
+        return None, None
+    if "premature end of jpeg file" in low:
+        return None, ImageLoadError("truncated", f"{name}: JPEG file is truncated: it ends before its image data "
+                                                 f"does (libjpeg: {text})")
+    return None, ImageLoadError("corrupt", f"{name}: corrupt JPEG data, part of the image would be garbage "
+                                           f"(libjpeg: {text})")
+
+
+def _png_damage(name: str, data: bytes) -> ImageLoadError | None:
+    """A ``corrupt`` error when a chunk of a PNG fails its CRC-32 (PIL does not check them when
+    it decodes, and a damaged image-data chunk decodes to garbage rows), else None. A PNG that
+    ends early is left to the decoder, which says ``truncated``."""
+    pos, k = 8, 0
+    while pos + 12 <= len(data):
+        length, kind = struct.unpack_from(">I4s", data, pos)
+        end = pos + 8 + length
+        if end + 4 > len(data):
+            return None
+        if zlib.crc32(data[pos + 4:end]) != struct.unpack_from(">I", data, end)[0]:
+            label = kind.decode("latin-1") if kind.isalpha() else repr(kind)
+            return ImageLoadError("corrupt", f"{name}: corrupt PNG data: chunk {k} ({label}) fails its CRC check")
+        if kind == b"IEND":
+            return None
+        pos, k = end + 4, k + 1
+    return None
+
+
+#: EXIF orientation → the array operation of PIL's ``ImageOps.exif_transpose`` on an H × W × 3
+#: image: flips and turns, pixel for pixel (2 mirror, 3 turn 180°, 4 flip, 5 transpose, 6 turn
+#: 90° clockwise, 7 transverse, 8 turn 90° counter-clockwise).
+_ORIENT = {
+    2: lambda a: a[:, ::-1],
+    3: lambda a: a[::-1, ::-1],
+    4: lambda a: a[::-1],
+    5: lambda a: a.transpose(1, 0, 2),
+    6: lambda a: a.transpose(1, 0, 2)[:, ::-1],
+    7: lambda a: a[::-1, ::-1].transpose(1, 0, 2),
+    8: lambda a: a.transpose(1, 0, 2)[::-1],
+}
+
+
+def _decode_plain_jpeg(img, data: bytes, name: str = "<image>") -> np.ndarray | None:
+    """A fast decode of an 8-bit RGB or grey JPEG straight to BGR (no RGB copy, no
+    conversion), its EXIF orientation applied, or None for anything else, or when it cannot be
+    decoded cleanly (PIL's path then decodes it or says why).
 
     simplejpeg first: libjpeg-turbo's defaults (accurate DCT, fancy upsampling) called without
     OpenCV's codec layer, about half of ``cv2.imdecode``'s CPU time on a 1280 × 720 photo
     (the bundled samples decoded alternately in one process: 2.3 against 4.6 ms per image with
-    the hash) with the same pixels; ``strict`` refuses any
-    data that libjpeg-turbo only warns about. Then OpenCV's decode. Both are checked against
-    PIL's pixels in the tests.
+    the hash) with the same pixels; ``strict`` refuses any data that libjpeg-turbo only warns
+    about. Where the warning means lost pixels (:func:`_jpeg_damage`) the image is refused;
+    otherwise OpenCV's decode (upright images). The EXIF orientation is PIL's flips and turns
+    (:data:`_ORIENT`). Every path is checked against PIL's pixels in the tests.
+
+    Raises:
+        ImageLoadError: ``truncated`` / ``corrupt`` (:func:`_jpeg_damage`).
     """
     if img.format != "JPEG" or img.mode not in ("RGB", "L"):
         return None
     try:
-        if img.getexif().get(0x0112, 1) != 1:  # EXIF orientation: PIL's path turns the image
-            return None
+        orientation = img.getexif().get(0x0112, 1)
     except Exception:
         return None
-    bgr = _simplejpeg_bgr(data)
+    if orientation not in range(1, 9):  # PIL's exif_transpose leaves other values as they are
+        orientation = 1
+    bgr, damage = _jpeg_damage(name, data)
+    if damage is not None:
+        raise damage
     if bgr is None:
+        if orientation != 1:
+            return None
         import cv2
 
         bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if bgr is None or bgr.shape[:2] != (img.height, img.width) or bgr.ndim != 3:
         return None
-    return bgr
-
-
-def _simplejpeg_bgr(data: bytes) -> np.ndarray | None:
-    """simplejpeg's strict BGR decode, or None when it refuses the data (or is not installed)."""
-    try:
-        import simplejpeg
-    except ImportError:
-        return None
-    try:
-        return simplejpeg.decode_jpeg(data, colorspace="BGR", strict=True)
-    except (ValueError, RuntimeError):
-        return None
+    return bgr if orientation == 1 else np.ascontiguousarray(_ORIENT[orientation](bgr))
 
 
 def decode_image(data: bytes, name: str = "<image>") -> LoadedImage:
@@ -124,7 +199,8 @@ def decode_image(data: bytes, name: str = "<image>") -> LoadedImage:
 
     Raises:
         ImageLoadError: kinds ``empty``, ``too_large``, ``too_small``, ``not_an_image``,
-            ``truncated``, ``decode_error``.
+            ``truncated``, ``corrupt`` (a JPEG whose decoder warns of lost pixel data, a PNG
+            chunk failing its CRC), ``decode_error``.
     """
     import cv2
     from PIL import Image, ImageOps, UnidentifiedImageError
@@ -149,7 +225,11 @@ def decode_image(data: bytes, name: str = "<image>") -> LoadedImage:
     if min(w, h) < MIN_SIDE:
         raise ImageLoadError("too_small", f"{name}: {w}x{h} px is below the {MIN_SIDE} px minimum side")
     exif = _exif(img)
-    fast = _decode_plain_jpeg(img, data)
+    if img.format == "PNG":
+        damage = _png_damage(name, data)
+        if damage is not None:
+            raise damage
+    fast = _decode_plain_jpeg(img, data, name)
     if fast is not None:
         return LoadedImage(bgr=fast, exif=exif)
     try:
