@@ -322,3 +322,23 @@ def test_an_image_root_whose_name_is_not_utf8_is_stamped_and_reused(tmp_path, re
     reads.clear()
     again = br.plan_build(os.fsdecode(root), run)
     assert reads == [] and again.stamp_reused == 3 and _keys(again) == _keys(first)
+
+
+def test_listing_names_a_broken_link_and_leaves_permissions_to_the_read(tmp_path):
+    from signscale.build.inputs import list_images
+
+    d = tmp_path / "im"
+    d.mkdir()
+    (d / "gone.jpg").symlink_to(tmp_path / "nowhere.jpg")
+    (d / "loop.jpg").symlink_to(d / "loop.jpg")
+    locked = d / "locked.jpg"
+    locked.write_bytes(b"jpeg")
+    locked.chmod(0o000)
+    try:
+        got = {it.rel: it for it in list_images(str(d))}
+    finally:
+        locked.chmod(0o644)
+    assert got["gone.jpg"].problem == "cannot access: broken symbolic link (its target does not exist)"
+    assert got["loop.jpg"].problem.startswith("cannot access: Too many levels of symbolic links")
+    # listed as any file (stamped): whether it can be read is the plan's read to say
+    assert got["locked.jpg"].problem is None and got["locked.jpg"].stamp is not None

@@ -194,6 +194,56 @@ def test_an_input_unreadable_for_a_while_keeps_its_rows_and_glbs(images, tmp_pat
                                                   for f in pq.read_table(out / "failures.parquet").to_pylist())
 
 
+def _file_permissions_apply(monkeypatch) -> None:
+    """Make a file without read permission unreadable for this test's process as it is for any
+    user but root (the tests run as root on some machines, where the kernel lets it read
+    anything): ``os.access`` and the inputs' reads see the mode bits, the read raising the
+    kernel's ``PermissionError``."""
+    if os.geteuid() != 0:
+        return
+    from signscale.build import inputs
+
+    def readable(path) -> bool:
+        return bool(os.stat(path).st_mode & 0o444)
+
+    real_open, real_access = inputs._open, os.access
+
+    def checked_open(item):
+        if not inputs.is_url(item.url) and not readable(item.url):
+            raise PermissionError(13, "Permission denied", item.url)
+        return real_open(item)
+
+    monkeypatch.setattr(inputs, "_open", checked_open)
+    monkeypatch.setattr(os, "access", lambda path, mode, **kw: (readable(path) if mode == os.R_OK
+                                                              else real_access(path, mode, **kw)))
+
+
+def test_a_file_whose_read_permission_is_taken_away_keeps_its_rows_and_glbs(images, tmp_path, monkeypatch):
+    """chmod 000 and back (a backup's lock, a mistaken chmod): the listing does not decide that
+    the file cannot be read, the plan's read does, so its earlier results are kept beside its
+    failure row (before session 26 the listing's own access check made it a new input with a
+    problem, and its rows and GLBs were dropped)."""
+    monkeypatch.setattr(br, "process_image", fake_process)
+    _file_permissions_apply(monkeypatch)
+    out = tmp_path / "o"
+    _run(images, out)
+    full, glbs = _rows(out, "signs"), sorted(p.name for p in (out / "assets").iterdir())
+    rel = sorted(dict(r)["image"] for r in full)[0]  # an input with sign rows (and GLBs)
+    victim = images / rel
+    victim.chmod(0o000)
+    try:
+        plan, _ = _run(images, out)
+        assert plan.removed_inputs == 0 and len(plan.kept) >= 1
+        assert _rows(out, "signs") == full and sorted(p.name for p in (out / "assets").iterdir()) == glbs
+        fails = [f for f in pq.read_table(out / "failures.parquet").to_pylist() if f["image"] == rel]
+        assert len(fails) == 1 and "Permission denied" in fails[0]["message"], fails
+    finally:
+        victim.chmod(0o644)
+    plan, _ = _run(images, out)  # readable again: the same bytes, nothing to redo
+    assert plan.pending == [] and _rows(out, "signs") == full
+    assert not any(f["image"] == rel for f in pq.read_table(out / "failures.parquet").to_pylist())
+
+
 def test_force_with_a_folder_that_cannot_be_listed_changes_nothing(images, tmp_path, monkeypatch):
     from signscale.build.inputs import ImageListingError
 

@@ -7,6 +7,7 @@ Every candidate is an :class:`InputItem`; things that look like images but canno
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import re
@@ -92,12 +93,14 @@ def _list_local(root: Path) -> Iterator[InputItem]:
                     problem = "is a directory, not an image file"
                 elif not stat.S_ISREG(st.st_mode):
                     problem = "not a regular file"
-                elif not os.access(full, os.R_OK):
-                    problem = "permission denied"
-                else:
+                else:  # whether it can be read is the read's to say (the plan's, which keeps the
+                    # input's earlier results when it fails: a permission taken away for a while)
                     stamp, modified = local_stamp(st)
             except OSError as exc:
-                problem = f"cannot access: {exc.strerror or exc}"
+                if exc.errno == errno.ENOENT and full.is_symlink():
+                    problem = "cannot access: broken symbolic link (its target does not exist)"
+                else:
+                    problem = f"cannot access: {exc.strerror or exc}"
             yield InputItem(rel, str(full), problem, stamp, modified)
 
 
