@@ -25,7 +25,7 @@ from signscale.build.pipeline import BuildContext, files_digest, settings_digest
 from signscale.build.inputs import is_url, list_images, local_path, process_local
 from signscale.build.remote import RemoteRun
 from signscale.build.workers import ProcessWorkers
-from signscale.workspace import RunDir, models_dir, sample_images_dir
+from signscale.workspace import RunDir, check_output_folder, models_dir, sample_images_dir
 
 
 @task(cache_policy=NO_CACHE, retries=0)
@@ -129,7 +129,7 @@ def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: 
                texture: bool, batch_size: int, submit, pool: ProcessWorkers | None, where: str, *,
                keep_changed: bool = False, settings: str = "", files: str = "", rehash: bool = False) -> dict:
     remote = RemoteRun(out) if is_url(out) else None
-    run = remote.local if remote else RunDir(local_path(out))
+    run = remote.local if remote else RunDir(check_output_folder(local_path(out)))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
     # the files' digest travels with every batch: a worker with other files refuses it
     ctx = BuildContext(run=run, models_dir=mdir, cameras=cameras, texture=texture, files=files)

@@ -89,6 +89,24 @@ def safe_join(root: str | os.PathLike, relative: str) -> Path:
     return target
 
 
+def check_output_folder(path: str | os.PathLike, option: str = "--out") -> Path:
+    """``path`` as a folder to write into: it is one, or it can be made (no file is in the way,
+    at ``path`` or above it). Returns it as a Path.
+
+    Raises:
+        NotADirectoryError: naming the option, the path and the file in the way.
+    """
+    p = Path(path)
+    for q in (p, *p.parents):
+        if q.exists() or q.is_symlink():
+            if not q.is_dir():
+                where = "is a file" if q == p else f"is below {str(q)!r}, which is a file"
+                raise NotADirectoryError(f"{option} {str(p)!r} {where}, not a folder: give the folder to write the "
+                                         "tables and assets to")
+            break
+    return p
+
+
 @dataclass(frozen=True)
 class RunDir:
     """Output folder of ``signscale build`` (see the contract)."""

@@ -242,3 +242,15 @@ def test_png_whose_image_data_fails_its_crc_is_corrupt():
         decode_image(bytes(data), "bad.png")
     assert e.value.kind == "corrupt" and "IDAT" in str(e.value) and "CRC" in str(e.value)
     assert decode_image(_png(RGB), "ok.png").bgr.shape == (64, 80, 3)  # a sound PNG passes the check
+
+
+def test_file_over_the_byte_limit_is_too_large_and_says_the_limit(monkeypatch):
+    from signscale.build import load
+
+    monkeypatch.setattr(load, "MAX_BYTES", 100)
+    data = _png(RGB)  # over the lowered limit; the build hands over at most limit + 1 bytes
+    assert len(data) > 101
+    with pytest.raises(ImageLoadError) as e:
+        decode_image(data[:101], "big.png")
+    assert e.value.kind == "too_large" and str(e.value).startswith("big.png: file is larger than the ")
+    assert str(e.value).endswith("limit (100 bytes)") and "101" not in str(e.value)

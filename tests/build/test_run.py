@@ -373,3 +373,16 @@ def test_a_file_name_that_is_not_utf8_is_a_failure_row_and_the_rest_goes_on(imag
     bad = [f for f in failures if f["image"] == "caf\\xe9 \\xff.jpg"]
     assert len(bad) == 1 and bad[0]["stage"] == "load" and "not valid UTF-8" in bad[0]["message"]
     assert "sub/im01.jpg" in {r["image"] for r in pq.read_table(out / "signs.parquet").to_pylist()}  # the rest built
+
+
+@pytest.mark.parametrize("below", [False, True], ids=["the-file", "below-it"])
+def test_an_out_that_is_a_file_stops_the_build_naming_it_and_leaves_it(images, tmp_path, below):
+    from flows import build_assets as fb
+
+    f = tmp_path / "results.txt"
+    f.write_text("not a folder\n")
+    out = f / "sub" if below else f
+    with pytest.raises(NotADirectoryError, match=r"--out .*results\.txt.* not a folder") as e:
+        fb.run_build(str(images), str(out), workers=1, executor="threads")
+    assert ("which is a file" in str(e.value)) == below
+    assert f.read_text() == "not a folder\n" and sorted(p.name for p in tmp_path.iterdir()) == ["imgs", "results.txt"]

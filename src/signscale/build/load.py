@@ -208,7 +208,9 @@ def decode_image(data: bytes, name: str = "<image>") -> LoadedImage:
     if not data:
         raise ImageLoadError("empty", f"{name}: file is empty (0 bytes)")
     if len(data) > MAX_BYTES:
-        raise ImageLoadError("too_large", f"{name}: file is {len(data)} bytes (limit {MAX_BYTES})")
+        # the build reads at most MAX_BYTES + 1 bytes of a file: say what is known, not that count
+        raise ImageLoadError("too_large", f"{name}: file is larger than the {MAX_BYTES // (1 << 20)} MiB limit "
+                                          f"({MAX_BYTES} bytes)")
     Image.MAX_IMAGE_PIXELS = None  # we check ourselves, before decoding
     try:
         img = Image.open(io.BytesIO(data))
