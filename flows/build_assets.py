@@ -264,6 +264,16 @@ def demo_flow(out: str = "demo-out") -> dict:
     return report
 
 
+def report_line(report: dict, out: str) -> str:
+    """The one line ``signscale build`` prints at its end: what was listed, processed and
+    found, the failures by stage, where the report is."""
+    by_stage = ", ".join(f"{stage} {n}" for stage, n in sorted((report.get("failures_by_stage") or {}).items()))
+    fails = f"{report['failures']} failure(s)" + (f" ({by_stage})" if by_stage else "")
+    return (f"{report['images']} image(s): {report['processed']} processed, {report['skipped']} already done; "
+            f"{report['signs']} sign(s), {fails}; {report['images_per_s']} img/s; "
+            f"report: {out.rstrip('/')}/report.json")
+
+
 def print_summary(out: str, samples: Path | None = None) -> None:
     """Print the signs table (and the error against truth where the samples carry it)."""
     import numpy as np

@@ -69,12 +69,15 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 
 
 def _cmd_build(a: argparse.Namespace) -> int:
-    from flows.build_assets import build
+    from flows.build_assets import build, report_line
     report = build(images=str(a.images), out=str(a.out), camera=str(a.camera) if a.camera else None,
                         model=str(a.model) if a.model else None, workers=a.workers, dask=a.dask,
                         force=a.force, texture=a.texture, batch_size=a.batch_size, executor=a.executor,
                         keep_changed=a.keep_changed, rehash=a.rehash)
-    return 0 if report is not None else 1
+    if report is None:
+        return 1
+    print(report_line(report, str(a.out)))
+    return 0
 
 
 def _cmd_dashboard(a: argparse.Namespace) -> int:

@@ -50,7 +50,17 @@ def clean_run(images, shipped_models, prefect_api_url, tmp_path_factory):
     r = subprocess.run(SIGNSCALE + ["build", str(images), "--out", str(out), "--batch-size", "2"],
                        env=_env(prefect_api_url), capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
+    (out.parent / f"{out.name}.stdout").write_text(r.stdout)
     return out
+
+
+def test_build_prints_one_line_of_what_it_did(clean_run, images):
+    lines = (clean_run.parent / f"{clean_run.name}.stdout").read_text().strip().splitlines()
+    rep = json.loads((clean_run / "report.json").read_text())
+    n_images = len(list(images.iterdir()))
+    assert len(lines) == 1 and lines[0].startswith(f"{n_images} image(s): {n_images} processed, 0 already done; ")
+    assert f"{rep['signs']} sign(s), 3 failure(s) (load 3);" in lines[0]
+    assert lines[0].endswith(f"report: {clean_run}/report.json")
 
 
 def test_build_outputs_follow_the_contract(clean_run, images):
