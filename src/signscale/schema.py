@@ -175,6 +175,18 @@ FAILURES = pa.schema([
     _f("input_sha256", S, True),
 ])
 
+#: ``images.parquet`` of a build: one row per input listed, what came of it (an extension of the
+#: contract, derived from the other tables when they are compacted)
+IMAGES = pa.schema([
+    _f("image", S, False, "input path relative to the image root"),
+    _f("input_sha256", S, True, "sha256 of its bytes; null when this build could not read it"),
+    _f("signs", pa.int64(), False, "its rows in signs.parquet"),
+    _f("failures", pa.int64(), False, "its rows in failures.parquet"),
+    _f("outcome", S, False, "signs (at least one sign row) | no_sign (read and looked at, no sign found) | "
+                            "failed (failure rows only)"),
+    _f("error", S, True, "'<stage>: <error>' of its first failure row"),
+])
+
 # ---------------------------------------------------------------- ground truth (synth)
 TRUTH = pa.schema([
     _f("image", S, False),
@@ -282,6 +294,7 @@ SCHEMAS: dict[str, pa.Schema] = {
     "signs": SIGNS,
     "parts": PARTS,
     "failures": FAILURES,
+    "images": IMAGES,
     "truth": TRUTH,
     "truth_parts": TRUTH_PARTS,
     "registry": REGISTRY,

@@ -127,6 +127,8 @@ class RunDir:
     @property
     def signals_xml(self) -> Path: return self.root / "signals.xodr.xml"
     @property
+    def images(self) -> Path: return self.root / "images.parquet"
+    @property
     def report(self) -> Path: return self.root / "report.json"
     @property
     def assets(self) -> Path: return self.root / "assets"
@@ -147,8 +149,8 @@ class RunDir:
         return (self.input_stamps, self.compacted, self.pushed_outputs)
 
     def outputs(self) -> tuple[Path, ...]:
-        """The top-level output files: the four tables, the signals XML and the report."""
-        return (self.signs, self.parts, self.failures, self.signals, self.signals_xml, self.report)
+        """The top-level output files: the four tables, the images table, the signals XML and the report."""
+        return (self.signs, self.parts, self.failures, self.signals, self.images, self.signals_xml, self.report)
 
     def asset(self, sign_id: str) -> Path:
         return self.assets / f"{sign_id}.glb"

@@ -221,6 +221,17 @@ class World:
                 if len(rows) != 1 or len(good) != 1 or frows:
                     errs.append(f"{name} readable: rows {[(r['input_sha256'][:6], r['basis']) for r in rows]} "
                                 f"want ({self.sha(name)[:6]}, texture={tex}); failures {[f['message'] for f in frows]}")
+        # images.parquet: one row per listed input, its counts and outcome those of the tables
+        per_image = {r["image"]: r for r in self._read_out("images.parquet")}
+        if sorted(per_image) != sorted(self.present):
+            errs.append(f"images.parquet lists {sorted(per_image)}, present {sorted(self.present)}")
+        for name, r in per_image.items():
+            n_s, n_f = len(by_img.get(name, [])), len(fby.get(name, []))
+            want = "signs" if n_s else "failed" if n_f else "no_sign"
+            if (r["signs"], r["failures"], r["outcome"]) != (n_s, n_f, want):
+                errs.append(f"images.parquet {name}: {r['signs']}, {r['failures']}, {r['outcome']}; tables {n_s}, {n_f}")
+            if (r["input_sha256"] is None) != (name in self.unreadable):
+                errs.append(f"images.parquet {name}: input_sha256 {r['input_sha256']}")
         if expect_processed is not None and report["processed"] != expect_processed:
             errs.append(f"processed {report['processed']}, expected {expect_processed}")
         # this machine's staging folder / run folder: its signs' GLBs are there

@@ -77,6 +77,20 @@ def test_build_outputs_follow_the_contract(clean_run, images):
     assert fails["folder.jpg"]["error"] == "unreadable"
     parts = pq.read_table(clean_run / "parts.parquet").to_pylist()
     assert {p["sign_id"] for p in parts} == {s["sign_id"] for s in signs}
+    # images.parquet: every listed input once, in path order, with what came of it
+    per = pq.read_table(clean_run / "images.parquet").to_pylist()
+    assert [r["image"] for r in per] == sorted(p.name for p in images.iterdir())
+    n_signs = {r["image"]: 0 for r in per}
+    for s in signs:
+        n_signs[s["image"]] += 1
+    for r in per:
+        assert r["signs"] == n_signs[r["image"]]
+        if r["image"] in fails:
+            assert (r["outcome"], r["failures"], r["input_sha256"] is None) == ("failed", 1, r["image"] == "folder.jpg")
+            assert r["error"] == f"load: {fails[r['image']]['error']}"
+        else:
+            assert r["outcome"] == ("signs" if r["signs"] else "no_sign") and r["error"] is None
+            assert len(r["input_sha256"]) == 64
 
 
 def test_report_counts_the_boards_cut_by_an_occluder(clean_run):

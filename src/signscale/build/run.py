@@ -707,7 +707,7 @@ def compact(run: RunDir, plan: Plan) -> dict[str, int]:
 #: Part of every compaction record's digest: bump it when the compacted tables' layout changes
 #: (their rows are what the committed batches hold either way), and a run folder's next build
 #: compacts its tables again instead of taking them as current.
-COMPACTION_FORMAT = 1
+COMPACTION_FORMAT = 2  # 2: images.parquet
 
 
 def finish_tables(run: RunDir, plan: Plan) -> tuple[dict[str, int], bool]:
@@ -730,6 +730,7 @@ def finish_tables(run: RunDir, plan: Plan) -> tuple[dict[str, int], bool]:
         return counts, False
     run.compacted.unlink(missing_ok=True)
     counts = _compact_owned(run, owner, batch_order, order)
+    counts["images"] = write_images_table(run, plan)
     write_signals_xml(run)
     schema.atomic_write_json(run.compacted, {"format": COMPACTION_FORMAT, "digest": digest, "counts": counts,
                                              "files": _output_stats(run)})
@@ -750,7 +751,7 @@ def _output_stats(run: RunDir) -> dict[str, list[int]] | None:
     """:func:`~signscale.hashing.stat_stamp` of each table and the signals file (a list, as the
     record's JSON holds it); None when one is missing."""
     out = {}
-    for p in (*(getattr(run, name) for name in TABLES), run.signals_xml):
+    for p in (*(getattr(run, name) for name in TABLES), run.images, run.signals_xml):
         try:
             out[p.name] = list(hashing.stat_stamp(p.stat()))
         except OSError:
@@ -766,7 +767,7 @@ def _recorded_counts(run: RunDir, digest: str) -> dict[str, int] | None:
         rec = json.loads(run.compacted.read_text())
         if rec.get("format") != COMPACTION_FORMAT or rec.get("digest") != digest:
             return None
-        counts = {name: rec["counts"][name] for name in TABLES}
+        counts = {name: rec["counts"][name] for name in (*TABLES, "images")}
     except (OSError, ValueError, TypeError, KeyError, AttributeError):
         return None
     if not all(type(v) is int and v >= 0 for v in counts.values()):
@@ -877,6 +878,36 @@ def _compact_table(run: RunDir, name: str, tmp, batch_order: list[str], owner: d
     with open(tmp, "rb") as fh:
         os.fsync(fh.fileno())
     return n
+
+
+def write_images_table(run: RunDir, plan: Plan) -> int:
+    """``images.parquet``: a row per input of ``plan`` (every one listed, in path order) with its
+    counts of sign and failure rows in the compacted tables, its outcome (``signs``, ``no_sign``:
+    read and looked at, nothing found, which no other table shows, ``failed``) and its first
+    failure; written atomically. Returns its row count."""
+    from collections import Counter
+
+    n_signs = Counter(pq.read_table(run.signs, columns=["image"]).column("image").to_pylist())
+    fails = pq.read_table(run.failures, columns=["image", "stage", "error"])
+    n_fails: Counter = Counter()
+    first: dict[str, str] = {}
+    for im, st, er in zip(*(fails.column(c).to_pylist() for c in ("image", "stage", "error"))):
+        n_fails[im] += 1
+        first.setdefault(im, f"{st}: {er}")
+    del fails
+    rels = [it.rel for it in plan.items]
+    signs = [n_signs.get(r, 0) for r in rels]
+    failures = [n_fails.get(r, 0) for r in rels]
+    table = pa.table({
+        "image": pa.array(rels, pa.string()),
+        "input_sha256": pa.array([it.sha256 for it in plan.items], pa.string()),
+        "signs": pa.array(signs, pa.int64()), "failures": pa.array(failures, pa.int64()),
+        "outcome": pa.array(["signs" if s else "failed" if f else "no_sign" for s, f in zip(signs, failures)],
+                            pa.string()),
+        "error": pa.array([first.get(r) for r in rels], pa.string()),
+    })
+    schema.write_table(table, run.images, "images")
+    return table.num_rows
 
 
 def _with_meta(sch: pa.Schema, name: str) -> pa.Schema:
