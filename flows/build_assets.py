@@ -22,7 +22,7 @@ from signscale import schema
 from signscale.build import run as br
 from signscale.build.cameras import read_camera_file
 from signscale.build.pipeline import BuildContext, files_digest, settings_digest
-from signscale.build.inputs import is_url, list_images, local_path, process_local
+from signscale.build.inputs import check_image_root, is_url, list_images, local_path, process_local
 from signscale.build.remote import RemoteRun
 from signscale.build.workers import ProcessWorkers
 from signscale.workspace import RunDir, check_output_folder, models_dir, sample_images_dir
@@ -128,6 +128,7 @@ def run_build(images: str, out: str, camera: str | None = None, model: str | Non
 def _run_build(t_start: float, images: str, out: str, camera: str | None, mdir: Path, workers: int, force: bool,
                texture: bool, batch_size: int, submit, pool: ProcessWorkers | None, where: str, *,
                keep_changed: bool = False, settings: str = "", files: str = "", rehash: bool = False) -> dict:
+    check_image_root(images)  # a wrong IMAGES leaves no empty --out behind
     remote = RemoteRun(out) if is_url(out) else None
     run = remote.local if remote else RunDir(check_output_folder(local_path(out)))
     cameras = read_camera_file(camera)  # whole-run input: a bad file stops here, before any write
@@ -269,8 +270,9 @@ def report_line(report: dict, out: str) -> str:
     found, the failures by stage, where the report is."""
     by_stage = ", ".join(f"{stage} {n}" for stage, n in sorted((report.get("failures_by_stage") or {}).items()))
     fails = f"{report['failures']} failure(s)" + (f" ({by_stage})" if by_stage else "")
+    no_sign = (report.get("images_by_outcome") or {}).get("no_sign", 0)
     return (f"{report['images']} image(s): {report['processed']} processed, {report['skipped']} already done; "
-            f"{report['signs']} sign(s), {fails}; {report['images_per_s']} img/s; "
+            f"{report['signs']} sign(s), {no_sign} image(s) without a sign, {fails}; {report['images_per_s']} img/s; "
             f"report: {out.rstrip('/')}/report.json")
 
 

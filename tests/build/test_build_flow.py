@@ -59,7 +59,9 @@ def test_build_prints_one_line_of_what_it_did(clean_run, images):
     rep = json.loads((clean_run / "report.json").read_text())
     n_images = len(list(images.iterdir()))
     assert len(lines) == 1 and lines[0].startswith(f"{n_images} image(s): {n_images} processed, 0 already done; ")
-    assert f"{rep['signs']} sign(s), 3 failure(s) (load 3);" in lines[0]
+    no_sign = rep["images_by_outcome"]["no_sign"]
+    assert rep["images_by_outcome"] == {"signs": n_images - 3 - no_sign, "no_sign": no_sign, "failed": 3}
+    assert f"{rep['signs']} sign(s), {no_sign} image(s) without a sign, 3 failure(s) (load 3);" in lines[0]
     assert lines[0].endswith(f"report: {clean_run}/report.json")
 
 

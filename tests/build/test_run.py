@@ -316,6 +316,7 @@ def test_the_end_of_run_reads_go_batch_by_batch_with_the_same_results(tmp_path, 
     detail = ['{"board_cut": {"edges": {}}}', "{}", "{}", '{"board_cut": {}}', '{"x": 1}']
     pq.write_table(pa.table({"status": status, "basis_detail": detail}), run.signs)
     pq.write_table(pa.table({"stage": ["load", "size", "load"]}), run.failures)
+    pq.write_table(pa.table({"outcome": ["signs", "no_sign", "signs", "failed", "no_sign"]}), run.images)
     monkeypatch.setattr(br, "READ_BATCH_ROWS", 2)
     br.write_signals_xml(run)
     body = "\n".join(x for x in xml if x)
@@ -323,6 +324,7 @@ def test_the_end_of_run_reads_go_batch_by_batch_with_the_same_results(tmp_path, 
     assert br.sign_counts(run) == ({"ok": 3, "fallback": 1, "failed": 1}, 2)
     rep = br.build_report(run, br.Plan(items=[], pending=[]), {}, 1.0, 0, {})
     assert rep["failures_by_stage"] == {"load": 2, "size": 1} and rep["signs_board_cut"] == 2
+    assert rep["images_by_outcome"] == {"signs": 2, "no_sign": 2, "failed": 1}
     pq.write_table(pa.table({"xml": pa.array([], pa.string())}), run.signals)
     br.write_signals_xml(run)
     assert run.signals_xml.read_text() == "<signals>\n</signals>\n"
@@ -367,11 +369,14 @@ def test_a_file_name_that_is_not_utf8_is_a_failure_row_and_the_rest_goes_on(imag
     fd = os.open(os.fsencode(images) + b"/caf\xe9 \xff.jpg", os.O_CREAT | os.O_WRONLY)  # Latin-1 bytes
     os.write(fd, b"x" * 4)
     os.close(fd)
+    (images / "caf\\xe9 \\xff.jpg").write_bytes(b"y" * 5)  # a file named as those bytes are written
     out = tmp_path / "o"
     _run(images, out)
     failures = pq.read_table(out / "failures.parquet").to_pylist()
-    bad = [f for f in failures if f["image"] == "caf\\xe9 \\xff.jpg"]
+    bad = [f for f in failures if f["image"] == "caf\\xe9 \\xff.jpg (name not UTF-8)"]
     assert len(bad) == 1 and bad[0]["stage"] == "load" and "not valid UTF-8" in bad[0]["message"]
+    assert not any(f["image"] == "caf\\xe9 \\xff.jpg" for f in failures)  # the other file is another input
+    assert sum(r["image"].startswith("caf") for r in pq.read_table(out / "images.parquet").to_pylist()) == 2
     assert "sub/im01.jpg" in {r["image"] for r in pq.read_table(out / "signs.parquet").to_pylist()}  # the rest built
 
 
@@ -386,3 +391,16 @@ def test_an_out_that_is_a_file_stops_the_build_naming_it_and_leaves_it(images, t
         fb.run_build(str(images), str(out), workers=1, executor="threads")
     assert ("which is a file" in str(e.value)) == below
     assert f.read_text() == "not a folder\n" and sorted(p.name for p in tmp_path.iterdir()) == ["imgs", "results.txt"]
+
+
+@pytest.mark.parametrize("what", ["missing", "a-file"])
+def test_images_that_are_not_a_folder_stop_the_build_before_out_is_made(tmp_path, what):
+    from flows import build_assets as fb
+
+    images = tmp_path / "imgs"
+    if what == "a-file":
+        images.write_bytes(b"\xff\xd8 a photo, not a folder")
+    out = tmp_path / "o"
+    with pytest.raises(FileNotFoundError, match="image folder not found"):
+        fb.run_build(str(images), str(out), workers=1, executor="threads")
+    assert not out.exists()

@@ -19,6 +19,8 @@ from typing import Iterator
 from ..hashing import sha256_stream, stat_stamp
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".gif")
+#: what follows the printable form of a file name that is not UTF-8 in the tables
+NOT_UTF8 = "(name not UTF-8)"
 
 
 @dataclass(frozen=True)
@@ -69,8 +71,6 @@ def _listing_failed(exc: OSError) -> None:
 
 
 def _list_local(root: Path) -> Iterator[InputItem]:
-    if not root.is_dir():
-        raise FileNotFoundError(f"image folder not found or not a folder: {root}")
     for dirpath, dirnames, filenames in os.walk(root, onerror=_listing_failed, followlinks=False):
         dirnames.sort()
         base = Path(dirpath)
@@ -84,7 +84,10 @@ def _list_local(root: Path) -> Iterator[InputItem]:
             try:
                 rel.encode("utf-8")
             except UnicodeEncodeError:  # bytes the file system gave that are not UTF-8
-                rel = printable_path(rel)
+                # written with \xNN for those bytes, and marked: a name ending so is never listed
+                # (it has no image extension), so no file's rows share it (a file literally named
+                # "caf\xe9.jpg" beside the Latin-1 "café.jpg")
+                rel = f"{printable_path(rel)} {NOT_UTF8}"
                 yield InputItem(rel, str(full), "file name is not valid UTF-8 (rename the file)")
                 continue
             try:
@@ -171,16 +174,30 @@ def root_id(root: str) -> str:
     return printable_path(str(local_path(root).resolve()))
 
 
-def list_images(root: str) -> Iterator[InputItem]:
-    """All image candidates under ``root`` (recursively), sorted by relative path."""
+def check_image_root(root: str) -> None:
+    """Raise ``FileNotFoundError`` unless ``root`` (a local path or an fsspec URL) is a folder:
+    what a build checks before it creates its output folder (the listing checks it again)."""
     if not is_url(root):
-        yield from _list_local(Path(_strip_file_scheme(root)))
+        local = Path(_strip_file_scheme(root))
+        if not local.is_dir():
+            raise FileNotFoundError(f"image folder not found or not a folder: {local}")
         return
     import fsspec
 
     fs, base = fsspec.core.url_to_fs(root)
     if not fs.isdir(base):
         raise FileNotFoundError(f"image folder not found: {root}")
+
+
+def list_images(root: str) -> Iterator[InputItem]:
+    """All image candidates under ``root`` (recursively), sorted by relative path."""
+    check_image_root(root)
+    if not is_url(root):
+        yield from _list_local(Path(_strip_file_scheme(root)))
+        return
+    import fsspec
+
+    fs, base = fsspec.core.url_to_fs(root)
     proto = fs.protocol[0] if isinstance(fs.protocol, (tuple, list)) else fs.protocol
     found = fs.find(base, withdirs=True, detail=True)
     base_s = base.rstrip("/")

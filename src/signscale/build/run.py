@@ -694,14 +694,17 @@ def _sum_seconds(results: list[ImageResult]) -> dict[str, float]:
 
 
 def compact(run: RunDir, plan: Plan) -> dict[str, int]:
-    """Derive the top-level tables from the committed batches, for the inputs present now.
+    """Derive the top-level tables from the committed batches, for the inputs present now
+    (and ``images.parquet`` from them: :func:`write_images_table`).
 
     Streams batch files into one Parquet writer per table (the four tables at once, on
     threads), so memory stays bounded by one batch and one row group (:data:`ROW_GROUP_BYTES`)
     per table. Rows are ordered by input path then by batch order; every key appears once.
     """
     owner, batch_order, order, _ = _owners(run, plan)
-    return _compact_owned(run, owner, batch_order, order)
+    counts = _compact_owned(run, owner, batch_order, order)
+    counts["images"] = write_images_table(run, plan)
+    return counts
 
 
 #: Part of every compaction record's digest: bump it when the compacted tables' layout changes
@@ -978,6 +981,10 @@ def build_report(run: RunDir, plan: Plan, counts: dict[str, int], seconds: float
         for stage in batch.column(0).to_pylist():
             by_stage[stage] = by_stage.get(stage, 0) + 1
     status, n_cut = sign_counts(run)
+    outcomes: dict[str, int] = {}
+    for batch in pq.ParquetFile(run.images).iter_batches(columns=["outcome"], batch_size=READ_BATCH_ROWS):
+        for o in batch.column(0).to_pylist():
+            outcomes[o] = outcomes.get(o, 0) + 1
     return {
         "images": len(plan.items), "processed": processed, "skipped": len(plan.items) - len(plan.pending),
         "inputs_hashed": plan.hashed, "inputs_stamp_reused": plan.stamp_reused,
@@ -987,6 +994,7 @@ def build_report(run: RunDir, plan: Plan, counts: dict[str, int], seconds: float
         "changed_settings_kept": len(plan.changed) if plan.keep_changed else 0,
         "signs": counts.get("signs", 0), "parts": counts.get("parts", 0), "failures": counts.get("failures", 0),
         "failures_by_stage": by_stage, "signs_by_status": status, "signs_board_cut": n_cut,
+        "images_by_outcome": {k: outcomes.get(k, 0) for k in ("signs", "no_sign", "failed")},
         "seconds": round(seconds, 3),
         "images_per_s": round(processed / seconds, 3) if seconds > 0 and processed else None,
         "stage_seconds": {k: round(v, 3) for k, v in stage_seconds.items()},
