@@ -404,3 +404,22 @@ def test_images_that_are_not_a_folder_stop_the_build_before_out_is_made(tmp_path
     with pytest.raises(FileNotFoundError, match="image folder not found"):
         fb.run_build(str(images), str(out), workers=1, executor="threads")
     assert not out.exists()
+
+
+def test_images_table_counts_each_inputs_rows_batch_by_batch(tmp_path, monkeypatch):
+    import pyarrow as pa
+
+    run = RunDir(tmp_path / "out")
+    run.root.mkdir(parents=True)
+    pq.write_table(pa.table({"image": ["a.jpg", "a.jpg", "b.jpg", "c.jpg", "a.jpg"]}), run.signs)
+    pq.write_table(pa.table({"image": ["b.jpg", "d.jpg", "d.jpg"], "stage": ["load", "size", "load"],
+                             "error": ["x", "y", "z"]}), run.failures)
+    items = [br.PlannedItem(r, r, "k" + r, None if r == "d.jpg" else "s" * 64) for r in
+             ("a.jpg", "b.jpg", "c.jpg", "d.jpg", "e.jpg")]
+    monkeypatch.setattr(br, "READ_BATCH_ROWS", 2)
+    assert br.write_images_table(run, br.Plan(items=items, pending=[])) == 5
+    got = [(r["image"], r["signs"], r["failures"], r["outcome"], r["error"], r["input_sha256"] is None)
+           for r in pq.read_table(run.images).to_pylist()]
+    assert got == [("a.jpg", 3, 0, "signs", None, False), ("b.jpg", 1, 1, "signs", "load: x", False),
+                   ("c.jpg", 1, 0, "signs", None, False), ("d.jpg", 0, 2, "failed", "size: y", True),
+                   ("e.jpg", 0, 0, "no_sign", None, False)]

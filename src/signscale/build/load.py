@@ -125,13 +125,13 @@ def _png_damage(name: str, data: bytes) -> ImageLoadError | None:
     """A ``corrupt`` error when a chunk of a PNG fails its CRC-32 (PIL does not check them when
     it decodes, and a damaged image-data chunk decodes to garbage rows), else None. A PNG that
     ends early is left to the decoder, which says ``truncated``."""
-    pos, k = 8, 0
+    pos, k, view = 8, 0, memoryview(data)
     while pos + 12 <= len(data):
         length, kind = struct.unpack_from(">I4s", data, pos)
         end = pos + 8 + length
         if end + 4 > len(data):
             return None
-        if zlib.crc32(data[pos + 4:end]) != struct.unpack_from(">I", data, end)[0]:
+        if zlib.crc32(view[pos + 4:end]) != struct.unpack_from(">I", data, end)[0]:
             label = kind.decode("latin-1") if kind.isalpha() else repr(kind)
             return ImageLoadError("corrupt", f"{name}: corrupt PNG data: chunk {k} ({label}) fails its CRC check")
         if kind == b"IEND":

@@ -887,17 +887,18 @@ def write_images_table(run: RunDir, plan: Plan) -> int:
     """``images.parquet``: a row per input of ``plan`` (every one listed, in path order) with its
     counts of sign and failure rows in the compacted tables, its outcome (``signs``, ``no_sign``:
     read and looked at, nothing found, which no other table shows, ``failed``) and its first
-    failure; written atomically. Returns its row count."""
-    from collections import Counter
-
-    n_signs = Counter(pq.read_table(run.signs, columns=["image"]).column("image").to_pylist())
-    fails = pq.read_table(run.failures, columns=["image", "stage", "error"])
-    n_fails: Counter = Counter()
+    failure; written atomically. Returns its row count. The tables are read in record batches
+    (:data:`READ_BATCH_ROWS`), as the report reads them."""
+    n_signs: collections.Counter = collections.Counter()
+    for batch in pq.ParquetFile(run.signs).iter_batches(columns=["image"], batch_size=READ_BATCH_ROWS):
+        n_signs.update(batch.column(0).to_pylist())
+    n_fails: collections.Counter = collections.Counter()
     first: dict[str, str] = {}
-    for im, st, er in zip(*(fails.column(c).to_pylist() for c in ("image", "stage", "error"))):
-        n_fails[im] += 1
-        first.setdefault(im, f"{st}: {er}")
-    del fails
+    for batch in pq.ParquetFile(run.failures).iter_batches(columns=["image", "stage", "error"],
+                                                          batch_size=READ_BATCH_ROWS):
+        for im, st, er in zip(*(batch.column(c).to_pylist() for c in range(3))):
+            n_fails[im] += 1
+            first.setdefault(im, f"{st}: {er}")
     rels = [it.rel for it in plan.items]
     signs = [n_signs.get(r, 0) for r in rels]
     failures = [n_fails.get(r, 0) for r in rels]
