@@ -271,8 +271,12 @@ def report_line(report: dict, out: str) -> str:
     by_stage = ", ".join(f"{stage} {n}" for stage, n in sorted((report.get("failures_by_stage") or {}).items()))
     fails = f"{report['failures']} failure(s)" + (f" ({by_stage})" if by_stage else "")
     no_sign = (report.get("images_by_outcome") or {}).get("no_sign", 0)
+    rate = f"{report['images_per_s']} img/s; " if report.get("images_per_s") is not None else ""
+    unmatched = report.get("camera_rows_unmatched") or []
+    cams = f"{len(unmatched)} camera row(s) naming no image ({', '.join(unmatched[:3])}" + \
+        (", ..." if len(unmatched) > 3 else "") + "); " if unmatched else ""
     return (f"{report['images']} image(s): {report['processed']} processed, {report['skipped']} already done; "
-            f"{report['signs']} sign(s), {no_sign} image(s) without a sign, {fails}; {report['images_per_s']} img/s; "
+            f"{report['signs']} sign(s), {no_sign} image(s) without a sign, {fails}; {cams}{rate}"
             f"report: {out.rstrip('/')}/report.json")
 
 

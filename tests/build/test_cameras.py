@@ -69,3 +69,39 @@ def test_a_batch_carries_only_its_camera_rows(tmp_path):
             continue
         assert sub.cameras.camera_for(n, 1280, 720) == want, n
     assert sub.cameras.camera_for("other.jpg", 1280, 720).fx == 800  # the * row, with its mount
+
+
+def test_a_first_row_with_more_fields_than_the_header_refuses_the_file(tmp_path):
+    # pandas would take the first column for an index and shift every value one column left,
+    # so a bad fx further down went unnoticed and every image took the default camera
+    text = "image,fx,fy,cx,cy\na.jpg,900,900,640,360,handheld\nb.jpg,wide,900,640,360\n"
+    with pytest.raises(CameraFileError, match="first row has more fields than its header"):
+        read_camera_file(_write(tmp_path, text))
+
+
+@pytest.mark.parametrize("rows, ok", [
+    pytest.param(["a.jpg,900,900,640,360", "a.jpg,900,900,640,360"], True, id="the-same-twice"),
+    pytest.param(["a.jpg,900,900,640,360", "a.jpg,3000,3000,100,100"], False, id="different"),
+    pytest.param(["a.jpg,900,900,640,360", "a.jpg,wide,900,640,360"], False, id="good-then-bad"),
+    pytest.param(["a.jpg,wide,900,640,360", "a.jpg,900,900,640,360"], False, id="bad-then-good"),
+])
+def test_two_rows_for_one_image_must_say_the_same(tmp_path, rows, ok):
+    t = read_camera_file(_write(tmp_path, "image,fx,fy,cx,cy\n" + "\n".join(rows) + "\nb.jpg,800,800,1,1\n"))
+    if ok:
+        assert t.camera_for("a.jpg", 1280, 720).fx == 900
+    else:
+        with pytest.raises(ValueError, match="both give 'a.jpg'|not a number"):
+            t.camera_for("a.jpg", 1280, 720)
+    assert t.camera_for("b.jpg", 100, 100).fx == 800  # the other rows stand
+
+
+@pytest.mark.parametrize("stars", [["*,wide,900,640,360", "*,900,900,640,360"],
+                                   ["*,900,900,640,360", "*,800,800,640,360"]], ids=["bad-then-good", "different"])
+def test_a_bad_or_ambiguous_star_row_refuses_the_file(tmp_path, stars):
+    with pytest.raises(CameraFileError, match=r"\*"):
+        read_camera_file(_write(tmp_path, "image,fx,fy,cx,cy\n" + "\n".join(stars) + "\n"))
+
+
+def test_a_row_written_with_a_leading_dot_slash_names_the_listed_image(tmp_path):
+    t = read_camera_file(_write(tmp_path, "image,fx,fy,cx,cy\n./sub/a.jpg,900,900,640,360\n"))
+    assert t.camera_for("sub/a.jpg", 1280, 720).fx == 900 and t.unmatched({"sub/a.jpg"}) == []

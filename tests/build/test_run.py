@@ -423,3 +423,40 @@ def test_images_table_counts_each_inputs_rows_batch_by_batch(tmp_path, monkeypat
     assert got == [("a.jpg", 3, 0, "signs", None, False), ("b.jpg", 1, 1, "signs", "load: x", False),
                    ("c.jpg", 1, 0, "signs", None, False), ("d.jpg", 0, 2, "failed", "size: y", True),
                    ("e.jpg", 0, 0, "no_sign", None, False)]
+
+
+def test_report_line_leaves_out_an_unknown_rate_and_names_unmatched_camera_rows():
+    from flows.build_assets import report_line
+
+    rep = {"images": 3, "processed": 0, "skipped": 3, "signs": 2, "failures": 1, "failures_by_stage": {"load": 1},
+           "images_per_s": None, "images_by_outcome": {"signs": 2, "no_sign": 0, "failed": 1},
+           "camera_rows_unmatched": ["./x.jpg", "b.jpg", "c.jpg", "d.jpg"]}
+    line = report_line(rep, "out/")
+    assert "None" not in line and "img/s" not in line and line.endswith("report: out/report.json")
+    assert "4 camera row(s) naming no image (./x.jpg, b.jpg, c.jpg, ...)" in line
+    rep.update(images_per_s=2.5, camera_rows_unmatched=[])
+    assert "2.5 img/s; report: out/report.json" in report_line(rep, "out") and "camera" not in report_line(rep, "out")
+
+
+@pytest.mark.parametrize("scheme", ["local://", "file://", "file://localhost"])
+def test_local_url_schemes_read_as_plain_paths(images, tmp_path, monkeypatch, scheme):
+    from signscale.build.inputs import is_url, list_images, read_bytes
+
+    url = scheme + str(images)
+    assert not is_url(url)
+    listed = list(list_images(url))
+    assert [it.rel for it in listed] == [it.rel for it in list_images(str(images))]
+    it = next(i for i in listed if not i.problem)
+    assert read_bytes(it, 1 << 20) == (images / it.rel).read_bytes()  # the file itself, not 'cannot read'
+
+
+def test_force_removes_the_old_tables_before_their_glbs(images, tmp_path, monkeypatch):
+    # a --force build killed part-way must not leave tables naming GLBs it already deleted
+    monkeypatch.setattr(br, "process_image", fake_process)
+    out = tmp_path / "o"
+    _run(images, out)
+    run = RunDir(out)
+    assert run.signs.is_file() and any(run.assets.iterdir())
+    br.reset(run)
+    assert not any(p.exists() for p in run.outputs()) and not run.compacted.exists()
+    assert not run.assets.exists() and not run.batches.exists()

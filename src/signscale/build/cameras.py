@@ -147,11 +147,17 @@ def read_camera_file(path: str | Path | None) -> CameraTable:
         raise CameraFileError(f"camera file not found: {path}") from None
     except Exception as exc:
         raise CameraFileError(f"cannot read camera file {path}: {exc}") from None
+    if not isinstance(df.index, pd.RangeIndex):  # pandas took the first column for an index
+        raise CameraFileError(f"camera file {path}: its first row has more fields than its header "
+                              f"({', '.join(map(str, df.columns))})")
     missing = [c for c in REQUIRED if c not in df.columns]
     if missing:
         raise CameraFileError(f"camera file {path}: missing column(s) {', '.join(missing)} (need {', '.join(REQUIRED)})")
+    first_row: dict[str, tuple[int, tuple, str | None]] = {}  # image → (row, values, problem) of its first row
     for i, r in enumerate(df.to_dict("records")):
         image = str(r["image"]).strip()
+        while image.startswith("./"):  # the same path as the listing's (relative to IMAGES)
+            image = image[2:]
         vals = []
         bad = None
         for c in ("fx", "fy", "cx", "cy"):
@@ -170,6 +176,16 @@ def read_camera_file(path: str | Path | None) -> CameraTable:
         kind: dict = {}
         if not bad:
             kind, bad = _camera_kind(r)
+        seen = first_row.setdefault(image, (i + 2, (tuple(vals), tuple(sorted(kind.items()))), bad))
+        if seen[0] != i + 2 and (seen[1] != (tuple(vals), tuple(sorted(kind.items()))) or seen[2] or bad):
+            # two rows for one image that do not say the same: which one is meant is not known
+            bad = f"rows {seen[0]} and {i + 2} both give {image!r}, with different values: keep one"
+            table.per_image.pop(image, None)
+            table.kinds.pop(image, None)
+            if image == "*":
+                table.default = None
+        if image in table.problems:  # a row of an image already refused: it stays refused
+            continue
         if bad:
             table.problems[image] = f"camera file row {i + 2} ({image}): {bad}"
             continue
@@ -179,6 +195,6 @@ def read_camera_file(path: str | Path | None) -> CameraTable:
             table.default = tuple(vals)  # type: ignore[assignment]
         else:
             table.per_image[image] = tuple(vals)  # type: ignore[assignment]
-    if "*" in table.problems and table.default is None:
+    if "*" in table.problems:  # the row every image without its own falls back on
         raise CameraFileError(table.problems["*"])
     return table

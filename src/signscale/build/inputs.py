@@ -36,8 +36,13 @@ class InputItem:
     modified: float | None = None
 
 
+#: URL schemes that name this machine's own files: read as plain paths (fsspec's ``local://``
+#: is its ``file://``; ``file://localhost/x`` is ``/x``, RFC 8089)
+LOCAL_SCHEMES = ("file://", "local://")
+
+
 def is_url(path: str) -> bool:
-    return "://" in str(path) and not str(path).startswith("file://")
+    return "://" in str(path) and not str(path).startswith(LOCAL_SCHEMES)
 
 
 #: fsspec protocols whose files exist only inside the process that wrote them.
@@ -50,7 +55,12 @@ def process_local(path: str) -> bool:
 
 
 def _strip_file_scheme(path: str) -> str:
-    return path[len("file://"):] if str(path).startswith("file://") else str(path)
+    s = str(path)
+    for scheme in LOCAL_SCHEMES:
+        if s.startswith(scheme):
+            rest = s[len(scheme):]
+            return rest[len("localhost"):] if rest.startswith("localhost/") else rest
+    return s
 
 
 def local_path(path: str) -> Path:

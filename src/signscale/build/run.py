@@ -538,7 +538,12 @@ def clean_temporaries(run: RunDir) -> int:
 
 
 def reset(run: RunDir) -> None:
-    """``--force``: forget every committed batch and asset."""
+    """``--force``: forget every committed batch and asset, and the top-level outputs first (with
+    the compaction record), so that no table is left naming GLBs that are gone while the run
+    makes them again (a reader sees no tables until the new ones are written)."""
+    run.compacted.unlink(missing_ok=True)
+    for f in run.outputs():
+        f.unlink(missing_ok=True)
     for d in (run.batches, run.assets):
         if d.is_dir():
             shutil.rmtree(d)
