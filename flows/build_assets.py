@@ -311,4 +311,4 @@ def print_summary(out: str, samples: Path | None = None) -> None:
         cols += ["true_w_m", "true_h_m", "w_err_%", "h_err_%"]
     with pd.option_context("display.width", 250, "display.max_columns", 30, "display.precision", 3):
         print(signs[[c for c in cols if c in signs.columns]].to_string(index=False) if len(signs) else "no signs")
-    print(f"\nassets: {run.assets}/  tables: {run.signs}, {run.parts}, {run.failures}  report: {run.report}")
+    print(f"\nassets: {run.assets}/  tables: {run.signs}, {run.parts}, {run.failures}, {run.images}  report: {run.report}")
