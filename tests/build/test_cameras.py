@@ -105,3 +105,14 @@ def test_a_bad_or_ambiguous_star_row_refuses_the_file(tmp_path, stars):
 def test_a_row_written_with_a_leading_dot_slash_names_the_listed_image(tmp_path):
     t = read_camera_file(_write(tmp_path, "image,fx,fy,cx,cy\n./sub/a.jpg,900,900,640,360\n"))
     assert t.camera_for("sub/a.jpg", 1280, 720).fx == 900 and t.unmatched({"sub/a.jpg"}) == []
+
+
+def test_a_parquet_camera_file_with_a_stored_index_is_read(tmp_path):
+    import pandas as pd
+
+    df = pd.DataFrame({"image": ["a.jpg", "b.jpg", "x.jpg", "c.jpg"], "fx": [900.0, 901.0, 1.0, 902.0],
+                       "fy": 900.0, "cx": 640.0, "cy": 360.0})
+    p = tmp_path / "cam.parquet"
+    df[df.fx > 1].to_parquet(p)  # a filtered frame: pandas stores its index (0, 1, 3: not a range)
+    assert not isinstance(pd.read_parquet(p).index, pd.RangeIndex)
+    assert read_camera_file(p).camera_for("c.jpg", 1280, 720).fx == 902

@@ -147,7 +147,8 @@ def read_camera_file(path: str | Path | None) -> CameraTable:
         raise CameraFileError(f"camera file not found: {path}") from None
     except Exception as exc:
         raise CameraFileError(f"cannot read camera file {path}: {exc}") from None
-    if not isinstance(df.index, pd.RangeIndex):  # pandas took the first column for an index
+    csv = path.suffix.lower() != ".parquet"
+    if csv and not isinstance(df.index, pd.RangeIndex):  # pandas took the first column for an index
         raise CameraFileError(f"camera file {path}: its first row has more fields than its header "
                               f"({', '.join(map(str, df.columns))})")
     missing = [c for c in REQUIRED if c not in df.columns]
