@@ -177,8 +177,9 @@ def read_camera_file(path: str | Path | None) -> CameraTable:
         kind: dict = {}
         if not bad:
             kind, bad = _camera_kind(r)
-        seen = first_row.setdefault(image, (i + 2, (tuple(vals), tuple(sorted(kind.items()))), bad))
-        if seen[0] != i + 2 and (seen[1] != (tuple(vals), tuple(sorted(kind.items()))) or seen[2] or bad):
+        said = (tuple(vals), tuple(sorted(kind.items())))  # what the row says of its image
+        seen = first_row.setdefault(image, (i + 2, said, bad))
+        if seen[0] != i + 2 and (seen[1] != said or seen[2] or bad):
             # two rows for one image that do not say the same: which one is meant is not known
             bad = f"rows {seen[0]} and {i + 2} both give {image!r}, with different values: keep one"
             table.per_image.pop(image, None)

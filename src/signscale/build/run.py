@@ -707,9 +707,7 @@ def compact(run: RunDir, plan: Plan) -> dict[str, int]:
     per table. Rows are ordered by input path then by batch order; every key appears once.
     """
     owner, batch_order, order, _ = _owners(run, plan)
-    counts = _compact_owned(run, owner, batch_order, order)
-    counts["images"] = write_images_table(run, plan)
-    return counts
+    return _compact_owned(run, plan, owner, batch_order, order)
 
 
 #: Part of every compaction record's digest: bump it when the compacted tables' layout changes
@@ -737,8 +735,7 @@ def finish_tables(run: RunDir, plan: Plan) -> tuple[dict[str, int], bool]:
     if counts is not None:
         return counts, False
     run.compacted.unlink(missing_ok=True)
-    counts = _compact_owned(run, owner, batch_order, order)
-    counts["images"] = write_images_table(run, plan)
+    counts = _compact_owned(run, plan, owner, batch_order, order)
     write_signals_xml(run)
     schema.atomic_write_json(run.compacted, {"format": COMPACTION_FORMAT, "digest": digest, "counts": counts,
                                              "files": _output_stats(run)})
@@ -812,8 +809,10 @@ def _owners(run: RunDir, plan: Plan) -> tuple[dict[str, str], list[str], dict[st
     return owner, batch_order, order, {doc["batch_id"]: doc.get("committed_at") for doc in docs}
 
 
-def _compact_owned(run: RunDir, owner: dict[str, str], batch_order: list[str], order: dict[str, int]) -> dict[str, int]:
-    """Write the four tables from the rows ``owner`` assigns to each batch of ``batch_order``."""
+def _compact_owned(run: RunDir, plan: Plan, owner: dict[str, str], batch_order: list[str],
+                   order: dict[str, int]) -> dict[str, int]:
+    """Write the four tables from the rows ``owner`` assigns to each batch of ``batch_order``,
+    then ``images.parquet`` from them (:func:`write_images_table`); their row counts."""
     # one thread per table: Parquet reads, zstd writes and fsyncs release the GIL, and the
     # workers are idle while the build compacts (the tables are independent files). The
     # threads write temporaries only; the tables replace the old ones once all four are
@@ -832,7 +831,9 @@ def _compact_owned(run: RunDir, owner: dict[str, str], batch_order: list[str], o
         raise failed[0]
     for name in TABLES:
         os.replace(tmps[name], getattr(run, name))
-    return {name: fut.result() for name, fut in futs.items()}
+    counts = {name: fut.result() for name, fut in futs.items()}
+    counts["images"] = write_images_table(run, plan)
+    return counts
 
 
 #: the compacted tables are written in row groups of about this many bytes of Arrow data
