@@ -48,10 +48,10 @@ def test_mount_and_pitch_are_parsed_per_row_and_for_the_default(tmp_path):
 @pytest.mark.parametrize("cells, reason", [
     pytest.param("car,,", "mount='car' is not one of vehicle, handheld, unknown", id="bad-mount"),
     pytest.param("vehicle,up,", "pitch_deg='up' is not a number", id="text-pitch"),
-    pytest.param("vehicle,95,", "pitch_deg=95.0 must be a pitch within", id="pitch-out-of-range"),
+    pytest.param("vehicle,95,", "pitch_deg=95 must be a pitch within", id="pitch-out-of-range"),
     pytest.param("vehicle,inf,", "pitch_deg=inf must be a pitch within", id="inf-pitch"),
-    pytest.param("vehicle,2,0", "pitch_sigma_deg=0.0 must be a 1-sigma within", id="zero-sigma"),
-    pytest.param("vehicle,2,-1", "pitch_sigma_deg=-1.0 must be a 1-sigma within", id="negative-sigma"),
+    pytest.param("vehicle,2,0", "pitch_sigma_deg=0 must be a 1-sigma within", id="zero-sigma"),
+    pytest.param("vehicle,2,-1", "pitch_sigma_deg=-1 must be a 1-sigma within", id="negative-sigma"),
     pytest.param("vehicle,,1", "pitch_sigma_deg is given without pitch_deg", id="sigma-without-pitch"),
 ])
 def test_bad_values_fail_their_row_with_a_clear_reason(tmp_path, cells, reason):

@@ -71,12 +71,82 @@ def test_a_batch_carries_only_its_camera_rows(tmp_path):
     assert sub.cameras.camera_for("other.jpg", 1280, 720).fx == 800  # the * row, with its mount
 
 
-def test_a_first_row_with_more_fields_than_the_header_refuses_the_file(tmp_path):
-    # pandas would take the first column for an index and shift every value one column left,
-    # so a bad fx further down went unnoticed and every image took the default camera
-    text = "image,fx,fy,cx,cy\na.jpg,900,900,640,360,handheld\nb.jpg,wide,900,640,360\n"
-    with pytest.raises(CameraFileError, match="first row has more fields than its header"):
-        read_camera_file(_write(tmp_path, text))
+def test_a_row_with_more_or_fewer_fields_than_the_header_fails_its_image_only(tmp_path):
+    # pandas took the first column for an index when the first row had a field more, and
+    # shifted every value one column left, so a bad fx further down went unnoticed
+    text = ("image,fx,fy,cx,cy\na.jpg,900,900,640,360,handheld\nb.jpg,wide,900,640,360\n"
+            "c.jpg,900,900\nd.jpg,901,901,640,360,,\n")
+    t = read_camera_file(_write(tmp_path, text))
+    with pytest.raises(ValueError, match=r"row 2 \(a.jpg\): the row has 6 fields and the header 5"):
+        t.camera_for("a.jpg", 1280, 720)
+    with pytest.raises(ValueError, match=r"row 3 \(b.jpg\): fx='wide' is not a number"):
+        t.camera_for("b.jpg", 1280, 720)
+    with pytest.raises(ValueError, match="row 4 .*the row has 3 fields"):
+        t.camera_for("c.jpg", 1280, 720)
+    assert t.camera_for("d.jpg", 1280, 720).fx == 901  # trailing empty cells, as spreadsheets write
+
+
+def test_rows_are_named_by_their_line_in_the_file(tmp_path):
+    text = 'image,fx,fy,cx,cy\n\na.jpg,900,900,640,360\n"b\nc.jpg",900,900,640,360\n\n\nd.jpg,0,900,640,360\n'
+    t = read_camera_file(_write(tmp_path, text))
+    with pytest.raises(ValueError, match=r"camera file row 8 \(d.jpg\)"):  # blank lines counted
+        t.camera_for("d.jpg", 1280, 720)
+    assert t.camera_for("b\nc.jpg", 1280, 720).fx == 900  # a quoted cell over two lines
+    with pytest.raises(ValueError, match=r"rows 3 and 4 both give 'a.jpg'"):
+        read_camera_file(_write(tmp_path, "image,fx,fy,cx,cy\n\na.jpg,900,900,640,360\na.jpg,1,1,1,1\n")
+                         ).camera_for("a.jpg", 1280, 720)
+
+
+def test_headers_are_read_in_any_case_and_spacing_and_a_bom_is_ignored(tmp_path):
+    p = tmp_path / "cam.csv"
+    p.write_bytes("\ufeffImage, FX ,fy,CX,cy,Mount\na.jpg,900,900,640,360,Vehicle\n".encode())
+    cam = read_camera_file(p).camera_for("a.jpg", 1280, 720)
+    assert (cam.fx, cam.cx, cam.mount) == (900, 640, "vehicle")
+    with pytest.raises(CameraFileError, match="column\\(s\\) fx given twice"):
+        read_camera_file(_write(tmp_path, "image,fx,FX,fy,cx,cy\na.jpg,1,2,3,4,5\n"))
+
+
+def test_an_empty_image_cell_names_no_image(tmp_path):
+    t = read_camera_file(_write(tmp_path, "image,fx,fy,cx,cy\na.jpg,900,900,640,360\n,800,800,1,1\n"))
+    assert t.unmatched({"a.jpg"}) == ["(row 3: empty image cell)"]
+    assert "nan" not in t.per_image and t.camera_for("nan", 1280, 720).source == "default"
+
+
+def test_missing_value_words_leave_an_optional_column_not_given(tmp_path):
+    t = read_camera_file(_write(tmp_path, "image,fx,fy,cx,cy,mount,pitch_deg\na.jpg,900,900,640,360,NA,nan\n"
+                                          "b.jpg,nan,900,640,360,,\n"))
+    cam = t.camera_for("a.jpg", 1280, 720)
+    assert (cam.mount, cam.pitch_deg) == ("unknown", None)
+    with pytest.raises(ValueError, match="fx='nan' is not finite"):  # a required cell stays required
+        t.camera_for("b.jpg", 1280, 720)
+
+
+@pytest.mark.parametrize("row, which, larger_holds", [("a.jpg,900,900,-5,360", "its own row", False),
+                                                      ("a.jpg,900,900,640,721", "its own row", True),
+                                                      ("*,900,900,2000,360", "the \\* row", True)])
+def test_a_principal_point_outside_the_image_fails_that_image(tmp_path, row, which, larger_holds):
+    t = read_camera_file(_write(tmp_path, f"image,fx,fy,cx,cy\n{row}\n"))
+    with pytest.raises(ValueError, match=f"camera file \\({which}\\) gives the principal point .* 1280x720"):
+        t.camera_for("a.jpg", 1280, 720)
+    if larger_holds:
+        assert t.camera_for("a.jpg", 4000, 3000).width == 4000  # a larger image holds it
+    else:
+        with pytest.raises(ValueError, match="principal point cx=-5"):
+            t.camera_for("a.jpg", 4000, 3000)
+
+
+def test_compressed_empty_and_non_utf8_camera_files(tmp_path):
+    import gzip
+
+    p = tmp_path / "cam.csv.gz"
+    p.write_bytes(gzip.compress(b"image,fx,fy,cx,cy\na.jpg,900,900,640,360\n"))
+    assert read_camera_file(p).camera_for("a.jpg", 1280, 720).fx == 900
+    with pytest.raises(CameraFileError, match="is empty: it has no header row"):
+        read_camera_file(_write(tmp_path, "\n  \n"))
+    bad = tmp_path / "latin1.csv"
+    bad.write_bytes("image,fx,fy,cx,cy\nstra\xdfe.jpg,900,900,640,360\n".encode("latin-1"))
+    with pytest.raises(CameraFileError, match="not UTF-8 text"):
+        read_camera_file(bad)
 
 
 @pytest.mark.parametrize("rows, ok", [
@@ -116,3 +186,7 @@ def test_a_parquet_camera_file_with_a_stored_index_is_read(tmp_path):
     df[df.fx > 1].to_parquet(p)  # a filtered frame: pandas stores its index (0, 1, 3: not a range)
     assert not isinstance(pd.read_parquet(p).index, pd.RangeIndex)
     assert read_camera_file(p).camera_for("c.jpg", 1280, 720).fx == 902
+    df.loc[2, "fx"] = -1.0
+    df.to_parquet(p)
+    with pytest.raises(ValueError, match=r"camera file record 3 \(x.jpg\): fx=-1 must be a positive"):
+        read_camera_file(p).camera_for("x.jpg", 1280, 720)
