@@ -68,6 +68,12 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     return 0
 
 
+def _check_build(a: argparse.Namespace) -> None:
+    from signscale.build.run import preflight
+    preflight(str(a.images), str(a.out), camera=str(a.camera) if a.camera else None,
+              model=str(a.model) if a.model else None)
+
+
 def _cmd_build(a: argparse.Namespace) -> int:
     from flows.build_assets import build, report_line
     report = build(images=str(a.images), out=str(a.out), camera=str(a.camera) if a.camera else None,
@@ -201,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "version) are unchanged since an earlier build of --out hashed them")
     s.add_argument("--texture", action="store_true", help="put the rectified board photo on the asset")
     s.add_argument("--batch-size", type=int, default=64)
-    s.set_defaults(fn=_cmd_build)
+    s.set_defaults(fn=_cmd_build, check=_check_build)
 
     s = sub.add_parser("dashboard", help="static dataset-quality dashboard")
     s.add_argument("--out", type=Path, required=True)
@@ -283,8 +289,11 @@ def main(argv: list[str] | None = None) -> int:
     configure_offline()
     args = build_parser().parse_args(argv)
     fn: Callable[[argparse.Namespace], int] = args.fn
-    _quiet_crash_reports()  # stderr of a failed run: exactly the one line printed below
     try:
+        check = getattr(args, "check", None)
+        if check is not None:  # the command's whole-run checks, before Prefect loads (seconds)
+            check(args)
+        _quiet_crash_reports()  # stderr of a failed run: exactly the one line printed below
         return fn(args)
     except KeyboardInterrupt:
         print("signscale: interrupted", file=sys.stderr)

@@ -6,7 +6,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from signscale.build import run as br
-from signscale.build.cameras import CameraTable
+from signscale.build.cameras import CameraFileError, CameraTable
+from signscale.detect.onnx import ModelError
 from signscale.build.pipeline import BuildContext, ImageResult
 from signscale.workspace import RunDir
 
@@ -460,3 +461,76 @@ def test_force_removes_the_old_tables_before_their_glbs(images, tmp_path, monkey
     br.reset(run)
     assert not any(p.exists() for p in run.outputs()) and not run.compacted.exists()
     assert not run.assets.exists() and not run.batches.exists()
+
+
+def test_check_free_sees_a_held_lock_and_creates_nothing(tmp_path):
+    run = RunDir(tmp_path / "o")
+    br.BuildLock(run).check_free()  # no folder, no lock file: free
+    assert not run.root.exists()
+    with br.BuildLock(run):
+        with pytest.raises(br.BuildLockedError, match=f"another build is writing to {run.root} \\(holder: pid "):
+            br.BuildLock(run).check_free()
+    br.BuildLock(run).check_free()  # released
+    with br.BuildLock(run):  # the check took nothing with it
+        pass
+
+
+def _models(tmp_path):
+    d = tmp_path / "models"
+    d.mkdir()
+    (d / "scene.onnx").write_bytes(b"checked by the build, not by the preflight")
+    return d
+
+
+@pytest.mark.parametrize("case, error, match", [
+    ("images-missing", FileNotFoundError, "image folder not found"),
+    ("out-is-a-file", NotADirectoryError, "--out .* is a file"),
+    ("locked", br.BuildLockedError, "another build is writing"),
+    ("camera-missing", CameraFileError, "camera file not found"),
+    ("camera-twice", CameraFileError, "column\\(s\\) fx given twice"),
+    ("no-scene-model", ModelError, "no scene.onnx"),
+])
+def test_preflight_refuses_each_wrong_whole_run_argument_and_writes_nothing(tmp_path, case, error, match):
+    images = tmp_path / "imgs"
+    images.mkdir()
+    out, camera, models = tmp_path / "o", None, _models(tmp_path)
+    if case == "images-missing":
+        images = tmp_path / "nowhere"
+    elif case == "out-is-a-file":
+        out.write_text("x")
+    elif case == "camera-missing":
+        camera = tmp_path / "cams.csv"
+    elif case == "camera-twice":
+        camera = tmp_path / "cams.csv"
+        camera.write_text("image,fx,fx,fy,cx,cy\n")
+    elif case == "no-scene-model":
+        (models / "scene.onnx").unlink()
+    before = sorted(p.name for p in tmp_path.iterdir())
+    args = (str(images), str(out), str(camera) if camera else None, str(models))
+    if case == "locked":
+        with br.BuildLock(RunDir(out)):
+            before = sorted(p.name for p in tmp_path.iterdir())
+            with pytest.raises(error, match=match):
+                br.preflight(*args)
+    else:
+        with pytest.raises(error, match=match):
+            br.preflight(*args)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    (models / "scene.onnx").write_bytes(b"x")
+    br.preflight(str(tmp_path / "imgs"), str(tmp_path / "o2"), None, str(models))  # all fine: nothing made
+    assert not (tmp_path / "o2").exists()
+
+
+def test_a_wrong_build_argument_fails_before_prefect_or_a_detector_loads(tmp_path):
+    import subprocess
+    import sys
+
+    (tmp_path / "imgs").mkdir()
+    code = ("import sys; from signscale.cli import main\n"
+            f"rc = main(['build', {str(tmp_path / 'imgs')!r}, '--out', {str(tmp_path / 'o')!r}, "
+            f"'--camera', {str(tmp_path / 'none.csv')!r}])\n"
+            "print(rc, sorted(m for m in ('prefect', 'onnxruntime', 'torch') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.stdout.split("\n")[0] == "2 []", r.stdout + r.stderr
+    assert r.stderr.strip() == f"signscale build: CameraFileError: camera file not found: {tmp_path / 'none.csv'}"
+    assert not (tmp_path / "o").exists()

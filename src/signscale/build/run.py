@@ -76,11 +76,7 @@ class BuildLock:
         except OSError as exc:
             if exc.errno not in (errno.EAGAIN, errno.EACCES):
                 raise
-            fh.seek(0)
-            holder = fh.read().strip() or "unknown"
-            fh.close()
-            raise BuildLockedError(f"another build is writing to {self.run.root} (holder: {holder}); "
-                                   "wait for it to finish") from None
+            raise self._held(fh) from None
         fh.seek(0)
         fh.truncate()
         fh.write(f"pid {os.getpid()} since {time.strftime('%Y-%m-%dT%H:%M:%S')}\n")
@@ -88,11 +84,59 @@ class BuildLock:
         self._fh = fh
         return self
 
+    def _held(self, fh) -> BuildLockedError:
+        """The error for a lock another build holds (``fh``: the lock file, closed here)."""
+        fh.seek(0)
+        holder = fh.read().strip() or "unknown"
+        fh.close()
+        return BuildLockedError(f"another build is writing to {self.run.root} (holder: {holder}); "
+                                "wait for it to finish")
+
+    def check_free(self) -> None:
+        """Raise :class:`BuildLockedError` if another build holds the lock now, creating and
+        taking nothing (a check before a slow start; taking the lock decides)."""
+        try:
+            fh = open(self.run.lock)
+        except OSError:  # no lock file (no build wrote here), or not readable: taking it decides
+            return
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EAGAIN, errno.EACCES):
+                fh.close()
+                return
+            raise self._held(fh) from None
+        fh.close()  # closing releases the shared lock
+
     def __exit__(self, *exc) -> None:
         if self._fh is not None:
             fcntl.flock(self._fh.fileno(), fcntl.LOCK_UN)
             self._fh.close()
             self._fh = None
+
+
+def preflight(images: str, out: str, camera: str | None = None, model: str | None = None) -> None:
+    """The whole-run checks of ``signscale build``, made before anything slow starts (Prefect,
+    the worker processes, the detectors), so that a wrong argument fails in a second or two,
+    not after the half minute a start takes: IMAGES is a folder, ``out`` is not a file nor
+    below one and no other build holds its lock (a local ``out``; a URL's staging folder is
+    checked by the build), the camera file reads, the models folder has ``scene.onnx``.
+    Nothing is created or written. The build makes each check again where it decides (a lock
+    free now may be taken before the build takes it).
+
+    Raises:
+        FileNotFoundError, NotADirectoryError, BuildLockedError, CameraFileError, ModelError.
+    """
+    from ..detect.onnx import check_models_dir
+    from ..workspace import check_output_folder, models_dir
+    from .cameras import read_camera_file
+    from .inputs import check_image_root, is_url, local_path
+
+    check_image_root(images)
+    if not is_url(out):
+        BuildLock(RunDir(check_output_folder(local_path(out)))).check_free()
+    read_camera_file(camera)
+    check_models_dir(model or models_dir())
 
 
 @dataclass(frozen=True)

@@ -620,6 +620,18 @@ class Stages(NamedTuple):
         return detect_sign_parts(image, self.scene, self.board, config, self.structure)
 
 
+def check_models_dir(models_dir: str | os.PathLike) -> Path:
+    """``models_dir`` as a Path, if it holds the required ``scene.onnx``.
+
+    Raises:
+        ModelError: naming the folder, when it has no ``scene.onnx``.
+    """
+    d = Path(models_dir)
+    if not (d / "scene.onnx").is_file():
+        raise ModelError(f"{d}: no scene.onnx (train with `signscale train`, or pass --model DIR)")
+    return d
+
+
 def load_detectors(models_dir: str | os.PathLike, intra_op_threads: int = 1) -> Stages:
     """The stages of a models folder: ``<dir>/scene.onnx`` (required), ``<dir>/board.onnx``
     (``None`` when absent: the sizing then works from the board quad and design catalog only)
@@ -629,10 +641,8 @@ def load_detectors(models_dir: str | os.PathLike, intra_op_threads: int = 1) -> 
     Raises:
         ModelError: when ``scene.onnx`` is missing or a file is not a detector of its stage.
     """
-    d = Path(models_dir)
+    d = check_models_dir(models_dir)
     scene_path, board_path, structure_path = d / "scene.onnx", d / "board.onnx", d / "structure.onnx"
-    if not scene_path.is_file():
-        raise ModelError(f"{d}: no scene.onnx (train with `signscale train`, or pass --model DIR)")
     scene = Detector.load(scene_path, intra_op_threads)
     if scene.task != "pose" or scene.names[:1] != SCENE_PARTS[:1] or scene.nk != 4:
         raise ModelError(f"{scene_path}: not a scene-stage model (task {scene.task}, classes {list(scene.names)}, "
