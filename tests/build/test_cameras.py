@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pandas as pd
 import pytest
 
 from signscale.build.cameras import CameraFileError, read_camera_file
@@ -190,3 +191,25 @@ def test_a_parquet_camera_file_with_a_stored_index_is_read(tmp_path):
     df.to_parquet(p)
     with pytest.raises(ValueError, match=r"camera file record 3 \(x.jpg\): fx=-1 must be a positive"):
         read_camera_file(p).camera_for("x.jpg", 1280, 720)
+
+
+def test_check_camera_file_reads_the_header_only(tmp_path):
+    from signscale.build.cameras import check_camera_file
+
+    p = tmp_path / "cam.csv"
+    p.write_bytes(b"image,fx,fy,cx,cy\n" + b"a.jpg,900,900,640,360\n" * 2000 + b"stra\xdfe.jpg,900,900,640,360\n")
+    check_camera_file(p)  # the header is fine; the bad bytes lie past the first 8 KiB read
+    with pytest.raises(CameraFileError, match="not UTF-8 text"):
+        read_camera_file(p)
+    for text, match in [("image,fx,fy,cx\n", "missing column\\(s\\) cy"), ("", "is empty"),
+                        ("image,fx,fy,cx,cy,FX\n", "fx given twice")]:
+        p.write_text(text)
+        with pytest.raises(CameraFileError, match=match):
+            check_camera_file(p)
+    with pytest.raises(CameraFileError, match="camera file not found"):
+        check_camera_file(tmp_path / "none.parquet")
+    q = tmp_path / "cam.parquet"
+    pd.DataFrame({"image": ["a.jpg"], "fx": [1.0], "fy": [1.0], "cx": [1.0]}).to_parquet(q)
+    with pytest.raises(CameraFileError, match="missing column\\(s\\) cy"):
+        check_camera_file(q)
+    check_camera_file(None)

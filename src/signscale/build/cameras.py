@@ -163,8 +163,9 @@ def _header(names, path: Path) -> list[str]:
     return cols
 
 
-def _csv_records(path: Path) -> tuple[list[str], list]:
-    """The columns of a CSV camera file and ``(where, row, problem)`` per data row: ``where``
+def _csv_records(path: Path, header_only: bool = False) -> tuple[list[str], list]:
+    """The columns of a CSV camera file and ``(where, row, problem)`` per data row (none with
+    ``header_only``, which reads up to the header): ``where``
     names the row as a spreadsheet shows it (its line in the file, the header being line 1
     when it comes first; blank lines count); ``row`` maps the header's columns to the row's
     cells (strings, missing cells empty); ``problem`` says what is wrong with the row's shape,
@@ -184,6 +185,8 @@ def _csv_records(path: Path) -> tuple[list[str], list]:
                 continue
             if cols is None:
                 cols = _header(rec, path)
+                if header_only:
+                    break
                 continue
             n = len(rec)
             while n > len(cols) and not rec[n - 1].strip():  # trailing empty cells (a spreadsheet's)
@@ -198,19 +201,26 @@ def _csv_records(path: Path) -> tuple[list[str], list]:
     return cols, recs
 
 
-def _parquet_records(path: Path) -> tuple[list[str], list]:
+def _parquet_records(path: Path, header_only: bool = False) -> tuple[list[str], list]:
     """As :func:`_csv_records` for a Parquet camera file: ``where`` is ``record N`` (counted
-    from 1 in file order)."""
+    from 1 in file order); ``header_only`` reads the schema (a stored pandas index among the
+    columns)."""
+    if header_only:
+        import pyarrow.parquet as pq
+
+        return _header(pq.read_schema(path).names, path), []
     df = pd.read_parquet(path)
     cols = _header(df.columns, path)
     return cols, [(f"record {i + 1}", dict(zip(cols, vals)), None)
                   for i, vals in enumerate(df.itertuples(index=False, name=None))]
 
 
-def _records(path: Path) -> tuple[list[str], list]:
-    """The camera file's columns and its ``(where, row, problem)`` records."""
+def _records(path: Path, header_only: bool = False) -> tuple[list[str], list]:
+    """The camera file's columns and its ``(where, row, problem)`` records (none with
+    ``header_only``). Columns missing refuse the file."""
     try:
-        return _parquet_records(path) if path.suffix.lower() == ".parquet" else _csv_records(path)
+        read = _parquet_records if path.suffix.lower() == ".parquet" else _csv_records
+        cols, recs = read(path, header_only)
     except CameraFileError:
         raise
     except FileNotFoundError:
@@ -219,6 +229,10 @@ def _records(path: Path) -> tuple[list[str], list]:
         raise CameraFileError(f"cannot read camera file {path}: it is not UTF-8 text ({exc})") from None
     except Exception as exc:
         raise CameraFileError(f"cannot read camera file {path}: {exc}") from None
+    missing = [c for c in REQUIRED if c not in cols]
+    if missing:
+        raise CameraFileError(f"camera file {path}: missing column(s) {', '.join(missing)} (need {', '.join(REQUIRED)})")
+    return cols, recs
 
 
 def _image_name(v) -> str | None:
@@ -255,6 +269,18 @@ def _both(first: str, second: str) -> str:
     return f"{kind}s {n1} and {second.split(' ', 1)[1]}"
 
 
+def check_camera_file(path: str | Path | None) -> None:
+    """The checks of :func:`read_camera_file` that its header decides, reading no further
+    (a cheap check before a build starts; a file of a million rows takes some 20 s to read):
+    the file is there and readable, not empty, has the required columns, none twice.
+
+    Raises:
+        CameraFileError: as :func:`read_camera_file`.
+    """
+    if path is not None:
+        _records(Path(path), header_only=True)
+
+
 def read_camera_file(path: str | Path | None) -> CameraTable:
     """Parse a camera file. Bad rows are recorded in ``problems``, not raised; a row with an
     empty ``image`` cell names no image and is listed by :meth:`CameraTable.unmatched`.
@@ -267,10 +293,7 @@ def read_camera_file(path: str | Path | None) -> CameraTable:
     if path is None:
         return table
     path = Path(path)
-    cols, recs = _records(path)
-    missing = [c for c in REQUIRED if c not in cols]
-    if missing:
-        raise CameraFileError(f"camera file {path}: missing column(s) {', '.join(missing)} (need {', '.join(REQUIRED)})")
+    _, recs = _records(path)
     first_row: dict[str, tuple[str, tuple, str | None]] = {}  # image → (where, values, problem) of its first row
     for where, r, bad in recs:
         image = _image_name(r["image"])

@@ -120,7 +120,8 @@ def preflight(images: str, out: str, camera: str | None = None, model: str | Non
     the worker processes, the detectors), so that a wrong argument fails in a second or two,
     not after the half minute a start takes: IMAGES is a folder, ``out`` is not a file nor
     below one and no other build holds its lock (a local ``out``; a URL's staging folder is
-    checked by the build), the camera file reads, the models folder has ``scene.onnx``.
+    checked by the build), the camera file's header (:func:`~.cameras.check_camera_file`:
+    its rows are read once, by the build), the models folder has ``scene.onnx``.
     Nothing is created or written. The build makes each check again where it decides (a lock
     free now may be taken before the build takes it).
 
@@ -129,13 +130,13 @@ def preflight(images: str, out: str, camera: str | None = None, model: str | Non
     """
     from ..detect.onnx import check_models_dir
     from ..workspace import check_output_folder, models_dir
-    from .cameras import read_camera_file
+    from .cameras import check_camera_file
     from .inputs import check_image_root, is_url, local_path
 
     check_image_root(images)
     if not is_url(out):
         BuildLock(RunDir(check_output_folder(local_path(out)))).check_free()
-    read_camera_file(camera)
+    check_camera_file(camera)
     check_models_dir(model or models_dir())
 
 
