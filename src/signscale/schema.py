@@ -151,7 +151,22 @@ SIGNS = pa.schema([
     _f("basis_detail", S, True, "JSON: references used/rejected, scales, design match"),
     _f("lat", F64, True), _f("lon", F64, True), _f("heading_deg", F64, True),
     _f("input_sha256", S, True),
+    # the sign-level values the asset is made from, with their intervals (since session 28)
+    _f("column_diameter_lo_m", F64, True), _f("column_diameter_hi_m", F64, True),
+    _f("column_height_lo_m", F64, True), _f("column_height_hi_m", F64, True),
+    _f("clearance_lo_m", F64, True), _f("clearance_hi_m", F64, True),
+    _f("arm_diameter_m", F64, True), _f("arm_diameter_lo_m", F64, True), _f("arm_diameter_hi_m", F64, True),
+    _f("arm_length_m", F64, True), _f("arm_length_lo_m", F64, True), _f("arm_length_hi_m", F64, True),
 ])
+
+#: Nullable columns added to a table after its first release, by table: a table written before
+#: (a run folder of an earlier version, its committed batches) reads with them null, so an
+#: older folder resumes and rebuilds instead of failing on a missing column.
+ADDED_LATER: dict[str, frozenset[str]] = {
+    "signs": frozenset({"column_diameter_lo_m", "column_diameter_hi_m", "column_height_lo_m", "column_height_hi_m",
+                        "clearance_lo_m", "clearance_hi_m", "arm_diameter_m", "arm_diameter_lo_m",
+                        "arm_diameter_hi_m", "arm_length_m", "arm_length_lo_m", "arm_length_hi_m"}),
+}
 
 PARTS = pa.schema([
     _f("sign_id", S, False),
@@ -340,8 +355,12 @@ def validate(table: pa.Table, name: str) -> pa.Table:
     schema = schema_of(name)
     problems: list[str] = []
     columns: list[pa.ChunkedArray] = []
+    later = ADDED_LATER.get(name, frozenset())
     for field in schema:
         if field.name not in table.column_names:
+            if field.name in later and field.nullable:  # written before the column was added
+                columns.append(pa.chunked_array([pa.nulls(table.num_rows, field.type)], field.type))
+                continue
             problems.append(f"column {field.name!r}: missing (expected {field.type})")
             continue
         col = table.column(field.name)

@@ -211,3 +211,28 @@ def test_rows_without_a_record_use_the_bundled_catalog(design_by_type):
     sign["design_id"] = "cantilever_f-nowhere-00"
     with pytest.raises(SpecError, match="not in the bundled design catalog"):
         spec_from_rows(sign, parts)
+
+
+def test_rows_sign_level_values_within_their_interval_are_the_builds_and_parts_are_evidence(design_by_type):
+    # a build's row: the sizing's resolved arm (and column) values with their intervals; the
+    # detected arm rows may differ (two detections of one arm, each its own length)
+    rec = design_by_type["cantilever_l"]
+    est = fx.make_estimate(rec, w=rec.board_width_mm / 1000, h=rec.board_height_mm / 1000)
+    sign, parts = fx.rows_of(est)
+    arm, dia = rec.arm_length_mm / 1000, rec.arm_diameter_mm / 1000
+    sign.update(arm_length_m=arm, arm_length_lo_m=arm - 0.15, arm_length_hi_m=arm + 0.15,
+                arm_diameter_m=dia, arm_diameter_lo_m=dia * 0.95, arm_diameter_hi_m=dia * 1.05)
+    parts += [{"sign_id": est.sign_id, "part_id": f"{est.sign_id}-arm-{i}", "part": "arm", "source": "detected",
+               "diameter_m": d, "length_m": n} for i, (d, n) in enumerate([(dia, arm - 0.3), (dia * 0.6, arm - 0.28)])]
+    conflicts: list[str] = []
+    s = spec_from_rows(sign, parts, design=rec, conflicts=conflicts)
+    assert conflicts == [] and (s.arm_length, s.arm_diameter) == (arm, dia)
+    assert s.info("arm_length").source == "detected"
+    assert s.info("arm_length").interval() == pytest.approx([arm - 0.15, arm + 0.15])
+    sign["arm_length_m"] = arm + 1.0  # an edit outside the interval: it wins, and the parts disagree
+    s = spec_from_rows(sign, parts, design=rec, conflicts=conflicts)
+    assert s.arm_length == arm + 1.0 and s.info("arm_length").source == "annotated"
+    assert len(conflicts) == 1 and f"signs.arm_length_m = {arm + 1.0:.4f} m but parts gives {arm - 0.3:.4f} m" in conflicts[0]
+    del sign["arm_length_lo_m"], sign["arm_length_hi_m"]  # a value without an interval: written by hand
+    s = spec_from_rows(sign, [p for p in parts if p["part"] != "arm"], design=rec)
+    assert s.arm_length == arm + 1.0 and s.info("arm_length").source == "annotated"

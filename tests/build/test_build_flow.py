@@ -321,3 +321,24 @@ def test_demo_output_loads_in_duckdb(prefect_api_url, tmp_path):
     assert n >= 1
     assert n == len(list((out / "assets").glob("*.glb"))) + duckdb.sql(
         f"SELECT count(*) FROM '{out / 'signs.parquet'}' WHERE asset IS NULL").fetchall()[0][0]
+
+
+def test_an_unedited_rebuild_gives_back_the_builds_assets_byte_for_byte(clean_run, tmp_path):
+    # the signs row carries every sign-level value the asset was made from (arm values and the
+    # intervals included): before, the rebuild took the arms from the first detected arm row
+    # (a one-arm sign with two arm detections, lengths of 6.8 m for a 4.75 m arm) and refused
+    # or changed assets no one had edited
+    from flows.assets import rebuild_task
+
+    copy = tmp_path / "copy"
+    shutil.copytree(clean_run, copy)
+    rep = rebuild_task.fn(str(copy), False, None, None)
+    built = sorted(p.name for p in (clean_run / "assets").glob("*.glb"))
+    assert built and rep["failures"] == [] and rep["conflicts"] == [] and rep["rebuilt"] == len(built)
+    for name in built:
+        assert (copy / "assets" / name).read_bytes() == (clean_run / "assets" / name).read_bytes(), name
+    for table in ("signs", "signals"):
+        assert _rows(copy, table) == _rows(clean_run, table)
+    signs = pq.read_table(clean_run / "signs.parquet").to_pylist()
+    with_arms = [s for s in signs if s["structure_type"] in ("cantilever_l", "cantilever_f", "gantry")]
+    assert with_arms and all(s["arm_length_lo_m"] <= s["arm_length_m"] <= s["arm_length_hi_m"] for s in with_arms)

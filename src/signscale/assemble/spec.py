@@ -48,8 +48,6 @@ ROW_OVERRIDES: dict[str, str] = {
     "column_count": "column_count",
     "column_spacing_m": "column_spacing",
     "arm_count": "arm_count",
-    "arm_diameter_m": "arm_diameter",
-    "arm_length_m": "arm_length",
     "arm_spacing_m": "arm_spacing",
     "edge_to_column_m": "edge_to_column",
 }
@@ -343,6 +341,20 @@ def _design_layout(rec: DesignRecord, board_w: float, board_h: float, clearance:
     return out
 
 
+def _json_default(o: Any) -> Any:
+    """JSON for what a basis detail may hold besides plain values: NumPy arrays and numbers."""
+    if hasattr(o, "tolist"):  # a NumPy array or number
+        return o.tolist()
+    return str(o)
+
+
+def basis_detail_json(detail: Mapping[str, Any] | None) -> str:
+    """A basis detail as ``signs.basis_detail`` stores it: JSON, keys sorted. The build's asset
+    takes its extras from this same text (:func:`spec_from_estimate`), so a rebuild from the
+    tables writes the same extras."""
+    return json.dumps(dict(detail or {}), default=_json_default, sort_keys=True)
+
+
 def _basis_detail(v: Any) -> dict[str, Any]:
     if v is None:
         return {}
@@ -458,6 +470,28 @@ def spec_from_design(rec: DesignRecord, *, sign_id: str | None = None) -> Struct
                     basis_detail={"design_id": rec.design_id, "source": rec.source}, status="fallback")
 
 
+#: The sign-level dimensions (the sizing engine's resolved values, ``SignEstimate`` attributes of
+#: these names): their ``signs`` column and the part whose first row's source they carry.
+SIGN_LEVEL: dict[str, tuple[str, str]] = {
+    "board_width": ("board_width_m", "board"), "board_height": ("board_height_m", "board"),
+    "column_diameter": ("column_diameter_m", "column"), "column_height": ("column_height_m", "column"),
+    "arm_diameter": ("arm_diameter_m", "arm"), "arm_length": ("arm_length_m", "arm"),
+    "clearance": ("clearance_m", "board"),
+}
+
+
+def _sign_level_source(dim: str, src: str, detail: Mapping[str, Any]) -> tuple[str, str | None]:
+    """The source and note of a sign-level value whose part gives ``src``: a measured
+    clearance combined with the design record's (see ``size.estimate._clearance``) is the
+    record's when it carries most of the weight, else the board's own source."""
+    clr = detail.get("clearance") if dim == "clearance" else None
+    if not (isinstance(clr, Mapping) and clr.get("source") in PART_SOURCES):
+        return src, None
+    note = (f"measured, weight {clr.get('measurement_weight')} against the design record's"
+            if clr.get("design_prior") else "measured (no design record to combine it with)")
+    return ("design" if clr["source"] == "design" else src), note
+
+
 def spec_from_estimate(est: Any, *, lat: float | None = None, lon: float | None = None,
                        heading_deg: float | None = None) -> StructureSpec:
     """The asset spec of a :class:`signscale.size.model.SignEstimate`.
@@ -483,22 +517,11 @@ def spec_from_estimate(est: Any, *, lat: float | None = None, lon: float | None 
         return p.source if p is not None and p.source in PART_SOURCES else default
 
     b = _Builder(sid)
-    for dim, attr, part in (("board_width", "board_width", "board"), ("board_height", "board_height", "board"),
-                            ("column_diameter", "column_diameter", "column"),
-                            ("column_height", "column_height", "column"),
-                            ("arm_diameter", "arm_diameter", "arm"), ("arm_length", "arm_length", "arm"),
-                            ("clearance", "clearance", "board")):
-        iv = getattr(est, attr, None)
+    detail = getattr(est, "basis_detail", None) or {}
+    for dim, (_, part) in SIGN_LEVEL.items():
+        iv = getattr(est, dim, None)
         if iv is not None and _num(iv.value) is not None:
-            src, note = part_src(part, board_src if part == "board" else "detected"), None
-            clr = (getattr(est, "basis_detail", None) or {}).get("clearance") if dim == "clearance" else None
-            if isinstance(clr, Mapping) and clr.get("source") in PART_SOURCES:
-                # a measured clearance combined with the design record's (see size.estimate._clearance):
-                # the record's when it carries most of the weight, else the board's own source
-                if clr["source"] == "design":
-                    src = "design"
-                note = (f"measured, weight {clr.get('measurement_weight')} against the design record's"
-                        if clr.get("design_prior") else "measured (no design record to combine it with)")
+            src, note = _sign_level_source(dim, part_src(part, board_src if part == "board" else "detected"), detail)
             b.put(dim, _num(iv.value), _iv_info(iv, src, note))
     part_dims = {"column": (("diameter", "column_diameter"), ("length", "column_height"),
                             ("height", "column_height")),
@@ -510,7 +533,7 @@ def spec_from_estimate(est: Any, *, lat: float | None = None, lon: float | None 
                 src = p.source if p.source in PART_SOURCES else "detected"
                 b.put(dim, _num(iv.value), _iv_info(iv, src, note=f"part {p.part_id}"))
     return b.finish(getattr(est, "structure_type", None), getattr(est, "road_class", None), rec, {},
-                    basis=est.basis or "", basis_detail=dict(getattr(est, "basis_detail", None) or {}),
+                    basis=est.basis or "", basis_detail=json.loads(basis_detail_json(detail)),
                     status=getattr(est, "status", "ok"), lat=_num(lat), lon=_num(lon),
                     heading_deg=_num(heading_deg))
 
@@ -522,10 +545,13 @@ def spec_from_rows(sign_row: Mapping[str, Any], part_rows: Iterable[Mapping[str,
 
     Args:
         sign_row: a row of schema ``signs`` (dict). Used: ``sign_id, structure_type,
-            road_class, design_id, basis, basis_detail, status, board_width_m,
-            board_height_m`` (+ ``_lo_m/_hi_m``), ``column_diameter_m, column_height_m,
-            clearance_m, lat, lon, heading_deg`` and the optional overrides of
-            :data:`ROW_OVERRIDES`.
+            road_class, design_id, basis, basis_detail, status``, the sign-level values of
+            :data:`SIGN_LEVEL` (``board_width_m`` ... ``arm_length_m``, ``clearance_m``, each
+            with ``_lo_m/_hi_m``), ``lat, lon, heading_deg`` and the optional overrides of
+            :data:`ROW_OVERRIDES`. A sign-level value within its own interval is the sizing's
+            resolved value, as the build made its asset from it (the build's source and
+            interval; parts rows that differ are the evidence it was resolved from); one
+            outside it, or without an interval, is compared with the parts rows (below).
         part_rows: rows of schema ``parts``; rows of other signs are ignored. Used: rows
             with ``part`` ``column`` (``diameter_m``, ``length_m`` or ``height_m`` = its
             height) and ``arm`` (``diameter_m``, ``length_m``), with their ``_lo_m/_hi_m``
@@ -533,9 +559,10 @@ def spec_from_rows(sign_row: Mapping[str, Any], part_rows: Iterable[Mapping[str,
         design: the design record named by ``sign_row['design_id']``; needed for every
             layout value the rows do not give. ``None``: looked up by id in the bundled
             design catalog (:func:`bundled_design`).
-        conflicts: if given, one message is appended per dimension whose sign-level and
-            part-level values differ (the sign-level value wins; it is then treated as an
-            edit: source ``annotated``, no interval).
+        conflicts: if given, one message is appended per dimension whose sign-level value
+            (outside its interval, or without one) and part-level value differ (the
+            sign-level value wins; it is then treated as an edit: source ``annotated``, no
+            interval).
 
     Raises:
         SpecError: naming the sign and the column that is missing or unusable.
@@ -556,6 +583,10 @@ def spec_from_rows(sign_row: Mapping[str, Any], part_rows: Iterable[Mapping[str,
     status = sign_row.get("status") or "ok"
     fallback = status == "fallback"
     mine = [dict(r) for r in part_rows if r.get("sign_id") == sid]
+    first_src: dict[str, str] = {}  # part → the source of its first row in table order, as the build takes it
+    for r in mine:
+        if r.get("source") in PART_SOURCES:
+            first_src.setdefault(str(r.get("part")), r["source"])
     mine.sort(key=lambda r: str(r.get("part_id") or ""))
 
     # part-level values: dim -> (value, DimInfo)
@@ -575,11 +606,9 @@ def spec_from_rows(sign_row: Mapping[str, Any], part_rows: Iterable[Mapping[str,
                                          note=f"part {r.get('part_id')}"))
 
     b = _Builder(str(sid))
+    detail = _basis_detail(sign_row.get("basis_detail"))
     # sign-level values
-    sign_cols = {"board_width": "board_width_m", "board_height": "board_height_m",
-                 "column_diameter": "column_diameter_m", "column_height": "column_height_m",
-                 "clearance": "clearance_m"}
-    for dim, col in sign_cols.items():
+    for dim, (col, kind) in SIGN_LEVEL.items():
         v = _num(sign_row.get(col))
         if col in sign_row and sign_row.get(col) is not None and v is None:
             raise SpecError(f"{who}: column {col!r} = {sign_row.get(col)!r} is not a finite number")
@@ -587,6 +616,13 @@ def spec_from_rows(sign_row: Mapping[str, Any], part_rows: Iterable[Mapping[str,
             continue
         lo, hi = _num(sign_row.get(col.replace("_m", "_lo_m"))), _num(sign_row.get(col.replace("_m", "_hi_m")))
         pv = part_vals.get(dim)
+        if lo is not None and hi is not None and lo - _VALUE_TOL <= v <= hi + _VALUE_TOL:
+            # the sizing's resolved value with its interval, as a build writes it: the parts rows
+            # are the evidence it was resolved from, and may differ from it
+            default = ("design" if fallback else "detected") if kind == "board" else "detected"
+            src, note = _sign_level_source(dim, first_src.get(kind, default), detail)
+            b.put(dim, v, DimInfo(src, lo, hi, note))
+            continue
         if pv is not None and abs(pv[0] - v) > _VALUE_TOL:
             if conflicts is not None:
                 conflicts.append(f"{who}: signs.{col} = {v:.4f} m but parts gives {pv[0]:.4f} m "
@@ -597,6 +633,8 @@ def spec_from_rows(sign_row: Mapping[str, Any], part_rows: Iterable[Mapping[str,
         else:
             if dim.startswith("board"):
                 src = "design" if fallback else "detected"
+            elif dim.startswith("arm") and (lo is None or hi is None):
+                src = "annotated"  # builds write arm values with their interval (since session 28): an edit
             elif design is not None and abs(v - _design_value(design, dim)) < _VALUE_TOL:
                 src = "design"
             else:

@@ -8,7 +8,6 @@ process that dies on an image is recorded as ``worker`` by :mod:`.workers`).
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import sys
 import threading
@@ -19,6 +18,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from ..assemble.spec import basis_detail_json
 from ..hashing import stat_stamp, sha256_file_stamped
 from ..workspace import RunDir
 from .cameras import CameraTable
@@ -210,7 +210,8 @@ def fail_result(res: ImageResult, stage: str, error: str, message: str) -> Image
 
 
 def _iv(iv, attr: str = "value"):
-    return None if iv is None else float(getattr(iv, attr))
+    v = None if iv is None else getattr(iv, attr)
+    return None if v is None else float(v)
 
 
 def sign_row(est, image: str, sha: str, asset: str | None, camera_source: str, geo: dict | None) -> dict:
@@ -229,18 +230,18 @@ def sign_row(est, image: str, sha: str, asset: str | None, camera_source: str, g
         "asset": asset, "status": est.status, "size_class": est.size_class,
         "char_height_mm": est.char_height_mm, "confidence": est.confidence,
         "camera_source": camera_source, "board_quad": quad,
-        "basis_detail": json.dumps(est.basis_detail, default=_json_default, sort_keys=True),
+        "basis_detail": basis_detail_json(est.basis_detail),
         "lat": (geo or {}).get("lat"), "lon": (geo or {}).get("lon"), "heading_deg": (geo or {}).get("heading_deg"),
         "input_sha256": sha,
+        **{f"{dim}{end}": _iv(getattr(est, dim, None), attr)
+           for dim in ("column_diameter", "column_height", "clearance") for end, attr in _BOUNDS},
+        **{f"{dim}{end}": _iv(getattr(est, dim, None), attr)
+           for dim in ("arm_diameter", "arm_length") for end, attr in (("_m", "value"),) + _BOUNDS},
     }
 
 
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    return str(o)
+#: the interval columns of a sign-level value: suffix, Interval attribute
+_BOUNDS = (("_lo_m", "lo"), ("_hi_m", "hi"))
 
 
 def part_rows(est) -> list[dict]:
