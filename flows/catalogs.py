@@ -14,7 +14,7 @@ from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 
-from signscale import workspace
+from signscale import schema, workspace
 from signscale.catalogs import CatalogError, compile_catalog
 from signscale.catalogs.io import KINDS
 from signscale.catalogs.validate import detect_kind, read_rows, validate_catalog, validate_design_catalog, \
@@ -70,8 +70,9 @@ def validate_task(kind: str, csv_path: str, parts_csv: str | None) -> list[str]:
 
 
 @task(cache_policy=NO_CACHE)
-def compile_task(kind: str, csv_path: str, parquet_path: str) -> int:
-    return compile_catalog(csv_path, parquet_path, KINDS[kind]).num_rows
+def compile_task(kind: str, csv_path: str):
+    """The catalog's table, as validation read it (written by the flow once all are compiled)."""
+    return compile_catalog(csv_path, None, KINDS[kind])
 
 
 @flow(name="catalog-build", log_prints=False)
@@ -101,10 +102,11 @@ def catalog_build_flow(src: str | None = None, out: str | None = None) -> dict:
         raise CatalogError(f"catalog build refused, {len(problems)} problem(s): " + "; ".join(problems),
                            problems)
     report: dict = {"catalogs": [], "problems": []}
-    for kind, csv_path, pq_path in jobs:
-        n = compile_task(kind, str(csv_path), str(pq_path))
-        report["catalogs"].append({"kind": kind, "src": str(csv_path), "out": str(pq_path), "rows": n})
-        logger.info("compiled %s (%d rows) -> %s", csv_path, n, pq_path)
+    tables = [compile_task(kind, str(csv_path)) for kind, csv_path, _ in jobs]  # all, before any is written
+    for (kind, csv_path, pq_path), table in zip(jobs, tables):
+        schema.write_table(table, pq_path, KINDS[kind])
+        report["catalogs"].append({"kind": kind, "src": str(csv_path), "out": str(pq_path), "rows": table.num_rows})
+        logger.info("compiled %s (%d rows) -> %s", csv_path, table.num_rows, pq_path)
     lines = ["# Catalog build", "", "| kind | source | output | rows |", "|---|---|---|---|"]
     lines += [f"| {c['kind']} | {c['src']} | {c['out']} | {c['rows']} |" for c in report["catalogs"]]
     create_markdown_artifact(key="catalog-build", markdown="\n".join(lines), description="signscale catalog build")

@@ -33,8 +33,8 @@ def read_validate_task(sources: list[cv.SourceFile], fmt: str,
 
 
 @task(cache_policy=NO_CACHE)
-def write_native_task(merged: ValidationResult, out: str) -> dict:
-    return cv.write_native_set(merged, out)
+def write_native_task(merged: ValidationResult, out: str, sources: list[str]) -> dict:
+    return cv.write_native_set(merged, out, sources)
 
 
 @task(cache_policy=NO_CACHE)
@@ -74,7 +74,7 @@ def convert_flow(src: str, fmt: str, out: str, images: str | None = None, label_
             results.append(r)
             ignored.update(ign)
     merged = merge_results(results)
-    outputs = write_native_task(merged, out)
+    outputs = write_native_task(merged, out, [str(s.path) for s in sources])
     datasets = write_datasets_task(merged, out, long_side)
     report = cv.build_report(merged, src=str(src), fmt=fmt, out=str(out), files=[str(s.path) for s in sources],
                              ignored=dict(ignored), datasets=datasets, outputs=outputs)

@@ -346,6 +346,12 @@ def _lossless(src: pa.DataType, dst: pa.DataType) -> bool:
     return False
 
 
+def type_problem(src: pa.DataType, dst: pa.DataType) -> str | None:
+    """Why a column of type ``src`` cannot be read as the schema's ``dst`` (None when it can
+    be, losslessly): what :func:`validate` refuses."""
+    return None if _lossless(src, dst) else f"type {src}, expected {dst}"
+
+
 def validate(table: pa.Table, name: str) -> pa.Table:
     """Check ``table`` against schema ``name``; return it cast to the schema (extras kept).
 
@@ -364,8 +370,9 @@ def validate(table: pa.Table, name: str) -> pa.Table:
             problems.append(f"column {field.name!r}: missing (expected {field.type})")
             continue
         col = table.column(field.name)
-        if not _lossless(col.type, field.type):
-            problems.append(f"column {field.name!r}: type {col.type}, expected {field.type}")
+        why = type_problem(col.type, field.type)
+        if why:
+            problems.append(f"column {field.name!r}: {why}")
             continue
         try:
             col = col.cast(field.type)

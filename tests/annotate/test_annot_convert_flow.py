@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pyarrow.parquet as pq
 import pytest
 
 import annot_fixtures as fx
@@ -74,6 +75,28 @@ def test_convert_native_in_place(tmp_path):
     rep = cv.convert(tmp_path / "ds", "native", tmp_path / "ds")
     assert rep["invalid"] == [] and rep["valid_parts"] == 4
     assert (tmp_path / "ds" / "images" / "scene_a.jpg").stat().st_ino == before
+
+
+
+def test_converting_in_place_never_replaces_the_source_annotations(tmp_path):
+    # before, the in-place conversion rewrote annotations.json with the valid parts only: the
+    # invalid ones, the annotator's to fix, were gone for good
+    src, _ = _cvat_folder(tmp_path)
+    cv.convert(src, "cvat", tmp_path / "ds", images=src / "imgs")
+    ann = tmp_path / "ds" / "annotations.json"
+    doc = json.loads(ann.read_text())
+    part = doc["images"][0]["parts"][0]
+    doc["images"][0]["parts"].append({**part, "id": "broken", "quad": part["quad"][:3]})  # 3 points
+    ann.write_text(json.dumps(doc))
+    before = ann.read_bytes()
+    rep = cv.convert(tmp_path / "ds", "native", tmp_path / "ds")
+    assert ann.read_bytes() == before and rep["outputs"]["annotations_kept"] is True
+    assert [i["part_id"] for i in rep["invalid"]] == ["broken"] and rep["valid_parts"] == 4
+    assert any("kept as it is" in n for n in rep["notes"])
+    assert len(pq.read_table(tmp_path / "ds" / "annotations.parquet")) == 4
+    other = cv.convert(tmp_path / "ds", "native", tmp_path / "copy")  # elsewhere: the valid set is written
+    assert other["outputs"]["annotations_kept"] is False
+    assert "broken" not in (tmp_path / "copy" / "annotations.json").read_text()
 
 
 @pytest.mark.parametrize("kwargs,match", [

@@ -227,3 +227,33 @@ def test_reconvert_replaces_stale_files(converted, tmp_path):
     cv.convert(src, "native", out)
     assert len(list(_pairs(DatasetDir(out).yolo_scene))) == 2
     assert not [p for p in (out / "yolo").iterdir() if p.name.startswith(".")]
+
+
+def test_crop_names_never_collide_and_stay_short(tmp_path):
+    # a.jpg and a.png (one stem), board ids "b 1" and "b/1" (one token), a 250-character image
+    # name: before, crops overwrote each other (crops.json listing 5 crops of 3 files) and the
+    # long name stopped the conversion with OSError (file name too long)
+    rng = np.random.default_rng(3)
+    root = tmp_path / "src"
+    (root / "images").mkdir(parents=True)
+    long = "x" * 246 + ".jpg"  # its crop <stem>__board-0.jpg: 259 bytes
+    images = []
+    for name, ids in (("a.jpg", ["b"]), ("a.png", ["b"]), ("c.jpg", ["b 1", "b/1"]), (long, ["board-0"])):
+        img, parts = _scene(0, rng)
+        cv2.imwrite(str(root / "images" / name), img)
+        board = parts[0]
+        board_parts = [{**board, "id": i, "sign": f"s-{i}"} for i in ids]
+        images.append({"image": name, "width": W, "height": H, "parts": board_parts + parts[1:3]})
+    (root / "annotations.json").write_text(json.dumps({"format": "signscale-native", "version": 1, "images": images}))
+    report = cv.convert(root, "native", tmp_path / "out")
+    for key, listing in (("board", "crops.json"), ("structure", "windows.json")):
+        ds = DatasetDir(tmp_path / "out").yolo_board if key == "board" else DatasetDir(tmp_path / "out").yolo_structure
+        crops = json.loads((ds / listing).read_text())
+        files = sorted(p.relative_to(ds).as_posix() for p in (ds / "images").rglob("*.jpg"))
+        assert len(crops) == 5 == report["datasets"][key]["crops"] == len(files), (key, files)
+        assert sorted(c["crop"] for c in crops) == files
+        assert {(c["image"], c["board_id"]) for c in crops} == {
+            ("a.jpg", "b"), ("a.png", "b"), ("c.jpg", "b 1"), ("c.jpg", "b/1"), (long, "board-0")}
+        assert all(len(f.rsplit("/", 1)[-1].encode()) <= 215 for f in files)
+        labels = sorted(p for p in (ds / "labels").rglob("*.txt"))
+        assert len(labels) == 5

@@ -7,6 +7,7 @@ import shutil
 import pyarrow.parquet as pq
 import pytest
 
+from catalog_edits import edit_cell
 from signscale import schema, workspace
 from signscale.catalogs import CatalogError
 from flows.catalogs import catalog_build_flow, plan_build
@@ -93,3 +94,33 @@ def test_cli_build(prefect_harness, src_dir, tmp_path, capsys):
     assert main(["catalog", "build", "--src", str(src_dir / "bad.csv"), "--out", str(out)]) != 0
     err = capsys.readouterr().err
     assert "unknown road class 'urban'" in err and "unknown part 'sign'" in err
+
+
+def test_the_compiled_catalog_holds_what_validation_read(prefect_harness, src_dir, tmp_path):
+    # before, the compiler read the CSV with pyarrow: a padded ' general ' was stored padded (and
+    # its row matched no lookup), 'yes' and '1.0' passed validation and then failed the build
+    edit_cell(src_dir / "parts_catalog.csv", 2, "road_class", " general ")
+    edit_cell(src_dir / "parts_catalog.csv", 3, "confirmed", "yes")
+    edit_cell(src_dir / "design_catalog.csv", 2, "column_count", "1.0")
+    out = tmp_path / "out"
+    catalog_build_flow(src=str(src_dir), out=str(out))
+    parts = schema.read_table(out / "parts_catalog.parquet", "parts_catalog").to_pylist()
+    assert parts[0]["road_class"] == "general" and parts[1]["confirmed"] is True
+    assert schema.read_table(out / "design_catalog.parquet", "design_catalog").to_pylist()[0]["column_count"] == 1
+
+
+def test_a_failing_catalog_build_writes_neither_catalog(prefect_harness, src_dir, tmp_path, monkeypatch):
+    import flows.catalogs as fc
+
+    out = tmp_path / "out"
+    real = fc.compile_catalog
+
+    def design_fails(src, dst, name):
+        if name == "design_catalog":
+            raise OSError("disk gone")
+        return real(src, dst, name)
+
+    monkeypatch.setattr(fc, "compile_catalog", design_fails)
+    with pytest.raises(OSError, match="disk gone"):
+        catalog_build_flow(src=str(src_dir), out=str(out))
+    assert not out.exists() or not any(out.iterdir())  # the parts catalog was not written first

@@ -7,7 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from catalog_edits import edit_cell
+from signscale import workspace
 from signscale.catalogs import validate_design_catalog, validate_parts_catalog
+from signscale.catalogs.validate import validate_catalog
 from signscale.catalogs.design_rules import generate_design_rows
 from signscale.catalogs.io import rows_to_csv_text
 from signscale.catalogs.parts_rules import generate_parts_rows
@@ -208,3 +211,39 @@ def test_parquet_and_table_inputs_report_rows(tmp_path):
     assert out == [f"design.parquet row 5 (id {rows[4]['design_id']}): clearance_mm 500 < 1000 for a roadside structure"]
     table = pa.Table.from_pylist(rows)
     assert [p.line for p in validate_design_catalog(table)] == [5]
+
+
+def workspace_catalog(name: str) -> Path:
+    return workspace.catalogs_dir() / name
+
+
+def test_parquet_column_types_are_checked_as_loading_checks_them(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from signscale.catalogs import load_parts_catalog
+
+    t = pq.read_table(workspace_catalog("parts_catalog.parquet"))
+    bad = t.set_column(t.column_names.index("value_mm"), "value_mm", t.column("value_mm").cast(pa.string()))
+    p = tmp_path / "parts_catalog.parquet"
+    pq.write_table(bad, p)
+    problems = [str(x) for x in validate_catalog(p)]
+    assert problems == ["parts_catalog.parquet: column value_mm: type string, expected double"]
+    with pytest.raises(Exception, match="type string, expected double"):
+        load_parts_catalog(p)
+
+
+@pytest.mark.parametrize("name", ["parts_catalog.csv", "design_catalog.csv"])
+def test_a_catalog_with_no_rows_is_a_problem(tmp_path, name):
+    header = workspace_catalog(name).read_text().splitlines()[0]
+    (tmp_path / name).write_text(header + "\n")
+    assert [str(p) for p in validate_catalog(tmp_path / name)] == [f"{name}: the catalog has no rows"]
+
+
+def test_a_unicode_line_separator_inside_a_cell_is_not_a_line_break(tmp_path):
+    p = tmp_path / "design_catalog.csv"
+    p.write_text(workspace_catalog("design_catalog.csv").read_text())
+    edit_cell(p, 2, "source", "one line\u2028and more")
+    edit_cell(p, 4, "clearance_mm", "4200")
+    problems = [str(p) for p in validate_catalog(tmp_path / "design_catalog.csv")]
+    assert len(problems) == 1 and " line 4 " in problems[0] and "clearance_mm" in problems[0]

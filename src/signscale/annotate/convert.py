@@ -28,7 +28,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 from .. import schema, vocab
 from ..workspace import DatasetDir, PathEscapeError, safe_join
@@ -167,13 +167,20 @@ def load_and_validate(source: SourceFile, fmt: str, label_map: LabelMap | None =
     return res, dict(rr.ignored)
 
 
-def write_native_set(merged: ValidationResult, out: str | Path) -> dict[str, str]:
+def write_native_set(merged: ValidationResult, out: str | Path, sources: Iterable[str | Path] = ()
+                     ) -> dict[str, Any]:
     """Write images, ``annotations.json``, ``annotations.parquet`` and ``invalid.parquet`` to ``out``.
 
+    ``sources``: the annotation files read. Where ``out``'s ``annotations.json`` is one of them
+    (a native dataset converted in place), it is kept as it is: it holds the invalid parts too,
+    for the annotator to fix, and a conversion never replaces what it read.
+
     Returns:
-        ``{"annotations": path, "annotations_table": path, "invalid": path, "images": path}``.
+        ``{"annotations": path, "annotations_table": path, "invalid": path, "images": path,
+        "annotations_kept": whether annotations.json was the source and kept}``.
     """
     ds = DatasetDir(Path(out))
+    kept = ds.annotations.resolve() in {Path(f).resolve() for f in sources}
     ds.root.mkdir(parents=True, exist_ok=True)
     # what a killed conversion left half-written: temporaries whose writer is gone
     schema.remove_stale_temporaries(ds.root, [p.name for p in ds.converted()])
@@ -184,11 +191,12 @@ def write_native_set(merged: ValidationResult, out: str | Path) -> dict[str, str
     aset = merged.valid
     aset.meta = {**{k: v for k, v in aset.meta.items() if k != "images_root"}, "images_root": "images",
                  "source_format": aset.source_format}
-    native.save(aset, ds.annotations)
+    if not kept:
+        native.save(aset, ds.annotations)
     schema.write_table(native.to_table(aset), ds.annotations_table, "annotations")
     schema.write_table([i.to_dict() for i in merged.issues], ds.invalid, "invalid")
     return {"annotations": str(ds.annotations), "annotations_table": str(ds.annotations_table),
-            "invalid": str(ds.invalid), "images": str(ds.images)}
+            "invalid": str(ds.invalid), "images": str(ds.images), "annotations_kept": kept}
 
 
 def write_datasets(merged: ValidationResult, out: str | Path, long_side: int = 640) -> dict[str, Any]:
@@ -203,7 +211,7 @@ def write_datasets(merged: ValidationResult, out: str | Path, long_side: int = 6
 
 def build_report(merged: ValidationResult, *, src: str, fmt: str, out: str, files: list[str],
                  ignored: dict[str, int], datasets: dict[str, Any] | None = None,
-                 outputs: dict[str, str] | None = None) -> dict[str, Any]:
+                 outputs: dict[str, Any] | None = None) -> dict[str, Any]:
     """The conversion report (JSON-serialisable).
 
     Keys: ``source``, ``format``, ``out``, ``files`` (read), ``malformed_files``, ``images``
@@ -230,6 +238,9 @@ def build_report(merged: ValidationResult, *, src: str, fmt: str, out: str, file
         notes += [f"{key}: {n}" for n in d.get("notes", [])]
         notes += [f"{key}: board {f['board_id']} of {f['image']} not rectified: {f['message']}"
                   for f in d.get("failed", [])]
+    if (outputs or {}).get("annotations_kept"):
+        notes.append(f"annotations.json is the source read and is kept as it is (converted in place): "
+                     f"its {len(issues)} invalid item(s) stay in it to be fixed; annotations.parquet holds the valid set")
     return {
         "source": src, "format": fmt, "out": out, "files": files,
         "malformed_files": sum(1 for i in issues if i["error"] == "malformed_file"),
@@ -288,7 +299,7 @@ def convert(src: str | Path, fmt: str, out: str | Path, images: str | Path | Non
         results.append(r)
         ignored.update(ign)
     merged = merge_results(results)
-    outputs = write_native_set(merged, out)
+    outputs = write_native_set(merged, out, [s.path for s in sources])
     datasets = write_datasets(merged, out, long_side)
     report = build_report(merged, src=str(src), fmt=fmt, out=str(out), files=[str(s.path) for s in sources],
                           ignored=dict(ignored), datasets=datasets, outputs=outputs)

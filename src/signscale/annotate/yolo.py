@@ -44,6 +44,7 @@ files of an earlier run remain.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import json
 import os
@@ -242,6 +243,28 @@ def _safe_token(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", s)[:80] or "board"
 
 
+#: The longest crop file name, in bytes (file systems allow 255; a tag may follow).
+_CROP_NAME_MAX = 200
+
+
+def _crop_name(stem: str, image: str, board_id: str, used: set[str]) -> str:
+    """The path of a board's crop in its split folder: ``<image stem>__<board id>.jpg``,
+    unique in the dataset. Where two boards would share it (``a.jpg`` and ``a.png``; ids
+    ``"b 1"`` and ``"b/1"``, which make the same token; ids alike in their first 80
+    characters), or where the file name would be too long, a tag of the image name and board
+    id is added, so no crop overwrites another."""
+    p = PurePosixPath(f"{stem}__{_safe_token(board_id)}")
+    tag = hashlib.sha256(f"{image}\0{board_id}".encode()).hexdigest()[:10]
+    name = p.name
+    if len(name.encode()) > _CROP_NAME_MAX:
+        name = name.encode()[:_CROP_NAME_MAX - 11].decode("utf-8", "ignore") + "_" + tag
+    rel = str(p.with_name(name))
+    if rel in used:
+        rel = f"{rel}_{tag}"
+    used.add(rel)
+    return rel + ".jpg"
+
+
 def _split_folders(root: Path) -> None:
     for s in SPLITS:
         (root / "images" / s).mkdir(parents=True)
@@ -304,6 +327,7 @@ def write_board_dataset(aset: AnnotationSet, images: dict[str, ImageInfo], board
     summ = _empty_summary(board_dir, names)
     summ["crops"], summ["failed"] = 0, []
     crops: list[dict[str, Any]] = []
+    used: set[str] = set()
     with _staged(board_dir) as tmp:
         _split_folders(tmp)
         for im, split, photo, boards, stem in _board_photos(aset, images, summ):
@@ -326,7 +350,7 @@ def write_board_dataset(aset: AnnotationSet, images: dict[str, ImageInfo], board
                     box = _box(uv, 1.0, 1.0) if np.all(np.isfinite(uv)) else None
                     if box is not None:
                         labels.append((p.part, box))
-                rel = _write_crop(tmp, split, f"{stem}__{_safe_token(b.part_id)}.jpg", crop, labels, cls, summ,
+                rel = _write_crop(tmp, split, _crop_name(stem, im.image, b.part_id, used), crop, labels, cls, summ,
                                   im.image, b.part_id, jpeg_quality)
                 if rel is None:
                     continue
@@ -357,6 +381,7 @@ def write_structure_dataset(aset: AnnotationSet, images: dict[str, ImageInfo], s
     summ = _empty_summary(structure_dir, names)
     summ["crops"], summ["failed"] = 0, []
     windows: list[dict[str, Any]] = []
+    used: set[str] = set()
     with _staged(structure_dir) as tmp:
         _split_folders(tmp)
         for im, split, photo, boards, stem in _board_photos(aset, images, summ):
@@ -369,7 +394,7 @@ def write_structure_dataset(aset: AnnotationSet, images: dict[str, ImageInfo], s
                     box = _box(win.to_crop(np.asarray(p.quad, dtype=float)), size, size)
                     if box is not None and min(box[2], box[3]) * size >= 1.0:  # pieces under 1 px dropped
                         labels.append((p.part, box))
-                rel = _write_crop(tmp, split, f"{stem}__{_safe_token(b.part_id)}.jpg", crop, labels, cls, summ,
+                rel = _write_crop(tmp, split, _crop_name(stem, im.image, b.part_id, used), crop, labels, cls, summ,
                                   im.image, b.part_id, jpeg_quality)
                 if rel is None:
                     continue

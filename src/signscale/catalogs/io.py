@@ -70,16 +70,19 @@ def write_catalog_csv(rows: Iterable[dict[str, Any]], path: str | os.PathLike, n
     return schema.atomic_write_text(path, rows_to_csv_text(rows, name))
 
 
-def compile_catalog(src: str | os.PathLike, out: str | os.PathLike, name: str) -> pa.Table:
-    """Read catalog CSV ``src`` with the schema's types and write it to Parquet ``out``.
-
-    Does not check the content (call :mod:`signscale.catalogs.validate` first).
+def compile_catalog(src: str | os.PathLike, out: str | os.PathLike | None, name: str) -> pa.Table:
+    """The valid catalog CSV ``src`` as a table of schema ``name``, read as its validation
+    reads it (:func:`~signscale.catalogs.validate.typed_rows`: cells stripped, ``yes`` true,
+    ``1.0`` an integer), written to Parquet ``out`` unless ``out`` is None.
 
     Raises:
-        SchemaError: a column is missing or a cell cannot be converted.
+        ValueError: the catalog has problems (call :mod:`signscale.catalogs.validate` first).
     """
-    table = schema.validate(schema.read_csv(src, name), name)
-    schema.write_table(table, out, name)
+    from .validate import typed_rows
+
+    table = schema.to_table(typed_rows(src, "parts" if name == "parts_catalog" else "design"), name)
+    if out is not None:
+        schema.write_table(table, out, name)
     return table
 
 

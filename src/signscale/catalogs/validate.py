@@ -33,6 +33,7 @@ Checks, design catalog (schema ``design_catalog``):
 from __future__ import annotations
 
 import csv
+import io
 import math
 import re
 from dataclasses import dataclass
@@ -140,7 +141,8 @@ def read_rows(src: Any, label: str | None = None) -> tuple[str, str, list[str], 
 
 def _read_csv_text(text: str, lab: str) -> tuple[str, str, list[str], list[tuple[int, dict]], list[Problem]]:
     problems: list[Problem] = []
-    reader = csv.reader(text.splitlines(keepends=True))
+    # lines end at \n, \r\n or \r only (str.splitlines also splits at U+2028, \x0c ... inside a cell)
+    reader = csv.reader(io.StringIO(text, newline=""))
     out: list[tuple[int, dict]] = []
     header: list[str] | None = None
     prev_end = 0
@@ -271,6 +273,63 @@ def _check_duplicates(lab: str, unit: str, seen: dict, key: Any, line: int, row_
 
 
 # ------------------------------------------------------------------ parts catalog
+def _arrow_schema(src: Any) -> pa.Schema | None:
+    """The column types of a Parquet or Table source (None for CSV and row dicts, whose cells
+    the row checks type)."""
+    if isinstance(src, pa.Table):
+        return src.schema
+    if isinstance(src, (str, Path)) and Path(src).suffix.lower() == ".parquet" and Path(src).is_file():
+        import pyarrow.parquet as pq
+        try:
+            return pq.read_schema(src)
+        except (pa.ArrowInvalid, OSError):
+            return None  # read_rows says why
+    return None
+
+
+def _read_checked(src: Any, label: str | None, sch: pa.Schema
+                  ) -> tuple[str, str, list[tuple[int, dict]], set[str], list[Problem]] | list[Problem]:
+    """What both catalogs check before their rows: the file reads, has columns (the schema's,
+    of its types where the file has types: Parquet, a Table) and rows. Returns ``(label,
+    unit, rows, absent columns, problems so far)``, or the problems alone when there are no
+    columns to check rows by."""
+    lab, unit, cols, rows, problems = read_rows(src, label)
+    if not cols:
+        return problems or [Problem(lab, None, None, None, "no columns")]
+    head, absent = _header_problems(lab, cols, sch)
+    problems += head
+    typed = _arrow_schema(src)
+    for field in sch if typed is not None else ():
+        if field.name in typed.names:
+            why = schema.type_problem(typed.field(field.name).type, field.type)
+            if why:
+                problems.append(Problem(lab, None, None, field.name, f"column {field.name}: {why}"))
+                absent.add(field.name)  # its cells are not read as that type
+    if not rows and not problems:
+        problems.append(Problem(lab, None, None, None, "the catalog has no rows"))
+    return lab, unit, rows, absent, problems
+
+
+def typed_rows(src: Any, kind: str) -> list[dict[str, Any]]:
+    """The rows of a valid catalog as its validation reads them (CSV cells stripped, typed as
+    the schema says: ``yes`` is true, ``1.0`` the integer 1): what ``catalog build`` compiles,
+    so the compiled catalog holds what was validated.
+
+    Raises:
+        ValueError: the catalog has problems (validate it first).
+    """
+    sch = schema.PARTS_CATALOG if kind == "parts" else schema.DESIGN_CATALOG
+    got = _read_checked(src, None, sch)
+    if isinstance(got, list) or got[4]:
+        raise ValueError(f"{src}: not a valid {kind} catalog (validate it first)")
+    lab, unit, rows, absent, problems = got
+    id_col = "id" if kind == "parts" else "design_id"
+    out = [_RowChecker(lab, unit, line, row, sch, absent, id_col, problems).values for line, row in rows]
+    if problems:
+        raise ValueError(f"{src}: not a valid {kind} catalog (validate it first): {problems[0]}")
+    return out
+
+
 def validate_parts_catalog(src: Any, label: str | None = None) -> list[Problem]:
     """Check a parts catalog (CSV / Parquet path, pyarrow Table or row dicts).
 
@@ -278,11 +337,10 @@ def validate_parts_catalog(src: Any, label: str | None = None) -> list[Problem]:
         Every problem found, in row order; empty when the catalog is valid.
     """
     sch = schema.PARTS_CATALOG
-    lab, unit, cols, rows, problems = read_rows(src, label)
-    if not cols:
-        return problems or [Problem(lab, None, None, None, "no columns")]
-    head, absent = _header_problems(lab, cols, sch)
-    problems += head
+    got = _read_checked(src, label, sch)
+    if isinstance(got, list):
+        return got
+    lab, unit, rows, absent, problems = got
     seen_id: dict = {}
     seen_key: dict = {}
     for line, row in rows:
@@ -355,11 +413,10 @@ def validate_design_catalog(src: Any, label: str | None = None, parts: Any = "bu
         Every problem found, in row order; empty when the catalog is valid.
     """
     sch = schema.DESIGN_CATALOG
-    lab, unit, cols, rows, problems = read_rows(src, label)
-    if not cols:
-        return problems or [Problem(lab, None, None, None, "no columns")]
-    head, absent = _header_problems(lab, cols, sch)
-    problems += head
+    got = _read_checked(src, label, sch)
+    if isinstance(got, list):
+        return got
+    lab, unit, rows, absent, problems = got
     classes = _size_classes_of(parts)
     seen_id: dict = {}
     mm_cols = [f.name for f in sch if f.name.endswith("_mm")]
