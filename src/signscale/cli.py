@@ -33,12 +33,26 @@ def _cmd_synth(a: argparse.Namespace) -> int:
     return 0
 
 
+def _check_out(a: argparse.Namespace) -> None:
+    """``--out`` is a folder or can be made: a file in the way fails before any reading."""
+    from signscale.workspace import check_output_folder
+    if getattr(a, "out", None):
+        check_output_folder(a.out)
+
+
 def _cmd_convert(a: argparse.Namespace) -> int:
     from flows.convert_annotations import convert_flow
     report = convert_flow(src=str(a.src), fmt=a.from_, out=str(a.out),
                           images=str(a.images) if a.images else None,
                           label_map=str(a.label_map) if a.label_map else None)
-    return 0 if report.get("valid_parts", 0) or not report.get("invalid") else 1
+    errors = ", ".join(f"{e} {n}" for e, n in sorted((report.get("errors") or {}).items()))
+    line = (f"{report['images']} image(s), {report['valid_parts']} valid part(s), {len(report['invalid'])} invalid "
+            f"item(s){f' ({errors})' if errors else ''}; report: {Path(a.out) / 'convert_report.json'}")
+    if report.get("valid_parts", 0) or not report.get("invalid"):
+        print(line)
+        return 0
+    print(f"signscale convert: nothing valid to convert: {line}", file=sys.stderr)
+    return 1
 
 
 def _train_arg(text: str) -> tuple[str, object]:
@@ -64,7 +78,8 @@ def _cmd_train(a: argparse.Namespace) -> int:
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
     from flows.evaluate import evaluate_flow
-    evaluate_flow(model=str(a.model), dataset=str(a.dataset), out=str(a.out) if a.out else None)
+    report = evaluate_flow(model=str(a.model), dataset=str(a.dataset), out=str(a.out) if a.out else None)
+    print(f"evaluation: {report['json']} and {report['parquet']}")
     return 0
 
 
@@ -126,7 +141,11 @@ def _cmd_asset(a: argparse.Namespace) -> int:
 
 def _cmd_suggest(a: argparse.Namespace) -> int:
     from flows.suggest import suggest_flow
-    suggest_flow(images=str(a.images), to=a.to, out=str(a.out), model=str(a.model) if a.model else None)
+    report = suggest_flow(images=str(a.images), to=a.to, out=str(a.out), model=str(a.model) if a.model else None)
+    failed = report.get("failed") or []
+    named = "; ".join(f"{f['image']}: {f['error']}" for f in failed[:3]) + ("; ..." if len(failed) > 3 else "")
+    print(f"{report['images']} image(s): {report['signs']} sign(s), {report['parts']} part(s) suggested, "
+          f"{len(failed)} image(s) not read{f' ({named})' if failed else ''}; written: {', '.join(report['written'])}")
     return 0
 
 
@@ -159,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True)
     s.add_argument("--images", type=Path)
     s.add_argument("--label-map", type=Path, help="JSON {tool label: signscale class}")
-    s.set_defaults(fn=_cmd_convert)
+    s.set_defaults(fn=_cmd_convert, check=_check_out)
 
     s = sub.add_parser("train", help="CPU training of a part detector, ONNX export, registry row")
     s.add_argument("dataset", type=Path, help="a dataset folder written by convert/synth, or a YOLO data.yaml")
@@ -186,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--model", type=Path, required=True)
     s.add_argument("dataset", type=Path)
     s.add_argument("--out", type=Path)
-    s.set_defaults(fn=_cmd_evaluate)
+    s.set_defaults(fn=_cmd_evaluate, check=_check_out)
 
     s = sub.add_parser("build", help="bulk sizing-to-mesh over an image folder")
     s.add_argument("images")
@@ -250,7 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--to", required=True, choices=["cvat", "labelstudio", "labelme"])
     s.add_argument("--out", type=Path, required=True)
     s.add_argument("--model", type=Path)
-    s.set_defaults(fn=_cmd_suggest)
+    s.set_defaults(fn=_cmd_suggest, check=_check_out)
 
     s = sub.add_parser("retrain", help="retrain when the annotation set changed; promote if not worse")
     s.add_argument("annotations", type=Path)

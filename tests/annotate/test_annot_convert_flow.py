@@ -64,8 +64,27 @@ def test_cli_convert_native_dataset_folder(prefect_harness, tmp_path, capsys):
     assert rc == 0, capsys.readouterr().err
     again = json.loads(DatasetDir(tmp_path / "again").report.read_text())
     assert again["valid_parts"] == first["valid_parts"] == 5 and again["invalid"] == []
+    assert capsys.readouterr().out.strip() == (f"{again['images']} image(s), 5 valid part(s), 0 invalid item(s); "
+                                               f"report: {tmp_path / 'again' / 'convert_report.json'}")
     rc = main(["convert", str(tmp_path / "nothing"), "--from", "coco", "--out", str(tmp_path / "x")])
     assert rc != 0 and "does not exist" in capsys.readouterr().err
+
+
+def test_cli_convert_says_why_it_fails(prefect_harness, tmp_path, capsys):
+    from signscale.cli import main
+
+    src = tmp_path / "allbad"
+    src.mkdir()
+    (src / "annotations.json").write_text(json.dumps({"format": "signscale-native", "version": 1,
+                                                      "images": [{"image": "missing.jpg", "parts": []}]}))
+    assert main(["convert", str(src), "--from", "native", "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("signscale convert: nothing valid to convert: 0 image(s), 0 valid part(s), "
+                              "1 invalid item(s) (image_missing 1)")
+    (tmp_path / "afile").write_text("x")  # a file as --out: refused before anything is read
+    assert main(["convert", str(tmp_path / "nowhere"), "--from", "native", "--out", str(tmp_path / "afile")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("signscale convert: NotADirectoryError: --out ") and "is a file" in err
 
 
 def test_convert_native_in_place(tmp_path):
@@ -154,3 +173,28 @@ def test_a_rerun_removes_what_a_killed_conversion_left_half_written(tmp_path):
     cv.convert(src, "cvat", out, images=src / "imgs")
     assert [p for p in left if p.exists()] == []
     assert not [p for p in out.rglob(".*") if ".tmp" in p.name]
+
+
+def test_labelme_image_paths_are_relative_to_their_json_also_under_images(tmp_path):
+    # LabelMe's separate annotations/ and images/ folders (imagePath ../images/a.jpg) were refused
+    # as escaping src; with --images, a JSON in sub/ named the top-level photo of the same name
+    # (so suggest → convert put sub/x.jpg's predictions on x.jpg)
+    spec = fx.good_spec("a.jpg")
+    src = tmp_path / "lm"
+    fx.paint_all(src / "images", spec)
+    (src / "annotations").mkdir()
+    doc = json.loads(fx.labelme_doc(spec[0]))
+    (src / "annotations" / "a.json").write_text(json.dumps({**doc, "imagePath": "../images/a.jpg"}))
+    rep = cv.convert(src, "labelme", tmp_path / "o1")
+    (first,) = json.loads((tmp_path / "o1" / "annotations.json").read_text())["images"]
+    assert rep["invalid"] == [] and first["image"] == "images/a.jpg" and len(first["parts"]) > 1
+    tree, imgs = tmp_path / "sugg", tmp_path / "imgs"
+    fx.paint_all(imgs, spec)
+    fx.paint_all(imgs / "sub", fx.good_spec("a.jpg"))
+    (tree / "sub").mkdir(parents=True)
+    (tree / "a.json").write_text(json.dumps({**doc, "imagePath": "a.jpg"}))
+    (tree / "sub" / "a.json").write_text(json.dumps({**doc, "imagePath": "a.jpg", "shapes": doc["shapes"][:1]}))
+    rep = cv.convert(tree, "labelme", tmp_path / "o2", images=imgs)
+    assert rep["invalid"] == []
+    got = {im["image"]: len(im["parts"]) for im in json.loads((tmp_path / "o2" / "annotations.json").read_text())["images"]}
+    assert got == {"a.jpg": len(first["parts"]), "sub/a.jpg": 1}

@@ -207,3 +207,32 @@ def test_random_quads_never_crash(pts):
     for p in res.valid.images[0].parts:
         assert p.quad.shape == (4, 2) and np.all(np.isfinite(p.quad)) and is_simple_quad(p.quad)
         assert np.argmin(p.quad.sum(axis=1)) == 0
+
+
+def test_other_names_of_one_file_are_duplicates_and_names_are_normalised(tmp_path):
+    # before, only an exact repeat of the name was caught: ./a.jpg, images/a.jpg (the lookup
+    # also tries root/images) and sub//../a.jpg put one photo into the dataset three times
+    (tmp_path / "images" / "sub").mkdir(parents=True)
+    _jpeg(tmp_path / "images" / "a.jpg")
+    _jpeg(tmp_path / "images" / "b.jpg")
+    part = P("c", "column", [[10, 10], [20, 10], [20, 40], [10, 40]])
+    names = ["./a.jpg", "a.jpg", "images/a.jpg", "sub//../a.jpg", "sub/..//b.jpg", "sub/../../a.jpg"]
+    res = validate_set(AnnotationSet([ImageAnnotation(n, 64, 48, [part]) for n in names]), tmp_path)
+    assert [im.image for im in res.valid.images] == ["a.jpg", "b.jpg"]
+    assert [(i.image, i.error) for i in res.issues] == [
+        ("a.jpg", "duplicate_image"), ("images/a.jpg", "duplicate_image"), ("sub//../a.jpg", "duplicate_image"),
+        ("sub/../../a.jpg", "unsafe_path")]
+    assert "is the file of image 'a.jpg'" in res.issues[1].message
+
+
+def test_one_file_annotated_in_two_files_under_two_names_is_kept_once(tmp_path):
+    from signscale.annotate.validate import merge_results
+
+    (tmp_path / "images").mkdir()
+    _jpeg(tmp_path / "images" / "a.jpg")
+    part = P("c", "column", [[10, 10], [20, 10], [20, 40], [10, 40]])
+    r1 = validate_set(AnnotationSet([ImageAnnotation("a.jpg", 64, 48, [part])]), tmp_path, file="one.json")
+    r2 = validate_set(AnnotationSet([ImageAnnotation("images/a.jpg", 64, 48, [part])]), tmp_path, file="two.json")
+    merged = merge_results([r1, r2])
+    assert [im.image for im in merged.valid.images] == ["a.jpg"] and list(merged.images) == ["a.jpg"]
+    assert [(i.file, i.error) for i in merged.issues] == [("two.json", "duplicate_image")]

@@ -130,3 +130,54 @@ def test_resolve_models_errors(tmp_path, model):
     arg = str(tmp_path) if model == "missing-file" else "no-such-model"
     with pytest.raises(ModelError):
         resolve_models(arg, registry=tmp_path)
+
+
+def test_a_copied_dataset_is_read_and_trained_where_it_is(toy_ds, tmp_path):
+    # convert writes the absolute folder it wrote to as data.yaml's path (for Ultralytics): a
+    # copy was scored (and trained) on the original's files, its own labels never read
+    import shutil
+
+    from signscale.detect.data import dataset_hash, read_yolo_set, yaml_at_root
+
+    orig = toy_ds.yolo_board / "data.yaml"
+    copy = tmp_path / "copy"
+    shutil.copytree(toy_ds.yolo_board, copy)
+    for f in (copy / "labels" / "test").glob("*.txt"):
+        f.write_text("")
+    ys = read_yolo_set(copy / "data.yaml")
+    assert ys.root == copy and ys.images("test")[0].is_relative_to(copy)
+    assert dataset_hash(copy / "data.yaml") != dataset_hash(orig)
+    import yaml
+
+    given = yaml.safe_load(yaml_at_root(ys, tmp_path, "train.yaml").read_text())
+    assert given["path"] == str(copy.resolve()) and given["names"] == yaml.safe_load(orig.read_text())["names"]
+    assert read_yolo_set(orig).root.resolve() == toy_ds.yolo_board.resolve()
+
+
+@pytest.mark.parametrize("line, match", [
+    ("9 0.5 0.5 0.1 0.1", r"class 9 is not a class index \(the set has 5: 0-4\)"),
+    ("1.5 0.5 0.5 0.1 0.1", "class 1.5 is not a class index"),
+    ("0 0.5 0.5 -0.1 0.2", "box width -0.1 and height 0.2 must be positive"),
+    ("0 0.5 nan 0.1 0.1", "a value is not finite"),
+])
+def test_a_bad_label_row_is_named_by_file_and_line(tmp_path, line, match):
+    from signscale.detect.data import DatasetError, read_labels
+
+    f = tmp_path / "a.txt"
+    f.write_text("0 0.5 0.5 0.2 0.2\n" + line + "\n")
+    with pytest.raises(DatasetError, match=f"a.txt:2: {match}"):
+        read_labels(f, 100, 100, 0, n_classes=5)
+
+
+def test_evaluate_with_an_out_that_is_a_file_fails_before_evaluating(tmp_path, monkeypatch, capsys):
+    import flows.evaluate as fe
+    from signscale.cli import main
+
+    def never(**kw):
+        raise AssertionError("the evaluation ran")
+
+    monkeypatch.setattr(fe, "evaluate_flow", never)
+    (tmp_path / "afile").write_text("x")
+    assert main(["evaluate", "--model", str(tmp_path), str(tmp_path), "--out", str(tmp_path / "afile")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("signscale evaluate: NotADirectoryError: --out ") and "is a file" in err

@@ -49,3 +49,18 @@ def test_suggest_flow_rejects_unknown_format(tmp_path, prefect_harness):
 
     with pytest.raises(ValueError, match="unknown format"):
         suggest_flow(images=str(tmp_path), to="paint", out=str(tmp_path / "o"))
+
+
+def test_cli_suggest_names_the_images_it_could_not_read(trained, toy_ds, tmp_path, prefect_harness, capsys):
+    from signscale.cli import main
+
+    out, _ = trained
+    images = tmp_path / "imgs"
+    images.mkdir()
+    p = sorted((toy_ds.yolo_scene_pose / "images" / "val").glob("*.png"))[0]
+    (images / p.name).write_bytes(p.read_bytes())
+    (images / "broken.png").write_bytes(b"not a png")
+    assert main(["suggest", str(images), "--to", "cvat", "--out", str(tmp_path / "o"), "--model", str(out)]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert line.startswith("1 image(s): ") and "1 image(s) not read (broken.png: " in line
+    assert f"written: {tmp_path / 'o'}" in line

@@ -6,9 +6,10 @@ Steps (each a function, so the Prefect flow can wrap them as tasks):
    for ``*.xml`` (cvat) / ``*.json`` (the others); for ``native`` a folder holding
    ``annotations.json`` means just that file) and, per file, the folder its image names are
    relative to: ``images`` when given; else for ``native`` the file's folder (or its
-   ``meta.images_root``), for ``labelme`` the ``src`` folder (image names get the JSON's
-   sub-folder prepended, as LabelMe's ``imagePath`` is relative to the JSON), for the others
-   the file's folder.
+   ``meta.images_root``), for ``labelme`` the ``src`` folder, for the others the file's
+   folder. LabelMe image names get the JSON's sub-folder of ``src`` prepended (also under
+   ``images``, whose tree then mirrors the JSONs'), as LabelMe's ``imagePath`` is relative to
+   the JSON: ``../images/a.jpg`` of ``annotations/a.json`` is ``images/a.jpg``.
 2. :func:`load_and_validate` — read one file (a malformed file becomes one ``malformed_file``
    issue) and validate it against its images (:func:`signscale.annotate.validate.validate_set`).
 3. :func:`signscale.annotate.validate.merge_results` — one set; an image annotated in two files
@@ -25,9 +26,10 @@ Steps (each a function, so the Prefect flow can wrap them as tasks):
 
 from __future__ import annotations
 
+import posixpath
 from collections import Counter
 from dataclasses import dataclass
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from .. import schema, vocab
@@ -41,7 +43,7 @@ from .validate import ValidationResult, merge_results, validate_set
 FORMATS: tuple[str, ...] = ("native", "cvat", "labelstudio", "labelme", "coco")
 _EXT = {"native": ".json", "cvat": ".xml", "labelstudio": ".json", "labelme": ".json", "coco": ".json"}
 #: JSON files signscale itself writes into dataset folders; never taken as input.
-_OWN_FILES = {"convert_report.json", "crops.json"}
+_OWN_FILES = {"convert_report.json", "crops.json", "windows.json"}
 
 
 class ConvertError(ValueError):
@@ -115,24 +117,28 @@ def plan(src: str | Path, fmt: str, images: str | Path | None = None,
         raise ConvertError(f"no {fmt} annotation files ({_EXT[fmt]}) found in {src}")
     out = []
     for f in files:
-        if img_root is not None:
+        if fmt == "labelme" and src.is_dir():
+            # imagePath is relative to its JSON file: with --images, the image tree mirrors the JSONs'
+            prefix = f.parent.relative_to(src).as_posix()
+            out.append(SourceFile(f, img_root if img_root is not None else src, "" if prefix == "." else prefix))
+        elif img_root is not None:
             out.append(SourceFile(f, img_root))
         elif fmt == "native":
             out.append(SourceFile(f, _native_root(f)))
-        elif fmt == "labelme" and src.is_dir():
-            prefix = f.parent.relative_to(src).as_posix()
-            out.append(SourceFile(f, src, "" if prefix == "." else prefix))
         else:
             out.append(SourceFile(f, f.parent))
     return out
 
 
 def _prefixed(name: str, prefix: str) -> str:
-    """LabelMe image name relative to src; unsafe names are left for validation to refuse."""
+    """LabelMe image name (relative to its JSON file's folder ``prefix``) relative to the image
+    root: ``../images/a.jpg`` of ``annotations/a.json`` is ``images/a.jpg``, ``z/../y.jpg`` of
+    ``sub/y.json`` is ``sub/y.jpg``. Absolute names, and names that leave the root, are left for
+    validation to refuse."""
     n = name.replace("\\", "/")
-    if not prefix or not n or n.startswith("/") or ".." in PurePosixPath(n).parts or (len(n) > 1 and n[1] == ":"):
+    if not prefix or not n or n.startswith("/") or (len(n) > 1 and n[1] == ":"):
         return n
-    return f"{prefix}/{n}"
+    return posixpath.normpath(f"{prefix}/{n}")
 
 
 def _malformed(name: str, fmt: str, message: str) -> ValidationResult:

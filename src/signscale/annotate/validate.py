@@ -32,6 +32,7 @@ Valid parts get canonical corner order TL, TR, BR, BL and missing sign/board ids
 
 from __future__ import annotations
 
+import posixpath
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -239,12 +240,20 @@ def validate_set(aset: AnnotationSet, images_root: str | Path | None = None, *, 
     out = AnnotationSet(source_format=aset.source_format, meta=dict(aset.meta))
     res = ValidationResult(out, file=file)
     seen_images: set[str] = set()
+    seen_files: dict[Path, str] = {}  # the file found → the image name that took it
     for im in aset.images:
-        name = str(im.image).replace("\\", "/")
-        issue = lambda err, msg, pid=None: res.issues.append(Issue(file, name, pid, err, msg))  # noqa: E731
+        given = shown = name = str(im.image).replace("\\", "/")
+        # issues name the image as given until its file is found, then by the name it is kept under
+        issue = lambda err, msg, pid=None: res.issues.append(Issue(file, shown, pid, err, msg))  # noqa: E731
         if not name:
             issue("image_missing", "image entry without a file name")
             continue
+        if not name.startswith("/"):
+            # one name for one path: ./a.jpg, sub//a.jpg and sub/../a.jpg are a.jpg
+            name = posixpath.normpath(name)
+            if name == ".." or name.startswith("../"):
+                issue("unsafe_path", f"image path refused: {given!r} leaves the image folder (as {name!r})")
+                continue
         if name in seen_images:
             issue("duplicate_image", f"image {name!r} is annotated more than once; only the first entry is kept")
             continue
@@ -280,6 +289,11 @@ def validate_set(aset: AnnotationSet, images_root: str | Path | None = None, *, 
                     continue
                 name = found_as
                 seen_images.add(name)
+            if path in seen_files:  # another name of a file already annotated (images/a.jpg and a.jpg)
+                issue("duplicate_image", f"image {given!r} is the file of image {seen_files[path]!r}, annotated "
+                                         "before; only the first entry is kept")
+                continue
+            seen_files[path] = shown = name
             res.images[name] = ImageInfo(name, path, digest, w, h, fmt, trailing)
         elif width <= 0 or height <= 0:
             issue("missing_size", "image width/height unknown (no size in the annotation and no image root)")
@@ -326,15 +340,25 @@ def merge_results(results: list[ValidationResult]) -> ValidationResult:
     fmt = results[0].valid.source_format if results else "native"
     merged = ValidationResult(AnnotationSet(source_format=fmt))
     owner: dict[str, str] = {}
+    file_owner: dict[Path, tuple[str, str]] = {}  # image file → (annotation file, image name)
     for r in results:
         merged.issues.extend(r.issues)
         for im in r.valid.images:
+            info = r.images.get(im.image)
             if im.image in owner:
                 merged.issues.append(Issue(r.file, im.image, None, "duplicate_image",
                                            f"image {im.image!r} is also annotated in {owner[im.image]!r}; "
                                            f"the first one is kept"))
                 continue
+            if info is not None and info.path in file_owner:
+                f, n = file_owner[info.path]
+                merged.issues.append(Issue(r.file, im.image, None, "duplicate_image",
+                                           f"image {im.image!r} is the file of image {n!r}, also annotated in "
+                                           f"{f!r}; the first one is kept"))
+                continue
             owner[im.image] = r.file
+            if info is not None:
+                file_owner[info.path] = (r.file, im.image)
             merged.valid.images.append(im)
             if im.image in r.images:
                 merged.images[im.image] = r.images[im.image]

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -110,14 +111,32 @@ def read_yolo_set(path: str | Path) -> YoloSet:
         names = [names[k] for k in sorted(names)]
     if not isinstance(names, list) or not names:
         raise DatasetError(f"{path}: 'names' must be a non-empty list or index mapping")
-    root = Path(data.get("path") or path.parent)
-    if not root.is_absolute():
-        root = (path.parent / root).resolve()
-    if not root.is_dir():  # a moved dataset: fall back to the yaml's folder
-        root = path.parent
     splits = {s: str(data[s]) for s in ("train", "val", "test") if isinstance(data.get(s), str)}
+    own = path.parent
+    root = Path(data.get("path") or own)
+    if not root.is_absolute():
+        root = (own / root).resolve()
+    if root.resolve() != own.resolve() and splits and all((own / v).is_dir() for v in splits.values()):
+        # the split folders lie beside the data.yaml: a copied or moved dataset (convert writes
+        # the absolute folder it wrote to, for Ultralytics), read where it is, not where it was
+        root = own
+    elif not root.is_dir():  # a moved dataset without its splits beside it: the yaml's folder
+        root = own
     kpt = data.get("kpt_shape")
     return YoloSet(path, root, tuple(str(n) for n in names), tuple(int(v) for v in kpt) if kpt else None, splits)
+
+
+def yaml_at_root(ys: YoloSet, folder: Path, name: str = "data.yaml") -> Path:
+    """``ys``'s data.yaml, with ``path:`` the folder it is read from (:func:`read_yolo_set`),
+    written as ``folder/name``: what Ultralytics is given, which takes ``path:`` as it stands (a
+    copied dataset would train on the original's files)."""
+    import yaml
+
+    data = _load_yaml(ys.yaml)
+    data["path"] = str(ys.root.resolve())
+    out = Path(folder) / name
+    out.write_text(yaml.safe_dump(data, sort_keys=False, allow_unicode=True), encoding="utf-8")
+    return out
 
 
 def resolve_data_yaml(dataset: str | Path, stage: str) -> Path:
@@ -195,11 +214,14 @@ class GroundTruth:
     keypoints: np.ndarray | None
 
 
-def read_labels(label: Path, width: int, height: int, nk: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def read_labels(label: Path, width: int, height: int, nk: int = 0, n_classes: int | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Parse one YOLO label file into pixel arrays (see :class:`GroundTruth`).
 
     Raises:
-        DatasetError: naming the file and line of a malformed row.
+        DatasetError: naming the file and line of a malformed row: a wrong value count, a
+            value that is no finite number, a class that is not one of the ``n_classes`` (an
+            integer from 0), a box of no positive width and height.
     """
     classes, boxes, kpts = [], [], []
     if label.is_file():
@@ -213,6 +235,13 @@ def read_labels(label: Path, width: int, height: int, nk: int = 0) -> tuple[np.n
                 v = [float(x) for x in vals]
             except ValueError:
                 raise DatasetError(f"{label}:{ln}: non-numeric value") from None
+            if not all(math.isfinite(x) for x in v):
+                raise DatasetError(f"{label}:{ln}: a value is not finite")
+            if not v[0].is_integer() or v[0] < 0 or (n_classes is not None and v[0] >= n_classes):
+                known = f" (the set has {n_classes}: 0-{n_classes - 1})" if n_classes is not None else ""
+                raise DatasetError(f"{label}:{ln}: class {vals[0]} is not a class index{known}")
+            if v[3] <= 0 or v[4] <= 0:
+                raise DatasetError(f"{label}:{ln}: box width {vals[3]} and height {vals[4]} must be positive")
             cx, cy, bw, bh = v[1] * width, v[2] * height, v[3] * width, v[4] * height
             classes.append(int(v[0]))
             boxes.append([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2])

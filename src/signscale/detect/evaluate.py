@@ -43,7 +43,7 @@ def load_ground_truth(ys: YoloSet, split: str, nk: int) -> list[GroundTruth]:
         if im is None:
             raise ValueError(f"{img}: unreadable image")
         h, w = im.shape[:2]
-        c, b, k = read_labels(ys.label_for(img, split), w, h, nk)
+        c, b, k = read_labels(ys.label_for(img, split), w, h, nk, n_classes=len(ys.names))
         out.append(GroundTruth(img, w, h, c, b, k))
     return out
 

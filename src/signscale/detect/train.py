@@ -49,7 +49,7 @@ from ..hashing import sha256_file
 from .. import schema
 from ..schema import atomic_write_bytes
 from ..workspace import ModelsDir
-from .data import dataset_hash, read_yolo_set
+from .data import dataset_hash, read_yolo_set, yaml_at_root
 from .registry import Registry, now_utc
 from .torch_backend import STATE_FORMAT
 from .torchvision_ops import ensure_torchvision
@@ -234,7 +234,9 @@ def _train_into(work: Path, models: ModelsDir, reg: Registry, model_id: str, dat
     from ultralytics import YOLO
 
     cfg = f"{model}{STAGE_SPECS[stage]['suffix']}.yaml"
-    args = dict(data=str(data_yaml), epochs=int(epochs), imgsz=imgsz, batch=int(batch), seed=int(seed),
+    # the set's data.yaml with path: where it is read from (a copied dataset names its original)
+    data = yaml_at_root(read_yolo_set(data_yaml), work, "train_data.yaml")
+    args = dict(data=str(data), epochs=int(epochs), imgsz=imgsz, batch=int(batch), seed=int(seed),
                 deterministic=True, workers=0, device="cpu", plots=False, amp=False, pretrained=False,
                 project=str(work), name="run", exist_ok=True, verbose=False, val=True)
     if stage == "board":
