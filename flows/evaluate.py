@@ -31,6 +31,51 @@ def evaluate_pipeline_task(refs: list[ModelRef], dataset: str, split: str | None
     return evaluate_pipeline_supports(refs, dataset, split)
 
 
+@task(cache_policy=NO_CACHE, retries=0)
+def evaluate_sizing_task(model: str, dataset: str, split: str | None, base: str) -> dict[str, Any] | None:
+    """Sizing against the dataset's ``truth.parquet`` (None without one): the photos of the
+    split are built with the models folder ``model`` into ``base/sizing/run`` (a build
+    folder: its signs, parts and GLBs can be opened) and matched with their true signs
+    (:mod:`signscale.report.sizing`)."""
+    import shutil
+
+    from flows.build_assets import run_build
+    from signscale.detect.onnx import ModelError, check_models_dir
+    from signscale.report import sizing
+    from signscale.workspace import DatasetDir
+
+    ds = DatasetDir(Path(dataset))
+    if not Path(dataset).is_dir() or not ds.truth.is_file():
+        return None
+    split = split or "test"
+    try:
+        models = check_models_dir(model)
+    except ModelError as exc:
+        return {"skipped": f"sizing needs a models folder with scene.onnx (as `signscale build --model`): {exc}"}
+    truth = schema.read_table(ds.truth, "truth").to_pandas()
+    root = ds.images if ds.images.is_dir() else ds.root
+    chosen, missing = sizing.images_of_split(truth, root, split)
+    if not chosen:
+        return {"skipped": f"no photo of {ds.truth} in the {split!r} split under {root}", "images_missing": missing}
+    work = Path(base) / "sizing"
+    stage = work / "images"  # links to the split's photos: the build's input folder
+    shutil.rmtree(stage, ignore_errors=True)
+    for name in chosen:
+        link = stage / name
+        link.parent.mkdir(parents=True, exist_ok=True)
+        link.symlink_to((root / name).resolve())
+    camera = ds.root / "cameras.csv"
+    report = run_build(str(stage), str(work / "run"), camera=str(camera) if camera.is_file() else None,
+                       model=str(models), workers=1, executor="threads")
+    signs = schema.read_table(work / "run" / "signs.parquet", "signs").to_pandas()
+    matched, counts = sizing.match_truth(signs, truth[truth["image"].isin(chosen)])
+    summ = sizing.summary(sizing.errors(matched), signs, counts)
+    structure_ok = matched["structure_type_est"] == matched["structure_type"]
+    return {"split": split, "images": len(chosen), "images_missing": missing, "run": str(work / "run"),
+            "build_failures": report.get("failures_by_stage") or {},
+            "structure_type_accuracy": float(structure_ok.mean()) if len(matched) else None, **summ}
+
+
 @flow(name="evaluate-detector")
 def evaluate_flow(model: str, dataset: str, out: str | None = None, registry: str | None = None,
                   split: str | None = None) -> dict[str, Any]:
@@ -58,8 +103,11 @@ def evaluate_flow(model: str, dataset: str, out: str | None = None, registry: st
         reports.append(pipe[0])
         rows.extend(pipe[1])
     base = Path(out) if out else Path(refs[0].onnx or refs[0].weights).parent
+    sizing = evaluate_sizing_task(model, dataset, split, str(base))
     pq_path = schema.write_table(rows, base / "evaluation.parquet", "evaluation")
     report = {"models": reports, "parquet": str(pq_path), "json": str(base / "evaluation.json")}
+    if sizing is not None:
+        report["sizing"] = sizing
     schema.atomic_write_json(base / "evaluation.json", report)
     table = [{k: r[k] for k in ("model_id", "backend", "part", "precision", "recall", "map50", "map50_95",
                                 "corner_error_px", "ms_per_image")} for r in rows]

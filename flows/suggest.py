@@ -12,11 +12,11 @@ import importlib
 from pathlib import Path
 from typing import Any
 
-import cv2
 from prefect import flow, task
 from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 
+from signscale.build.load import ImageLoadError, decode_image
 from signscale.detect.data import IMAGE_SUFFIXES
 from signscale.detect.onnx import TwoStageConfig, load_detectors
 from signscale.detect.suggest import suggestions
@@ -41,9 +41,13 @@ def predict_task(paths: list[str], root: str, model: str, conf: float) -> tuple[
     items, failed = [], []
     for p in paths:
         rel = Path(p).relative_to(root).as_posix() if Path(root).is_dir() else Path(p).name
-        img = cv2.imread(p, cv2.IMREAD_COLOR)
-        if img is None:
-            failed.append({"image": rel, "error": "unreadable_image", "message": f"cannot decode {p}"})
+        try:  # the build's decoder: a truncated or corrupt photo is refused, not pre-annotated
+            img = decode_image(Path(p).read_bytes(), rel).bgr
+        except ImageLoadError as exc:
+            failed.append({"image": rel, "error": exc.kind, "message": str(exc)})
+            continue
+        except OSError as exc:
+            failed.append({"image": rel, "error": "unreadable", "message": f"{rel}: {exc}"})
             continue
         try:
             signs = stages.detect(img, cfg)

@@ -79,6 +79,14 @@ def _cmd_train(a: argparse.Namespace) -> int:
 def _cmd_evaluate(a: argparse.Namespace) -> int:
     from flows.evaluate import evaluate_flow
     report = evaluate_flow(model=str(a.model), dataset=str(a.dataset), out=str(a.out) if a.out else None)
+    sz = report.get("sizing")
+    if sz and "dimensions" in sz:
+        w = sz["dimensions"].get("board_width") or {}
+        print(f"sizing on {sz['images']} photo(s) of the {sz['split']} split: {sz['counts']['matched']} of "
+              f"{sz['counts']['truth']} true sign(s) matched, board width median |error| "
+              f"{100 * w.get('median_abs_rel', float('nan')):.1f} %; build folder {sz['run']}")
+    elif sz:
+        print(f"sizing skipped: {sz['skipped']}")
     print(f"evaluation: {report['json']} and {report['parquet']}")
     return 0
 

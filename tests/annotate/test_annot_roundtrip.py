@@ -174,3 +174,12 @@ def test_native_table_round_trip(tmp_path):
                    (q.part_id, q.part, q.sign_id, q.board_id, q.occluded, q.attributes)
             np.testing.assert_array_equal(p.quad, q.quad)
     assert order_corners(first.images[0].parts[0].quad).shape == (4, 2)
+
+
+def test_labelme_writer_keeps_two_images_of_one_stem():
+    import json
+
+    docs = labelme.dumps(AnnotationSet([ImageAnnotation("a.jpg", 64, 48), ImageAnnotation("a.png", 64, 48),
+                                        ImageAnnotation("sub/a.jpg", 64, 48)]))
+    assert sorted(docs) == ["a.json", "a.png.json", "sub/a.json"]
+    assert json.loads(docs["a.png.json"])["imagePath"] == "a.png"

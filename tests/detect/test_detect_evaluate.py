@@ -181,3 +181,24 @@ def test_evaluate_with_an_out_that_is_a_file_fails_before_evaluating(tmp_path, m
     assert main(["evaluate", "--model", str(tmp_path), str(tmp_path), "--out", str(tmp_path / "afile")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("signscale evaluate: NotADirectoryError: --out ") and "is a file" in err
+
+
+def test_evaluate_measures_the_sizing_where_the_dataset_has_truth(shipped_models, sample_images, tmp_path,
+                                                                  prefect_harness):
+    # the contract's "sizing metrics where truth exists": before, evaluate gave none
+    from flows.evaluate import evaluate_sizing_task
+
+    samples = sample_images.parent  # images/, truth.parquet and cameras.csv: a dataset folder with truth
+    rep = evaluate_sizing_task.fn(str(shipped_models), str(samples), "all", str(tmp_path))
+    truth = schema.read_table(samples / "truth.parquet", "truth").to_pandas()
+    assert rep["images"] == truth["image"].nunique() and rep["images_missing"] == []
+    signs = schema.read_table(tmp_path / "sizing" / "run" / "signs.parquet", "signs").to_pandas()
+    assert rep["counts"]["signs"] == len(signs) and rep["counts"]["truth"] == len(truth)
+    assert 0 < rep["counts"]["matched"] <= min(len(signs), len(truth))
+    width = rep["dimensions"]["board_width"]
+    assert width["n"] == rep["counts"]["matched"] and 0 <= width["median_abs_rel"] <= width["p90_abs_rel"]
+    assert {"board_height", "column_height", "arm_length", "distance"} <= set(rep["dimensions"])
+    assert 0 <= rep["structure_type_accuracy"] <= 1 and rep["split"] == "all"
+    assert evaluate_sizing_task.fn(str(shipped_models), str(tmp_path / "no-truth"), "all", str(tmp_path)) is None
+    skipped = evaluate_sizing_task.fn(str(tmp_path), str(samples), "all", str(tmp_path / "x"))
+    assert "needs a models folder with scene.onnx" in skipped["skipped"]

@@ -60,7 +60,12 @@ def test_cli_suggest_names_the_images_it_could_not_read(trained, toy_ds, tmp_pat
     p = sorted((toy_ds.yolo_scene_pose / "images" / "val").glob("*.png"))[0]
     (images / p.name).write_bytes(p.read_bytes())
     (images / "broken.png").write_bytes(b"not a png")
+    import cv2
+
+    jpeg = cv2.imencode(".jpg", cv2.imread(str(p)))[1].tobytes()
+    (images / "trunc.jpg").write_bytes(jpeg[: len(jpeg) // 2])  # cv2 decodes it, grey below the cut
     assert main(["suggest", str(images), "--to", "cvat", "--out", str(tmp_path / "o"), "--model", str(out)]) == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
-    assert line.startswith("1 image(s): ") and "1 image(s) not read (broken.png: " in line
+    assert line.startswith("1 image(s): ") and "2 image(s) not read (broken.png: " in line
+    assert "trunc.jpg: truncated" in line
     assert f"written: {tmp_path / 'o'}" in line

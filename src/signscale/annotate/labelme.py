@@ -16,7 +16,8 @@ corners) are read; other types (circle, line, linestrip, point, mask) are
 Part ids are ``p<k>`` (shape index). ``imagePath`` is relative to the JSON file's folder (or to
 ``--images``); ``../`` and absolute paths are refused by validation. ``imageData`` is not used.
 
-Write: one JSON per image named after the image (``<image path without suffix>.json``), every
+Write: one JSON per image named after the image (``<image path without suffix>.json``, or
+``<image path>.json`` for a second image of one stem: ``a.jpg`` and ``a.png``), every
 part as a polygon, ``group_id`` numbered per sign, attributes in ``attributes``.
 """
 
@@ -118,14 +119,20 @@ def json_name(image: str) -> str:
 
 
 def dumps(aset: AnnotationSet) -> dict[str, str]:
-    """``{json file name: document text}`` for every image of ``aset``.
+    """``{json file name: document text}`` for every image of ``aset`` (``<image without
+    suffix>.json``; ``<image>.json`` for a second image of the same stem).
 
     ``imagePath`` is written relative to the JSON file (the file sits where its image would, so
     it is the image's file name).
     """
     aset = to_image_frame(aset)
-    return {json_name(im.image): json.dumps(to_document(im, PurePosixPath(im.image).name), indent=1,
-                                            ensure_ascii=False) + "\n" for im in aset.images}
+    out: dict[str, str] = {}
+    for im in aset.images:
+        name = json_name(im.image)
+        if name in out:  # a.jpg and a.png: the second keeps its suffix (a.png.json), none is lost
+            name = f"{im.image}.json"
+        out[name] = json.dumps(to_document(im, PurePosixPath(im.image).name), indent=1, ensure_ascii=False) + "\n"
+    return out
 
 
 def save(aset: AnnotationSet, folder: str | Path) -> list[Path]:

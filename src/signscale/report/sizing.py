@@ -6,8 +6,8 @@ signs are paired with the true signs by the smallest distances between board-qua
 true board quad's diagonal. When an image has exactly one estimated and one true sign and
 either board quad is missing, the two are paired.
 
-Dimensions compared (:data:`DIMENSIONS`): board width and height (with their 90 % intervals),
-column diameter and height, clearance and camera distance. Per dimension:
+Dimensions compared (:data:`DIMENSIONS`): board width and height, column diameter and height,
+arm length, clearance (each with its 90 % interval) and camera distance. Per dimension:
 ``error = estimate − truth`` (m) and ``rel_error = error / truth``; ``covered`` is whether the
 truth lies inside ``[lo, hi]`` (only where the interval exists).
 
@@ -26,11 +26,34 @@ import pyarrow as pa
 DIMENSIONS: dict[str, tuple[str, str, str | None, str | None]] = {
     "board_width": ("board_width_m", "board_width_m", "board_width_lo_m", "board_width_hi_m"),
     "board_height": ("board_height_m", "board_height_m", "board_height_lo_m", "board_height_hi_m"),
-    "column_diameter": ("column_diameter_m", "column_diameter_m", None, None),
-    "column_height": ("column_height_m", "column_height_m", None, None),
-    "clearance": ("clearance_m", "clearance_m", None, None),
+    "column_diameter": ("column_diameter_m", "column_diameter_m", "column_diameter_lo_m", "column_diameter_hi_m"),
+    "column_height": ("column_height_m", "column_height_m", "column_height_lo_m", "column_height_hi_m"),
+    "arm_length": ("arm_length_m", "arm_length_m", "arm_length_lo_m", "arm_length_hi_m"),
+    "clearance": ("clearance_m", "clearance_m", "clearance_lo_m", "clearance_hi_m"),
     "distance": ("distance_m", "distance_m", None, None),
 }
+
+
+def images_of_split(truth: pa.Table | pd.DataFrame, images_root, split: str) -> tuple[list[str], list[str]]:
+    """The truth table's images that fall in ``split`` by the rule of the YOLO datasets (a hash
+    of the image bytes, :func:`signscale.annotate.yolo.split_of`), so that a sizing evaluation
+    uses the photos the detectors were not trained on; ``split`` ``all`` takes every image.
+    Returns ``(images, missing)``: the names in the split, and the names with no file under
+    ``images_root``."""
+    from pathlib import Path
+
+    from ..annotate.yolo import split_of
+    from ..hashing import sha256_file
+
+    names = sorted(set(_frame(truth)["image"].astype(str)))
+    chosen, missing = [], []
+    for n in names:
+        f = Path(images_root) / n
+        if not f.is_file():
+            missing.append(n)
+        elif split == "all" or split_of(sha256_file(f)) == split:
+            chosen.append(n)
+    return chosen, missing
 
 def _frame(t: pa.Table | pd.DataFrame) -> pd.DataFrame:
     return t.to_pandas() if isinstance(t, pa.Table) else t
@@ -55,7 +78,8 @@ def match_truth(signs: pa.Table | pd.DataFrame, truth: pa.Table | pd.DataFrame,
         (DataFrame, one row per pair: ``image, sign_id, truth_sign_id, status, basis,
         basis_detail``, the estimate columns of :data:`DIMENSIONS` with suffix ``_est``
         (and ``_lo``/``_hi``), the truth columns with suffix ``_true``, ``road_class``,
-        ``structure_type``, ``size_class`` (truth) and ``size_class_est``, ``design_id_est``;
+        ``structure_type``, ``size_class`` (truth) and ``size_class_est``, ``design_id_est``,
+        ``structure_type_est``;
         counts ``{"signs", "truth", "matched", "unmatched_signs", "missed_truth"}``).
     """
     from scipy.optimize import linear_sum_assignment
@@ -91,6 +115,7 @@ def match_truth(signs: pa.Table | pd.DataFrame, truth: pa.Table | pd.DataFrame,
         out[col] = s[col].to_numpy()[si] if col in s else None
     out["size_class_est"] = s["size_class"].to_numpy()[si] if "size_class" in s else None
     out["design_id_est"] = s["design_id"].to_numpy()[si] if "design_id" in s else None
+    out["structure_type_est"] = s["structure_type"].to_numpy()[si] if "structure_type" in s else None
     for col in ("road_class", "structure_type", "size_class", "design_id"):
         out[col] = t[col].to_numpy()[ti] if col in t else None
     for dim, (scol, tcol, lo, hi) in DIMENSIONS.items():
