@@ -1,8 +1,8 @@
 """``signscale dashboard`` as a Prefect flow: dataset / run / model tables → static HTML site.
 
 Thin wiring of :mod:`signscale.report`: load every input folder (one task each), give datasets
-without a ``detections.parquet`` one from the current ONNX detector (cached in the dataset
-folder), build the site, publish the summary as the markdown artifact ``dashboard-summary``.
+without a ``detections.parquet`` one from the current ONNX detector (cached in the dashboard's
+folder, never in the dataset's), build the site, publish the summary as the markdown artifact ``dashboard-summary``.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from prefect.cache_policies import NO_CACHE
 from signscale import schema
 from signscale.report import detections as det_mod
 from signscale.report import inputs, site
-from signscale.workspace import DatasetDir, ModelsDir, shipped_models
+from signscale.workspace import DashboardDir, ModelsDir, shipped_models
 
 
 class DashboardInputError(ValueError):
@@ -40,19 +40,29 @@ def load_models_task(path: str) -> inputs.ModelsInputs:
 
 
 @task(cache_policy=NO_CACHE)
-def detect_dataset_task(ds: inputs.DatasetInputs, models_dir: str) -> inputs.DatasetInputs:
-    """Run the ONNX detector of ``models_dir`` over the dataset's annotated images, cache the
-    table as ``DatasetDir.detections`` and attach it (problems are added, not raised)."""
+def detect_dataset_task(ds: inputs.DatasetInputs, models_dir: str, out: str) -> inputs.DatasetInputs:
+    """Run the ONNX detector of ``models_dir`` over the dataset's annotated images and attach
+    the table (problems are added, not raised). The table is cached in the dashboard's folder
+    ``out`` under a key of the images and the detector files (:func:`~signscale.report.detections.cache_key`):
+    a later dashboard of the same photos and models reads it, an edited photo or another
+    model runs the detector again. Nothing is written into the dataset folder."""
+    names = sorted(set(ds.annotations.column("image").to_pylist()))
+    cache = DashboardDir(Path(out)).detections_cache(det_mod.cache_key(names, ds.images_root, models_dir))
+    if cache.is_file():
+        try:
+            ds.detections = schema.read_table(cache, "detections")
+            return ds
+        except schema.SchemaError:  # a damaged cache: detect again
+            pass
     try:
         predict, label = det_mod.onnx_predictor(models_dir)
     except Exception as exc:  # an unusable model must not stop the dashboard
         ds.problems.append(f"no detections: cannot load the detector of {models_dir}: {exc}")
         return ds
-    names = sorted(set(ds.annotations.column("image").to_pylist()))
     table, problems = det_mod.detect_images(names, ds.images_root, predict, model_id=label)
     ds.problems += problems[:20]
-    if ds.root is not None:
-        schema.write_table(table, DatasetDir(ds.root).detections, "detections")
+    if not problems:  # a run with unreadable photos is not kept: they may be fixed next time
+        schema.write_table(table, cache, "detections")
     ds.detections = table
     return ds
 
@@ -83,7 +93,7 @@ def dashboard_flow(out: str, runs: list[str] | None = None, datasets: list[str] 
         registry: models folder (or its ``registry.parquet``); default: the shipped models
             folder when it holds a registry.
         detect: run the models folder's ``scene.onnx`` (+ ``board.onnx``) over datasets that
-            have no ``detections.parquet`` (cached there for the next run).
+            have no ``detections.parquet`` (cached in ``out/cache`` for the next run).
         max_thumbs, max_rows: gallery and table sizes (:class:`signscale.report.site.SiteOptions`).
 
     Returns:
@@ -107,7 +117,7 @@ def dashboard_flow(out: str, runs: list[str] | None = None, datasets: list[str] 
     for i, d in enumerate(ds_inputs):
         if d.detections is None and d.annotations.num_rows and d.images_root is not None:
             if det_models:
-                ds_inputs[i] = detect_dataset_task(d, det_models)
+                ds_inputs[i] = detect_dataset_task(d, det_models, out)
             else:
                 d.problems.append("no detections.parquet and no scene.onnx to make one: detector comparison and "
                                   "mistakes skipped (pass --registry MODELS_DIR)")

@@ -227,6 +227,8 @@ class DashboardDir:
         img/<name>.png             plots
         thumbs/<name>.jpg          thumbnails
         summary.json               the summary numbers (also the Prefect artifact)
+        cache/detections-<key>.parquet   the detector's run over a dataset (key: the dataset's
+                                   images and the detector files, :func:`signscale.report.detections.cache_key`)
     """
 
     root: Path
@@ -242,6 +244,9 @@ class DashboardDir:
     def thumbs(self) -> Path: return self.root / "thumbs"
     @property
     def summary(self) -> Path: return self.root / "summary.json"
+
+    def detections_cache(self, key: str) -> Path:
+        return self.root / "cache" / f"detections-{key}.parquet"
 
     def page(self, section: str) -> Path:
         return self.root / f"{section}.html"

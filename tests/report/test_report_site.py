@@ -240,3 +240,51 @@ def test_cli_dashboard(prefect_harness, tmp_path, capsys, args, code, message):
     err = capsys.readouterr().err
     assert message in err
     assert (out / "index.html").is_file() == (code == 0)
+
+
+def test_dashboard_caches_its_detections_in_its_own_folder_keyed_by_photos_and_models(
+        prefect_harness, demo_dirs, shipped_models, tmp_path, monkeypatch):
+    # before, the table was written into the dataset folder (outside --out) and read back
+    # however the photos or models had changed since
+    import shutil
+
+    from flows.dashboard import dashboard_flow
+    from signscale.report import detections as det_mod
+
+    ds = tmp_path / "dataset"
+    shutil.copytree(demo_dirs["dataset"], ds)
+    DatasetDir(ds).detections.unlink()
+    before = sorted(p.relative_to(ds) for p in ds.rglob("*"))
+    site_dir = tmp_path / "site"
+    dashboard_flow(out=str(site_dir), datasets=[str(ds)], registry=str(shipped_models))
+    assert sorted(p.relative_to(ds) for p in ds.rglob("*")) == before  # nothing written into the dataset
+    (cached,) = (site_dir / "cache").glob("detections-*.parquet")
+
+    def no_detector(models_dir):
+        raise RuntimeError("the detector ran")
+
+    monkeypatch.setattr(det_mod, "onnx_predictor", no_detector)
+    s = dashboard_flow(out=str(site_dir), datasets=[str(ds)], registry=str(shipped_models))
+    assert not any("the detector ran" in p for p in s.get("problems", []) + _dataset_problems(s))
+    photo = sorted(p for p in (ds / "images").rglob("*") if p.is_file())[0]
+    photo.write_bytes(photo.read_bytes())  # rewritten: another stamp, so another key
+    s = dashboard_flow(out=str(site_dir), datasets=[str(ds)], registry=str(shipped_models))
+    assert any("the detector ran" in p for p in s.get("problems", []) + _dataset_problems(s))
+
+
+def _dataset_problems(summary: dict) -> list[str]:
+    found = []
+
+    def walk(v):
+        if isinstance(v, dict):
+            for k, x in v.items():
+                if k == "problems" and isinstance(x, list):
+                    found.extend(map(str, x))
+                else:
+                    walk(x)
+        elif isinstance(v, list):
+            for x in v:
+                walk(x)
+
+    walk(summary)
+    return found

@@ -1,6 +1,7 @@
 """A ``detections`` table for a dataset's images, from the two-stage ONNX detector.
 
-Used by the dashboard when a dataset folder has no ``detections.parquet``: the current models
+Used by the dashboard when a dataset folder has no ``detections.parquet`` (cached in the
+dashboard's own folder, keyed by :func:`cache_key`): the current models
 (``scene.onnx`` / ``board.onnx`` of a models folder) are run over the annotated images with
 :func:`signscale.detect.onnx.detect_sign_parts`, and every part is written in the **image**
 frame: scene parts with their box (boards also with their corner quad), board-stage parts
@@ -19,6 +20,26 @@ import pyarrow as pa
 from .. import schema
 from ..detect.data import STAGES
 from ..workspace import PathEscapeError, safe_join
+
+
+def cache_key(names: Iterable[str], images_root: Path, models_dir: str | Path) -> str:
+    """What decides a detector run over a dataset's images, as a digest: the images (name and
+    file stamp: an edited or replaced photo changes it) and the detector files' content."""
+    import hashlib
+
+    from ..hashing import sha256_file_stamped, stat_stamp
+
+    h = hashlib.sha256(f"root {Path(images_root).resolve()}\n".encode())
+    for n in sorted(set(names)):
+        try:
+            stamp = stat_stamp(safe_join(images_root, n).stat())
+        except (OSError, PathEscapeError):
+            stamp = None  # the run records the problem
+        h.update(f"{n}\0{stamp}\n".encode())
+    for stage in ("scene", "board", "structure"):
+        f = Path(models_dir) / f"{stage}.onnx"
+        h.update(f"{stage}\0{sha256_file_stamped(f) if f.is_file() else '-'}\n".encode())
+    return h.hexdigest()[:32]
 
 
 def _board_to_image(uv: np.ndarray, quad: np.ndarray) -> np.ndarray:
