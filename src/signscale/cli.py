@@ -126,7 +126,9 @@ def _cmd_serve(a: argparse.Namespace) -> int:
 def _cmd_catalog(a: argparse.Namespace) -> int:
     from flows.catalogs import catalog_build_flow, catalog_validate
     if a.catalog_cmd == "build":
-        catalog_build_flow(src=str(a.src) if a.src else None, out=str(a.out) if a.out else None)
+        report = catalog_build_flow(src=str(a.src) if a.src else None, out=str(a.out) if a.out else None)
+        for c in report["catalogs"]:
+            print(f"{c['src']} -> {c['out']} ({c['rows']} rows)")
         return 0
     problems = catalog_validate(str(a.file), kind=a.kind)
     for p in problems:

@@ -125,10 +125,13 @@ def test_converting_in_place_never_replaces_the_source_annotations(tmp_path):
     ({"images": "missing-images"}, "is not a folder"),
     ({"label_map": {"sign": "signboard"}}, "not a part class"),
     ({"label_map": "bad-map"}, "malformed JSON"),
-], ids=["unknown-format", "missing-src", "no-files", "missing-images", "bad-class-in-map", "bad-map-json"])
+    ({"label_map": "deep-map"}, "nested too deep"),
+], ids=["unknown-format", "missing-src", "no-files", "missing-images", "bad-class-in-map", "bad-map-json",
+        "deep-map"])
 def test_whole_run_errors(kwargs, match, tmp_path):
     (tmp_path / "empty").mkdir()
     (tmp_path / "bad-map").write_text("{oops")
+    (tmp_path / "deep-map").write_text('{"a": ' + "[" * 100000 + "]" * 100000 + "}")  # a RecursionError before
     args = {"src": str(tmp_path / "empty"), "fmt": "cvat", "out": str(tmp_path / "out")}
     for k, v in kwargs.items():
         args[k] = str(tmp_path / v) if k in ("src", "images") or (k == "label_map" and isinstance(v, str)) else v

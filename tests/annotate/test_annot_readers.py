@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -246,3 +247,48 @@ def test_native_image_size_that_is_no_integer_is_a_documented_error(size):
     assert [i.error for i in res.issues] == ["missing_size"] and [im.image for im in res.annotations.images] == ["b.jpg"]
     with pytest.raises(native.NativeFormatError, match="width/height must be integers"):
         native.loads(text)
+
+
+def test_coco_category_given_twice_negative_bbox_and_missing_ids():
+    # before: the last of two names of category 1 won (boards became columns), a negative bbox
+    # was read as a flipped box, and a second annotation without an id was a "duplicate_id"
+    doc = {"images": [{"id": 1, "file_name": "a.jpg", "width": 640, "height": 480}],
+           "categories": [{"id": 1, "name": "sign board"}, {"id": 2, "name": "arrow"}, {"id": 1, "name": "column"},
+                          {"id": 2, "name": "arrow"}],
+           "annotations": [{"id": 5, "image_id": 1, "category_id": 1, "bbox": [10, 10, 100, 50]},
+                           {"id": 6, "image_id": 1, "category_id": 2, "bbox": [300, 300, -20, -16]},
+                           {"image_id": 1, "category_id": 2, "bbox": [20, 20, 10, 10]},
+                           {"image_id": 1, "category_id": 2, "bbox": [40, 20, 10, 10]}]}
+    from signscale.annotate import coco
+
+    res = coco.loads(json.dumps(doc), "c.json")
+    got = [(i.part_id, i.error) for i in res.issues]
+    assert got == [("5", "unknown_class"), ("6", "bad_points")], [i.message for i in res.issues]
+    assert "names two categories ('sign board', 'column')" in res.issues[0].message
+    assert [p.part for p in res.annotations.images[0].parts] == ["arrow", "arrow"]
+
+
+def test_cvat_video_tracks_flipped_boxes_and_unknown_elements_are_reported():
+    # before, a video export converted to an empty dataset with no word, an unknown element was
+    # dropped silently and a flipped box was read as a box
+    xml = ('<annotations><version>1.1</version>'
+           '<image id="0" name="a.jpg" width="640" height="480">'
+           '<box label="sign board" xtl="10" ytl="10" xbr="100" ybr="60"/>'
+           '<box label="arrow" xtl="210" ytl="10" xbr="205" ybr="60"/>'
+           '<weird label="column" points="1,1;2,2;3,3;4,4"/></image>'
+           '<track id="0" label="sign board"><box frame="0" xtl="1" ytl="1" xbr="9" ybr="9"/></track></annotations>')
+    res = cvat.loads(xml, "v.xml")
+    got = [(i.part_id, i.error) for i in res.issues]
+    assert got == [(None, "unsupported_shape"), ("p1", "bad_points"), ("p2", "unsupported_shape")]
+    assert "CVAT for video export" in res.issues[0].message and "<weird" in res.issues[2].message
+    assert [p.part for p in res.annotations.images[0].parts] == ["board"]
+
+
+def test_label_studio_tasks_never_annotated_are_left_out_not_read_as_negatives():
+    tasks = [{"id": 1, "data": {"image": "/data/upload/1/a.jpg"}, "annotations": [{"was_cancelled": True, "result": []}]},
+             {"id": 2, "data": {"image": "/data/upload/1/b.jpg"}, "annotations": []},
+             {"id": 3, "data": {"image": "/data/upload/1/c.jpg"}, "annotations": [{"result": []}]}]
+    res = labelstudio.loads(json.dumps(tasks), "t.json")
+    assert [(i.image, i.error) for i in res.issues] == [("a.jpg", "not_annotated"), ("b.jpg", "not_annotated")]
+    assert "cancelled" in res.issues[0].message and "has no annotation" in res.issues[1].message
+    assert [im.image for im in res.annotations.images] == ["c.jpg"]  # annotated as holding no sign

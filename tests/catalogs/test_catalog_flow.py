@@ -89,7 +89,9 @@ def test_cli_build(prefect_harness, src_dir, tmp_path, capsys):
 
     out = tmp_path / "cli-out"
     assert main(["catalog", "build", "--src", str(src_dir / "parts_catalog.csv"), "--out", str(out)]) == 0
-    assert pq.read_table(out / "parts_catalog.parquet").num_rows > 0
+    n = pq.read_table(out / "parts_catalog.parquet").num_rows
+    assert n > 0 and capsys.readouterr().out.strip() == (f"{src_dir / 'parts_catalog.csv'} -> "
+                                                         f"{out / 'parts_catalog.parquet'} ({n} rows)")
     (src_dir / "bad.csv").write_text("id,road_class,part\nx,urban,sign\n")
     assert main(["catalog", "build", "--src", str(src_dir / "bad.csv"), "--out", str(out)]) != 0
     err = capsys.readouterr().err

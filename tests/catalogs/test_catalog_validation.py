@@ -247,3 +247,8 @@ def test_a_unicode_line_separator_inside_a_cell_is_not_a_line_break(tmp_path):
     edit_cell(p, 4, "clearance_mm", "4200")
     problems = [str(p) for p in validate_catalog(tmp_path / "design_catalog.csv")]
     assert len(problems) == 1 and " line 4 " in problems[0] and "clearance_mm" in problems[0]
+
+
+def test_validating_a_folder_says_it_is_a_folder(tmp_path):
+    assert [str(p) for p in validate_catalog(tmp_path)] == [
+        f"{tmp_path.name}: {tmp_path} is a folder, not a catalog file (give its parts_catalog.csv or design_catalog.csv)"]

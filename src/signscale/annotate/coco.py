@@ -47,10 +47,17 @@ def loads(text: str, name: str = "<coco>", label_map: LabelMap | dict | str | No
             not isinstance(doc.get("annotations"), list):
         raise AnnotationFileError(f"{name}: not a COCO file (needs \"images\" and \"annotations\" lists)")
     res = ReadResult(AnnotationSet(source_format="coco"))
-    cats = {}
+    cats: dict[Any, str] = {}
+    twice: dict[Any, list[str]] = {}  # a category id given with two names: which is meant is not known
     for c in doc.get("categories") or []:
         if isinstance(c, dict) and "id" in c:
-            cats[c["id"]] = str(c.get("name", ""))
+            cname = str(c.get("name", ""))
+            try:
+                if c["id"] in cats and cats[c["id"]] != cname:
+                    twice.setdefault(c["id"], [cats[c["id"]]]).append(cname)
+                cats.setdefault(c["id"], cname)
+            except TypeError:  # an unhashable id names no category
+                continue
     by_id: dict[Any, ImageAnnotation] = {}
     for k, img in enumerate(doc["images"]):
         if not isinstance(img, dict) or "id" not in img:
@@ -76,10 +83,20 @@ def loads(text: str, name: str = "<coco>", label_map: LabelMap | dict | str | No
         if im is None:
             issue("unknown_image", f"annotation {pid} refers to image_id {ann.get('image_id')!r}, not in \"images\"")
             continue
-        if ann.get("id") in seen:
-            issue("duplicate_id", f"annotation id {pid} is used more than once")
+        if "id" in ann:  # an annotation without an id gets a made-up one (a<k>): no duplicate
+            try:
+                dup = ann["id"] in seen
+                seen.add(ann["id"])
+            except TypeError:
+                dup = False
+            if dup:
+                issue("duplicate_id", f"annotation id {pid} is used more than once")
+                continue
+        if ann.get("category_id") in twice:
+            names = ", ".join(repr(n) for n in twice[ann["category_id"]])
+            issue("unknown_class", f"annotation {pid}: category_id {ann['category_id']!r} names two categories "
+                                   f"({names}) in \"categories\": which one is meant is not known")
             continue
-        seen.add(ann.get("id"))
         if ann.get("category_id") not in cats:
             issue("unknown_class", f"annotation {pid}: category_id {ann.get('category_id')!r} is not in \"categories\"")
             continue
@@ -100,6 +117,10 @@ def loads(text: str, name: str = "<coco>", label_map: LabelMap | dict | str | No
                 pts: Any = to_points(polys[0])
             elif isinstance(ann.get("bbox"), list) and len(ann["bbox"]) == 4:
                 x, y, w, h = (float(v) for v in ann["bbox"])
+                if not (w > 0 and h > 0):
+                    issue("bad_points", f"annotation {pid}: bbox {ann['bbox']} has a width or height that is not "
+                                        "positive (COCO's bbox is [x, y, width, height])")
+                    continue
                 pts = box_corners(x, y, x + w, y + h)
             else:
                 issue("bad_points", f"annotation {pid}: neither a polygon segmentation nor a bbox [x, y, w, h]")

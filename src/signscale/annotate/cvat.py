@@ -19,7 +19,8 @@ the box centre) become image-frame parts; ``occluded`` → the occluded flag; ch
 ``<attribute>`` elements → attributes (string values); ``group_id`` → ``sign_id = "g<id>"``.
 Part ids are ``p<k>`` (k = shape index in the image; CVAT exports carry no shape ids). Other
 shapes (polyline, points, ellipse, mask, cuboid, skeleton) are reported as
-``unsupported_shape``; ``<tag>`` and ``<track>`` elements are ignored. Labels go through the
+``unsupported_shape``, as is any other element in an ``<image>``; ``<tag>`` elements are ignored,
+``<track>`` elements (a CVAT for video export) give one ``unsupported_shape`` issue for the file. Labels go through the
 :class:`~signscale.annotate.labels.LabelMap`.
 
 Write: every part as a ``<polygon>`` with its class name as label (board-frame parts mapped to
@@ -73,6 +74,11 @@ def loads(text: str, name: str = "<cvat>", label_map: LabelMap | dict | str | No
         raise AnnotationFileError(f"{name}: not a CVAT for images export (root element <{root.tag}>, "
                                   f"expected <annotations>)")
     res = ReadResult(AnnotationSet(source_format="cvat", meta={}))
+    tracks = root.findall("track")
+    if tracks:  # a CVAT for video export: its shapes are per frame, not per image
+        res.issues.append(Issue(name, "", None, "unsupported_shape",
+                                f"{len(tracks)} <track> element(s) not read: a CVAT for video export; export the "
+                                "task as \"CVAT for images 1.1\""))
     for k_img, el in enumerate(root.iter("image")):
         img_name = el.get("name") or ""
         w, h = as_float(el.get("width")), as_float(el.get("height"))
@@ -99,8 +105,13 @@ def loads(text: str, name: str = "<cvat>", label_map: LabelMap | dict | str | No
                     pts: Any = _parse_points(shape.get("points", ""))
                 elif tag == "box":
                     vals = [float(shape.get(a, "nan")) for a in ("xtl", "ytl", "xbr", "ybr")]
+                    if not (vals[2] > vals[0] and vals[3] > vals[1]):
+                        issue("bad_points", f"<box label={label!r}>: xbr, ybr must lie right of and below "
+                                            f"xtl, ytl (got {vals})")
+                        continue
                     pts = box_corners(*vals, rotation_deg=float(shape.get("rotation") or 0.0), pivot="center")
                 else:
+                    issue("unsupported_shape", f"<{tag} label={label!r}> is not a CVAT shape (polygon or box read)")
                     continue
             except ValueError as exc:
                 issue("bad_points", f"<{tag} label={label!r}>: cannot parse coordinates: {exc}")

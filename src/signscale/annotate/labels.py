@@ -93,6 +93,8 @@ class LabelMap:
             raise LabelMapError(f"label map {path}: cannot read: {exc.strerror or exc}") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise LabelMapError(f"label map {path}: malformed JSON: {exc}") from None
+        except RecursionError:
+            raise LabelMapError(f"label map {path}: nested too deep to be a label map") from None
         if not isinstance(raw, dict) or not all(isinstance(k, str) for k in raw):
             raise LabelMapError(f"label map {path}: must be a JSON object {{\"tool label\": \"class\"}}")
         bad = [k for k, v in raw.items() if v is not None and not isinstance(v, str)]

@@ -20,7 +20,9 @@ Shape of the export (a list of tasks; a single task object is accepted too)::
 rectangles rotate (degrees, clockwise) about their top-left corner. Per-region attribute
 results (``choices``, ``textarea``, ``number``, ``rating``) share the region's ``id`` and become
 attributes named by ``from_name``; an attribute named ``occluded`` sets the occluded flag.
-The first non-cancelled annotation of a task is used (``predictions`` are ignored).
+The first non-cancelled annotation of a task is used (``predictions`` are ignored); a task
+without one (never annotated, or every annotation cancelled) is left out as ``not_annotated``,
+not read as a photo without signs. An annotation with an empty ``result`` means that.
 
 Image name: ``data.image`` (or the key named by ``to_name``); a URL or ``/data/...`` path is
 reduced to its file name (Label Studio's ``<8 hex>-`` upload prefix is tried with and without,
@@ -106,6 +108,12 @@ def loads(text: str, name: str = "<labelstudio>", label_map: LabelMap | dict | s
         if not img:
             res.issues.append(Issue(name, "", None, "image_missing", f"task #{ti} (id {task.get('id')}) has no image "
                                                                      f"reference in data.{to_name}"))
+            continue
+        if not anns:  # never annotated, or every annotation cancelled: not a photo without signs
+            why = "every annotation of it was cancelled" if listed else "it has no annotation"
+            res.issues.append(Issue(name, img, None, "not_annotated",
+                                    f"task #{ti} (id {task.get('id')}): {why}; left out, not taken as a photo "
+                                    "without signs (annotate it, or give it an empty annotation to mean that)"))
             continue
         im = ImageAnnotation(img, 0, 0)
         res.annotations.images.append(im)

@@ -123,6 +123,9 @@ def read_rows(src: Any, label: str | None = None) -> tuple[str, str, list[str], 
         return lab, "row", cols, [(i + 1, r) for i, r in enumerate(src)], []
     path = Path(src)
     lab = label or path.name
+    if path.is_dir():
+        return lab, "line", [], [], [Problem(lab, None, None, None, f"{path} is a folder, not a catalog file "
+                                                                    "(give its parts_catalog.csv or design_catalog.csv)")]
     if not path.is_file():
         return lab, "line", [], [], [Problem(lab, None, None, None, f"file not found: {path}")]
     if path.suffix.lower() == ".parquet":
