@@ -291,16 +291,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 class _EngineCrashReportFilter(logging.Filter):
-    """Drops Prefect's console report of a crashed flow/task run (a message plus traceback).
+    """Drops from the console what would make a failed command's stderr more than its one line:
+    Prefect's reports of a failed flow or task run (``Finished in state Failed(...)``, with or
+    without a traceback) and the ephemeral server's tracebacks of being cancelled as the
+    process exits (``Error flushing events``, ``CancelledError``), which came on a loaded
+    machine even after a run that succeeded.
 
-    :func:`main` prints the one-line reason instead; the record still reaches Prefect's API
+    :func:`main` prints the one-line reason instead; the records still reach Prefect's API
     handler (the UI keeps the traceback), only the console copy is dropped.
     """
 
     def filter(self, record: logging.LogRecord) -> bool:
-        crash = record.levelno >= logging.ERROR and record.exc_info is not None and \
-            record.name.startswith(("prefect.flow_runs", "prefect.task_runs"))
-        return not crash
+        if record.levelno < logging.ERROR:
+            return True
+        if record.name.startswith(("prefect.flow_runs", "prefect.task_runs")):
+            return False
+        exc = record.exc_info[1] if record.exc_info else None
+        import asyncio
+
+        cancelled = isinstance(exc, asyncio.CancelledError) or (exc is not None and any(
+            isinstance(e, asyncio.CancelledError) for e in getattr(exc, "exceptions", ())))
+        return not (record.name.startswith("prefect.server") and cancelled)
 
 
 def _quiet_crash_reports() -> None:

@@ -292,3 +292,20 @@ def test_label_studio_tasks_never_annotated_are_left_out_not_read_as_negatives()
     assert [(i.image, i.error) for i in res.issues] == [("a.jpg", "not_annotated"), ("b.jpg", "not_annotated")]
     assert "cancelled" in res.issues[0].message and "has no annotation" in res.issues[1].message
     assert [im.image for im in res.annotations.images] == ["c.jpg"]  # annotated as holding no sign
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"occluded": "false"}, "occluded must be true or false, got 'false'"),
+    ({"id": None}, "part id None must be a non-empty string or an integer"),
+    ({"id": ""}, "part id '' must be"),
+])
+def test_native_part_fields_are_read_strictly(change, message):
+    # before, "occluded": "false" marked the part occluded and "id": null became the id "None"
+    from signscale.annotate import native
+
+    part = {"id": "c", "class": "column", "quad": [[10, 10], [20, 10], [20, 40], [10, 40]]}
+    doc = {"format": "signscale-native", "version": 1,
+           "images": [{"image": "a.jpg", "width": 64, "height": 48, "parts": [part, {**part, "id": "d", **change}]}]}
+    res = native.loads_result(json.dumps(doc), "n.json")
+    assert [(i.error, message in i.message) for i in res.issues] == [("bad_points", True)], res.issues
+    assert [p.part_id for p in res.annotations.images[0].parts] == ["c"]

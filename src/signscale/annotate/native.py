@@ -108,6 +108,13 @@ def _parse_part(raw: Any, where: str) -> AnnotatedPart:
     for key in ("id", "class", "quad"):
         if key not in raw:
             raise NativeFormatError(f"{where}: part is missing {key!r}")
+    if not isinstance(raw["id"], (str, int)) or isinstance(raw["id"], bool) or str(raw["id"]).strip() == "":
+        raise NativeFormatError(f"{where}: part id {raw['id']!r} must be a non-empty string or an integer")
+    occluded = raw.get("occluded", False)
+    if occluded is None:
+        occluded = False
+    if not isinstance(occluded, bool):  # the string "false" is truthy: it would mark the part occluded
+        raise NativeFormatError(f"{where}: occluded must be true or false, got {occluded!r}")
     quad = raw["quad"]
     try:
         arr = np.asarray(quad, dtype=float)
@@ -124,7 +131,7 @@ def _parse_part(raw: Any, where: str) -> AnnotatedPart:
                          frame=str(raw.get("frame", "image")),
                          sign_id=None if raw.get("sign") is None else str(raw["sign"]),
                          board_id=None if raw.get("board") is None else str(raw["board"]),
-                         occluded=bool(raw.get("occluded", False)), attributes=attrs)
+                         occluded=occluded, attributes=attrs)
 
 
 def loads(text: str, name: str = "<native>") -> AnnotationSet:
