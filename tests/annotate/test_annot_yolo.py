@@ -257,3 +257,13 @@ def test_crop_names_never_collide_and_stay_short(tmp_path):
         assert all(len(f.rsplit("/", 1)[-1].encode()) <= 215 for f in files)
         labels = sorted(p for p in (ds / "labels").rglob("*.txt"))
         assert len(labels) == 5
+
+
+def test_dataset_folders_get_the_usual_mode_not_mkdtemps_0700(converted):
+    import os
+
+    base, _ = converted
+    umask = os.umask(0o022)
+    os.umask(umask)
+    for d in (DatasetDir(base / "out").yolo_scene, DatasetDir(base / "out").yolo_board):
+        assert d.stat().st_mode & 0o777 == 0o777 & ~umask, oct(d.stat().st_mode)

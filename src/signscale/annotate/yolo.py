@@ -73,6 +73,19 @@ def split_of(sha256_hex: str) -> str:
     return "train" if bucket < 8 else ("val" if bucket == 8 else "test")
 
 
+def _umask() -> int:
+    """The process's umask (read from /proc where it can be; setting it back at once elsewhere)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def _staged(target: Path) -> Iterator[Path]:
     """Build into a temporary sibling folder, then replace ``target`` with it.
@@ -85,6 +98,8 @@ def _staged(target: Path) -> Iterator[Path]:
     for stale in list(target.parent.glob(f".{target.name}.tmp-*")) + list(target.parent.glob(f".{target.name}.old-*")):
         shutil.rmtree(stale, ignore_errors=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+    # mkdtemp makes it 0700; the dataset folder gets the mode any folder made here gets
+    os.chmod(tmp, 0o777 & ~_umask())
     try:
         yield tmp
     except BaseException:
