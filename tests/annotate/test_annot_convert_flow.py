@@ -201,3 +201,26 @@ def test_labelme_image_paths_are_relative_to_their_json_also_under_images(tmp_pa
     assert rep["invalid"] == []
     got = {im["image"]: len(im["parts"]) for im in json.loads((tmp_path / "o2" / "annotations.json").read_text())["images"]}
     assert got == {"a.jpg": len(first["parts"]), "sub/a.jpg": 1}
+
+
+def test_an_annotation_file_linked_from_outside_src_is_not_read(tmp_path):
+    src, _ = _cvat_folder(tmp_path)
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    (src / "export.xml").rename(outside / "secret.xml")
+    (src / "export.xml").symlink_to(outside / "secret.xml")
+    rep = cv.convert(src, "cvat", tmp_path / "ds", images=src / "imgs")
+    assert rep["valid_parts"] == 0
+    refused = [i for i in rep["invalid"] if i["file"].endswith("export.xml")]
+    assert [i["error"] for i in refused] == ["malformed_file"] and "outside" in refused[0]["message"]
+
+
+def test_a_native_images_root_leaving_its_folder_is_named(tmp_path):
+    ann = tmp_path / "ann"
+    ann.mkdir()
+    (ann / "annotations.json").write_text(json.dumps({"format": "signscale-native", "version": 1,
+                                                      "meta": {"images_root": "../pics"},
+                                                      "images": [{"image": "a.jpg", "parts": []}]}))
+    rep = cv.convert(ann, "native", tmp_path / "ds")
+    assert rep["invalid"][0]["error"] == "unsafe_path" and "meta.images_root '../pics'" in rep["invalid"][0]["message"]
+    assert rep["invalid"][1]["error"] == "image_missing"

@@ -57,6 +57,10 @@ class SourceFile:
     path: Path
     images_root: Path
     prefix: str = ""  # LabelMe: sub-folder of the JSON inside src, prepended to image names
+    #: why the file is not read (a link to a file outside src), or None
+    refused: str | None = None
+    #: an issue of the file that does not stop its reading (a native images_root refused), or None
+    note: str | None = None
 
 
 def _reader(fmt: str) -> Callable[[str, str, LabelMap], ReadResult]:
@@ -65,21 +69,26 @@ def _reader(fmt: str) -> Callable[[str, str, LabelMap], ReadResult]:
     return {"cvat": cvat.loads, "labelstudio": labelstudio.loads, "labelme": labelme.loads, "coco": coco.loads}[fmt]
 
 
-def _native_root(path: Path) -> Path:
-    """The image root of a native file: its folder, or ``meta.images_root`` inside it.
+def _native_root(path: Path) -> tuple[Path, str | None]:
+    """The image root of a native file: its folder, or ``meta.images_root`` inside it; and why
+    an ``images_root`` that leaves the file's folder was refused (the folder is used then).
 
     An unreadable, oversized or malformed file gets its folder (reading it again in
     :func:`load_and_validate` reports the problem as one ``malformed_file`` issue).
     """
+    rel = None
     try:
         doc = parse_json(read_text(path), str(path))  # size-capped, nesting-safe
         meta = doc.get("meta") if isinstance(doc, dict) else None
         rel = meta.get("images_root") if isinstance(meta, dict) else None
         if isinstance(rel, str) and rel:
-            return safe_join(path.parent, rel)
-    except (AnnotationFileError, PathEscapeError):
+            return safe_join(path.parent, rel), None
+    except AnnotationFileError:
         pass
-    return path.parent
+    except PathEscapeError:
+        return path.parent, (f"meta.images_root {rel!r} leaves the folder of {path.name} and is not followed: "
+                             f"images are looked up in {path.parent} (pass --images DIR to name their folder)")
+    return path.parent, None
 
 
 def plan(src: str | Path, fmt: str, images: str | Path | None = None,
@@ -116,7 +125,11 @@ def plan(src: str | Path, fmt: str, images: str | Path | None = None,
     if not files:
         raise ConvertError(f"no {fmt} annotation files ({_EXT[fmt]}) found in {src}")
     out = []
+    inside = src.resolve() if src.is_dir() else None
     for f in files:
+        if inside is not None and inside not in f.resolve().parents:
+            out.append(SourceFile(f, f.parent, refused=f"{f} is a link to {f.resolve()}, outside {src}: not read"))
+            continue
         if fmt == "labelme" and src.is_dir():
             # imagePath is relative to its JSON file: with --images, the image tree mirrors the JSONs'
             prefix = f.parent.relative_to(src).as_posix()
@@ -124,7 +137,8 @@ def plan(src: str | Path, fmt: str, images: str | Path | None = None,
         elif img_root is not None:
             out.append(SourceFile(f, img_root))
         elif fmt == "native":
-            out.append(SourceFile(f, _native_root(f)))
+            root, note = _native_root(f)
+            out.append(SourceFile(f, root, note=note))
         else:
             out.append(SourceFile(f, f.parent))
     return out
@@ -156,6 +170,8 @@ def load_and_validate(source: SourceFile, fmt: str, label_map: LabelMap | None =
     """
     lm = label_map or LabelMap()
     name = str(source.path)
+    if source.refused:
+        return _malformed(name, fmt, source.refused), {}
     try:
         rr = _reader(fmt)(read_text(source.path), name, lm)
     except AnnotationFileError as exc:
@@ -170,6 +186,8 @@ def load_and_validate(source: SourceFile, fmt: str, label_map: LabelMap | None =
             iss.image = _prefixed(iss.image, source.prefix)
     res = validate_set(rr.annotations, source.images_root, file=name, bounds_tol=bounds_tol)
     res.issues[:0] = rr.issues
+    if source.note:
+        res.issues.insert(0, Issue(name, "", None, "unsafe_path", source.note))
     return res, dict(rr.ignored)
 
 
