@@ -224,3 +224,15 @@ def test_a_native_images_root_leaving_its_folder_is_named(tmp_path):
     rep = cv.convert(ann, "native", tmp_path / "ds")
     assert rep["invalid"][0]["error"] == "unsafe_path" and "meta.images_root '../pics'" in rep["invalid"][0]["message"]
     assert rep["invalid"][1]["error"] == "image_missing"
+
+
+def test_images_without_parts_are_counted_and_noted(tmp_path):
+    src, _ = _cvat_folder(tmp_path)
+    cv.convert(src, "cvat", tmp_path / "ds", images=src / "imgs")
+    ann = tmp_path / "ds" / "annotations.json"
+    doc = json.loads(ann.read_text())
+    doc["images"][0]["parts"] = []  # a photo whose shapes were never drawn
+    ann.write_text(json.dumps(doc))
+    rep = cv.convert(tmp_path / "ds", "native", tmp_path / "again")
+    assert rep["images_without_parts"] == 1 == rep["images"]
+    assert any(n.startswith("1 image(s) have no parts and train as photos without signs") for n in rep["notes"])

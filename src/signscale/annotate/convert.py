@@ -239,7 +239,8 @@ def build_report(merged: ValidationResult, *, src: str, fmt: str, out: str, file
     """The conversion report (JSON-serialisable).
 
     Keys: ``source``, ``format``, ``out``, ``files`` (read), ``malformed_files``, ``images``
-    (valid images), ``valid_parts``, ``invalid_parts`` (part-level issues), ``invalid_images``
+    (valid images), ``images_without_parts`` (valid images with no part: negatives, also in
+    ``notes``), ``valid_parts``, ``invalid_parts`` (part-level issues), ``invalid_images``
     (image-level issues), ``invalid`` (every issue: ``file, image, part_id, error, message``),
     ``errors`` (count per error kind), ``per_class`` (valid parts per class), ``per_split``
     (``{split: {"images": n, "parts": {class: n}}}`` by the content-hash split),
@@ -262,6 +263,10 @@ def build_report(merged: ValidationResult, *, src: str, fmt: str, out: str, file
         notes += [f"{key}: {n}" for n in d.get("notes", [])]
         notes += [f"{key}: board {f['board_id']} of {f['image']} not rectified: {f['message']}"
                   for f in d.get("failed", [])]
+    empty = [im.image for im in merged.valid.images if not im.parts]
+    if empty:
+        notes.append(f"{len(empty)} image(s) have no parts and train as photos without signs (negatives): check "
+                     f"they were annotated ({', '.join(empty[:3])}{', ...' if len(empty) > 3 else ''})")
     if (outputs or {}).get("annotations_kept"):
         notes.append(f"annotations.json is the source read and is kept as it is (converted in place): "
                      f"its {len(issues)} invalid item(s) stay in it to be fixed; annotations.parquet holds the valid set")
@@ -269,6 +274,7 @@ def build_report(merged: ValidationResult, *, src: str, fmt: str, out: str, file
         "source": src, "format": fmt, "out": out, "files": files,
         "malformed_files": sum(1 for i in issues if i["error"] == "malformed_file"),
         "images": len(merged.valid.images),
+        "images_without_parts": len(empty),
         "valid_parts": sum(per_class.values()),
         "invalid_parts": sum(1 for i in issues if i["part_id"] is not None),
         "invalid_images": sum(1 for i in issues if i["part_id"] is None and i["error"] != "malformed_file"),
