@@ -32,32 +32,47 @@ def evaluate_pipeline_task(refs: list[ModelRef], dataset: str, split: str | None
 
 
 @task(cache_policy=NO_CACHE, retries=0)
-def evaluate_sizing_task(model: str, dataset: str, split: str | None, base: str) -> dict[str, Any] | None:
+def evaluate_sizing_task(model: str, dataset: str, split: str | None, base: str | None) -> dict[str, Any] | None:
     """Sizing against the dataset's ``truth.parquet`` (None without one): the photos of the
     split are built with the models folder ``model`` into ``base/sizing/run`` (a build
-    folder: its signs, parts and GLBs can be opened) and matched with their true signs
-    (:mod:`signscale.report.sizing`)."""
-    import shutil
+    folder: its signs, parts and GLBs can be opened; a temporary folder, removed after, when
+    ``base`` is None) and matched with their true signs (:mod:`signscale.report.sizing`).
+    A sizing that cannot run or fails is ``{"skipped": reason}``: the detection metrics are
+    written whatever it gives."""
+    import tempfile
 
-    from flows.build_assets import run_build
     from signscale.detect.onnx import ModelError, check_models_dir
-    from signscale.report import sizing
     from signscale.workspace import DatasetDir
 
     ds = DatasetDir(Path(dataset))
     if not Path(dataset).is_dir() or not ds.truth.is_file():
         return None
-    split = split or "test"
     try:
         models = check_models_dir(model)
     except ModelError as exc:
         return {"skipped": f"sizing needs a models folder with scene.onnx (as `signscale build --model`): {exc}"}
+    try:
+        if base is not None:
+            return _sizing(models, ds, split or "test", Path(base) / "sizing")
+        with tempfile.TemporaryDirectory(prefix="signscale-sizing-") as tmp:
+            rep = _sizing(models, ds, split or "test", Path(tmp))
+            rep["run"] = None  # removed: pass --out to keep the build folder
+            return rep
+    except Exception as exc:  # a bad cameras.csv, a locked folder, ...: the detection metrics still count
+        return {"skipped": f"the sizing failed: {type(exc).__name__}: {exc}"}
+
+
+def _sizing(models: Path, ds, split: str, work: Path) -> dict[str, Any]:
+    import shutil
+
+    from flows.build_assets import run_build
+    from signscale.report import sizing
+
     truth = schema.read_table(ds.truth, "truth").to_pandas()
     root = ds.images if ds.images.is_dir() else ds.root
     chosen, missing = sizing.images_of_split(truth, root, split)
     if not chosen:
         return {"skipped": f"no photo of {ds.truth} in the {split!r} split under {root}", "images_missing": missing}
-    work = Path(base) / "sizing"
     stage = work / "images"  # links to the split's photos: the build's input folder
     shutil.rmtree(stage, ignore_errors=True)
     for name in chosen:
@@ -103,7 +118,7 @@ def evaluate_flow(model: str, dataset: str, out: str | None = None, registry: st
         reports.append(pipe[0])
         rows.extend(pipe[1])
     base = Path(out) if out else Path(refs[0].onnx or refs[0].weights).parent
-    sizing = evaluate_sizing_task(model, dataset, split, str(base))
+    sizing = evaluate_sizing_task(model, dataset, split, str(base) if out else None)
     pq_path = schema.write_table(rows, base / "evaluation.parquet", "evaluation")
     report = {"models": reports, "parquet": str(pq_path), "json": str(base / "evaluation.json")}
     if sizing is not None:

@@ -236,3 +236,23 @@ def test_images_without_parts_are_counted_and_noted(tmp_path):
     rep = cv.convert(tmp_path / "ds", "native", tmp_path / "again")
     assert rep["images_without_parts"] == 1 == rep["images"]
     assert any(n.startswith("1 image(s) have no parts and train as photos without signs") for n in rep["notes"])
+
+
+def test_a_name_that_goes_out_and_comes_back_into_the_image_folder_is_read(tmp_path):
+    # convert proj/annotations --images proj/images, imagePath ../images/a.jpg: refused for a
+    # while in session 28 by a lexical check; the file decides, the image is kept as a.jpg
+    spec = fx.good_spec("a.jpg")
+    proj = tmp_path / "proj"
+    fx.paint_all(proj / "images", spec)
+    (proj / "annotations").mkdir()
+    doc = json.loads(fx.labelme_doc(spec[0]))
+    (proj / "annotations" / "a.json").write_text(json.dumps({**doc, "imagePath": "../images/a.jpg"}))
+    rep = cv.convert(proj / "annotations", "labelme", tmp_path / "o", images=proj / "images")
+    assert rep["invalid"] == [] and rep["images"] == 1
+    assert [im["image"] for im in json.loads((tmp_path / "o" / "annotations.json").read_text())["images"]] == ["a.jpg"]
+    # through a link inside the folder: lnk -> deep/er, lnk/../../a.jpg is a.jpg (the writer stopped on it)
+    (proj / "images" / "deep" / "er").mkdir(parents=True)
+    (proj / "images" / "lnk").symlink_to(proj / "images" / "deep" / "er")
+    (proj / "annotations" / "a.json").write_text(json.dumps({**doc, "imagePath": "../images/lnk/../../a.jpg"}))
+    rep = cv.convert(proj / "annotations", "labelme", tmp_path / "o2", images=proj / "images")
+    assert rep["invalid"] == [] and (tmp_path / "o2" / "images" / "a.jpg").is_file()

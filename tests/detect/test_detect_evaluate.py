@@ -202,3 +202,10 @@ def test_evaluate_measures_the_sizing_where_the_dataset_has_truth(shipped_models
     assert evaluate_sizing_task.fn(str(shipped_models), str(tmp_path / "no-truth"), "all", str(tmp_path)) is None
     skipped = evaluate_sizing_task.fn(str(tmp_path), str(samples), "all", str(tmp_path / "x"))
     assert "needs a models folder with scene.onnx" in skipped["skipped"]
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(samples, bad)
+    (bad / "cameras.csv").write_text("image,fx,fy,cx,cy\n*,0,0,1,1\n")  # a bad * row stops a build
+    failed = evaluate_sizing_task.fn(str(shipped_models), str(bad), "all", None)  # no --out: a temporary folder
+    assert failed["skipped"].startswith("the sizing failed: CameraFileError: ")

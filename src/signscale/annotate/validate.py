@@ -32,7 +32,7 @@ Valid parts get canonical corner order TL, TR, BR, BL and missing sign/board ids
 
 from __future__ import annotations
 
-import posixpath
+import os
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -133,12 +133,22 @@ def inspect_image(path: Path) -> tuple[int, int, str, bool]:
 
 
 
+def _tidy(name: str) -> str:
+    """``name`` without ``.`` components and repeated slashes (``./a.jpg``, ``sub//a.jpg``): the
+    lexical clean-ups that name the same file whatever links lie on the way (``..`` does not:
+    ``lnk/..`` is the parent of where a link points)."""
+    parts = [p for p in name.split("/") if p not in ("", ".")]
+    return ("/" if name.startswith("/") else "") + "/".join(parts)
+
+
 def resolve_image(root: Path, name: str) -> tuple[Path, str]:
     """The file of image ``name`` under ``root``, and the name it was found under.
 
     Looks at ``root/name``, then ``root/images/name`` (dataset folders), then, for Label Studio
     upload names ``<8 hex>-<file>``, at ``<file>`` in both places (the returned name is then
-    ``<file>``).
+    ``<file>``). A name with ``..`` is resolved with the links on its way (``../images/a.jpg``
+    beside the root, ``lnk/../../a.jpg``) and returned as the file's path in the folder it was
+    found in, so it is written under a name inside the dataset.
 
     Raises:
         PathEscapeError: ``name`` is absolute or escapes ``root``.
@@ -157,6 +167,8 @@ def resolve_image(root: Path, name: str) -> tuple[Path, str]:
                 continue
             c = safe_join(base, n)
             if c.is_file():
+                if ".." in n.split("/"):
+                    n = Path(os.path.relpath(c, base.resolve())).as_posix()
                 return c, n
     if first.exists():
         raise FileNotFoundError(f"{first} is not a regular file")
@@ -248,12 +260,7 @@ def validate_set(aset: AnnotationSet, images_root: str | Path | None = None, *, 
         if not name:
             issue("image_missing", "image entry without a file name")
             continue
-        if not name.startswith("/"):
-            # one name for one path: ./a.jpg, sub//a.jpg and sub/../a.jpg are a.jpg
-            name = posixpath.normpath(name)
-            if name == ".." or name.startswith("../"):
-                issue("unsafe_path", f"image path refused: {given!r} leaves the image folder (as {name!r})")
-                continue
+        name = _tidy(name)  # ./a.jpg and sub//a.jpg are a.jpg; a name with .. is resolved by its file
         if name in seen_images:
             issue("duplicate_image", f"image {name!r} is annotated more than once; only the first entry is kept")
             continue
@@ -283,7 +290,7 @@ def validate_set(aset: AnnotationSet, images_root: str | Path | None = None, *, 
                 hint = " (EXIF orientation swaps the sides)" if (width, height) == (h, w) else ""
                 issue("image_size_mismatch", f"annotated as {width}×{height} px but the image is {w}×{h} px{hint}")
                 continue
-            if found_as != name:  # Label Studio upload prefix stripped
+            if found_as != name:  # Label Studio upload prefix stripped, or a name with .. resolved
                 if found_as in seen_images:
                     issue("duplicate_image", f"image {found_as!r} is annotated more than once")
                     continue

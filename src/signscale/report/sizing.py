@@ -38,20 +38,24 @@ def images_of_split(truth: pa.Table | pd.DataFrame, images_root, split: str) -> 
     """The truth table's images that fall in ``split`` by the rule of the YOLO datasets (a hash
     of the image bytes, :func:`signscale.annotate.yolo.split_of`), so that a sizing evaluation
     uses the photos the detectors were not trained on; ``split`` ``all`` takes every image.
-    Returns ``(images, missing)``: the names in the split, and the names with no file under
-    ``images_root``."""
-    from pathlib import Path
-
+    Returns ``(images, missing)``: the names in the split (one per photo), and the names with
+    no file under ``images_root`` (or leaving it)."""
     from ..annotate.yolo import split_of
     from ..hashing import sha256_file
+    from ..workspace import PathEscapeError, safe_join
 
     names = sorted(set(_frame(truth)["image"].astype(str)))
-    chosen, missing = [], []
+    chosen, missing, files = [], [], set()
     for n in names:
-        f = Path(images_root) / n
+        try:
+            f = safe_join(images_root, n)
+        except PathEscapeError:
+            missing.append(n)  # a name outside the folder names no photo of the dataset
+            continue
         if not f.is_file():
             missing.append(n)
-        elif split == "all" or split_of(sha256_file(f)) == split:
+        elif f not in files and (split == "all" or split_of(sha256_file(f)) == split):
+            files.add(f)  # one photo under two names (a.jpg, ./a.jpg) is built once
             chosen.append(n)
     return chosen, missing
 
