@@ -178,16 +178,22 @@ def test_a_rerun_removes_what_a_killed_conversion_left_half_written(tmp_path):
     assert not [p for p in out.rglob(".*") if ".tmp" in p.name]
 
 
+def _labelme_beside_images(proj):
+    """LabelMe's usual layout: ``proj/annotations/a.json`` naming ``../images/a.jpg``; returns
+    ``(proj, spec, the JSON document)``."""
+    spec = fx.good_spec("a.jpg")
+    fx.paint_all(proj / "images", spec)
+    (proj / "annotations").mkdir()
+    doc = json.loads(fx.labelme_doc(spec[0]))
+    (proj / "annotations" / "a.json").write_text(json.dumps({**doc, "imagePath": "../images/a.jpg"}))
+    return proj, spec, doc
+
+
 def test_labelme_image_paths_are_relative_to_their_json_also_under_images(tmp_path):
     # LabelMe's separate annotations/ and images/ folders (imagePath ../images/a.jpg) were refused
     # as escaping src; with --images, a JSON in sub/ named the top-level photo of the same name
     # (so suggest → convert put sub/x.jpg's predictions on x.jpg)
-    spec = fx.good_spec("a.jpg")
-    src = tmp_path / "lm"
-    fx.paint_all(src / "images", spec)
-    (src / "annotations").mkdir()
-    doc = json.loads(fx.labelme_doc(spec[0]))
-    (src / "annotations" / "a.json").write_text(json.dumps({**doc, "imagePath": "../images/a.jpg"}))
+    src, spec, doc = _labelme_beside_images(tmp_path / "lm")
     rep = cv.convert(src, "labelme", tmp_path / "o1")
     (first,) = json.loads((tmp_path / "o1" / "annotations.json").read_text())["images"]
     assert rep["invalid"] == [] and first["image"] == "images/a.jpg" and len(first["parts"]) > 1
@@ -241,12 +247,7 @@ def test_images_without_parts_are_counted_and_noted(tmp_path):
 def test_a_name_that_goes_out_and_comes_back_into_the_image_folder_is_read(tmp_path):
     # convert proj/annotations --images proj/images, imagePath ../images/a.jpg: refused for a
     # while in session 28 by a lexical check; the file decides, the image is kept as a.jpg
-    spec = fx.good_spec("a.jpg")
-    proj = tmp_path / "proj"
-    fx.paint_all(proj / "images", spec)
-    (proj / "annotations").mkdir()
-    doc = json.loads(fx.labelme_doc(spec[0]))
-    (proj / "annotations" / "a.json").write_text(json.dumps({**doc, "imagePath": "../images/a.jpg"}))
+    proj, _, doc = _labelme_beside_images(tmp_path / "proj")
     rep = cv.convert(proj / "annotations", "labelme", tmp_path / "o", images=proj / "images")
     assert rep["invalid"] == [] and rep["images"] == 1
     assert [im["image"] for im in json.loads((tmp_path / "o" / "annotations.json").read_text())["images"]] == ["a.jpg"]
