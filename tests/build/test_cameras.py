@@ -213,3 +213,30 @@ def test_check_camera_file_reads_the_header_only(tmp_path):
     with pytest.raises(CameraFileError, match="missing column\\(s\\) cy"):
         check_camera_file(q)
     check_camera_file(None)
+
+
+def test_a_trailing_empty_header_cell_and_left_out_optional_cells_are_read(tmp_path):
+    # a spreadsheet's trailing comma on the header failed every row for a while in session 28
+    t = read_camera_file(_write(tmp_path, "image,fx,fy,cx,cy,mount,\na.jpg,900,900,640,360\nb.jpg,901,901,640,360,vehicle,\n"))
+    assert t.camera_for("a.jpg", 1280, 720).fx == 900 and t.camera_for("b.jpg", 1280, 720).mount == "vehicle"
+
+
+def test_pandas_missing_values_and_parquet_datasets_and_named_indexes(tmp_path):
+    from signscale.build.cameras import check_camera_file
+
+    df = pd.DataFrame({"image": pd.array(["a.jpg", None], dtype="string"), "fx": [900.0, 800.0],
+                       "fy": [900.0, 800.0], "cx": [640.0, 1.0], "cy": [360.0, 1.0],
+                       "pitch_deg": pd.array([None, None], dtype="Float64")})
+    p = tmp_path / "cams.parquet"
+    df.to_parquet(p)
+    t = read_camera_file(p)
+    assert t.unmatched({"a.jpg"}) == ["(record 2: empty image cell)"] and t.camera_for("a.jpg", 1280, 720).fx == 900
+    folder = tmp_path / "spark.parquet"  # a folder of part files
+    folder.mkdir()
+    df.iloc[:1].to_parquet(folder / "part-0.parquet")
+    check_camera_file(folder)
+    assert read_camera_file(folder).camera_for("a.jpg", 1280, 720).fx == 900
+    named = tmp_path / "named.parquet"
+    df.iloc[:1].set_index("image").to_parquet(named)  # the image column stored as pandas' index
+    check_camera_file(named)
+    assert read_camera_file(named).camera_for("a.jpg", 1280, 720).fx == 900

@@ -116,7 +116,12 @@ def camera_from_exif(width: int, height: int, exif: dict | None) -> Camera:
 
 def _empty(v) -> bool:
     """A cell that gives nothing: None, NaN, blank, or a missing-value word (:data:`_NOT_GIVEN`)."""
-    return v is None or (isinstance(v, float) and math.isnan(v)) or (isinstance(v, str) and v.strip().lower() in _NOT_GIVEN)
+    if isinstance(v, str):
+        return v.strip().lower() in _NOT_GIVEN
+    try:  # None, NaN, and pandas' own missing values (pd.NA of a string or Float64 column, NaT)
+        return bool(pd.isna(v))
+    except (TypeError, ValueError):  # not a scalar
+        return False
 
 
 def _camera_kind(r: dict) -> tuple[dict, str | None]:
@@ -156,6 +161,8 @@ def _header(names, path: Path) -> list[str]:
     """The column names as the file's rows are keyed: stripped, lower case (``" FX"`` is
     ``fx``); two columns of one name refuse the file."""
     cols = [str(c).strip().lower() for c in names]
+    while cols and not cols[-1]:  # trailing empty header cells (a spreadsheet's)
+        cols.pop()
     twice = sorted({c for c in cols if cols.count(c) > 1 and c})
     if twice:
         raise CameraFileError(f"camera file {path}: column(s) {', '.join(twice)} given twice "
@@ -192,7 +199,8 @@ def _csv_records(path: Path, header_only: bool = False) -> tuple[list[str], list
             while n > len(cols) and not rec[n - 1].strip():  # trailing empty cells (a spreadsheet's)
                 n -= 1
             problem = None
-            if n != len(cols):
+            if n > len(cols) or (n < len(cols) and set(cols[n:]) & set(REQUIRED)):
+                # more cells than columns, or a required cell left out (trailing optional ones may be)
                 problem = f"the row has {n} fields and the header {len(cols)} ({', '.join(cols)})"
             # line_num: the record's last line (a quoted cell may span lines)
             recs.append((f"row {reader.line_num}", dict(zip(cols, rec[:n] + [""] * (len(cols) - n))), problem))
@@ -205,11 +213,13 @@ def _parquet_records(path: Path, header_only: bool = False) -> tuple[list[str], 
     """As :func:`_csv_records` for a Parquet camera file: ``where`` is ``record N`` (counted
     from 1 in file order); ``header_only`` reads the schema (a stored pandas index among the
     columns)."""
-    if header_only:
-        import pyarrow.parquet as pq
+    if header_only:  # a file or a folder of part files (a Spark or Dask dataset), as pandas reads both
+        import pyarrow.dataset as pads
 
-        return _header(pq.read_schema(path).names, path), []
+        return _header(pads.dataset(path, format="parquet").schema.names, path), []
     df = pd.read_parquet(path)
+    if any(name is not None for name in df.index.names):  # a named index (``image``) is a column of the file
+        df = df.reset_index()
     cols = _header(df.columns, path)
     return cols, [(f"record {i + 1}", dict(zip(cols, vals)), None)
                   for i, vals in enumerate(df.itertuples(index=False, name=None))]
