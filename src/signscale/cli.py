@@ -292,8 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 class _EngineCrashReportFilter(logging.Filter):
     """Drops from the console what would make a failed command's stderr more than its one line:
-    Prefect's reports of a failed flow or task run (``Finished in state Failed(...)``, with or
-    without a traceback) and the ephemeral server's tracebacks of being cancelled as the
+    Prefect's reports of a failed flow or task run (``Finished in state Failed(...)``, and the
+    crash report with its traceback; a flow's own ``logger.error`` lines stay) and the ephemeral server's tracebacks of being cancelled as the
     process exits (``Error flushing events``, ``CancelledError``), which came on a loaded
     machine even after a run that succeeded.
 
@@ -305,7 +305,8 @@ class _EngineCrashReportFilter(logging.Filter):
         if record.levelno < logging.ERROR:
             return True
         if record.name.startswith(("prefect.flow_runs", "prefect.task_runs")):
-            return False
+            # the engine's reports of a failed run; a flow's own logger.error lines stay
+            return not (record.exc_info is not None or str(record.msg).startswith("Finished in state"))
         exc = record.exc_info[1] if record.exc_info else None
         import asyncio
 

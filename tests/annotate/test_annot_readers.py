@@ -307,5 +307,16 @@ def test_native_part_fields_are_read_strictly(change, message):
     doc = {"format": "signscale-native", "version": 1,
            "images": [{"image": "a.jpg", "width": 64, "height": 48, "parts": [part, {**part, "id": "d", **change}]}]}
     res = native.loads_result(json.dumps(doc), "n.json")
-    assert [(i.error, message in i.message) for i in res.issues] == [("bad_points", True)], res.issues
-    assert [p.part_id for p in res.annotations.images[0].parts] == ["c"]
+    assert [(i.error, message in i.message) for i in res.issues] == [("bad_attribute", True)], res.issues
+    assert [p.part_id for p in res.annotations.images[0].parts] == ["c"]  # the other part is kept
+
+
+def test_native_occluded_takes_booleans_0_1_and_null():
+    from signscale.annotate import native
+
+    part = {"id": "c", "class": "column", "quad": [[10, 10], [20, 10], [20, 40], [10, 40]]}
+    parts = [{**part, "id": str(k), "occluded": v} for k, v in enumerate([True, False, 0, 1, None])]
+    doc = {"format": "signscale-native", "version": 1, "images": [{"image": "a.jpg", "width": 64, "height": 48,
+                                                                  "parts": parts}]}
+    res = native.loads_result(json.dumps(doc), "n.json")
+    assert res.issues == [] and [p.occluded for p in res.annotations.images[0].parts] == [True, False, False, True, False]

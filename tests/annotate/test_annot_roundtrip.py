@@ -183,3 +183,5 @@ def test_labelme_writer_keeps_two_images_of_one_stem():
                                         ImageAnnotation("sub/a.jpg", 64, 48)]))
     assert sorted(docs) == ["a.json", "a.png.json", "sub/a.json"]
     assert json.loads(docs["a.png.json"])["imagePath"] == "a.png"
+    docs = labelme.dumps(AnnotationSet([ImageAnnotation(n, 64, 48) for n in ("a.png.jpg", "a.jpg", "a.png")]))
+    assert sorted(json.loads(d)["imagePath"] for d in docs.values()) == ["a.jpg", "a.png", "a.png.jpg"]

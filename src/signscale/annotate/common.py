@@ -44,7 +44,7 @@ class Issue:
             ``duplicate_image``, ``image_missing``, ``image_unreadable``, ``image_size_mismatch``,
             ``unsafe_path``, ``board_missing``, ``bad_frame``, ``non_convex``, ``bad_attribute``,
             ``unsupported_shape``, ``bad_points``, ``missing_size``, ``unknown_image``,
-            ``not_annotated`` (a Label Studio task with no annotation that was not cancelled),
+            ``not_annotated`` (a Label Studio task with no annotation, or all of them cancelled),
             ``malformed_file``.
         message: a human-readable sentence naming the item and the problem.
     """

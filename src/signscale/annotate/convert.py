@@ -43,6 +43,8 @@ from .validate import ValidationResult, merge_results, validate_set
 FORMATS: tuple[str, ...] = ("native", "cvat", "labelstudio", "labelme", "coco")
 _EXT = {"native": ".json", "cvat": ".xml", "labelstudio": ".json", "labelme": ".json", "coco": ".json"}
 #: JSON files signscale itself writes into dataset folders; never taken as input.
+#: files a conversion writes that are not annotations: the report, and the crop listings of the
+#: board and structure datasets (beside their data.yaml; a LabelMe windows.json elsewhere is one)
 _OWN_FILES = {"convert_report.json", "crops.json", "windows.json"}
 
 
@@ -115,7 +117,8 @@ def plan(src: str | Path, fmt: str, images: str | Path | None = None,
         files = []
         for f in sorted(src.rglob(f"*{_EXT[fmt]}")):
             rel = f.relative_to(src)
-            if any(part.startswith(".") for part in rel.parts) or f.name in _OWN_FILES or not f.is_file():
+            own = f.name in _OWN_FILES and (f.name == "convert_report.json" or (f.parent / "data.yaml").is_file())
+            if any(part.startswith(".") for part in rel.parts) or own or not f.is_file():
                 continue
             if ex is not None and ex != src.resolve() and (ex == f.resolve() or ex in f.resolve().parents):
                 continue

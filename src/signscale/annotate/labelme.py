@@ -128,9 +128,12 @@ def dumps(aset: AnnotationSet) -> dict[str, str]:
     aset = to_image_frame(aset)
     out: dict[str, str] = {}
     for im in aset.images:
-        name = json_name(im.image)
+        name, k = json_name(im.image), 1
         if name in out:  # a.jpg and a.png: the second keeps its suffix (a.png.json), none is lost
             name = f"{im.image}.json"
+        while name in out:  # that name taken too (an image a.png.jpg before a.png)
+            k += 1
+            name = f"{im.image}.{k}.json"
         out[name] = json.dumps(to_document(im, PurePosixPath(im.image).name), indent=1, ensure_ascii=False) + "\n"
     return out
 

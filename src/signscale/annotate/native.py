@@ -71,7 +71,12 @@ VERSION = 1
 
 
 class NativeFormatError(ValueError):
-    """The document is not a valid native annotation file (names the item and problem)."""
+    """The document is not a valid native annotation file (names the item and problem);
+    ``kind`` is the issue's error kind when a part is refused for it."""
+
+    def __init__(self, message: str, kind: str = "bad_points"):
+        super().__init__(message)
+        self.kind = kind
 
 
 def _part_to_json(p: AnnotatedPart) -> dict[str, Any]:
@@ -109,12 +114,13 @@ def _parse_part(raw: Any, where: str) -> AnnotatedPart:
         if key not in raw:
             raise NativeFormatError(f"{where}: part is missing {key!r}")
     if not isinstance(raw["id"], (str, int)) or isinstance(raw["id"], bool) or str(raw["id"]).strip() == "":
-        raise NativeFormatError(f"{where}: part id {raw['id']!r} must be a non-empty string or an integer")
+        raise NativeFormatError(f"{where}: part id {raw['id']!r} must be a non-empty string or an integer",
+                                "bad_attribute")
     occluded = raw.get("occluded", False)
-    if occluded is None:
-        occluded = False
+    if occluded is None or occluded in (0, 1):  # null: not given; 0 / 1 as true / false
+        occluded = bool(occluded)
     if not isinstance(occluded, bool):  # the string "false" is truthy: it would mark the part occluded
-        raise NativeFormatError(f"{where}: occluded must be true or false, got {occluded!r}")
+        raise NativeFormatError(f"{where}: occluded must be true or false, got {occluded!r}", "bad_attribute")
     quad = raw["quad"]
     try:
         arr = np.asarray(quad, dtype=float)
@@ -240,7 +246,7 @@ def loads_result(text: str, name: str = "<native>") -> "ReadResult":
                 out.parts.append(_parse_part(raw, f"{where}.parts[{j}]"))
             except NativeFormatError as exc:
                 pid = str(raw.get("id")) if isinstance(raw, dict) and raw.get("id") is not None else None
-                res.issues.append(Issue(name, img, pid, "bad_points", str(exc)))
+                res.issues.append(Issue(name, img, pid, exc.kind, str(exc)))
         res.annotations.images.append(out)
     return res
 
