@@ -233,6 +233,12 @@ def test_rows_sign_level_values_within_their_interval_are_the_builds_and_parts_a
     s = spec_from_rows(sign, parts, design=rec, conflicts=conflicts)
     assert s.arm_length == arm + 1.0 and s.info("arm_length").source == "annotated"
     assert len(conflicts) == 1 and f"signs.arm_length_m = {arm + 1.0:.4f} m but parts gives {arm - 0.3:.4f} m" in conflicts[0]
+    sign["arm_length_m"] = arm  # back inside; the user edits the arm's parts row instead, marked annotated
+    parts[-2] = {**parts[-2], "length_m": arm + 0.5, "source": "annotated"}
+    conflicts.clear()
+    s = spec_from_rows(sign, parts, design=rec, conflicts=conflicts)
+    assert s.arm_length == arm + 0.5 and s.info("arm_length").source == "annotated" and len(conflicts) == 1
+    sign["arm_length_m"] = arm + 1.0
     del sign["arm_length_lo_m"], sign["arm_length_hi_m"]  # a value without an interval: written by hand
     s = spec_from_rows(sign, [p for p in parts if p["part"] != "arm"], design=rec)
     assert s.arm_length == arm + 1.0 and s.info("arm_length").source == "annotated"

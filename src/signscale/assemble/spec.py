@@ -550,8 +550,9 @@ def spec_from_rows(sign_row: Mapping[str, Any], part_rows: Iterable[Mapping[str,
             with ``_lo_m/_hi_m``), ``lat, lon, heading_deg`` and the optional overrides of
             :data:`ROW_OVERRIDES`. A sign-level value within its own interval is the sizing's
             resolved value, as the build made its asset from it (the build's source and
-            interval; parts rows that differ are the evidence it was resolved from); one
-            outside it, or without an interval, is compared with the parts rows (below).
+            interval; parts rows that differ are the evidence it was resolved from, unless a
+            row's ``source`` is ``annotated``: an edit, which wins); one outside it, or
+            without an interval, is compared with the parts rows (below).
         part_rows: rows of schema ``parts``; rows of other signs are ignored. Used: rows
             with ``part`` ``column`` (``diameter_m``, ``length_m`` or ``height_m`` = its
             height) and ``arm`` (``diameter_m``, ``length_m``), with their ``_lo_m/_hi_m``
@@ -617,6 +618,13 @@ def spec_from_rows(sign_row: Mapping[str, Any], part_rows: Iterable[Mapping[str,
         lo, hi = _num(sign_row.get(col.replace("_m", "_lo_m"))), _num(sign_row.get(col.replace("_m", "_hi_m")))
         pv = part_vals.get(dim)
         if lo is not None and hi is not None and lo - _VALUE_TOL <= v <= hi + _VALUE_TOL:
+            if pv is not None and pv[1].source == "annotated" and abs(pv[0] - v) > _VALUE_TOL:
+                # a parts row marked as the user's edit (builds write none) wins over the build's value
+                if conflicts is not None:
+                    conflicts.append(f"{who}: parts gives {pv[0]:.4f} m ({pv[1].note}, source annotated) where "
+                                     f"signs.{col} = {v:.4f} m; the annotated parts value is used")
+                b.put(dim, pv[0], pv[1])
+                continue
             # the sizing's resolved value with its interval, as a build writes it: the parts rows
             # are the evidence it was resolved from, and may differ from it
             default = ("design" if fallback else "detected") if kind == "board" else "detected"
