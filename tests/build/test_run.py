@@ -534,3 +534,17 @@ def test_a_wrong_build_argument_fails_before_prefect_or_a_detector_loads(tmp_pat
     assert r.stdout.split("\n")[0] == "2 []", r.stdout + r.stderr
     assert r.stderr.strip() == f"signscale build: CameraFileError: camera file not found: {tmp_path / 'none.csv'}"
     assert not (tmp_path / "o").exists()
+
+
+def test_a_build_is_not_refused_for_another_commands_instant_check(tmp_path, monkeypatch):
+    import fcntl
+    import threading
+
+    run = RunDir(tmp_path / "o")
+    run.root.mkdir()
+    run.lock.write_text("")
+    fh = open(run.lock)
+    fcntl.flock(fh.fileno(), fcntl.LOCK_SH)  # a check_free that holds its shared lock a moment
+    threading.Timer(0.15, fh.close).start()
+    with br.BuildLock(run):  # waits it out instead of "another build is writing"
+        pass

@@ -126,3 +126,15 @@ def test_a_failing_catalog_build_writes_neither_catalog(prefect_harness, src_dir
     with pytest.raises(OSError, match="disk gone"):
         catalog_build_flow(src=str(src_dir), out=str(out))
     assert not out.exists() or not any(out.iterdir())  # the parts catalog was not written first
+
+
+def test_loading_a_csv_catalog_reads_it_as_validation_does(src_dir):
+    # before, loading a CSV went through pyarrow's reader: ' general ' stayed padded (no lookup
+    # matched its row) while validation passed it
+    from signscale.catalogs import load_parts_catalog
+
+    edit_cell(src_dir / "parts_catalog.csv", 2, "road_class", " general ")
+    assert load_parts_catalog(src_dir / "parts_catalog.csv").column("road_class")[0].as_py() == "general"
+    edit_cell(src_dir / "parts_catalog.csv", 2, "value_mm", "wide")
+    with pytest.raises(CatalogError, match="'wide' is not a number"):
+        load_parts_catalog(src_dir / "parts_catalog.csv", validate=False)

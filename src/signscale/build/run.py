@@ -61,6 +61,10 @@ class EmptyImageRootError(FileNotFoundError):
     """The image root lists no image while the run folder holds committed results."""
 
 
+#: tries of a build to take a held lock, and the wait between them (seconds)
+LOCK_TRIES, LOCK_RETRY_S = 5, 0.1
+
+
 class BuildLock:
     """An exclusive advisory lock on the run folder (released automatically if the holder dies)."""
 
@@ -71,12 +75,18 @@ class BuildLock:
     def __enter__(self) -> "BuildLock":
         self.run.root.mkdir(parents=True, exist_ok=True)
         fh = open(self.run.lock, "a+")
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            if exc.errno not in (errno.EAGAIN, errno.EACCES):
-                raise
-            raise self._held(fh) from None
+        for attempt in range(LOCK_TRIES):
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError as exc:
+                if exc.errno not in (errno.EAGAIN, errno.EACCES):
+                    raise
+                if attempt == LOCK_TRIES - 1:
+                    raise self._held(fh) from None
+                # another command's check holds it shared for an instant (check_free): a build
+                # holds it for its whole run, so a short wait tells the two apart
+                time.sleep(LOCK_RETRY_S)
         fh.seek(0)
         fh.truncate()
         fh.write(f"pid {os.getpid()} since {time.strftime('%Y-%m-%dT%H:%M:%S')}\n")

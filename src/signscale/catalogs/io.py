@@ -98,6 +98,26 @@ def _default(kind: str) -> Path:
     return workspace.parts_catalog_csv() if kind == "parts" else workspace.design_catalog_csv()
 
 
+def _read_catalog(p: Path, name: str) -> pa.Table:
+    """A catalog file as a table of schema ``name``. A CSV is read as its validation reads it
+    (:func:`compile_catalog`: cells stripped, ``yes`` true, ``1.0`` an integer), so it is
+    validated here whatever the caller asks: pyarrow's CSV reader stored `` general `` padded,
+    which no lookup matched.
+
+    Raises:
+        SchemaError: a Parquet file of wrong columns / types. CatalogError: a CSV's problems.
+    """
+    if p.suffix.lower() != ".csv":
+        return schema.read_table(p, name)
+    from .validate import validate_design_catalog, validate_parts_catalog
+
+    problems = (validate_parts_catalog(p, label=p.name) if name == "parts_catalog"
+                else validate_design_catalog(p, label=p.name, parts=None))
+    if problems:
+        raise CatalogError(f"{p}: {len(problems)} problem(s):\n" + "\n".join(map(str, problems)), problems)
+    return compile_catalog(p, None, name)
+
+
 def load_parts_catalog(path: str | os.PathLike | None = None, validate: bool = True) -> pa.Table:
     """The parts catalog as a pyarrow Table of schema ``parts_catalog``.
 
@@ -110,7 +130,7 @@ def load_parts_catalog(path: str | os.PathLike | None = None, validate: bool = T
         SchemaError: wrong columns / types. CatalogError: content problems (listed).
     """
     p = Path(path) if path is not None else _default("parts")
-    table = schema.read_table(p, "parts_catalog")
+    table = _read_catalog(p, "parts_catalog")
     if validate:
         from .validate import validate_parts_catalog
         problems = validate_parts_catalog(table, label=p.name)
@@ -131,7 +151,7 @@ def load_design_catalog(path: str | os.PathLike | None = None, validate: bool = 
         SchemaError: wrong columns / types. CatalogError: content problems (listed).
     """
     p = Path(path) if path is not None else _default("design")
-    table = schema.read_table(p, "design_catalog")
+    table = _read_catalog(p, "design_catalog")
     if validate:
         from .validate import validate_design_catalog
         problems = validate_design_catalog(table, label=p.name, parts=None)
@@ -141,6 +161,7 @@ def load_design_catalog(path: str | os.PathLike | None = None, validate: bool = 
 
 
 def load_design_table(path: str | os.PathLike | None = None) -> pa.Table:
-    """The design catalog as a pyarrow Table of schema ``design_catalog`` (schema-checked only)."""
+    """The design catalog as a pyarrow Table of schema ``design_catalog`` (schema-checked only;
+    a CSV is validated, :func:`_read_catalog`)."""
     p = Path(path) if path is not None else _default("design")
-    return schema.read_table(p, "design_catalog")
+    return _read_catalog(p, "design_catalog")
