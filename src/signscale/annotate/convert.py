@@ -26,7 +26,6 @@ Steps (each a function, so the Prefect flow can wrap them as tasks):
 
 from __future__ import annotations
 
-import posixpath
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +41,6 @@ from .validate import ValidationResult, merge_results, validate_set
 
 FORMATS: tuple[str, ...] = ("native", "cvat", "labelstudio", "labelme", "coco")
 _EXT = {"native": ".json", "cvat": ".xml", "labelstudio": ".json", "labelme": ".json", "coco": ".json"}
-#: JSON files signscale itself writes into dataset folders; never taken as input.
 #: files a conversion writes that are not annotations: the report, and the crop listings of the
 #: board and structure datasets (beside their data.yaml; a LabelMe windows.json elsewhere is one)
 _OWN_FILES = {"convert_report.json", "crops.json", "windows.json"}
@@ -149,13 +147,14 @@ def plan(src: str | Path, fmt: str, images: str | Path | None = None,
 
 def _prefixed(name: str, prefix: str) -> str:
     """LabelMe image name (relative to its JSON file's folder ``prefix``) relative to the image
-    root: ``../images/a.jpg`` of ``annotations/a.json`` is ``images/a.jpg``, ``z/../y.jpg`` of
-    ``sub/y.json`` is ``sub/y.jpg``. Absolute names, and names that leave the root, are left for
-    validation to refuse."""
+    root: ``../images/a.jpg`` of ``annotations/a.json`` is ``annotations/../images/a.jpg``,
+    which validation resolves by its file (links on the way included) and keeps as
+    ``images/a.jpg``. Absolute names, and names that leave the root, are left for validation to
+    refuse."""
     n = name.replace("\\", "/")
     if not prefix or not n or n.startswith("/") or (len(n) > 1 and n[1] == ":"):
         return n
-    return posixpath.normpath(f"{prefix}/{n}")
+    return f"{prefix}/{n}"
 
 
 def _malformed(name: str, fmt: str, message: str) -> ValidationResult:
