@@ -98,24 +98,31 @@ def _default(kind: str) -> Path:
     return workspace.parts_catalog_csv() if kind == "parts" else workspace.design_catalog_csv()
 
 
-def _read_catalog(p: Path, name: str) -> pa.Table:
-    """A catalog file as a table of schema ``name``. A CSV is read as its validation reads it
-    (:func:`compile_catalog`: cells stripped, ``yes`` true, ``1.0`` an integer), so it is
-    validated here whatever the caller asks: pyarrow's CSV reader stored `` general `` padded,
-    which no lookup matched.
+def _read_catalog(p: Path, name: str, validate: bool) -> pa.Table:
+    """A catalog file as a table of schema ``name``, its content checked when ``validate``
+    (:mod:`.validate`; the design catalog without the cross-check against the parts catalog).
+    A CSV is read as its validation reads it (:func:`compile_catalog`: cells stripped, ``yes``
+    true, ``1.0`` an integer), so it is validated whatever ``validate`` says: pyarrow's CSV
+    reader stored `` general `` padded, which no lookup matched.
 
     Raises:
-        SchemaError: a Parquet file of wrong columns / types. CatalogError: a CSV's problems.
+        SchemaError: a Parquet file of wrong columns / types. CatalogError: content problems (listed).
     """
-    if p.suffix.lower() != ".csv":
-        return schema.read_table(p, name)
     from .validate import validate_design_catalog, validate_parts_catalog
 
-    problems = (validate_parts_catalog(p, label=p.name) if name == "parts_catalog"
-                else validate_design_catalog(p, label=p.name, parts=None))
-    if problems:
-        raise CatalogError(f"{p}: {len(problems)} problem(s):\n" + "\n".join(map(str, problems)), problems)
-    return compile_catalog(p, None, name)
+    def check(src) -> None:
+        problems = (validate_parts_catalog(src, label=p.name) if name == "parts_catalog"
+                    else validate_design_catalog(src, label=p.name, parts=None))
+        if problems:
+            raise CatalogError(f"{p}: {len(problems)} problem(s):\n" + "\n".join(map(str, problems)), problems)
+
+    if p.suffix.lower() == ".csv":
+        check(p)
+        return compile_catalog(p, None, name)
+    table = schema.read_table(p, name)
+    if validate:
+        check(table)
+    return table
 
 
 def load_parts_catalog(path: str | os.PathLike | None = None, validate: bool = True) -> pa.Table:
@@ -124,19 +131,12 @@ def load_parts_catalog(path: str | os.PathLike | None = None, validate: bool = T
     Args:
         path: Parquet or CSV file; default the bundled ``catalogs/parts_catalog.parquet``
             (the CSV when the Parquet has not been compiled).
-        validate: also check the content (:func:`validate_parts_catalog`).
+        validate: also check the content (:func:`validate_parts_catalog`; a CSV always is).
 
     Raises:
         SchemaError: wrong columns / types. CatalogError: content problems (listed).
     """
-    p = Path(path) if path is not None else _default("parts")
-    table = _read_catalog(p, "parts_catalog")
-    if validate:
-        from .validate import validate_parts_catalog
-        problems = validate_parts_catalog(table, label=p.name)
-        if problems:
-            raise CatalogError(f"{p}: {len(problems)} problem(s):\n" + "\n".join(map(str, problems)), problems)
-    return table
+    return _read_catalog(Path(path) if path is not None else _default("parts"), "parts_catalog", validate)
 
 
 def load_design_catalog(path: str | os.PathLike | None = None, validate: bool = True) -> list[DesignRecord]:
@@ -145,23 +145,16 @@ def load_design_catalog(path: str | os.PathLike | None = None, validate: bool = 
     Args:
         path: Parquet or CSV file; default the bundled ``catalogs/design_catalog.parquet``.
         validate: also check the content (:func:`validate_design_catalog`, without the
-            cross-check against the parts catalog).
+            cross-check against the parts catalog; a CSV always is).
 
     Raises:
         SchemaError: wrong columns / types. CatalogError: content problems (listed).
     """
-    p = Path(path) if path is not None else _default("design")
-    table = _read_catalog(p, "design_catalog")
-    if validate:
-        from .validate import validate_design_catalog
-        problems = validate_design_catalog(table, label=p.name, parts=None)
-        if problems:
-            raise CatalogError(f"{p}: {len(problems)} problem(s):\n" + "\n".join(map(str, problems)), problems)
+    table = _read_catalog(Path(path) if path is not None else _default("design"), "design_catalog", validate)
     return [DesignRecord.from_row(r) for r in table.to_pylist()]
 
 
 def load_design_table(path: str | os.PathLike | None = None) -> pa.Table:
     """The design catalog as a pyarrow Table of schema ``design_catalog`` (schema-checked only;
     a CSV is validated, :func:`_read_catalog`)."""
-    p = Path(path) if path is not None else _default("design")
-    return _read_catalog(p, "design_catalog")
+    return _read_catalog(Path(path) if path is not None else _default("design"), "design_catalog", False)
