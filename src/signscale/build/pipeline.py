@@ -18,7 +18,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from ..assemble.spec import basis_detail_json
+from ..assemble.spec import SIGN_LEVEL, basis_detail_json
 from ..hashing import stat_stamp, sha256_file_stamped
 from ..workspace import RunDir
 from .cameras import CameraTable
@@ -218,30 +218,21 @@ def sign_row(est, image: str, sha: str, asset: str | None, camera_source: str, g
     """The ``signs`` row of one SignEstimate."""
     board = next((p for p in est.parts if p.part == "board"), None)
     quad = None if board is None or board.quad is None else [float(v) for v in np.asarray(board.quad).reshape(-1)]
-    return {
+    row = {
         "image": image, "sign_id": est.sign_id,
-        "board_width_m": _iv(est.board_width), "board_height_m": _iv(est.board_height),
-        "board_width_lo_m": _iv(est.board_width, "lo"), "board_width_hi_m": _iv(est.board_width, "hi"),
-        "board_height_lo_m": _iv(est.board_height, "lo"), "board_height_hi_m": _iv(est.board_height, "hi"),
         "road_class": est.road_class, "structure_type": est.structure_type, "design_id": est.design_id,
-        "basis": est.basis,
-        "column_diameter_m": _iv(est.column_diameter), "column_height_m": _iv(est.column_height),
-        "distance_m": _iv(est.distance), "clearance_m": _iv(est.clearance),
+        "basis": est.basis, "distance_m": _iv(est.distance),
         "asset": asset, "status": est.status, "size_class": est.size_class,
         "char_height_mm": est.char_height_mm, "confidence": est.confidence,
         "camera_source": camera_source, "board_quad": quad,
         "basis_detail": basis_detail_json(est.basis_detail),
         "lat": (geo or {}).get("lat"), "lon": (geo or {}).get("lon"), "heading_deg": (geo or {}).get("heading_deg"),
         "input_sha256": sha,
-        **{f"{dim}{end}": _iv(getattr(est, dim, None), attr)
-           for dim in ("column_diameter", "column_height", "clearance") for end, attr in _BOUNDS},
-        **{f"{dim}{end}": _iv(getattr(est, dim, None), attr)
-           for dim in ("arm_diameter", "arm_length") for end, attr in (("_m", "value"),) + _BOUNDS},
     }
-
-
-#: the interval columns of a sign-level value: suffix, Interval attribute
-_BOUNDS = (("_lo_m", "lo"), ("_hi_m", "hi"))
+    for dim, (col, _) in SIGN_LEVEL.items():  # each with its interval: what the asset is made from
+        iv = getattr(est, dim, None)
+        row.update({col: _iv(iv), f"{col[:-2]}_lo_m": _iv(iv, "lo"), f"{col[:-2]}_hi_m": _iv(iv, "hi")})
+    return row
 
 
 def part_rows(est) -> list[dict]:
